@@ -1,0 +1,529 @@
+//! The subcommands: what `main` calls once flags are parsed.
+
+use std::collections::HashSet;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+
+use serde_json::json;
+use tracing::{info, warn};
+
+use crate::adjust::{self, PostSessionError};
+use crate::calibration::{Calibration, CalibrationError};
+use crate::cli::{Command, Weights};
+use crate::config::{Config, ConfigError};
+use crate::eval::{self, EvalError};
+use crate::pipeline::{self, PipelineError};
+use crate::registration::Method;
+use crate::session::layout::{OutputDir, CALIBRATION_FILE};
+use crate::session::manifest::{Manifest, ManifestError};
+use crate::session::recorder::{FakenectWriter, RecorderError};
+use crate::session::report::{PostSession, Report, Totals};
+use crate::source::replay::{self, Pace, Paced};
+use crate::source::synthetic::SyntheticSource;
+use crate::source::{FrameSource, SourceError, SourceKind};
+use crate::trajectory::{read_tum, write_tum, Stamped, TrajectoryError};
+
+/// Every way a command can fail, with its exit code (sysexits.h).
+#[derive(Debug, thiserror::Error)]
+pub enum AppError {
+    #[error("{0}")]
+    Usage(String),
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error(transparent)]
+    Calibration(#[from] CalibrationError),
+    #[error(transparent)]
+    Source(#[from] SourceError),
+    #[error(transparent)]
+    Pipeline(#[from] PipelineError),
+    #[error(transparent)]
+    PostSession(#[from] PostSessionError),
+    #[error(transparent)]
+    Eval(#[from] EvalError),
+    #[error(transparent)]
+    Trajectory(#[from] TrajectoryError),
+    #[error(transparent)]
+    Recorder(#[from] RecorderError),
+    #[error(transparent)]
+    Manifest(#[from] ManifestError),
+    #[error("cannot write {}: {source}", path.display())]
+    Output {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{what} is not built yet (issue #{issue}). {hint}")]
+    NotBuilt {
+        what: &'static str,
+        issue: u32,
+        hint: &'static str,
+    },
+}
+
+impl AppError {
+    /// The process exit code: 64 usage/config, 65 bad input data, 66 input
+    /// missing, 69 unavailable (device, or a part not built yet), 70 internal,
+    /// 73 cannot create output, 74 I/O.
+    pub fn exit_code(&self) -> i32 {
+        match self {
+            AppError::Usage(_) | AppError::Config(_) => 64,
+            AppError::Calibration(CalibrationError::Read { .. }) => 66,
+            AppError::Calibration(_) => 64,
+            AppError::Source(SourceError::Io { .. })
+            | AppError::Trajectory(TrajectoryError::Read { .. }) => 66,
+            AppError::Source(_)
+            | AppError::Trajectory(_)
+            | AppError::Manifest(ManifestError::Parse { .. }) => 65,
+            AppError::Eval(EvalError::Trajectory(TrajectoryError::Read { .. })) => 66,
+            AppError::Eval(_) => 65,
+            AppError::Pipeline(PipelineError::Source(SourceError::Io { .. })) => 66,
+            AppError::Pipeline(PipelineError::Source(_)) => 65,
+            AppError::Pipeline(PipelineError::Output(_)) => 74,
+            AppError::Pipeline(PipelineError::Panicked(_)) => 70,
+            AppError::PostSession(PostSessionError::Source(_)) => 65,
+            AppError::PostSession(_) => 74,
+            AppError::Recorder(RecorderError::Exists { .. }) => 73,
+            AppError::Recorder(_) | AppError::Manifest(_) | AppError::Output { .. } => 74,
+            AppError::NotBuilt { .. } => 69,
+        }
+    }
+}
+
+/// Runs one command.
+pub fn run(command: Command) -> Result<(), AppError> {
+    match command {
+        Command::Demo { out, frames, seed, config } => demo(&out, frames, seed, config.as_deref()),
+        Command::Replay { input, out, pace, calibration, weights, config } => {
+            replay(&input, &out, pace, calibration.as_deref(), weights, config.as_deref())
+        }
+        Command::Eval { gt, est, max_dt_ms } => {
+            if !(max_dt_ms > 0.0 && max_dt_ms.is_finite()) {
+                return Err(AppError::Usage(format!("--max-dt-ms {max_dt_ms} must be positive")));
+            }
+            let ev = eval::evaluate_files(&gt, &est, max_dt_ms * 1e-3)?;
+            println!("{}", ev.render());
+            Ok(())
+        }
+        Command::Adjust { dir, calibration, config } => adjust_dir(&dir, calibration.as_deref(), config.as_deref()),
+        Command::Capture { .. } => Err(AppError::NotBuilt {
+            what: "live capture (the libfreenect driver)",
+            issue: 3,
+            hint: "Until then, record with fakenect-record and use `kinectd replay DIR --pace recorded`.",
+        }),
+        Command::Run { .. } => Err(AppError::NotBuilt {
+            what: "the service (`kinectd run`)",
+            issue: 3,
+            hint: "It needs the live driver first; `kinectd replay` and `kinectd demo` work now.",
+        }),
+    }
+}
+
+fn load_config(path: Option<&Path>) -> Result<Config, AppError> {
+    match path {
+        Some(p) => Ok(Config::load(p)?),
+        None => Ok(Config::default()),
+    }
+}
+
+/// The calibration: `--calibration FILE`, else the input directory's own
+/// `calibration.toml`, else the built-in defaults for the kind of input.
+pub fn resolve_calibration(
+    explicit: Option<&Path>,
+    input: Option<&Path>,
+    kind: SourceKind,
+) -> Result<Calibration, AppError> {
+    if let Some(p) = explicit {
+        return Ok(Calibration::load(p)?);
+    }
+    if let Some(own) = input
+        .map(|d| d.join(CALIBRATION_FILE))
+        .filter(|p| p.is_file())
+    {
+        return Ok(Calibration::load(&own)?);
+    }
+    let c = match kind {
+        SourceKind::Tum => Calibration::tum_fr1(),
+        _ => Calibration::kinect_default(),
+    };
+    warn!(
+        "no calibration given and none in the input directory: using {}",
+        c.origin
+    );
+    Ok(c)
+}
+
+fn calibration_json(c: &Calibration) -> serde_json::Value {
+    let values = toml::from_str::<toml::Value>(&c.to_toml())
+        .ok()
+        .and_then(|v| serde_json::to_value(v).ok())
+        .unwrap_or_default();
+    json!({ "origin": c.origin, "values": values })
+}
+
+fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<(), AppError> {
+    let text = serde_json::to_string_pretty(value).map_err(|e| AppError::Output {
+        path: path.to_owned(),
+        source: e.into(),
+    })?;
+    crate::source::pnm::write_atomically(path, text.as_bytes()).map_err(|e| AppError::Output {
+        path: path.to_owned(),
+        source: std::io::Error::other(e.to_string()),
+    })
+}
+
+fn create_dir(dir: &Path) -> Result<(), AppError> {
+    std::fs::create_dir_all(dir).map_err(|source| AppError::Output {
+        path: dir.to_owned(),
+        source,
+    })
+}
+
+/// What a processing run did.
+struct RunSummary {
+    totals: Totals,
+    post: PostSession,
+}
+
+/// Pipeline, post-session stage and report for one input.
+#[allow(clippy::too_many_arguments)]
+fn process(
+    source: Box<dyn FrameSource>,
+    reopen: &dyn Fn() -> Result<Box<dyn FrameSource>, SourceError>,
+    calibration: &Calibration,
+    config: &Config,
+    recorder: Option<FakenectWriter>,
+    out: &OutputDir,
+    on_recorded: &dyn Fn(usize) -> Result<(), AppError>,
+) -> Result<RunSummary, AppError> {
+    let input = serde_json::to_value(source.info()).unwrap_or_default();
+    let outcome = pipeline::run(
+        source,
+        calibration,
+        &config.registration,
+        &config.pipeline,
+        recorder,
+        out,
+        Arc::new(AtomicBool::new(false)),
+    )?;
+    if let Some(n) = outcome.recorded {
+        on_recorded(n)?;
+    }
+    let poses: Vec<Stamped> = outcome
+        .registrations
+        .iter()
+        .map(|r| Stamped {
+            timestamp: r.timestamp,
+            pose: r.world_from_camera,
+        })
+        .collect();
+    let failed: HashSet<usize> = outcome
+        .registrations
+        .iter()
+        .filter(|r| r.method == Method::Failed)
+        .map(|r| r.index)
+        .collect();
+    let mut again = reopen()?;
+    let post = adjust::run(
+        again.as_mut(),
+        &poses,
+        &failed,
+        calibration,
+        &config.map,
+        out,
+    )?;
+    let report = Report {
+        software: format!("kinectd {}", env!("CARGO_PKG_VERSION")),
+        input,
+        calibration: calibration_json(calibration),
+        config: serde_json::to_value(config).unwrap_or_default(),
+        totals: outcome.totals.clone(),
+        post_session: Some(post.clone()),
+        bad_frames: outcome.bad_frames,
+        frames: outcome.reports,
+    };
+    write_json(&out.report(), &report)?;
+    Ok(RunSummary {
+        totals: outcome.totals,
+        post,
+    })
+}
+
+fn print_summary(command: &str, out: &OutputDir, s: &RunSummary) {
+    let t = &s.totals;
+    println!(
+        "kinectd {command}: {} frames ({} registered, {} failed) at {:.1} fps; {} dropped, {} unreadable",
+        t.frames, t.registered, t.failed, t.fps, t.drops.registration_queue, t.drops.bad_frames
+    );
+    println!("outputs in {}:", out.root.display());
+    println!("  {}", out.odometry().display());
+    println!(
+        "  {}  ({})",
+        out.trajectory().display(),
+        if s.post.adjusted {
+            "adjusted"
+        } else {
+            "= odometry: global adjustment not built yet"
+        }
+    );
+    println!(
+        "  {}  ({} points, {} m voxels)",
+        out.map().display(),
+        s.post.map_points,
+        s.post.map_voxel_m
+    );
+    println!("  {}", out.report().display());
+}
+
+fn replay(
+    input: &Path,
+    out_dir: &Path,
+    pace: Pace,
+    calibration: Option<&Path>,
+    weights: Weights,
+    config: Option<&Path>,
+) -> Result<(), AppError> {
+    if weights != Weights::None {
+        return Err(AppError::NotBuilt {
+            what: "the coarse registration with weights (SIFT, RANSAC, weighted least squares, §2.2.1)",
+            issue: 4,
+            hint: "Until then registration is ICP alone and only `--weights none` is accepted.",
+        });
+    }
+    let config = load_config(config)?;
+    let kind = replay::detect(input)?;
+    let calibration = resolve_calibration(calibration, Some(input), kind)?;
+    let out = OutputDir::new(out_dir);
+    let same_dir = std::fs::canonicalize(input)
+        .ok()
+        .zip(std::fs::canonicalize(out_dir).ok())
+        .is_some_and(|(a, b)| a == b);
+    if out.holds_recording() && !same_dir {
+        return Err(AppError::Usage(format!(
+            "{} holds another recording; write the outputs of {} somewhere else",
+            out_dir.display(),
+            input.display()
+        )));
+    }
+    create_dir(out_dir)?;
+    let source = replay::open(input, &config.replay)?;
+    info!(
+        "replaying {} ({}), {} frames, calibration {}",
+        input.display(),
+        kind.name(),
+        source.info().frames.unwrap_or(0),
+        calibration.origin
+    );
+    let groundtruth = source.info().groundtruth.clone();
+    let source: Box<dyn FrameSource> = match pace {
+        Pace::Fast => source,
+        Pace::Recorded => Box::new(Paced::new(source)),
+    };
+    let reopen = || replay::open(input, &config.replay);
+    let summary = process(source, &reopen, &calibration, &config, None, &out, &|_| {
+        Ok(())
+    })?;
+    print_summary("replay", &out, &summary);
+    if let Some(gt) = groundtruth {
+        match eval::evaluate_files(&gt, &out.trajectory(), 0.02) {
+            Ok(ev) => println!("against {}: {}", gt.display(), ev.summary_line()),
+            Err(e) => warn!("could not evaluate against {}: {e}", gt.display()),
+        }
+    }
+    Ok(())
+}
+
+/// Removes an earlier synthetic demo from `out` (only the files it wrote),
+/// or refuses if `out` holds any other recording.
+fn clear_earlier_demo(out: &OutputDir) -> Result<(), AppError> {
+    if !out.holds_recording() {
+        return Ok(());
+    }
+    let synthetic = Manifest::load(&out.manifest())
+        .map(|m| m.source == "synthetic")
+        .unwrap_or(false);
+    if !synthetic {
+        return Err(RecorderError::Exists {
+            dir: out.root.clone(),
+        }
+        .into());
+    }
+    info!("replacing the earlier demo in {}", out.root.display());
+    let index = std::fs::read_to_string(out.index()).unwrap_or_default();
+    let mut files: Vec<PathBuf> = index
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty() && !l.contains('/'))
+        .map(|l| out.root.join(l))
+        .collect();
+    files.extend([
+        out.index(),
+        out.manifest(),
+        out.calibration(),
+        out.groundtruth(),
+        out.odometry(),
+        out.trajectory(),
+        out.map(),
+        out.report(),
+    ]);
+    for f in files {
+        match std::fs::remove_file(&f) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(source) => return Err(AppError::Output { path: f, source }),
+        }
+    }
+    Ok(())
+}
+
+fn demo(
+    out_dir: &Path,
+    frames: Option<usize>,
+    seed: Option<u64>,
+    config: Option<&Path>,
+) -> Result<(), AppError> {
+    let mut config = load_config(config)?;
+    if let Some(n) = frames {
+        config.synthetic.frames = n;
+    }
+    if let Some(s) = seed {
+        config.synthetic.seed = s;
+    }
+    config.validate().map_err(AppError::Usage)?;
+    let out = OutputDir::new(out_dir);
+    clear_earlier_demo(&out)?;
+    let source = SyntheticSource::new(&config.synthetic).map_err(AppError::Usage)?;
+    let calibration = source.calibration().clone();
+    let recorder = FakenectWriter::create(out_dir)?;
+    std::fs::write(out.calibration(), calibration.to_toml()).map_err(|source| {
+        AppError::Output {
+            path: out.calibration(),
+            source,
+        }
+    })?;
+    let truth: Vec<Stamped> = source
+        .groundtruth()
+        .into_iter()
+        .map(|(t, pose)| Stamped {
+            timestamp: t.0,
+            pose,
+        })
+        .collect();
+    // Ground truth in the first camera's frame, like the trajectory kinectd writes.
+    let world_from_first = truth[0].pose.inverse();
+    let truth: Vec<Stamped> = truth
+        .iter()
+        .map(|s| Stamped {
+            timestamp: s.timestamp,
+            pose: world_from_first * s.pose,
+        })
+        .collect();
+    write_tum(
+        &out.groundtruth(),
+        "synthetic ground truth, world_from_depth_camera (first frame = origin)",
+        &truth,
+    )?;
+    let manifest = Manifest {
+        software: format!("kinectd {}", env!("CARGO_PKG_VERSION")),
+        created_unix_s: std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0.0, |d| d.as_secs_f64()),
+        source: "synthetic".into(),
+        device_serial: format!("synthetic-seed-{}", config.synthetic.seed),
+        video: "rgb".into(),
+        width: config.synthetic.width,
+        height: config.synthetic.height,
+        depth: "11bit".into(),
+        calibration: CALIBRATION_FILE.into(),
+        frames: 0,
+        complete: false,
+    };
+    manifest.save(&out.manifest())?;
+    println!(
+        "kinectd demo: rendering a {}-frame walk through a synthetic room (seed {}) into {}",
+        config.synthetic.frames,
+        config.synthetic.seed,
+        out_dir.display()
+    );
+    let reopen = || replay::open(out_dir, &config.replay);
+    let on_recorded = |n: usize| -> Result<(), AppError> {
+        let finished = Manifest {
+            frames: n,
+            complete: true,
+            ..manifest.clone()
+        };
+        Ok(finished.save(&out.manifest())?)
+    };
+    let summary = process(
+        Box::new(source),
+        &reopen,
+        &calibration,
+        &config,
+        Some(recorder),
+        &out,
+        &on_recorded,
+    )?;
+    print_summary("demo", &out, &summary);
+    let ev = eval::evaluate_files(&out.groundtruth(), &out.trajectory(), 0.02)?;
+    println!(
+        "against the synthetic ground truth ({}): {}",
+        out.groundtruth().display(),
+        ev.summary_line()
+    );
+    println!("the recording in {} replays with `kinectd replay {} --out OTHER_DIR` or `fakenect {} PROGRAM`", out_dir.display(), out_dir.display(), out_dir.display());
+    Ok(())
+}
+
+fn adjust_dir(
+    dir: &Path,
+    calibration: Option<&Path>,
+    config: Option<&Path>,
+) -> Result<(), AppError> {
+    let config = load_config(config)?;
+    let out = OutputDir::new(dir);
+    if !adjust::has_odometry(dir) {
+        return Err(AppError::Usage(format!(
+            "{} has no odometry.tum: run `kinectd replay` or `kinectd capture` into it first",
+            dir.display()
+        )));
+    }
+    let kind = replay::detect(dir)?;
+    let calibration = resolve_calibration(calibration, Some(dir), kind)?;
+    let poses = read_tum(&out.odometry())?;
+    // Failed frames (from the report, when there is one) stay out of the map.
+    let report: Option<serde_json::Value> = std::fs::read_to_string(out.report())
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok());
+    let failed: HashSet<usize> = report
+        .as_ref()
+        .and_then(|r| r["frames"].as_array())
+        .map(|frames| {
+            frames
+                .iter()
+                .filter(|f| f["method"] == "failed")
+                .filter_map(|f| f["index"].as_u64().map(|i| i as usize))
+                .collect()
+        })
+        .unwrap_or_default();
+    let mut source = replay::open(dir, &config.replay)?;
+    let post = adjust::run(
+        source.as_mut(),
+        &poses,
+        &failed,
+        &calibration,
+        &config.map,
+        &out,
+    )?;
+    if let Some(mut r) = report {
+        r["post_session"] = serde_json::to_value(&post).unwrap_or_default();
+        write_json(&out.report(), &r)?;
+    }
+    println!("kinectd adjust: {}", post.note);
+    println!(
+        "  {}\n  {}  ({} points from {} frames)",
+        out.trajectory().display(),
+        out.map().display(),
+        post.map_points,
+        post.map_frames
+    );
+    Ok(())
+}

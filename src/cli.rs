@@ -1,0 +1,96 @@
+//! The command line (DESIGN.md, "Interfaces other tools rely on").
+
+use std::path::PathBuf;
+
+use clap::{Parser, Subcommand, ValueEnum};
+
+use crate::source::replay::Pace;
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "kinectd",
+    version,
+    about = "Turns a Kinect v1 into a 3D mapping instrument: registered trajectory and coloured map"
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// Weighting of the coarse registration (§2.2.1.6).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Weights {
+    None,
+    Z,
+    Xyz,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Render a seeded synthetic room walk and run the whole pipeline on it (no sensor needed).
+    Demo {
+        /// Output directory (the recording and the outputs).
+        #[arg(long, default_value = "kinectd-demo")]
+        out: PathBuf,
+        /// Number of frames of the walk (default: synthetic.frames, 150).
+        #[arg(long)]
+        frames: Option<usize>,
+        /// Seed of the room and noise (default: synthetic.seed).
+        #[arg(long)]
+        seed: Option<u64>,
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+    /// Run the pipeline on a recording: fakenect directory, TUM RGB-D folder or kinectd session.
+    Replay {
+        input: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, value_enum, default_value_t = Pace::Fast)]
+        pace: Pace,
+        /// calibration.toml to use instead of the input's own or the built-in defaults.
+        #[arg(long)]
+        calibration: Option<PathBuf>,
+        /// Weights of the coarse registration (needs SIFT, issue #4).
+        #[arg(long, value_enum, default_value_t = Weights::None)]
+        weights: Weights,
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+    /// Live: open the Kinect, record and register until Ctrl-C or a limit.
+    Capture {
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        calibration: Option<PathBuf>,
+        #[arg(long)]
+        frames: Option<usize>,
+        #[arg(long)]
+        seconds: Option<f64>,
+        #[arg(long)]
+        no_register: bool,
+    },
+    /// The service: wait for a Kinect, run sessions on command, survive unplugging.
+    Run {
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+    /// ATE and RPE of a trajectory against ground truth (TUM benchmark definitions).
+    Eval {
+        #[arg(long)]
+        gt: PathBuf,
+        #[arg(long)]
+        est: PathBuf,
+        /// Largest timestamp difference for associating poses.
+        #[arg(long, default_value_t = 20.0)]
+        max_dt_ms: f64,
+    },
+    /// Rerun the post-session stage on a session or output directory.
+    Adjust {
+        dir: PathBuf,
+        #[arg(long)]
+        calibration: Option<PathBuf>,
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+}

@@ -1,0 +1,248 @@
+//! 3D points from a depth image (paper §2.2.1.3: eq. 14 for raw disparity,
+//! eqs. 12–13 for X and Y) and their colour from the RGB image.
+
+use nalgebra::Point3;
+
+use crate::calibration::{Calibration, RAW_DISPARITY_NO_DATA};
+use crate::frame::{DepthImage, DepthUnits, RgbImage};
+use crate::geometry::camera::PixelRays;
+
+/// Points of one frame in the depth camera's frame, metres, with the pixel
+/// each came from.
+#[derive(Debug, Clone, Default)]
+pub struct Cloud {
+    pub points: Vec<[f32; 3]>,
+    /// Pixel index `v·width + u` of each point.
+    pub pixels: Vec<u32>,
+    /// True for points on the border of what the sensor saw: next to the
+    /// image border, a hole or a depth discontinuity. Their neighbourhoods
+    /// are one-sided, and where they are is fixed to the camera, not the scene.
+    pub edges: Vec<bool>,
+}
+
+impl Cloud {
+    pub fn len(&self) -> usize {
+        self.points.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.points.is_empty()
+    }
+}
+
+/// Neighbouring depths differing by more than this fraction are a
+/// discontinuity (one raw disparity step is under 1 % of Z below 3.3 m).
+const EDGE_JUMP_RATIO: f32 = 0.05;
+
+/// Back-projection for one calibration and image size: the per-pixel rays
+/// and the disparity-to-depth table are computed once.
+#[derive(Debug, Clone)]
+pub struct BackProjector {
+    rays: PixelRays,
+    /// Eq. 14 for every raw value; 0 = no data.
+    raw_depth_m: Vec<f32>,
+}
+
+impl BackProjector {
+    pub fn new(calibration: &Calibration, width: usize, height: usize) -> Self {
+        Self {
+            rays: PixelRays::new(&calibration.depth, width, height),
+            raw_depth_m: calibration.disparity.depth_table_m(),
+        }
+    }
+
+    pub fn fits(&self, depth: &DepthImage) -> bool {
+        self.rays.width == depth.width && self.rays.height == depth.height
+    }
+
+    /// Depth in metres of pixel `i`, 0 where there is none.
+    #[inline]
+    pub fn depth_m(&self, depth: &DepthImage, i: usize) -> f32 {
+        let d = depth.data[i];
+        match depth.units {
+            DepthUnits::RawDisparity => {
+                if d >= RAW_DISPARITY_NO_DATA {
+                    0.0
+                } else {
+                    self.raw_depth_m[d as usize]
+                }
+            }
+            DepthUnits::Scaled { per_metre } => (f64::from(d) / per_metre) as f32,
+        }
+    }
+
+    /// Every `stride`-th pixel in both directions with depth in `[min_m, max_m]`.
+    pub fn cloud(&self, depth: &DepthImage, stride: usize, min_m: f32, max_m: f32) -> Cloud {
+        self.smoothed_cloud(depth, stride, min_m, max_m, 0)
+    }
+
+    /// As [`Self::cloud`], with each depth replaced by the mean depth of the
+    /// valid pixels within `radius` pixels that lie on the same surface
+    /// (within the discontinuity ratio). The Kinect's raw disparity is an
+    /// integer: a slanted surface comes out as a staircase of steps of
+    /// constant depth (2.8 cm apart at 3 m), and the steps are fixed to the
+    /// camera, so that registering two raw clouds pulls the estimate towards
+    /// no motion. Averaging across the steps restores the surface (the
+    /// KinectFusion practice of filtering depth before ICP).
+    pub fn smoothed_cloud(
+        &self,
+        depth: &DepthImage,
+        stride: usize,
+        min_m: f32,
+        max_m: f32,
+        radius: usize,
+    ) -> Cloud {
+        debug_assert!(self.fits(depth));
+        let stride = stride.max(1);
+        let n = depth.data.len() / (stride * stride);
+        let mut cloud = Cloud {
+            points: Vec::with_capacity(n),
+            pixels: Vec::with_capacity(n),
+            edges: Vec::with_capacity(n),
+        };
+        let (w, h) = (depth.width, depth.height);
+        let valid = |u: usize, v: usize| {
+            let z = self.depth_m(depth, v * w + u);
+            (z >= min_m && z <= max_m && z > 0.0).then_some(z)
+        };
+        for v in (0..h).step_by(stride) {
+            let row = v * w;
+            for u in (0..w).step_by(stride) {
+                let i = row + u;
+                let Some(z0) = valid(u, v) else { continue };
+                let z = if radius == 0 {
+                    z0
+                } else {
+                    let (mut sum, mut count) = (0.0f32, 0u32);
+                    for b in v.saturating_sub(radius)..(v + radius + 1).min(h) {
+                        for a in u.saturating_sub(radius)..(u + radius + 1).min(w) {
+                            if let Some(zn) = valid(a, b) {
+                                if (zn - z0).abs() <= EDGE_JUMP_RATIO * z0 {
+                                    sum += zn;
+                                    count += 1;
+                                }
+                            }
+                        }
+                    }
+                    sum / count as f32
+                };
+                let p = self.rays.point(i, z);
+                if !p.x.is_finite() {
+                    continue;
+                }
+                let border = u < stride || v < stride || u + stride >= w || v + stride >= h;
+                let edge = border
+                    || [
+                        (u - stride, v),
+                        (u + stride, v),
+                        (u, v - stride),
+                        (u, v + stride),
+                    ]
+                    .into_iter()
+                    .any(|(a, b)| {
+                        valid(a, b).is_none_or(|zn| (zn - z0).abs() > EDGE_JUMP_RATIO * z0)
+                    });
+                cloud.points.push([p.x, p.y, p.z]);
+                cloud.pixels.push(i as u32);
+                cloud.edges.push(edge);
+            }
+        }
+        cloud
+    }
+}
+
+/// The colour of a depth-camera point: projected into the colour camera
+/// through `color_from_depth` (or read at the same pixel when depth is
+/// registered to colour) and taken from the nearest colour pixel.
+#[inline]
+pub fn color_of(
+    calibration: &Calibration,
+    rgb: &RgbImage,
+    point: &[f32; 3],
+    depth_pixel: u32,
+    depth_width: usize,
+) -> Option<[u8; 3]> {
+    if calibration.depth_registered_to_color && rgb.width == depth_width {
+        let i = depth_pixel as usize;
+        let (u, v) = (i % depth_width, i / depth_width);
+        return (v < rgb.height).then(|| rgb.pixel(u, v));
+    }
+    let p = Point3::new(
+        f64::from(point[0]),
+        f64::from(point[1]),
+        f64::from(point[2]),
+    );
+    let (u, v) = calibration.color_pixel_of_depth_point(&p)?;
+    let (u, v) = (u.round(), v.round());
+    if u < 0.0 || v < 0.0 || u >= rgb.width as f64 || v >= rgb.height as f64 {
+        return None;
+    }
+    Some(rgb.pixel(u as usize, v as usize))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn raw_and_scaled_depth_back_project_to_the_same_point() {
+        let calib = Calibration::kinect_default();
+        let bp = BackProjector::new(&calib, 8, 6);
+        let z = calib.disparity.depth_m(700).unwrap();
+        let raw = DepthImage {
+            width: 8,
+            height: 6,
+            data: vec![700; 48],
+            units: DepthUnits::RawDisparity,
+        };
+        let mm = DepthImage {
+            width: 8,
+            height: 6,
+            data: vec![(z * 1000.0).round() as u16; 48],
+            units: DepthUnits::Scaled { per_metre: 1000.0 },
+        };
+        let a = bp.cloud(&raw, 1, 0.4, 7.0);
+        let b = bp.cloud(&mm, 1, 0.4, 7.0);
+        assert_eq!(a.len(), 48);
+        for (p, q) in a.points.iter().zip(&b.points) {
+            for k in 0..3 {
+                assert!((p[k] - q[k]).abs() < 1e-3);
+            }
+        }
+        // Eq. 12: X = Z/f (u − cx) at pixel (7, 0).
+        let p = a.points[7];
+        assert!((f64::from(p[0]) - z / 585.0 * (7.0 - 320.0)).abs() < 1e-4);
+    }
+
+    #[test]
+    fn no_data_and_range_are_respected() {
+        let calib = Calibration::kinect_default();
+        let bp = BackProjector::new(&calib, 4, 1);
+        let d = DepthImage {
+            width: 4,
+            height: 1,
+            data: vec![2047, 0, 700, 1050],
+            units: DepthUnits::RawDisparity,
+        };
+        let c = bp.cloud(&d, 1, 0.4, 7.0);
+        // 0 → 0.30 m (below range), 1050 → 25 m (beyond), 2047 → none.
+        assert_eq!(c.pixels, vec![2]);
+        assert_eq!(c.edges, vec![true]);
+    }
+
+    #[test]
+    fn colour_lookup_goes_through_color_from_depth() {
+        let calib = Calibration::kinect_default();
+        let rgb = RgbImage {
+            width: 640,
+            height: 480,
+            data: (0..640 * 480)
+                .flat_map(|i| [(i % 640 / 3) as u8, (i / 640 / 2) as u8, 0])
+                .collect(),
+        };
+        // A point on the depth axis at 2 m appears 0.025·525/2 = 6.6 px right of the colour centre.
+        let c = color_of(&calib, &rgb, &[0.0, 0.0, 2.0], 0, 640).unwrap();
+        let u = (319.5f64 + 0.025 * 525.0 / 2.0).round() as usize;
+        assert_eq!(c, rgb.pixel(u, 240));
+    }
+}

@@ -1,0 +1,108 @@
+//! The configuration file (`--config FILE`; the shipped `config/kinectd.toml`
+//! equals [`Config::default`]). Every section is optional; every key has a
+//! default; unknown keys are errors. Validated once, before any work starts.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::adjust::map::MapConfig;
+use crate::pipeline::PipelineConfig;
+use crate::registration::RegistrationConfig;
+use crate::source::replay::ReplayConfig;
+use crate::source::synthetic::SyntheticConfig;
+
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    pub pipeline: PipelineConfig,
+    pub registration: RegistrationConfig,
+    pub map: MapConfig,
+    pub replay: ReplayConfig,
+    pub synthetic: SyntheticConfig,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read config file {}: {source}", path.display())]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("config file {} is not valid: {message}", path.display())]
+    Parse { path: PathBuf, message: String },
+    #[error("config {}: {message}", origin)]
+    Invalid { origin: String, message: String },
+}
+
+impl Config {
+    /// Reads and validates a config file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_owned(),
+            source,
+        })?;
+        let config: Config = toml::from_str(&text).map_err(|e| ConfigError::Parse {
+            path: path.to_owned(),
+            message: e.to_string().trim_end().to_owned(),
+        })?;
+        config.validate().map_err(|message| ConfigError::Invalid {
+            origin: path.display().to_string(),
+            message,
+        })?;
+        Ok(config)
+    }
+
+    /// Checks every value; the message names the key.
+    pub fn validate(&self) -> Result<(), String> {
+        self.pipeline.validate()?;
+        self.registration.validate()?;
+        self.map.validate()?;
+        if !(self.replay.max_pair_gap_ms > 0.0 && self.replay.max_pair_gap_ms <= 1000.0) {
+            return Err(format!(
+                "replay.max_pair_gap_ms = {} must be in (0, 1000]",
+                self.replay.max_pair_gap_ms
+            ));
+        }
+        if !(self.replay.tum_depth_per_metre > 0.0 && self.replay.tum_depth_per_metre.is_finite()) {
+            return Err(format!(
+                "replay.tum_depth_per_metre = {} must be positive",
+                self.replay.tum_depth_per_metre
+            ));
+        }
+        self.synthetic.validate()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shipped_config_equals_the_default() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/kinectd.toml");
+        let shipped = Config::load(&path).unwrap();
+        assert_eq!(shipped, Config::default());
+        Config::default().validate().unwrap();
+    }
+
+    #[test]
+    fn unknown_and_invalid_keys_are_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("k.toml");
+        std::fs::write(&p, "[registration.icp]\ncell_size_cm = 10\n").unwrap();
+        let msg = Config::load(&p).unwrap_err().to_string();
+        assert!(
+            msg.contains("cell_size_cm") && msg.contains("k.toml"),
+            "{msg}"
+        );
+        std::fs::write(&p, "[registration.icp]\ncell_size_m = 10.0\n").unwrap();
+        let msg = Config::load(&p).unwrap_err().to_string();
+        assert!(msg.contains("cell_size_m"), "{msg}");
+        std::fs::write(&p, "[map]\nvoxel_m = 0.0\n").unwrap();
+        assert!(Config::load(&p)
+            .unwrap_err()
+            .to_string()
+            .contains("map.voxel_m"));
+    }
+}

@@ -1,0 +1,45 @@
+//! kinectd turns a Microsoft Kinect v1 into a 3D mapping instrument: a
+//! registered sensor trajectory and a coloured point-cloud map, from a live
+//! sensor or a recording. The method is Oliveira Junior, dos Santos, Dalmolin
+//! & Khoshelham (2015), *Análise da ponderação do erro randômico teórico das
+//! coordenadas 3D no registro de dados RGB-D*; section and equation numbers
+//! in the docs refer to it.
+//!
+//! # Threads and data flow
+//!
+//! ```text
+//!  FrameSource (source thread)                 registration worker              session writer (caller's thread)
+//!  ─────────────────────────                   ───────────────────              ────────────────────────────────
+//!  replay: fakenect / TUM / session   frame    cloud (eqs. 12–14)       pose    odometry.tum line per frame
+//!  synthetic: rendered room  ───────▶ queue ──▶ cells + centroids (29) ─queue─▶ report entries, progress/status
+//!  (live driver: issue #3)     │     (bounded, k-d tree (kiddo)       (bounded,
+//!                              │     block or  ICP (§2.2.2, eq. 15)    lossless)
+//!                              │     drop-oldest, counted)
+//!                              └──▶ record queue (lossless) ──▶ recorder thread: fakenect layout, INDEX.txt
+//!
+//!  post-session (after the threads end; reads only the input/session directory):
+//!      trajectory.tum (global adjustment §2.3: not built yet, = odometry) → map.ply (voxel fusion, §2.3.1) → report.json
+//! ```
+//!
+//! - [`source`]: the [`source::FrameSource`] trait and its implementations.
+//! - [`registration`]: pairwise registration (ICP today; SIFT coarse step: issue #4).
+//! - [`adjust`]: the post-session stage and the map.
+//! - [`session`]: directory layout, recorder, manifest, report.
+//! - [`pipeline`]: the threads and queues above.
+//! - [`eval`]: ATE/RPE as the TUM benchmark defines them.
+//! - [`calibration`], [`geometry`], [`cloud`]: the sensor model (§2.1, §2.2.1.3).
+
+pub mod adjust;
+pub mod app;
+pub mod calibration;
+pub mod cli;
+pub mod cloud;
+pub mod config;
+pub mod eval;
+pub mod frame;
+pub mod geometry;
+pub mod pipeline;
+pub mod registration;
+pub mod session;
+pub mod source;
+pub mod trajectory;

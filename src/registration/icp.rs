@@ -1,0 +1,900 @@
+//! ICP refinement (§2.2.2): the reference cloud's cell centroids (eq. 29,
+//! [`super::cells`]) against their correspondents in the search cloud, found
+//! with a k-d tree (§2.2.2.2), solved at every iteration by rigid-body least
+//! squares, with the paper's adaptive distance threshold, angular criterion
+//! and RMSE-change stopping rule.
+//!
+//! What the paper leaves open, and what we chose (each measured on the
+//! synthetic walk with exact and with Kinect-quantised depth, and on real
+//! Kinect data; see the closing notes of issue #2):
+//!
+//! - **Direction.** The reference is frame p−1, the search cloud frame p; the
+//!   estimate is `ref_from_search` (eq. 15's R, T map search points onto
+//!   reference points). Centroids are moved into the search frame with the
+//!   current estimate's inverse and looked up in a tree built once per frame.
+//! - **Correspondent.** The nearest search point (`correspondent_neighbours =
+//!   1`, the paper) or the mean of the k nearest (default 8): a 10 cm
+//!   centroid paired with one pixel pairs an average with a single noisy
+//!   sample on the pixel grid; the mean of the neighbourhood halves the RMSE.
+//!   Pairs whose neighbourhood touches the border of what the search view
+//!   saw (image border, holes, depth discontinuities) are dropped
+//!   (`reject_edges`): there the neighbourhood is one-sided, and since the
+//!   border is fixed to the camera it pulls the estimate towards no motion.
+//! - **Metric.** `point_to_point` is eq. 15: the closed-form least-squares
+//!   rotation and translation (Horn/Kabsch) of the pairs. On point-to-point
+//!   pairs the tangential component of each residual comes from where the
+//!   pixels happen to fall, which is fixed to the camera; where the geometry
+//!   constrains a direction only weakly (a wall with a cabinet seen
+//!   face-on), that component dominates and the motion along it is
+//!   underestimated. `point_to_plane` (the paper's recommendation for future
+//!   work, §3) measures each residual along the normal of the reference
+//!   cell's fitted plane instead and solves the linearised least squares
+//!   (Chen & Medioni 1992) by Gauss–Newton; the default, because it is the
+//!   more accurate on every sequence we measured.
+//! - **Adaptive distance criterion.** The paper takes the last iteration's
+//!   RMSE between reference and search (RMSE_MP) as the new threshold. Used
+//!   literally, a threshold equal to the RMS of the pairs it admitted shrinks
+//!   every iteration (the RMS of a sample truncated at T is below T) and
+//!   collapses onto the nearest few pairs. We keep the idea with threshold =
+//!   `rmse_threshold_factor × RMSE_MP` (3: the 3σ rule), never below
+//!   `min_distance_threshold_m`; the first iteration uses
+//!   `initial_distance_threshold_m`.
+//! - **Angular criterion.** The paper rejects a pair whose joining line makes
+//!   too large an angle with the sensor's X axis, the direction of the
+//!   hand-held motion in its experiments (and, in the coarse step, with the
+//!   line joining the perspective centres). We generalise the reference
+//!   direction to the mean residual vector of all candidate pairs, i.e. the
+//!   current misalignment, and reject pairs whose residual points more than
+//!   `max_angle_deg` (45°) away from it. The test only applies while the
+//!   misalignment is coherent (mean residual longer than half the RMS
+//!   residual) and only to residuals longer than the distance floor: once the
+//!   clouds are aligned the residuals are noise in every direction, and the
+//!   test would then throw away good pairs at random.
+//! - **Stopping.** When RMSE_MP changes by less than `rmse_change_threshold_m`
+//!   between iterations (the paper's rule) and the update is below 5 µm and
+//!   5 µrad, or after `max_iterations`. Point-to-point ICP creeps along
+//!   surfaces with RMSE changes of micrometres, so the threshold is small;
+//!   `accelerate` extrapolates updates that keep their direction (Besl &
+//!   McKay 1992, §IV-C).
+//! - **Covariance.** `σ̂₀² N⁻¹` of the final pairs in the parameters
+//!   (ω, φ, κ, tx, ty, tz) of eq. 15: for point-to-point from [`rigid::solve`];
+//!   for point-to-plane from the normal-distance Jacobian, carried over to
+//!   those parameters by the Jacobian of the parameterisation.
+
+use nalgebra::{Matrix6, Point3, UnitQuaternion, Vector3, Vector6};
+use serde::{Deserialize, Serialize};
+
+use super::cells::{Cell, Flatness};
+use super::nn::NearestNeighbour;
+use super::rigid::{self, kabsch, RigidConfig, RigidError};
+use crate::geometry::se3::{params_from_pose, renormalized, scale_motion};
+use crate::geometry::Pose;
+
+/// The residual ICP minimises.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Metric {
+    /// Eq. 15: Euclidean distance between paired points.
+    PointToPoint,
+    /// Distance along the reference cell's normal.
+    PointToPlane,
+}
+
+/// ICP settings (`[registration.icp]` in the config).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct IcpConfig {
+    /// Edge of the reference cloud's cubic cells (§2.2.2.1: 10 cm).
+    pub cell_size_m: f64,
+    /// Cells with fewer points give no centroid.
+    pub min_points_per_cell: usize,
+    /// Cells whose smallest principal spread exceeds this fraction of the
+    /// middle one (not flat: edges, corners, curved surfaces) give no
+    /// centroid, unless the sensor's noise explains the spread; 1 keeps every cell.
+    pub max_cell_flatness: f64,
+    /// Thickness within this many σ_Z (eq. 20) of the depth noise is flat.
+    pub cell_noise_allowance: f64,
+    /// Replace a cell that is not flat by its flat half-size cells.
+    pub subdivide_cells: bool,
+    pub metric: Metric,
+    /// The correspondent of a centroid is the mean of this many nearest
+    /// search points (1 = the nearest point).
+    pub correspondent_neighbours: usize,
+    /// Drop pairs whose correspondent involves a search point on the border
+    /// of the search view (image border, hole, depth discontinuity).
+    pub reject_edges: bool,
+    pub max_iterations: usize,
+    /// Distance threshold of the first iteration.
+    pub initial_distance_threshold_m: f64,
+    /// Threshold of later iterations = this × the last RMSE_MP.
+    pub rmse_threshold_factor: f64,
+    /// The threshold never goes below this.
+    pub min_distance_threshold_m: f64,
+    /// Stop when RMSE_MP changes by less than this between iterations.
+    pub rmse_change_threshold_m: f64,
+    /// Apply the angular criterion.
+    pub angular_test: bool,
+    /// Largest angle between a pair's residual and the mean residual.
+    pub max_angle_deg: f64,
+    /// Extrapolate point-to-point updates that keep their direction.
+    pub accelerate: bool,
+    /// Point-to-plane: Cauchy robust weights with this scale, in robust
+    /// standard deviations of the residuals (0: unweighted least squares).
+    pub robust_scale: f64,
+    /// Point-to-plane: directions of motion whose information is below this
+    /// fraction of the best-observed direction's are left at the initial
+    /// guess (0: never).
+    pub degeneracy_ratio: f64,
+    /// Fewer correspondences than this is a failure.
+    pub min_correspondences: usize,
+}
+
+impl Default for IcpConfig {
+    fn default() -> Self {
+        Self {
+            cell_size_m: 0.10,
+            min_points_per_cell: 8,
+            max_cell_flatness: 0.2,
+            cell_noise_allowance: 1.0,
+            subdivide_cells: true,
+            metric: Metric::PointToPlane,
+            correspondent_neighbours: 8,
+            reject_edges: true,
+            max_iterations: 60,
+            initial_distance_threshold_m: 0.15,
+            rmse_threshold_factor: 3.0,
+            min_distance_threshold_m: 0.01,
+            rmse_change_threshold_m: 1e-5,
+            angular_test: true,
+            max_angle_deg: 45.0,
+            accelerate: true,
+            robust_scale: 0.5,
+            degeneracy_ratio: 0.01,
+            min_correspondences: 50,
+        }
+    }
+}
+
+impl IcpConfig {
+    /// The flatness test of the reference cells for a sensor whose depth
+    /// noise is `noise_at_1m` × Z².
+    pub fn flatness(&self, noise_at_1m: f64) -> Flatness {
+        Flatness {
+            max_ratio: self.max_cell_flatness,
+            noise_allowance: self.cell_noise_allowance,
+            noise_at_1m,
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        let positive = [
+            ("cell_size_m", self.cell_size_m),
+            (
+                "initial_distance_threshold_m",
+                self.initial_distance_threshold_m,
+            ),
+            ("rmse_threshold_factor", self.rmse_threshold_factor),
+            ("min_distance_threshold_m", self.min_distance_threshold_m),
+            ("rmse_change_threshold_m", self.rmse_change_threshold_m),
+            ("max_cell_flatness", self.max_cell_flatness),
+        ];
+        for (name, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!(
+                    "registration.icp.{name} = {v} must be a positive number"
+                ));
+            }
+        }
+        if self.cell_size_m > 2.0 {
+            return Err(format!("registration.icp.cell_size_m = {} is larger than a room's features (metres, not cm?)", self.cell_size_m));
+        }
+        if !(self.cell_noise_allowance >= 0.0 && self.cell_noise_allowance <= 10.0) {
+            return Err(format!(
+                "registration.icp.cell_noise_allowance = {} must be within 0..=10",
+                self.cell_noise_allowance
+            ));
+        }
+        if self.max_cell_flatness > 1.0 {
+            return Err(format!(
+                "registration.icp.max_cell_flatness = {} must be at most 1",
+                self.max_cell_flatness
+            ));
+        }
+        if !(self.robust_scale >= 0.0 && self.robust_scale <= 100.0) {
+            return Err(format!(
+                "registration.icp.robust_scale = {} must be within 0..=100",
+                self.robust_scale
+            ));
+        }
+        if !(0.0..1.0).contains(&self.degeneracy_ratio) {
+            return Err(format!(
+                "registration.icp.degeneracy_ratio = {} must be within 0..1",
+                self.degeneracy_ratio
+            ));
+        }
+        if self.max_iterations == 0 {
+            return Err("registration.icp.max_iterations must be at least 1".into());
+        }
+        if self.correspondent_neighbours == 0 || self.correspondent_neighbours > 256 {
+            return Err(format!(
+                "registration.icp.correspondent_neighbours = {} must be 1..=256",
+                self.correspondent_neighbours
+            ));
+        }
+        if !(self.max_angle_deg > 0.0 && self.max_angle_deg <= 180.0) {
+            return Err(format!(
+                "registration.icp.max_angle_deg = {} must be in (0, 180]",
+                self.max_angle_deg
+            ));
+        }
+        if self.min_correspondences < 6 {
+            return Err(format!(
+                "registration.icp.min_correspondences = {} must be at least 6",
+                self.min_correspondences
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// What a successful ICP run found.
+#[derive(Debug, Clone)]
+pub struct IcpResult {
+    pub ref_from_search: Pose,
+    /// Covariance of (ω, φ, κ, tx, ty, tz), rad and m.
+    pub covariance: Matrix6<f64>,
+    pub iterations: usize,
+    /// RMSE_MP of the final correspondences, metres.
+    pub rmse_m: f64,
+    pub correspondences: usize,
+    /// Pairs the angular criterion removed in the last iteration.
+    pub angular_rejections: usize,
+    /// Iterations whose update was extrapolated.
+    pub accelerations: usize,
+    /// Directions of motion the last point-to-plane step left at the
+    /// initial guess for lack of information.
+    pub weak_directions: usize,
+    /// True when the stopping rule ended the iterations (not `max_iterations`).
+    pub converged: bool,
+}
+
+/// Why ICP gave up.
+#[derive(Debug, Clone, PartialEq, thiserror::Error, Serialize)]
+#[serde(tag = "reason", rename_all = "snake_case")]
+pub enum IcpFailure {
+    #[error("{found} reference centroids or search points, at least {needed} needed")]
+    TooFewPoints { found: usize, needed: usize },
+    #[error("iteration {iteration}: {found} correspondences within {threshold_m:.3} m, at least {needed} needed")]
+    TooFewCorrespondences {
+        iteration: usize,
+        found: usize,
+        needed: usize,
+        threshold_m: f64,
+    },
+    #[error("the correspondences do not constrain all six parameters (condition {condition:.1e})")]
+    Degenerate { condition: f64 },
+}
+
+/// The pairs of one iteration.
+#[derive(Default)]
+struct Pairs {
+    /// Reference centroids (reference frame).
+    targets: Vec<Vector3<f64>>,
+    /// Their cells' normals (reference frame).
+    normals: Vec<Vector3<f64>>,
+    /// Correspondents (search frame).
+    sources: Vec<Vector3<f64>>,
+}
+
+impl Pairs {
+    fn clear(&mut self) {
+        self.targets.clear();
+        self.normals.clear();
+        self.sources.clear();
+    }
+
+    fn len(&self) -> usize {
+        self.targets.len()
+    }
+
+    fn retain(&mut self, keep: &[bool]) {
+        for v in [&mut self.targets, &mut self.normals, &mut self.sources] {
+            let mut flags = keep.iter();
+            v.retain(|_| *flags.next().unwrap_or(&true));
+        }
+    }
+}
+
+#[inline]
+fn to_f32(p: &Point3<f64>) -> [f32; 3] {
+    [p.x as f32, p.y as f32, p.z as f32]
+}
+
+/// Updates below these are no motion (stopping rule): 5 µrad moves a point
+/// at 3 m by 15 µm, a hundredth of the Kinect's noise there.
+const MIN_UPDATE_M: f64 = 5e-5;
+const MIN_UPDATE_RAD: f64 = 5e-5;
+
+/// Registers the search cloud (through `search`) to the reference cells,
+/// starting from `initial` (`ref_from_search`).
+pub fn register(
+    reference: &[Cell],
+    search: &dyn NearestNeighbour,
+    initial: &Pose,
+    config: &IcpConfig,
+) -> Result<IcpResult, IcpFailure> {
+    let needed = config.min_correspondences;
+    if reference.len() < needed || search.len() < needed {
+        return Err(IcpFailure::TooFewPoints {
+            found: reference.len().min(search.len()),
+            needed,
+        });
+    }
+    let mut ref_from_search = renormalized(initial);
+    let mut threshold = config.initial_distance_threshold_m;
+    let mut previous_rmse = f64::INFINITY;
+    let mut converged = false;
+    let mut iterations = 0;
+    let mut pairs = Pairs::default();
+    let mut residuals: Vec<Vector3<f64>> = Vec::with_capacity(reference.len());
+    let mut rmse = f64::INFINITY;
+    let mut angular_rejections = 0;
+    let mut accelerations = 0;
+    let mut last_delta: Option<Vector6<f64>> = None;
+    let mut weak_directions = 0;
+    let cos_max = config.max_angle_deg.to_radians().cos();
+    for iteration in 1..=config.max_iterations {
+        iterations = iteration;
+        let search_from_ref = ref_from_search.inverse();
+        pairs.clear();
+        residuals.clear();
+        let threshold_sq = threshold * threshold;
+        for cell in reference {
+            let q_s = search_from_ref * Point3::from(cell.centroid);
+            let Some(p) = correspondent(search, &to_f32(&q_s), config) else {
+                continue;
+            };
+            let r = p - q_s.coords;
+            if r.norm_squared() <= threshold_sq {
+                pairs.targets.push(cell.centroid);
+                pairs.normals.push(cell.normal);
+                pairs.sources.push(p);
+                residuals.push(r);
+            }
+        }
+        angular_rejections = angular_filter(&mut pairs, &residuals, cos_max, config);
+        if pairs.len() < needed {
+            return Err(IcpFailure::TooFewCorrespondences {
+                iteration,
+                found: pairs.len(),
+                needed,
+                threshold_m: threshold,
+            });
+        }
+        let before = ref_from_search;
+        ref_from_search = match config.metric {
+            Metric::PointToPoint => kabsch(&pairs.targets, &pairs.sources, None),
+            Metric::PointToPlane => {
+                let (n, g, _) =
+                    plane_normal_equations(&pairs, &ref_from_search, config.robust_scale);
+                let (geometry, _, _) = if config.robust_scale > 0.0 && config.degeneracy_ratio > 0.0
+                {
+                    plane_normal_equations(&pairs, &ref_from_search, 0.0)
+                } else {
+                    (n, g, 0.0)
+                };
+                let (delta, weak) = constrained_step(
+                    &n,
+                    &g,
+                    &geometry,
+                    config.degeneracy_ratio,
+                    lever_arm(&pairs),
+                )
+                .ok_or(IcpFailure::Degenerate {
+                    condition: f64::INFINITY,
+                })?;
+                weak_directions = weak;
+                renormalized(&(exp_twist(&delta) * ref_from_search))
+            }
+        };
+        rmse = rms_distance(&pairs, &ref_from_search);
+        let step = before.inverse() * ref_from_search;
+        let small_step =
+            step.translation.vector.norm() < MIN_UPDATE_M && step.rotation.angle() < MIN_UPDATE_RAD;
+        if (previous_rmse - rmse).abs() < config.rmse_change_threshold_m && small_step {
+            converged = true;
+            break;
+        }
+        if config.accelerate && config.metric == Metric::PointToPoint {
+            let delta = twist(&step);
+            if let Some(last) = last_delta.filter(|_| rmse < previous_rmse) {
+                let (a, b) = (delta.norm(), last.norm());
+                let ratio = a / b;
+                if a > 0.0
+                    && b > 0.0
+                    && delta.dot(&last) / (a * b) > ACCELERATION_COS
+                    && ratio < 0.95
+                {
+                    // The updates form a geometric series: jump towards its limit.
+                    let jump = (ratio / (1.0 - ratio)).min(MAX_ACCELERATION);
+                    ref_from_search = renormalized(&(ref_from_search * scale_motion(&step, jump)));
+                    accelerations += 1;
+                }
+            }
+            last_delta = Some(delta);
+        }
+        previous_rmse = rmse;
+        threshold = (config.rmse_threshold_factor * rmse).max(config.min_distance_threshold_m);
+    }
+    let covariance = match config.metric {
+        Metric::PointToPoint => {
+            let solution = rigid::solve(
+                &pairs.targets,
+                &pairs.sources,
+                None,
+                &RigidConfig {
+                    max_iterations: 1,
+                    tolerance: 1e-12,
+                },
+            )
+            .map_err(|e| match e {
+                RigidError::Degenerate { condition } => IcpFailure::Degenerate { condition },
+                RigidError::TooFewPairs { found } => IcpFailure::TooFewCorrespondences {
+                    iteration: iterations,
+                    found,
+                    needed,
+                    threshold_m: threshold,
+                },
+            })?;
+            ref_from_search = solution.target_from_source;
+            solution.covariance
+        }
+        Metric::PointToPlane => plane_covariance(&pairs, &ref_from_search, config.robust_scale)?,
+    };
+    Ok(IcpResult {
+        ref_from_search,
+        covariance,
+        iterations,
+        rmse_m: rmse,
+        correspondences: pairs.len(),
+        angular_rejections,
+        accelerations,
+        weak_directions,
+        converged,
+    })
+}
+
+/// RMS distance of the paired reference points from the sensor: the lever
+/// arm that makes a rotation comparable with a translation.
+fn lever_arm(pairs: &Pairs) -> f64 {
+    let n = pairs.len().max(1) as f64;
+    (pairs.targets.iter().map(|q| q.norm_squared()).sum::<f64>() / n)
+        .sqrt()
+        .max(0.1)
+}
+
+/// The Gauss–Newton step `−N⁻¹g`, with the directions the pairs barely
+/// observe left out (Zhang, Kaess & Singh 2016, "solution remapping").
+/// Which directions those are is a property of the geometry, so it is read
+/// from the unweighted normal matrix `geometry`: in units where a rotation
+/// is measured by the motion it gives at the lever arm, the eigen-directions
+/// whose information is below `ratio` times the largest are weak. The step
+/// solves the (weighted) system `N δ = −g` within the span of the others;
+/// weak directions keep the initial guess (the motion prediction), where a
+/// plain step would move them by noise. Returns the step and the number of
+/// directions left out.
+fn constrained_step(
+    n: &Matrix6<f64>,
+    g: &Vector6<f64>,
+    geometry: &Matrix6<f64>,
+    ratio: f64,
+    lever: f64,
+) -> Option<(Vector6<f64>, usize)> {
+    // ξ = S ξ', S = diag(1/L, 1/L, 1/L, 1, 1, 1): N' = S N S, g' = S g.
+    let s = Vector6::new(1.0 / lever, 1.0 / lever, 1.0 / lever, 1.0, 1.0, 1.0);
+    let scaled = |m: &Matrix6<f64>| Matrix6::from_fn(|i, j| m[(i, j)] * s[i] * s[j]);
+    let (ns, gs) = (scaled(n), g.component_mul(&s));
+    let eig = nalgebra::SymmetricEigen::new(scaled(geometry));
+    let max = eig.eigenvalues.max();
+    if !(max.is_finite() && max > 0.0) {
+        return None;
+    }
+    let strong: Vec<usize> = (0..6)
+        .filter(|&k| eig.eigenvalues[k] >= ratio * max && eig.eigenvalues[k] > 0.0)
+        .collect();
+    if strong.is_empty() {
+        return None;
+    }
+    // Basis of the strong subspace, and the system restricted to it.
+    let basis =
+        nalgebra::DMatrix::from_fn(6, strong.len(), |i, j| eig.eigenvectors[(i, strong[j])]);
+    let ns = nalgebra::DMatrix::from_fn(6, 6, |i, j| ns[(i, j)]);
+    let gs = nalgebra::DVector::from_fn(6, |i, _| gs[i]);
+    let reduced = basis.transpose() * &ns * &basis;
+    let rhs = -(basis.transpose() * gs);
+    let y = reduced.cholesky()?.solve(&rhs);
+    let step = basis * y;
+    Some((Vector6::from_fn(|i, _| step[i] * s[i]), 6 - strong.len()))
+}
+
+/// Successive updates closer than 10° in direction are accelerated.
+const ACCELERATION_COS: f64 = 0.984_807_753;
+const MAX_ACCELERATION: f64 = 20.0;
+
+/// A small motion as (rotation vector, translation), radians and metres.
+fn twist(pose: &Pose) -> Vector6<f64> {
+    let r = pose.rotation.scaled_axis();
+    let t = pose.translation.vector;
+    Vector6::new(r.x, r.y, r.z, t.x, t.y, t.z)
+}
+
+/// The motion of a twist (rotation vector, translation) applied on the left.
+fn exp_twist(xi: &Vector6<f64>) -> Pose {
+    Pose::from_parts(
+        Vector3::new(xi[3], xi[4], xi[5]).into(),
+        UnitQuaternion::from_scaled_axis(Vector3::new(xi[0], xi[1], xi[2])),
+    )
+}
+
+/// Point-to-plane normal equations at `ref_from_search`, for the left
+/// perturbation `exp(ξ)·ref_from_search`, ξ = (δθ, δt): residual
+/// `r = n·(T p − q)`, Jacobian row `[(T p × n)ᵀ, nᵀ]`, weight `w` (1, or the
+/// Cauchy weight `1 / (1 + (r / (c·ŝ))²)` with ŝ the residuals' robust
+/// scale, 1.4826 × their median absolute value, when `c` > 0). Returns
+/// N = Σ w JᵀJ, g = Σ w J r and Σ w r².
+fn plane_normal_equations(
+    pairs: &Pairs,
+    ref_from_search: &Pose,
+    c: f64,
+) -> (Matrix6<f64>, Vector6<f64>, f64) {
+    let rows: Vec<(Vector6<f64>, f64)> = (0..pairs.len())
+        .map(|i| {
+            let tp = (ref_from_search * Point3::from(pairs.sources[i])).coords;
+            let normal = pairs.normals[i];
+            let x = tp.cross(&normal);
+            (
+                Vector6::new(x.x, x.y, x.z, normal.x, normal.y, normal.z),
+                normal.dot(&(tp - pairs.targets[i])),
+            )
+        })
+        .collect();
+    let scale = if c > 0.0 {
+        let mut abs: Vec<f64> = rows.iter().map(|(_, r)| r.abs()).collect();
+        let mid = abs.len() / 2;
+        abs.select_nth_unstable_by(mid, f64::total_cmp);
+        (c * 1.4826 * abs[mid]).max(1e-6)
+    } else {
+        f64::INFINITY
+    };
+    let mut n = Matrix6::zeros();
+    let mut g = Vector6::zeros();
+    let mut sum = 0.0;
+    for (j, r) in rows {
+        let w = 1.0 / (1.0 + (r / scale).powi(2));
+        n += j * j.transpose() * w;
+        g += j * (w * r);
+        sum += w * r * r;
+    }
+    (n, g, sum)
+}
+
+/// Covariance of eq. 15's parameters from the point-to-plane fit:
+/// `Σ_ξ = σ̂₀² N⁻¹` with `σ̂₀² = Σ r² / (n − 6)`, then `A Σ_ξ Aᵀ` with A the
+/// Jacobian of the parameters of `exp(ξ)·T` at ξ = 0 (central differences).
+fn plane_covariance(
+    pairs: &Pairs,
+    ref_from_search: &Pose,
+    robust_scale: f64,
+) -> Result<Matrix6<f64>, IcpFailure> {
+    let (n, _, sum) = plane_normal_equations(pairs, ref_from_search, robust_scale);
+    let eig = n.symmetric_eigenvalues();
+    let (min, max) = eig.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), &e| {
+        (lo.min(e), hi.max(e.abs()))
+    });
+    let condition = if min > 0.0 { max / min } else { f64::INFINITY };
+    if !condition.is_finite() || condition > 1e12 {
+        return Err(IcpFailure::Degenerate { condition });
+    }
+    let inv = n
+        .try_inverse()
+        .ok_or(IcpFailure::Degenerate { condition })?;
+    let dof = (pairs.len().saturating_sub(6)).max(1) as f64;
+    let cov_xi = inv * (sum / dof);
+    let h = 1e-6;
+    let mut a = Matrix6::zeros();
+    for k in 0..6 {
+        let mut xi = Vector6::zeros();
+        xi[k] = h;
+        let plus = params_from_pose(&(exp_twist(&xi) * ref_from_search));
+        let minus = params_from_pose(&(exp_twist(&-xi) * ref_from_search));
+        for r in 0..6 {
+            a[(r, k)] = (plus[r] - minus[r]) / (2.0 * h);
+        }
+    }
+    Ok(a * cov_xi * a.transpose())
+}
+
+/// The search point a centroid (already in the search frame) pairs with:
+/// the nearest point, or the mean of the k nearest; `None` when the
+/// neighbourhood touches the border of the search view.
+#[inline]
+fn correspondent(
+    search: &dyn NearestNeighbour,
+    q: &[f32; 3],
+    config: &IcpConfig,
+) -> Option<Vector3<f64>> {
+    let as_vec = |p: [f32; 3]| Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+    if config.correspondent_neighbours <= 1 {
+        let (i, _) = search.nearest(q)?;
+        return (!(config.reject_edges && search.is_edge(i))).then(|| as_vec(search.point(i)));
+    }
+    let near = search.nearest_k(q, config.correspondent_neighbours);
+    if near.is_empty() || (config.reject_edges && near.iter().any(|(i, _)| search.is_edge(*i))) {
+        return None;
+    }
+    let sum: Vector3<f64> = near.iter().map(|(i, _)| as_vec(search.point(*i))).sum();
+    Some(sum / near.len() as f64)
+}
+
+/// The angular criterion (see the module docs); returns how many pairs it removed.
+fn angular_filter(
+    pairs: &mut Pairs,
+    residuals: &[Vector3<f64>],
+    cos_max: f64,
+    config: &IcpConfig,
+) -> usize {
+    if !config.angular_test || residuals.is_empty() {
+        return 0;
+    }
+    let n = residuals.len() as f64;
+    let mean = residuals.iter().sum::<Vector3<f64>>() / n;
+    let rms = (residuals.iter().map(|r| r.norm_squared()).sum::<f64>() / n).sqrt();
+    let mean_norm = mean.norm();
+    if mean_norm < 0.5 * rms || mean_norm == 0.0 {
+        return 0;
+    }
+    let direction = mean / mean_norm;
+    let floor = config.min_distance_threshold_m;
+    let keep: Vec<bool> = residuals
+        .iter()
+        .map(|r| {
+            let len = r.norm();
+            len <= floor || r.dot(&direction) >= cos_max * len
+        })
+        .collect();
+    let before = pairs.len();
+    pairs.retain(&keep);
+    before - pairs.len()
+}
+
+/// RMSE_MP: the RMS Euclidean distance between the paired points.
+fn rms_distance(pairs: &Pairs, ref_from_search: &Pose) -> f64 {
+    let sum: f64 = pairs
+        .targets
+        .iter()
+        .zip(&pairs.sources)
+        .map(|(q, p)| ((ref_from_search * Point3::from(*p)).coords - q).norm_squared())
+        .sum();
+    (sum / pairs.len() as f64).sqrt()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::cells::cells;
+    use super::super::nn::{BruteForce, KdIndex};
+    use super::*;
+    use crate::geometry::se3::pose_from_params;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+    use rand_distr::{Distribution, Normal};
+
+    /// Densely sampled surfaces of a room corner with a box, in camera frame:
+    /// enough 3D structure to fix all six parameters.
+    fn corner_scene(rng: &mut ChaCha8Rng, n: usize) -> Vec<Vector3<f64>> {
+        let mut pts = Vec::with_capacity(n);
+        while pts.len() < n {
+            let k = rng.random_range(0..5);
+            let (a, b): (f64, f64) = (rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+            let p = match k {
+                0 => Vector3::new(a * 1.5, b * 1.0, 3.0),
+                1 => Vector3::new(-1.5, b * 1.0, 2.0 + a),
+                2 => Vector3::new(a * 1.5, 1.0, 2.0 + b),
+                3 => Vector3::new(0.3 + 0.2 * a, 0.2 * b, 2.2),
+                _ => Vector3::new(0.5, 0.2 * b, 2.2 + 0.2 * (a + 1.0)),
+            };
+            pts.push(p);
+        }
+        pts
+    }
+
+    fn run_with(truth: Pose, noise_m: f64, seed: u64, cfg: &IcpConfig, n: usize) -> IcpResult {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let reference = corner_scene(&mut rng, n);
+        // Search cloud: the same surfaces sampled afresh and seen from the moved camera.
+        let noise = Normal::new(0.0, noise_m.max(1e-12)).unwrap();
+        let search: Vec<[f32; 3]> = corner_scene(&mut rng, n)
+            .into_iter()
+            .map(|p| {
+                let s = truth.inverse() * Point3::from(p);
+                [
+                    (s.x + noise.sample(&mut rng)) as f32,
+                    (s.y + noise.sample(&mut rng)) as f32,
+                    (s.z + noise.sample(&mut rng)) as f32,
+                ]
+            })
+            .collect();
+        let ref_f32: Vec<[f32; 3]> = reference
+            .iter()
+            .map(|p| [p.x as f32, p.y as f32, p.z as f32])
+            .collect();
+        let reference_cells = cells(&ref_f32, 0.1, 8, Flatness::ANY, false);
+        register(
+            &reference_cells,
+            &KdIndex::new(search),
+            &Pose::identity(),
+            cfg,
+        )
+        .unwrap()
+    }
+
+    fn errors(est: &Pose, truth: &Pose) -> (f64, f64) {
+        let d = est.inverse() * truth;
+        (d.translation.vector.norm(), d.rotation.angle().to_degrees())
+    }
+
+    #[test]
+    fn icp_recovers_5cm_shift_within_1mm() {
+        let truth = pose_from_params(&[0.0, 0.0, 0.0, 0.05, -0.02, 0.03]);
+        for metric in [Metric::PointToPlane, Metric::PointToPoint] {
+            let cfg = IcpConfig {
+                metric,
+                ..IcpConfig::default()
+            };
+            let r = run_with(truth, 0.0, 11, &cfg, 240_000);
+            let (t, a) = errors(&r.ref_from_search, &truth);
+            // Noise-free surfaces resampled at ~8 mm spacing: well under a millimetre.
+            assert!(t < 0.001 && a < 0.05, "{metric:?}: error {t} m, {a}°");
+            assert!(r.converged, "{metric:?}");
+        }
+    }
+
+    #[test]
+    fn icp_recovers_rotation_and_shift_with_kinect_noise_within_3mm_and_0_2deg() {
+        // 3° about y and 4 cm: a fast hand-held frame step. σ = 6 mm is the
+        // Kinect's depth noise at 2 m; the k = 8 correspondent means average it.
+        let truth = pose_from_params(&[0.01, 3f64.to_radians(), -0.01, 0.04, 0.01, -0.02]);
+        for metric in [Metric::PointToPlane, Metric::PointToPoint] {
+            let cfg = IcpConfig {
+                metric,
+                ..IcpConfig::default()
+            };
+            let r = run_with(truth, 0.006, 12, &cfg, 60_000);
+            let (t, a) = errors(&r.ref_from_search, &truth);
+            assert!(t < 0.003 && a < 0.2, "{metric:?}: error {t} m, {a}°");
+            // The covariance is a proper covariance and reports mm-level precision.
+            let sd_tx = r.covariance[(3, 3)].sqrt();
+            assert!(sd_tx > 0.0 && sd_tx < 0.002, "{metric:?}: σ_tx = {sd_tx}");
+            assert!(r
+                .covariance
+                .symmetric_eigenvalues()
+                .iter()
+                .all(|e| *e > 0.0));
+        }
+    }
+
+    #[test]
+    fn too_few_points_is_a_typed_failure() {
+        let few = vec![
+            Cell {
+                centroid: Vector3::new(0.0, 0.0, 1.0),
+                normal: -Vector3::z(),
+                points: 10
+            };
+            10
+        ];
+        let err = register(
+            &few,
+            &BruteForce {
+                points: vec![[0.0, 0.0, 1.0]; 10],
+            },
+            &Pose::identity(),
+            &IcpConfig::default(),
+        )
+        .unwrap_err();
+        assert!(matches!(err, IcpFailure::TooFewPoints { .. }));
+    }
+
+    #[test]
+    fn disjoint_clouds_fail_for_lack_of_correspondences() {
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let reference: Vec<Cell> = (0..500)
+            .map(|_| Cell {
+                centroid: Vector3::new(rng.random_range(0.0..1.0), rng.random_range(0.0..1.0), 2.0),
+                normal: -Vector3::z(),
+                points: 9,
+            })
+            .collect();
+        let search: Vec<[f32; 3]> = (0..500)
+            .map(|_| [rng.random_range(0.0..1.0), rng.random_range(0.0..1.0), 5.0])
+            .collect();
+        let err = register(
+            &reference,
+            &KdIndex::new(search),
+            &Pose::identity(),
+            &IcpConfig::default(),
+        )
+        .unwrap_err();
+        assert!(
+            matches!(err, IcpFailure::TooFewCorrespondences { iteration: 1, .. }),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn a_single_plane_is_degenerate() {
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        let plane: Vec<[f32; 3]> = (0..20_000)
+            .map(|_| {
+                [
+                    rng.random_range(-1.0..1.0),
+                    rng.random_range(-1.0..1.0),
+                    2.0,
+                ]
+            })
+            .collect();
+        let reference_cells = cells(&plane, 0.1, 8, Flatness::ANY, false);
+        let err = register(
+            &reference_cells,
+            &KdIndex::new(plane),
+            &Pose::identity(),
+            &IcpConfig::default(),
+        )
+        .unwrap_err();
+        assert!(matches!(err, IcpFailure::Degenerate { .. }), "{err}");
+    }
+
+    #[test]
+    fn brute_force_and_kd_tree_give_the_same_registration() {
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let truth = pose_from_params(&[0.0, 0.02, 0.01, 0.02, 0.0, 0.01]);
+        let reference = corner_scene(&mut rng, 8_000);
+        let search: Vec<[f32; 3]> = corner_scene(&mut rng, 8_000)
+            .into_iter()
+            .map(|p| {
+                let s = truth.inverse() * Point3::from(p);
+                [s.x as f32, s.y as f32, s.z as f32]
+            })
+            .collect();
+        let ref_f32: Vec<[f32; 3]> = reference
+            .iter()
+            .map(|p| [p.x as f32, p.y as f32, p.z as f32])
+            .collect();
+        let reference_cells = cells(&ref_f32, 0.1, 3, Flatness::ANY, false);
+        for metric in [Metric::PointToPlane, Metric::PointToPoint] {
+            let cfg = IcpConfig {
+                metric,
+                ..IcpConfig::default()
+            };
+            let a = register(
+                &reference_cells,
+                &KdIndex::new(search.clone()),
+                &Pose::identity(),
+                &cfg,
+            )
+            .unwrap();
+            let b = register(
+                &reference_cells,
+                &BruteForce {
+                    points: search.clone(),
+                },
+                &Pose::identity(),
+                &cfg,
+            )
+            .unwrap();
+            assert_eq!(a.iterations, b.iterations);
+            assert_eq!(a.correspondences, b.correspondences);
+            let (t, r) = errors(&a.ref_from_search, &b.ref_from_search);
+            assert!(t < 1e-9 && r < 1e-7);
+        }
+    }
+}

@@ -1,0 +1,66 @@
+//! File names of a session or output directory (DESIGN.md, "Output
+//! directory" and "Recording layout").
+
+use std::path::{Path, PathBuf};
+
+pub use crate::source::fakenect::INDEX_FILE;
+
+pub const MANIFEST_FILE: &str = "session.toml";
+pub const CALIBRATION_FILE: &str = "calibration.toml";
+pub const GROUNDTRUTH_FILE: &str = "groundtruth.txt";
+pub const ODOMETRY_FILE: &str = "odometry.tum";
+pub const TRAJECTORY_FILE: &str = "trajectory.tum";
+pub const MAP_FILE: &str = "map.ply";
+pub const REPORT_FILE: &str = "report.json";
+
+/// The paths of one output directory.
+#[derive(Debug, Clone)]
+pub struct OutputDir {
+    pub root: PathBuf,
+}
+
+impl OutputDir {
+    pub fn new(root: &Path) -> Self {
+        Self {
+            root: root.to_owned(),
+        }
+    }
+
+    pub fn odometry(&self) -> PathBuf {
+        self.root.join(ODOMETRY_FILE)
+    }
+
+    pub fn trajectory(&self) -> PathBuf {
+        self.root.join(TRAJECTORY_FILE)
+    }
+
+    pub fn map(&self) -> PathBuf {
+        self.root.join(MAP_FILE)
+    }
+
+    pub fn report(&self) -> PathBuf {
+        self.root.join(REPORT_FILE)
+    }
+
+    pub fn groundtruth(&self) -> PathBuf {
+        self.root.join(GROUNDTRUTH_FILE)
+    }
+
+    pub fn calibration(&self) -> PathBuf {
+        self.root.join(CALIBRATION_FILE)
+    }
+
+    pub fn manifest(&self) -> PathBuf {
+        self.root.join(MANIFEST_FILE)
+    }
+
+    pub fn index(&self) -> PathBuf {
+        self.root.join(INDEX_FILE)
+    }
+
+    /// True when the directory already holds a recording (frames that must
+    /// never be overwritten).
+    pub fn holds_recording(&self) -> bool {
+        self.index().exists()
+    }
+}

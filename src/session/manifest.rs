@@ -1,0 +1,108 @@
+//! `session.toml`: what a recording is (device, modes, calibration, software).
+//! Written when recording starts (`complete = false`) and again when it ends.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+/// The manifest of a session directory.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Manifest {
+    /// `kinectd X.Y.Z`.
+    pub software: String,
+    /// Seconds since the Unix epoch when recording started.
+    pub created_unix_s: f64,
+    /// `device`, `synthetic`, …
+    pub source: String,
+    /// Device serial number (`synthetic-seed-N` for the synthetic source).
+    pub device_serial: String,
+    /// Video mode: `rgb` or `ir`, and its size.
+    pub video: String,
+    pub width: usize,
+    pub height: usize,
+    /// Depth mode: `11bit` (raw disparity).
+    pub depth: String,
+    /// The calibration file in the session directory.
+    pub calibration: String,
+    /// Frames (RGB + depth pairs) recorded; final once `complete`.
+    pub frames: usize,
+    /// False while recording, or if the recorder never finished.
+    pub complete: bool,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ManifestError {
+    #[error("cannot read {}: {source}", path.display())]
+    Read {
+        path: std::path::PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{} is not a valid session manifest: {message}", path.display())]
+    Parse {
+        path: std::path::PathBuf,
+        message: String,
+    },
+    #[error("cannot write {}: {source}", path.display())]
+    Write {
+        path: std::path::PathBuf,
+        source: std::io::Error,
+    },
+}
+
+impl Manifest {
+    pub fn load(path: &Path) -> Result<Self, ManifestError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ManifestError::Read {
+            path: path.to_owned(),
+            source,
+        })?;
+        toml::from_str(&text).map_err(|e| ManifestError::Parse {
+            path: path.to_owned(),
+            message: e.to_string().trim_end().to_owned(),
+        })
+    }
+
+    pub fn save(&self, path: &Path) -> Result<(), ManifestError> {
+        let text = format!(
+            "# kinectd session manifest\n{}",
+            toml::to_string(self).unwrap_or_default()
+        );
+        crate::source::pnm::write_atomically(path, text.as_bytes()).map_err(|e| {
+            ManifestError::Write {
+                path: path.to_owned(),
+                source: std::io::Error::other(e.to_string()),
+            }
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn manifest_round_trip() {
+        let dir = tempfile::tempdir().unwrap();
+        let m = Manifest {
+            software: "kinectd 0.1.0".into(),
+            created_unix_s: 1.5e9,
+            source: "synthetic".into(),
+            device_serial: "synthetic-seed-1".into(),
+            video: "rgb".into(),
+            width: 640,
+            height: 480,
+            depth: "11bit".into(),
+            calibration: "calibration.toml".into(),
+            frames: 3,
+            complete: true,
+        };
+        let p = dir.path().join("session.toml");
+        m.save(&p).unwrap();
+        assert_eq!(Manifest::load(&p).unwrap(), m);
+        std::fs::write(&p, "software = 3\n").unwrap();
+        assert!(Manifest::load(&p)
+            .unwrap_err()
+            .to_string()
+            .contains("session.toml"));
+    }
+}

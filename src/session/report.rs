@@ -1,0 +1,128 @@
+//! `report.json`: per-frame statistics and timings, totals, drops, and the
+//! configuration and calibration used.
+
+use serde::Serialize;
+
+use crate::registration::{FrameRegistration, IcpStats, Method, RegistrationFailure, StageTimings};
+
+/// One frame's line in the report.
+#[derive(Debug, Clone, Serialize)]
+pub struct FrameReport {
+    pub index: usize,
+    pub timestamp: f64,
+    pub method: Method,
+    /// The frame this one was registered against.
+    pub reference: Option<usize>,
+    pub points: usize,
+    pub centroids: usize,
+    pub icp: Option<IcpStats>,
+    /// Present when registration failed; the pose is then the prediction.
+    pub failure: Option<FailureReport>,
+    /// σ of the relative translation (m) and rotation (rad) from the covariance.
+    pub sigma_translation_m: Option<[f64; 3]>,
+    pub sigma_rotation_rad: Option<[f64; 3]>,
+    pub timings_ms: StageTimings,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct FailureReport {
+    pub message: String,
+    #[serde(flatten)]
+    pub detail: RegistrationFailure,
+}
+
+impl FrameReport {
+    pub fn from_registration(r: &FrameRegistration) -> Self {
+        let sig = |k: usize| r.covariance.map(|c| c[(k, k)].max(0.0).sqrt());
+        let sigma_rotation_rad = r.covariance.map(|_| {
+            [
+                sig(0).unwrap_or(0.0),
+                sig(1).unwrap_or(0.0),
+                sig(2).unwrap_or(0.0),
+            ]
+        });
+        let sigma_translation_m = r.covariance.map(|_| {
+            [
+                sig(3).unwrap_or(0.0),
+                sig(4).unwrap_or(0.0),
+                sig(5).unwrap_or(0.0),
+            ]
+        });
+        Self {
+            index: r.index,
+            timestamp: r.timestamp,
+            method: r.method,
+            reference: r.reference,
+            points: r.points,
+            centroids: r.centroids,
+            icp: r.icp.clone(),
+            failure: r.failure.clone().map(|f| FailureReport {
+                message: f.to_string(),
+                detail: f,
+            }),
+            sigma_translation_m,
+            sigma_rotation_rad,
+            timings_ms: r.timings.clone(),
+        }
+    }
+}
+
+/// Frames the pipeline could not take, by cause.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Drops {
+    /// Dropped (oldest first) because the registration queue was full.
+    pub registration_queue: u64,
+    /// Lost because the recorder queue overflowed (an error: the recorder is lossless by design).
+    pub record_queue: u64,
+    /// Frames the recorder could not write.
+    pub record_errors: u64,
+    /// Frames the source could not read (corrupt or missing files).
+    pub bad_frames: u64,
+}
+
+/// A frame the source could not read.
+#[derive(Debug, Clone, Serialize)]
+pub struct BadFrame {
+    pub index: usize,
+    pub error: String,
+}
+
+/// Whole-run figures.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Totals {
+    /// Frames read from the source (each has a line in odometry.tum and trajectory.tum).
+    pub frames: usize,
+    pub registered: usize,
+    pub failed: usize,
+    /// Frames registered per second of wall time, source start to last pose.
+    pub fps: f64,
+    pub wall_s: f64,
+    pub mean_registration_ms: f64,
+    pub drops: Drops,
+    pub unpaired_rgb: usize,
+    pub unpaired_depth: usize,
+}
+
+/// What the post-session stage did.
+#[derive(Debug, Clone, Serialize)]
+pub struct PostSession {
+    /// False until the global adjustment (§2.3) is built; trajectory.tum is then a copy of odometry.tum.
+    pub adjusted: bool,
+    pub note: String,
+    pub map_points: usize,
+    pub map_voxel_m: f64,
+    pub map_frames: usize,
+}
+
+/// The whole report.
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    pub software: String,
+    pub input: serde_json::Value,
+    pub calibration: serde_json::Value,
+    pub config: serde_json::Value,
+    pub totals: Totals,
+    pub post_session: Option<PostSession>,
+    pub bad_frames: Vec<BadFrame>,
+    pub frames: Vec<FrameReport>,
+}

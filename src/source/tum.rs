@@ -1,0 +1,256 @@
+//! TUM RGB-D benchmark folders: `rgb.txt` and `depth.txt` list
+//! `timestamp filename` per line (`#` comments); RGB images are 8-bit PNG,
+//! depth images 16-bit PNG with value = depth_m × 5000 (0 = no data), already
+//! registered to the colour camera. An optional `groundtruth.txt` holds the
+//! true trajectory. RGB and depth are associated by nearest timestamp within
+//! the tolerance (20 ms, as the benchmark's `associate.py`).
+
+use std::path::{Path, PathBuf};
+
+use super::pairing::associate;
+use super::{FrameSource, SourceError, SourceInfo, SourceKind};
+use crate::frame::{DepthImage, DepthUnits, Frame, RgbImage, Timestamp};
+
+pub const RGB_LIST: &str = "rgb.txt";
+pub const DEPTH_LIST: &str = "depth.txt";
+/// TUM depth PNG units per metre.
+pub const TUM_DEPTH_PER_METRE: f64 = 5000.0;
+
+/// True when `dir` looks like a TUM folder.
+pub fn is_tum_folder(dir: &Path) -> bool {
+    dir.join(RGB_LIST).is_file() && dir.join(DEPTH_LIST).is_file()
+}
+
+/// Parses a TUM file list (`timestamp filename`), sorted by time.
+pub fn parse_list(path: &Path) -> Result<Vec<(f64, String)>, SourceError> {
+    let text = std::fs::read_to_string(path).map_err(|source| SourceError::Io {
+        path: path.to_owned(),
+        source,
+    })?;
+    let mut out = Vec::new();
+    for (i, raw) in text.lines().enumerate() {
+        let line = raw.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let mut it = line.split_whitespace();
+        let parsed = match (it.next().map(str::parse::<f64>), it.next(), it.next()) {
+            (Some(Ok(t)), Some(name), None) if t.is_finite() => Some((t, name.to_owned())),
+            _ => None,
+        };
+        let entry = parsed.ok_or_else(|| SourceError::Index {
+            path: path.to_owned(),
+            line: i + 1,
+            expected: "`timestamp filename`".into(),
+            found: line.to_owned(),
+        })?;
+        out.push(entry);
+    }
+    out.sort_by(|a, b| a.0.total_cmp(&b.0));
+    Ok(out)
+}
+
+pub struct TumSource {
+    dir: PathBuf,
+    info: SourceInfo,
+    depth_per_metre: f64,
+    /// (depth time, depth file, rgb time, rgb file)
+    pairs: Vec<(f64, String, f64, String)>,
+    next: usize,
+}
+
+impl TumSource {
+    pub fn open(dir: &Path, tolerance_s: f64, depth_per_metre: f64) -> Result<Self, SourceError> {
+        let depth = parse_list(&dir.join(DEPTH_LIST))?;
+        let rgb = parse_list(&dir.join(RGB_LIST))?;
+        let dt: Vec<f64> = depth.iter().map(|d| d.0).collect();
+        let rt: Vec<f64> = rgb.iter().map(|r| r.0).collect();
+        let pairs: Vec<_> = associate(&dt, &rt, tolerance_s)
+            .into_iter()
+            .map(|(d, r)| (depth[d].0, depth[d].1.clone(), rgb[r].0, rgb[r].1.clone()))
+            .collect();
+        if pairs.is_empty() {
+            return Err(SourceError::NotARecording {
+                path: dir.to_owned(),
+                reason: format!(
+                    "{DEPTH_LIST} lists {} and {RGB_LIST} {} images, and no pair is within {:.0} ms",
+                    depth.len(),
+                    rgb.len(),
+                    tolerance_s * 1e3
+                ),
+            });
+        }
+        // Check the first pair's files now, so a folder with the wrong paths
+        // fails before processing starts; later missing files are bad frames.
+        for (list, name) in [(DEPTH_LIST, &pairs[0].1), (RGB_LIST, &pairs[0].3)] {
+            if !dir.join(name).is_file() {
+                return Err(SourceError::NotARecording {
+                    path: dir.to_owned(),
+                    reason: format!("{list} names {name}, which does not exist"),
+                });
+            }
+        }
+        let groundtruth = Some(dir.join("groundtruth.txt")).filter(|p| p.is_file());
+        let info = SourceInfo {
+            kind: SourceKind::Tum,
+            path: Some(dir.to_owned()),
+            frames: Some(pairs.len()),
+            unpaired_rgb: rgb.len() - pairs.len(),
+            unpaired_depth: depth.len() - pairs.len(),
+            groundtruth,
+        };
+        Ok(Self {
+            dir: dir.to_owned(),
+            info,
+            depth_per_metre,
+            pairs,
+            next: 0,
+        })
+    }
+
+    fn read(&self, index: usize) -> Result<Frame, String> {
+        let (dt, dname, rt, rname) = &self.pairs[index];
+        let depth = read_depth_png(&self.dir.join(dname), self.depth_per_metre)?;
+        let rgb = read_rgb_image(&self.dir.join(rname))?;
+        Ok(Frame {
+            index,
+            timestamp: Timestamp(*dt),
+            depth_ticks: None,
+            rgb_ticks: None,
+            rgb_timestamp: Timestamp(*rt),
+            rgb,
+            depth,
+        })
+    }
+}
+
+fn decode(path: &Path) -> Result<image::DynamicImage, String> {
+    image::ImageReader::open(path)
+        .map_err(|e| format!("cannot read {}: {e}", path.display()))?
+        .with_guessed_format()
+        .map_err(|e| format!("cannot read {}: {e}", path.display()))?
+        .decode()
+        .map_err(|e| format!("{} is not a readable image: {e}", path.display()))
+}
+
+/// Reads an 8-bit colour image (PNG, JPEG or PPM) as RGB.
+pub fn read_rgb_image(path: &Path) -> Result<RgbImage, String> {
+    let img = decode(path)?.to_rgb8();
+    let (w, h) = img.dimensions();
+    Ok(RgbImage {
+        width: w as usize,
+        height: h as usize,
+        data: img.into_raw(),
+    })
+}
+
+/// Reads a 16-bit depth PNG in units of `1/per_metre` m.
+pub fn read_depth_png(path: &Path, per_metre: f64) -> Result<DepthImage, String> {
+    match decode(path)? {
+        image::DynamicImage::ImageLuma16(img) => {
+            let (w, h) = img.dimensions();
+            Ok(DepthImage {
+                width: w as usize,
+                height: h as usize,
+                data: img.into_raw(),
+                units: DepthUnits::Scaled { per_metre },
+            })
+        }
+        other => Err(format!(
+            "{}: expected a 16-bit greyscale depth PNG (depth_m × {per_metre}), found {:?}",
+            path.display(),
+            other.color()
+        )),
+    }
+}
+
+impl FrameSource for TumSource {
+    fn info(&self) -> &SourceInfo {
+        &self.info
+    }
+
+    fn next_frame(&mut self) -> Result<Option<Frame>, SourceError> {
+        if self.next >= self.pairs.len() {
+            return Ok(None);
+        }
+        let index = self.next;
+        self.next += 1;
+        self.read(index)
+            .map(Some)
+            .map_err(|reason| SourceError::BadFrame { index, reason })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn write_folder(dir: &Path) {
+        std::fs::create_dir_all(dir.join("rgb")).unwrap();
+        std::fs::create_dir_all(dir.join("depth")).unwrap();
+        let mut rgb_list = String::from("# color images\n");
+        let mut depth_list = String::from("# depth images\n");
+        for k in 0..3 {
+            let t = 10.0 + k as f64 / 30.0;
+            let d = image::ImageBuffer::<image::Luma<u16>, _>::from_fn(4, 3, |x, _| {
+                image::Luma([5000 + x as u16])
+            });
+            d.save(dir.join(format!("depth/{t:.6}.png"))).unwrap();
+            let r = image::RgbImage::from_fn(4, 3, |x, y| image::Rgb([x as u8, y as u8, 7]));
+            // RGB 5 ms later than depth.
+            r.save(dir.join(format!("rgb/{:.6}.png", t + 0.005)))
+                .unwrap();
+            depth_list.push_str(&format!("{t:.6} depth/{t:.6}.png\n"));
+            rgb_list.push_str(&format!("{:.6} rgb/{:.6}.png\n", t + 0.005, t + 0.005));
+        }
+        std::fs::write(dir.join(RGB_LIST), rgb_list).unwrap();
+        std::fs::write(dir.join(DEPTH_LIST), depth_list).unwrap();
+    }
+
+    #[test]
+    fn reads_and_associates_a_folder() {
+        let dir = tempfile::tempdir().unwrap();
+        write_folder(dir.path());
+        assert!(is_tum_folder(dir.path()));
+        let mut src = TumSource::open(dir.path(), 0.02, TUM_DEPTH_PER_METRE).unwrap();
+        let f = src.next_frame().unwrap().unwrap();
+        assert_eq!(f.depth.data[1], 5001);
+        assert_eq!(f.rgb.pixel(1, 2), [1, 2, 7]);
+        assert!((f.rgb_timestamp.0 - f.timestamp.0 - 0.005).abs() < 1e-9);
+        assert_eq!(f.depth.units, DepthUnits::Scaled { per_metre: 5000.0 });
+        assert!(src.next_frame().unwrap().is_some());
+        assert!(src.next_frame().unwrap().is_some());
+        assert!(src.next_frame().unwrap().is_none());
+    }
+
+    #[test]
+    fn malformed_list_line_is_named() {
+        let dir = tempfile::tempdir().unwrap();
+        write_folder(dir.path());
+        std::fs::write(
+            dir.path().join(DEPTH_LIST),
+            "# x\n10.0 depth/a.png\nnot-a-time depth/b.png\n",
+        )
+        .unwrap();
+        let msg = TumSource::open(dir.path(), 0.02, 5000.0)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(msg.contains("depth.txt, line 3"), "{msg}");
+    }
+
+    #[test]
+    fn eight_bit_depth_is_rejected_with_file_name() {
+        let dir = tempfile::tempdir().unwrap();
+        write_folder(dir.path());
+        let bad = image::GrayImage::from_pixel(4, 3, image::Luma([3]));
+        bad.save(dir.path().join("depth/10.000000.png")).unwrap();
+        let mut src = TumSource::open(dir.path(), 0.02, 5000.0).unwrap();
+        let err = src.next_frame().unwrap_err();
+        assert!(err.is_recoverable());
+        assert!(
+            err.to_string().contains("10.000000.png") && err.to_string().contains("16-bit"),
+            "{err}"
+        );
+    }
+}

@@ -1,0 +1,191 @@
+//! Trajectories in the TUM format: one line per pose,
+//! `timestamp tx ty tz qx qy qz qw` (`world_from_camera`, metres), `#` comments.
+
+use std::io::{BufRead, BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+use crate::geometry::se3::{pose_from_tum, tum_from_pose};
+use crate::geometry::Pose;
+
+/// A timed pose.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Stamped {
+    pub timestamp: f64,
+    pub pose: Pose,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum TrajectoryError {
+    #[error("cannot read trajectory {}: {source}", path.display())]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("cannot write trajectory {}: {source}", path.display())]
+    Write {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{}, line {line}: expected `timestamp tx ty tz qx qy qz qw` (8 numbers, non-zero quaternion), found {found:?}", path.display())]
+    Format {
+        path: PathBuf,
+        line: usize,
+        found: String,
+    },
+    #[error("trajectory {} has no poses", path.display())]
+    Empty { path: PathBuf },
+}
+
+/// Reads a TUM trajectory, sorted by time.
+pub fn read_tum(path: &Path) -> Result<Vec<Stamped>, TrajectoryError> {
+    let file = std::fs::File::open(path).map_err(|source| TrajectoryError::Read {
+        path: path.to_owned(),
+        source,
+    })?;
+    let mut out = Vec::new();
+    for (i, line) in std::io::BufReader::new(file).lines().enumerate() {
+        let line = line.map_err(|source| TrajectoryError::Read {
+            path: path.to_owned(),
+            source,
+        })?;
+        let text = line.trim();
+        if text.is_empty() || text.starts_with('#') {
+            continue;
+        }
+        let values: Vec<f64> = text
+            .split_whitespace()
+            .filter_map(|v| v.parse().ok())
+            .collect();
+        let bad = || TrajectoryError::Format {
+            path: path.to_owned(),
+            line: i + 1,
+            found: text.to_owned(),
+        };
+        if values.len() != 8
+            || text.split_whitespace().count() != 8
+            || values.iter().any(|v| !v.is_finite())
+        {
+            return Err(bad());
+        }
+        let pose = pose_from_tum(&[
+            values[1], values[2], values[3], values[4], values[5], values[6], values[7],
+        ])
+        .ok_or_else(bad)?;
+        out.push(Stamped {
+            timestamp: values[0],
+            pose,
+        });
+    }
+    if out.is_empty() {
+        return Err(TrajectoryError::Empty {
+            path: path.to_owned(),
+        });
+    }
+    out.sort_by(|a, b| a.timestamp.total_cmp(&b.timestamp));
+    Ok(out)
+}
+
+/// One TUM line.
+pub fn tum_line(s: &Stamped) -> String {
+    let v = tum_from_pose(&s.pose);
+    format!(
+        "{:.6} {:.6} {:.6} {:.6} {:.9} {:.9} {:.9} {:.9}",
+        s.timestamp, v[0], v[1], v[2], v[3], v[4], v[5], v[6]
+    )
+}
+
+/// Appends poses to a TUM file as they come, flushing each line so a crash
+/// loses nothing already written.
+pub struct TumWriter {
+    path: PathBuf,
+    out: BufWriter<std::fs::File>,
+}
+
+impl TumWriter {
+    pub fn create(path: &Path, comment: &str) -> Result<Self, TrajectoryError> {
+        let err = |source| TrajectoryError::Write {
+            path: path.to_owned(),
+            source,
+        };
+        let file = std::fs::File::create(path).map_err(err)?;
+        let mut out = BufWriter::new(file);
+        writeln!(out, "# {comment}").map_err(err)?;
+        writeln!(out, "# timestamp tx ty tz qx qy qz qw").map_err(err)?;
+        Ok(Self {
+            path: path.to_owned(),
+            out,
+        })
+    }
+
+    pub fn push(&mut self, s: &Stamped) -> Result<(), TrajectoryError> {
+        let err = |source| TrajectoryError::Write {
+            path: self.path.clone(),
+            source,
+        };
+        writeln!(self.out, "{}", tum_line(s)).map_err(err)?;
+        self.out.flush().map_err(err)
+    }
+
+    pub fn finish(mut self) -> Result<(), TrajectoryError> {
+        let path = self.path.clone();
+        self.out.flush().map_err(|source| TrajectoryError::Write {
+            path: path.clone(),
+            source,
+        })?;
+        self.out
+            .get_ref()
+            .sync_all()
+            .map_err(|source| TrajectoryError::Write { path, source })
+    }
+}
+
+/// Writes a whole trajectory.
+pub fn write_tum(path: &Path, comment: &str, poses: &[Stamped]) -> Result<(), TrajectoryError> {
+    let mut w = TumWriter::create(path, comment)?;
+    for p in poses {
+        w.push(p)?;
+    }
+    w.finish()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::se3::pose_from_params;
+
+    #[test]
+    fn write_read_round_trip() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("t.tum");
+        let poses: Vec<Stamped> = (0..5)
+            .map(|k| Stamped {
+                timestamp: 1_700_000_000.0 + k as f64 / 30.0,
+                pose: pose_from_params(&[0.1 * k as f64, -0.05, 0.2, k as f64, 0.5, -1.0]),
+            })
+            .collect();
+        write_tum(&path, "test", &poses).unwrap();
+        let back = read_tum(&path).unwrap();
+        assert_eq!(back.len(), 5);
+        for (a, b) in poses.iter().zip(&back) {
+            assert!((a.timestamp - b.timestamp).abs() < 1e-6);
+            assert!((a.pose.inverse() * b.pose).translation.vector.norm() < 2e-6);
+            assert!((a.pose.inverse() * b.pose).rotation.angle() < 1e-8);
+        }
+    }
+
+    #[test]
+    fn malformed_line_is_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("gt.txt");
+        std::fs::write(&path, "# gt\n1.0 0 0 0 0 0 0 1\n2.0 0 0 0 0 0 1\n").unwrap();
+        let msg = read_tum(&path).unwrap_err().to_string();
+        assert!(msg.contains("gt.txt, line 3"), "{msg}");
+        std::fs::write(&path, "1.0 0 0 0 0 0 0 0\n").unwrap();
+        assert!(read_tum(&path).unwrap_err().to_string().contains("line 1"));
+        std::fs::write(&path, "# nothing\n").unwrap();
+        assert!(matches!(
+            read_tum(&path),
+            Err(TrajectoryError::Empty { .. })
+        ));
+    }
+}

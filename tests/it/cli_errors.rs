@@ -1,0 +1,122 @@
+//! Bad input through the command line: a clear message naming the file and
+//! a distinct exit code.
+
+use super::{kinectd, stderr};
+
+fn small_session(dir: &std::path::Path) {
+    let o = kinectd(&["demo", "--frames", "3", "--out", dir.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+}
+
+#[test]
+fn bad_calibration_names_the_file_and_the_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("rec");
+    small_session(&rec);
+    let calib = dir.path().join("bad.toml");
+    let text = std::fs::read_to_string(rec.join("calibration.toml"))
+        .unwrap()
+        .replace("c2 = ", "c2_typo = ");
+    std::fs::write(&calib, text).unwrap();
+    let o = kinectd(&[
+        "replay",
+        rec.to_str().unwrap(),
+        "--out",
+        dir.path().join("o").to_str().unwrap(),
+        "--calibration",
+        calib.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(64));
+    let e = stderr(&o);
+    assert!(e.contains("bad.toml") && e.contains("c2_typo"), "{e}");
+}
+
+#[test]
+fn truncated_index_and_corrupt_frame_are_reported() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("rec");
+    small_session(&rec);
+    // A corrupt depth image: that frame is skipped and counted, the rest go on.
+    let index = std::fs::read_to_string(rec.join("INDEX.txt")).unwrap();
+    let depth = index
+        .lines()
+        .find(|l| l.starts_with("d-"))
+        .unwrap()
+        .to_owned();
+    std::fs::write(rec.join(&depth), b"P5 640 480 65535\n\x00\x01").unwrap();
+    let out = dir.path().join("o");
+    let o = kinectd(&[
+        "replay",
+        rec.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains(&depth),
+        "the log names the corrupt file: {}",
+        stderr(&o)
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["totals"]["drops"]["bad_frames"], 1);
+    assert!(report["bad_frames"][0]["error"]
+        .as_str()
+        .unwrap()
+        .contains("truncated"));
+    // A truncated INDEX.txt: refused before any work, naming the line.
+    std::fs::write(rec.join("INDEX.txt"), format!("{index}d-170000")).unwrap();
+    let o = kinectd(&[
+        "replay",
+        rec.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(65));
+    let e = stderr(&o);
+    assert!(
+        e.contains("INDEX.txt, line 7") && e.contains("truncated"),
+        "{e}"
+    );
+}
+
+#[test]
+fn missing_input_and_unbuilt_parts_say_so() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = kinectd(&[
+        "replay",
+        dir.path().join("nope").to_str().unwrap(),
+        "--out",
+        dir.path().join("o").to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(65));
+    assert!(stderr(&o).contains("does not exist"), "{}", stderr(&o));
+    let o = kinectd(&[
+        "replay",
+        dir.path().to_str().unwrap(),
+        "--out",
+        dir.path().join("o").to_str().unwrap(),
+    ]);
+    assert!(
+        stderr(&o).contains("INDEX.txt") && stderr(&o).contains("rgb.txt"),
+        "{}",
+        stderr(&o)
+    );
+    let o = kinectd(&["capture", "--out", dir.path().join("c").to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(69));
+    assert!(stderr(&o).contains("not built yet"), "{}", stderr(&o));
+    let rec = dir.path().join("rec");
+    small_session(&rec);
+    let o = kinectd(&[
+        "replay",
+        rec.to_str().unwrap(),
+        "--out",
+        dir.path().join("o").to_str().unwrap(),
+        "--weights",
+        "z",
+    ]);
+    assert_eq!(o.status.code(), Some(69));
+    assert!(stderr(&o).contains("issue #4"), "{}", stderr(&o));
+    let o = kinectd(&["replay"]);
+    assert_eq!(o.status.code(), Some(64));
+}

@@ -1,0 +1,50 @@
+pub mod cli_errors;
+pub mod demo;
+pub mod eval_cli;
+pub mod real_data;
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// Runs the kinectd binary with `args`.
+pub fn kinectd(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_kinectd"))
+        .args(args)
+        .env("KINECTD_LOG", "warn")
+        .output()
+        .expect("kinectd runs")
+}
+
+pub fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+pub fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// The value of `key=` in the last line that has it.
+pub fn metric(text: &str, key: &str) -> Option<f64> {
+    let needle = format!("{key}=");
+    text.lines().rev().find_map(|l| {
+        let rest = &l[l.find(&needle)? + needle.len()..];
+        rest.split_whitespace().next()?.parse().ok()
+    })
+}
+
+/// `../shared/data/NAME` next to the repository, when present.
+pub fn shared_data(name: &str) -> Option<PathBuf> {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data")
+        .join(name);
+    p.is_dir().then_some(p)
+}
+
+/// Non-comment lines of a TUM trajectory.
+pub fn poses(path: &Path) -> usize {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
+        .count()
+}

@@ -1,0 +1,4 @@
+//! Integration tests: the real `kinectd` binary, end to end. One test binary
+//! with modules (STYLE.md).
+
+mod it;
