@@ -243,6 +243,12 @@ pub struct IcpResult {
     pub ref_from_search: Pose,
     /// Covariance of (ω, φ, κ, tx, ty, tz), rad and m.
     pub covariance: Matrix6<f64>,
+    pub stats: IcpStats,
+}
+
+/// How an ICP run went, for the report.
+#[derive(Debug, Clone, Serialize)]
+pub struct IcpStats {
     pub iterations: usize,
     /// RMSE_MP of the final correspondences, metres.
     pub rmse_m: f64,
@@ -454,13 +460,15 @@ pub fn register(
     Ok(IcpResult {
         ref_from_search,
         covariance,
-        iterations,
-        rmse_m: rmse,
-        correspondences: pairs.len(),
-        angular_rejections,
-        accelerations,
-        weak_directions,
-        converged,
+        stats: IcpStats {
+            iterations,
+            rmse_m: rmse,
+            correspondences: pairs.len(),
+            angular_rejections,
+            accelerations,
+            weak_directions,
+            converged,
+        },
     })
 }
 
@@ -754,7 +762,7 @@ mod tests {
             let (t, a) = errors(&r.ref_from_search, &truth);
             // Noise-free surfaces resampled at ~8 mm spacing: well under a millimetre.
             assert!(t < 0.001 && a < 0.05, "{metric:?}: error {t} m, {a}°");
-            assert!(r.converged, "{metric:?}");
+            assert!(r.stats.converged, "{metric:?}");
         }
     }
 
@@ -891,8 +899,8 @@ mod tests {
                 &cfg,
             )
             .unwrap();
-            assert_eq!(a.iterations, b.iterations);
-            assert_eq!(a.correspondences, b.correspondences);
+            assert_eq!(a.stats.iterations, b.stats.iterations);
+            assert_eq!(a.stats.correspondences, b.stats.correspondences);
             let (t, r) = errors(&a.ref_from_search, &b.ref_from_search);
             assert!(t < 1e-9 && r < 1e-7);
         }

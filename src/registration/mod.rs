@@ -22,6 +22,7 @@ use std::time::Instant;
 use nalgebra::Matrix6;
 use serde::{Deserialize, Serialize};
 
+pub use self::icp::IcpStats;
 use self::icp::{IcpConfig, IcpFailure};
 use self::nn::KdIndex;
 use crate::calibration::Calibration;
@@ -146,18 +147,6 @@ pub enum RegistrationFailure {
     },
     #[error("ICP ended with RMSE {rmse_m:.4} m, above the limit of {limit_m:.4} m")]
     RmseTooHigh { rmse_m: f64, limit_m: f64 },
-}
-
-/// ICP statistics of one frame, for the report.
-#[derive(Debug, Clone, Serialize)]
-pub struct IcpStats {
-    pub iterations: usize,
-    pub rmse_m: f64,
-    pub correspondences: usize,
-    pub angular_rejections: usize,
-    pub accelerations: usize,
-    pub weak_directions: usize,
-    pub converged: bool,
 }
 
 /// Per-stage wall time of one frame, milliseconds.
@@ -330,15 +319,7 @@ impl Registrar {
         timings.icp_ms = ms_since(t_icp);
         out.reference = Some(reference.frame.index);
         let outcome = result.map_err(RegistrationFailure::Icp).and_then(|r| {
-            out.icp = Some(IcpStats {
-                iterations: r.iterations,
-                rmse_m: r.rmse_m,
-                correspondences: r.correspondences,
-                angular_rejections: r.angular_rejections,
-                accelerations: r.accelerations,
-                weak_directions: r.weak_directions,
-                converged: r.converged,
-            });
+            out.icp = Some(r.stats.clone());
             let frames = current.index.saturating_sub(reference.frame.index).max(1);
             let translation_m = r.ref_from_search.translation.vector.norm();
             let rotation_deg = r.ref_from_search.rotation.angle().to_degrees();
@@ -351,9 +332,9 @@ impl Registrar {
                     frames,
                 });
             }
-            if r.rmse_m > self.config.max_rmse_m {
+            if r.stats.rmse_m > self.config.max_rmse_m {
                 return Err(RegistrationFailure::RmseTooHigh {
-                    rmse_m: r.rmse_m,
+                    rmse_m: r.stats.rmse_m,
                     limit_m: self.config.max_rmse_m,
                 });
             }

@@ -232,14 +232,11 @@ impl FrameSource for FakenectSource {
     }
 
     fn next_frame(&mut self) -> Result<Option<Frame>, SourceError> {
-        if self.next >= self.pairs.len() {
-            return Ok(None);
-        }
-        let index = self.next;
-        self.next += 1;
-        self.read_pair(index)
-            .map(Some)
-            .map_err(|reason| SourceError::BadFrame { index, reason })
+        let len = self.pairs.len();
+        let mut next = self.next;
+        let frame = super::next_indexed(&mut next, len, |i| self.read_pair(i));
+        self.next = next;
+        frame
     }
 }
 

@@ -94,6 +94,23 @@ impl SourceError {
     }
 }
 
+/// The next frame of a source that reads frames `0..len` by index: advances
+/// `next`, and turns a failed read into a recoverable [`SourceError::BadFrame`].
+pub(crate) fn next_indexed(
+    next: &mut usize,
+    len: usize,
+    read: impl FnOnce(usize) -> Result<Frame, String>,
+) -> Result<Option<Frame>, SourceError> {
+    if *next >= len {
+        return Ok(None);
+    }
+    let index = *next;
+    *next += 1;
+    read(index)
+        .map(Some)
+        .map_err(|reason| SourceError::BadFrame { index, reason })
+}
+
 /// A producer of RGB + depth frames.
 pub trait FrameSource: Send {
     fn info(&self) -> &SourceInfo;

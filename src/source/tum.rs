@@ -108,10 +108,15 @@ impl TumSource {
         })
     }
 
-    fn read(&self, index: usize) -> Result<Frame, String> {
-        let (dt, dname, rt, rname) = &self.pairs[index];
-        let depth = read_depth_png(&self.dir.join(dname), self.depth_per_metre)?;
-        let rgb = read_rgb_image(&self.dir.join(rname))?;
+    fn read(
+        dir: &Path,
+        depth_per_metre: f64,
+        pairs: &[(f64, String, f64, String)],
+        index: usize,
+    ) -> Result<Frame, String> {
+        let (dt, dname, rt, rname) = &pairs[index];
+        let depth = read_depth_png(&dir.join(dname), depth_per_metre)?;
+        let rgb = read_rgb_image(&dir.join(rname))?;
         Ok(Frame {
             index,
             timestamp: Timestamp(*dt),
@@ -170,14 +175,9 @@ impl FrameSource for TumSource {
     }
 
     fn next_frame(&mut self) -> Result<Option<Frame>, SourceError> {
-        if self.next >= self.pairs.len() {
-            return Ok(None);
-        }
-        let index = self.next;
-        self.next += 1;
-        self.read(index)
-            .map(Some)
-            .map_err(|reason| SourceError::BadFrame { index, reason })
+        super::next_indexed(&mut self.next, self.pairs.len(), |i| {
+            Self::read(&self.dir, self.depth_per_metre, &self.pairs, i)
+        })
     }
 }
 

@@ -286,43 +286,6 @@ impl Renderer {
         }
     }
 
-    /// Exact depth along the optical axis in units of 0.1 mm, without noise,
-    /// disparity quantisation or projector shadows: the reference the tests
-    /// hold the realistic rendering to.
-    pub fn render_depth_exact(&self, world_from_depth: &Pose) -> DepthImage {
-        let (w, h) = (self.config.width, self.config.height);
-        let origin = Point3::from(world_from_depth.translation.vector);
-        let rot = world_from_depth.rotation.to_rotation_matrix();
-        let cos_limit = self.config.grazing_limit_deg.to_radians().cos();
-        let data = self.rows(w, h, |v, out: &mut [u16]| {
-            for (u, px) in out.iter_mut().enumerate() {
-                *px = 0;
-                let [x, y] = self.depth_rays.ray(v * w + u);
-                if !x.is_finite() {
-                    continue;
-                }
-                let dir_c = Vector3::new(f64::from(x), f64::from(y), 1.0).normalize();
-                let dir = rot * dir_c;
-                let Some(hit) = self.scene.intersect(&origin, &dir, 0.01, 50.0) else {
-                    continue;
-                };
-                let z = hit.t * dir_c.z;
-                if z >= self.config.min_depth_m
-                    && z <= self.config.max_depth_m.min(6.5)
-                    && hit.normal.dot(&dir).abs() >= cos_limit
-                {
-                    *px = (z * 1e4).round() as u16;
-                }
-            }
-        });
-        DepthImage {
-            width: w,
-            height: h,
-            data,
-            units: DepthUnits::Scaled { per_metre: 1e4 },
-        }
-    }
-
     /// The colour image seen at `world_from_color`.
     pub fn render_rgb(&self, world_from_color: &Pose, noise_seed: u64) -> RgbImage {
         let (w, h) = (self.config.width, self.config.height);

@@ -230,12 +230,7 @@ impl Builder {
             let gap = self.rng.random_range(0.0..0.1);
             let off = gap + depth / 2.0;
             // Local x runs along the wall, local y away from it.
-            let (origin, yaw) = match wall {
-                0 => ((a, off), 0.0),
-                1 => ((a, d - off), std::f64::consts::PI),
-                2 => ((off, a), -std::f64::consts::FRAC_PI_2),
-                _ => ((w - off, a), std::f64::consts::FRAC_PI_2),
-            };
+            let (origin, yaw) = wall_frame(&self.size, wall, a, off);
             let radius = 0.5 * (width * width + depth * depth).sqrt();
             let (cx, cy, clear) = self.keep_clear;
             if ((origin.0 - cx).powi(2) + (origin.1 - cy).powi(2)).sqrt() < clear + radius {
@@ -404,12 +399,7 @@ impl Builder {
                 .random_range(fw / 2.0 + 0.1..along_len - fw / 2.0 - 0.1);
             let z = self.rng.random_range(1.0..2.2);
             let depth = self.rng.random_range(0.015..0.05);
-            let (o, yaw) = match wall {
-                0 => ((a, 0.0), 0.0),
-                1 => ((a, d), std::f64::consts::PI),
-                2 => ((0.0, a), -std::f64::consts::FRAC_PI_2),
-                _ => ((w, a), std::f64::consts::FRAC_PI_2),
-            };
+            let (o, yaw) = wall_frame(&self.size, wall, a, 0.0);
             let m = self.material();
             self.block(
                 o,
@@ -470,6 +460,19 @@ impl Builder {
             }
             placed += 1;
         }
+    }
+}
+
+/// The floor point `along` metres along wall `wall` (0 south, 1 north,
+/// 2 west, 3 east) and `off` metres into the room, and the yaw of a frame
+/// whose x runs along the wall and whose y points into the room.
+fn wall_frame(size: &Vector3<f64>, wall: usize, along: f64, off: f64) -> ((f64, f64), f64) {
+    use std::f64::consts::{FRAC_PI_2, PI};
+    match wall {
+        0 => ((along, off), 0.0),
+        1 => ((along, size.y - off), PI),
+        2 => ((off, along), -FRAC_PI_2),
+        _ => ((size.x - off, along), FRAC_PI_2),
     }
 }
 
