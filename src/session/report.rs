@@ -3,6 +3,8 @@
 
 use serde::Serialize;
 
+use crate::geometry::se3::tum_from_pose;
+
 use crate::registration::{FrameRegistration, IcpStats, Method, RegistrationFailure, StageTimings};
 
 /// One frame's line in the report.
@@ -18,9 +20,14 @@ pub struct FrameReport {
     pub icp: Option<IcpStats>,
     /// Present when registration failed; the pose is then the prediction.
     pub failure: Option<FailureReport>,
-    /// σ of the relative translation (m) and rotation (rad) from the covariance.
-    pub sigma_translation_m: Option<[f64; 3]>,
+    /// `reference_from_camera` as TUM numbers `tx ty tz qx qy qz qw`: the
+    /// edge the global adjustment will use.
+    pub relative_pose: Option<[f64; 7]>,
+    /// Its 6×6 covariance, row-major, parameters (ω, φ, κ, tx, ty, tz) in rad and m.
+    pub covariance: Option<Vec<f64>>,
+    /// σ of the relative rotation (rad) and translation (m): the covariance's diagonal.
     pub sigma_rotation_rad: Option<[f64; 3]>,
+    pub sigma_translation_m: Option<[f64; 3]>,
     pub timings_ms: StageTimings,
 }
 
@@ -33,21 +40,11 @@ pub struct FailureReport {
 
 impl FrameReport {
     pub fn from_registration(r: &FrameRegistration) -> Self {
-        let sig = |k: usize| r.covariance.map(|c| c[(k, k)].max(0.0).sqrt());
-        let sigma_rotation_rad = r.covariance.map(|_| {
-            [
-                sig(0).unwrap_or(0.0),
-                sig(1).unwrap_or(0.0),
-                sig(2).unwrap_or(0.0),
-            ]
-        });
-        let sigma_translation_m = r.covariance.map(|_| {
-            [
-                sig(3).unwrap_or(0.0),
-                sig(4).unwrap_or(0.0),
-                sig(5).unwrap_or(0.0),
-            ]
-        });
+        let sigma = |c: &nalgebra::Matrix6<f64>, k0: usize| {
+            [0, 1, 2].map(|k| c[(k0 + k, k0 + k)].max(0.0).sqrt())
+        };
+        let sigma_rotation_rad = r.covariance.as_ref().map(|c| sigma(c, 0));
+        let sigma_translation_m = r.covariance.as_ref().map(|c| sigma(c, 3));
         Self {
             index: r.index,
             timestamp: r.timestamp,
@@ -56,6 +53,8 @@ impl FrameReport {
             points: r.points,
             centroids: r.centroids,
             icp: r.icp.clone(),
+            relative_pose: r.ref_from_camera.as_ref().map(tum_from_pose),
+            covariance: r.covariance.map(|c| c.transpose().as_slice().to_vec()),
             failure: r.failure.clone().map(|f| FailureReport {
                 message: f.to_string(),
                 detail: f,
