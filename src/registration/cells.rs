@@ -9,7 +9,8 @@
 //! centroid averages the Kinect's per-pixel noise (σ_Z ≈ 6 mm at 2 m) over
 //! tens of points while staying on the surface wherever it is locally flat.
 //! Cells with fewer than `min_points` points (grazing views, edges of holes)
-//! are left out: their centroids are mostly noise.
+//! are left out: their centroids are mostly noise; so are cells that are not
+//! flat (see [`cells`]), which are replaced by their flat half-size cells.
 
 use nalgebra::Vector3;
 use rustc_hash::FxHashMap;

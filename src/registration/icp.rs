@@ -30,7 +30,16 @@
 //!   work, §3) measures each residual along the normal of the reference
 //!   cell's fitted plane instead and solves the linearised least squares
 //!   (Chen & Medioni 1992) by Gauss–Newton; the default, because it is the
-//!   more accurate on every sequence we measured.
+//!   more accurate on every sequence we measured (synthetic walk, 5 seeds:
+//!   2–9 mm ATE against 13–58 mm; 7-Scenes redkitchen 9.5 against 9.7 mm;
+//!   SUN3D office 11.6 against 17.9 mm). Two safeguards go with it: Cauchy
+//!   weights on the normal residuals (`robust_scale`), so that the few
+//!   pairs on surfaces that changed or were mismatched do not steer the
+//!   solution, and degeneracy handling (`degeneracy_ratio`): directions of
+//!   motion the geometry hardly observes (sliding along a wall seen
+//!   face-on) keep the motion prediction instead of taking noise for a step.
+//!   Reference cells whose points are not flat ([`super::cells`]) are left
+//!   out, as their normals mean nothing.
 //! - **Adaptive distance criterion.** The paper takes the last iteration's
 //!   RMSE between reference and search (RMSE_MP) as the new threshold. Used
 //!   literally, a threshold equal to the RMS of the pairs it admitted shrinks
