@@ -13,15 +13,16 @@ use crate::calibration::{Calibration, CalibrationError};
 use crate::cli::{Command, Weights};
 use crate::config::{Config, ConfigError};
 use crate::eval::{self, EvalError};
-use crate::pipeline::{self, PipelineError};
+use crate::pipeline::{self, Ending, PipelineError};
 use crate::registration::Method;
 use crate::session::layout::{OutputDir, CALIBRATION_FILE};
 use crate::session::manifest::{Manifest, ManifestError};
 use crate::session::recorder::{FakenectWriter, RecorderError};
 use crate::session::report::{PostSession, Report, Totals};
+use crate::source::freenect::driver::{self, DriverError, FreenectSource};
 use crate::source::replay::{self, Pace, Paced};
 use crate::source::synthetic::SyntheticSource;
-use crate::source::{FrameSource, SourceError, SourceKind};
+use crate::source::{FrameSource, Limited, SourceError, SourceKind};
 use crate::trajectory::{read_tum, write_tum, Stamped, TrajectoryError};
 
 /// Every way a command can fail, with its exit code (sysexits.h).
@@ -58,12 +59,21 @@ pub enum AppError {
         issue: u32,
         hint: &'static str,
     },
+    #[error(transparent)]
+    Driver(#[from] DriverError),
+    #[error("the Kinect (serial {serial}) was lost: {reason}. The session in {} is finalized: every frame recorded before the loss is there, with the outputs", out.display())]
+    DeviceLost {
+        serial: String,
+        reason: String,
+        out: PathBuf,
+    },
 }
 
 impl AppError {
     /// The process exit code: 64 usage/config, 65 bad input data, 66 input
-    /// missing, 69 unavailable (device, or a part not built yet), 70 internal,
-    /// 73 cannot create output, 74 I/O.
+    /// missing, 69 unavailable (no device, no permission, or a part not
+    /// built yet), 70 internal, 73 cannot create output, 74 I/O, 75 the
+    /// device was lost during a capture (the session is saved; try again).
     pub fn exit_code(&self) -> i32 {
         match self {
             AppError::Usage(_) | AppError::Config(_) => 64,
@@ -84,7 +94,8 @@ impl AppError {
             AppError::PostSession(_) => 74,
             AppError::Recorder(RecorderError::Exists { .. }) => 73,
             AppError::Recorder(_) | AppError::Manifest(_) | AppError::Output { .. } => 74,
-            AppError::NotBuilt { .. } => 69,
+            AppError::NotBuilt { .. } | AppError::Driver(_) => 69,
+            AppError::DeviceLost { .. } => 75,
         }
     }
 }
@@ -92,28 +103,62 @@ impl AppError {
 /// Runs one command.
 pub fn run(command: Command) -> Result<(), AppError> {
     match command {
-        Command::Demo { out, frames, seed, config } => demo(&out, frames, seed, config.as_deref()),
-        Command::Replay { input, out, pace, calibration, weights, config } => {
-            replay(&input, &out, pace, calibration.as_deref(), weights, config.as_deref())
-        }
+        Command::Demo {
+            out,
+            frames,
+            seed,
+            config,
+        } => demo(&out, frames, seed, config.as_deref()),
+        Command::Replay {
+            input,
+            out,
+            pace,
+            calibration,
+            weights,
+            config,
+        } => replay(
+            &input,
+            &out,
+            pace,
+            calibration.as_deref(),
+            weights,
+            config.as_deref(),
+        ),
         Command::Eval { gt, est, max_dt_ms } => {
             if !(max_dt_ms > 0.0 && max_dt_ms.is_finite()) {
-                return Err(AppError::Usage(format!("--max-dt-ms {max_dt_ms} must be positive")));
+                return Err(AppError::Usage(format!(
+                    "--max-dt-ms {max_dt_ms} must be positive"
+                )));
             }
             let ev = eval::evaluate_files(&gt, &est, max_dt_ms * 1e-3)?;
             println!("{}", ev.render());
             Ok(())
         }
-        Command::Adjust { dir, calibration, config } => adjust_dir(&dir, calibration.as_deref(), config.as_deref()),
-        Command::Capture { .. } => Err(AppError::NotBuilt {
-            what: "live capture (the libfreenect driver)",
-            issue: 3,
-            hint: "Until then, record with fakenect-record and use `kinectd replay DIR --pace recorded`.",
-        }),
+        Command::Adjust {
+            dir,
+            calibration,
+            config,
+        } => adjust_dir(&dir, calibration.as_deref(), config.as_deref()),
+        Command::Capture {
+            out,
+            calibration,
+            frames,
+            seconds,
+            no_register,
+            config,
+        } => capture(
+            &out,
+            calibration.as_deref(),
+            frames,
+            seconds,
+            no_register,
+            config.as_deref(),
+        ),
+        Command::Devices => devices(),
         Command::Run { .. } => Err(AppError::NotBuilt {
             what: "the service (`kinectd run`)",
-            issue: 3,
-            hint: "It needs the live driver first; `kinectd replay` and `kinectd demo` work now.",
+            issue: 5,
+            hint: "`kinectd capture`, `kinectd replay` and `kinectd demo` work now.",
         }),
     }
 }
@@ -181,74 +226,100 @@ fn create_dir(dir: &Path) -> Result<(), AppError> {
 /// What a processing run did.
 struct RunSummary {
     totals: Totals,
-    post: PostSession,
+    post: Option<PostSession>,
+    ending: Ending,
 }
 
-/// Pipeline, post-session stage and report for one input.
-#[allow(clippy::too_many_arguments)]
-fn process(
+/// One run of the pipeline and what goes around it.
+struct Job<'a> {
     source: Box<dyn FrameSource>,
-    reopen: &dyn Fn() -> Result<Box<dyn FrameSource>, SourceError>,
-    calibration: &Calibration,
-    config: &Config,
+    /// Opens the frames again for the post-session stage.
+    reopen: &'a dyn Fn() -> Result<Box<dyn FrameSource>, SourceError>,
+    calibration: &'a Calibration,
+    config: &'a Config,
+    /// False: record only (no registration, no post-session stage).
+    register: bool,
     recorder: Option<FakenectWriter>,
-    out: &OutputDir,
-    on_recorded: &dyn Fn(usize) -> Result<(), AppError>,
-) -> Result<RunSummary, AppError> {
-    let input = serde_json::to_value(source.info()).unwrap_or_default();
+    out: &'a OutputDir,
+    stop: Arc<AtomicBool>,
+    /// Called with the number of frames recorded, when recording.
+    on_recorded: &'a dyn Fn(usize) -> Result<(), AppError>,
+    /// Device and driver figures for the report, read after the run.
+    acquisition: &'a dyn Fn() -> Option<serde_json::Value>,
+}
+
+/// Pipeline, post-session stage and report.
+fn process(job: Job<'_>) -> Result<RunSummary, AppError> {
+    let input = serde_json::to_value(job.source.info()).unwrap_or_default();
+    let config = job.config;
     let outcome = pipeline::run(
-        source,
-        calibration,
-        &config.registration,
+        job.source,
+        job.calibration,
+        job.register.then_some(&config.registration),
         &config.pipeline,
-        recorder,
-        out,
-        Arc::new(AtomicBool::new(false)),
+        job.recorder,
+        job.out,
+        job.stop,
     )?;
     if let Some(n) = outcome.recorded {
-        on_recorded(n)?;
+        (job.on_recorded)(n)?;
     }
-    let poses: Vec<Stamped> = outcome
-        .registrations
-        .iter()
-        .map(|r| Stamped {
-            timestamp: r.timestamp,
-            pose: r.world_from_camera,
-        })
-        .collect();
-    let failed: HashSet<usize> = outcome
-        .registrations
-        .iter()
-        .filter(|r| r.method == Method::Failed)
-        .map(|r| r.index)
-        .collect();
-    let mut again = reopen()?;
-    let post = adjust::run(
-        again.as_mut(),
-        &poses,
-        &failed,
-        calibration,
-        &config.map,
-        out,
-    )?;
+    let post = if job.register {
+        let poses: Vec<Stamped> = outcome
+            .registrations
+            .iter()
+            .map(|r| Stamped {
+                timestamp: r.timestamp,
+                pose: r.world_from_camera,
+            })
+            .collect();
+        let failed: HashSet<usize> = outcome
+            .registrations
+            .iter()
+            .filter(|r| r.method == Method::Failed)
+            .map(|r| r.index)
+            .collect();
+        let mut again = (job.reopen)()?;
+        Some(adjust::run(
+            again.as_mut(),
+            &poses,
+            &failed,
+            job.calibration,
+            &config.map,
+            job.out,
+        )?)
+    } else {
+        None
+    };
     let report = Report {
         software: format!("kinectd {}", env!("CARGO_PKG_VERSION")),
         input,
-        calibration: calibration_json(calibration),
+        calibration: calibration_json(job.calibration),
         config: serde_json::to_value(config).unwrap_or_default(),
+        ending: outcome.ending.clone(),
+        acquisition: (job.acquisition)(),
         totals: outcome.totals.clone(),
-        post_session: Some(post.clone()),
+        post_session: post.clone(),
         bad_frames: outcome.bad_frames,
         frames: outcome.reports,
     };
-    write_json(&out.report(), &report)?;
+    write_json(&job.out.report(), &report)?;
     Ok(RunSummary {
         totals: outcome.totals,
         post,
+        ending: outcome.ending,
     })
 }
 
 fn print_summary(command: &str, out: &OutputDir, s: &RunSummary) {
+    let Some(post) = &s.post else {
+        println!(
+            "kinectd {command}: {} frames recorded in {} (not registered)",
+            s.totals.frames_in,
+            out.root.display()
+        );
+        return;
+    };
     let t = &s.totals;
     println!(
         "kinectd {command}: {} frames ({} registered, {} failed) at {:.1} fps; {} dropped, {} unreadable",
@@ -259,7 +330,7 @@ fn print_summary(command: &str, out: &OutputDir, s: &RunSummary) {
     println!(
         "  {}  ({})",
         out.trajectory().display(),
-        if s.post.adjusted {
+        if post.adjusted {
             "adjusted"
         } else {
             "= odometry: global adjustment not built yet"
@@ -268,8 +339,8 @@ fn print_summary(command: &str, out: &OutputDir, s: &RunSummary) {
     println!(
         "  {}  ({} points, {} m voxels)",
         out.map().display(),
-        s.post.map_points,
-        s.post.map_voxel_m
+        post.map_points,
+        post.map_voxel_m
     );
     println!("  {}", out.report().display());
 }
@@ -319,8 +390,17 @@ fn replay(
         Pace::Recorded => Box::new(Paced::new(source)),
     };
     let reopen = || replay::open(input, &config.replay);
-    let summary = process(source, &reopen, &calibration, &config, None, &out, &|_| {
-        Ok(())
+    let summary = process(Job {
+        source,
+        reopen: &reopen,
+        calibration: &calibration,
+        config: &config,
+        register: true,
+        recorder: None,
+        out: &out,
+        stop: interrupt_flag(),
+        on_recorded: &|_| Ok(()),
+        acquisition: &|| None,
     })?;
     print_summary("replay", &out, &summary);
     if let Some(gt) = groundtruth {
@@ -422,21 +502,14 @@ fn demo(
         "synthetic ground truth, world_from_depth_camera (first frame = origin)",
         &truth,
     )?;
-    let manifest = Manifest {
-        software: format!("kinectd {}", env!("CARGO_PKG_VERSION")),
-        created_unix_s: std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0.0, |d| d.as_secs_f64()),
-        source: "synthetic".into(),
-        device_serial: format!("synthetic-seed-{}", config.synthetic.seed),
-        video: "rgb".into(),
-        width: config.synthetic.width,
-        height: config.synthetic.height,
-        depth: "11bit".into(),
-        calibration: CALIBRATION_FILE.into(),
-        frames: 0,
-        complete: false,
-    };
+    let manifest = Manifest::started(
+        "synthetic",
+        &format!("synthetic-seed-{}", config.synthetic.seed),
+        "rgb",
+        config.synthetic.width,
+        config.synthetic.height,
+        CALIBRATION_FILE,
+    );
     manifest.save(&out.manifest())?;
     println!(
         "kinectd demo: rendering a {}-frame walk through a synthetic room (seed {}) into {}",
@@ -445,23 +518,20 @@ fn demo(
         out_dir.display()
     );
     let reopen = || replay::open(out_dir, &config.replay);
-    let on_recorded = |n: usize| -> Result<(), AppError> {
-        let finished = Manifest {
-            frames: n,
-            complete: true,
-            ..manifest.clone()
-        };
-        Ok(finished.save(&out.manifest())?)
-    };
-    let summary = process(
-        Box::new(source),
-        &reopen,
-        &calibration,
-        &config,
-        Some(recorder),
-        &out,
-        &on_recorded,
-    )?;
+    let on_recorded =
+        |n: usize| -> Result<(), AppError> { Ok(manifest.save_finished(n, &out.manifest())?) };
+    let summary = process(Job {
+        source: Box::new(source),
+        reopen: &reopen,
+        calibration: &calibration,
+        config: &config,
+        register: true,
+        recorder: Some(recorder),
+        out: &out,
+        stop: interrupt_flag(),
+        on_recorded: &on_recorded,
+        acquisition: &|| None,
+    })?;
     print_summary("demo", &out, &summary);
     let ev = eval::evaluate_files(&out.groundtruth(), &out.trajectory(), 0.02)?;
     println!(
@@ -525,5 +595,161 @@ fn adjust_dir(
         post.map_points,
         post.map_frames
     );
+    Ok(())
+}
+
+/// Set by Ctrl-C (SIGINT) or SIGTERM: the run stops, keeps what it has and
+/// writes its outputs.
+fn interrupt_flag() -> Arc<AtomicBool> {
+    let flag = Arc::new(AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        if let Err(e) = signal_hook::flag::register(signal, Arc::clone(&flag)) {
+            warn!("cannot watch for signal {signal}: {e}; Ctrl-C will kill kinectd without saving outputs");
+        }
+    }
+    flag
+}
+
+fn capture(
+    out_dir: &Path,
+    calibration: Option<&Path>,
+    frames: Option<usize>,
+    seconds: Option<f64>,
+    no_register: bool,
+    config: Option<&Path>,
+) -> Result<(), AppError> {
+    let config = load_config(config)?;
+    if frames == Some(0) {
+        return Err(AppError::Usage("--frames must be at least 1".into()));
+    }
+    if let Some(s) = seconds.filter(|s| !(s.is_finite() && *s > 0.0)) {
+        return Err(AppError::Usage(format!(
+            "--seconds {s} must be a positive number"
+        )));
+    }
+    let calibration = match calibration {
+        Some(p) => Calibration::load(p)?,
+        None => {
+            warn!("no --calibration given: using the Kinect v1 defaults (the device's factory calibration is not read yet)");
+            Calibration::kinect_default()
+        }
+    };
+    let out = OutputDir::new(out_dir);
+    let recorder = FakenectWriter::create(out_dir)?;
+    let source = match FreenectSource::open(&config.acquisition) {
+        Ok(s) => s,
+        Err(e) => {
+            // Nothing was recorded: leave no empty session behind.
+            let _ = std::fs::remove_file(out.index());
+            let _ = std::fs::remove_dir(out_dir);
+            return Err(e.into());
+        }
+    };
+    let device = source.device().clone();
+    let stats = source.stats_handle();
+    std::fs::write(out.calibration(), calibration.to_toml()).map_err(|source| {
+        AppError::Output {
+            path: out.calibration(),
+            source,
+        }
+    })?;
+    let manifest = Manifest::started(
+        "device",
+        &device.serial,
+        &String::from(device.video),
+        device.video_width,
+        device.video_height,
+        CALIBRATION_FILE,
+    );
+    manifest.save(&out.manifest())?;
+    println!(
+        "kinectd capture: recording Kinect {} into {} at {} fps{}; Ctrl-C to stop",
+        device.serial,
+        out_dir.display(),
+        config.acquisition.target_fps,
+        if no_register {
+            " (not registering)"
+        } else {
+            ""
+        }
+    );
+    let limited = Limited::new(
+        source,
+        frames,
+        seconds.map(std::time::Duration::from_secs_f64),
+    );
+    let reopen = || replay::open(out_dir, &config.replay);
+    let on_recorded =
+        |n: usize| -> Result<(), AppError> { Ok(manifest.save_finished(n, &out.manifest())?) };
+    let acquisition = || {
+        let driver = stats.lock().map(|s| s.clone()).unwrap_or_default();
+        Some(json!({ "device": device, "driver": driver, "config": config.acquisition }))
+    };
+    let summary = process(Job {
+        source: Box::new(limited),
+        reopen: &reopen,
+        calibration: &calibration,
+        config: &config,
+        register: !no_register,
+        recorder: Some(recorder),
+        out: &out,
+        stop: interrupt_flag(),
+        on_recorded: &on_recorded,
+        acquisition: &acquisition,
+    })?;
+    print_summary("capture", &out, &summary);
+    if no_register {
+        println!(
+            "register it later with `kinectd replay {} --out {}`",
+            out_dir.display(),
+            out_dir.display()
+        );
+    }
+    match summary.ending {
+        Ending::DeviceLost { serial, reason } => Err(AppError::DeviceLost {
+            serial,
+            reason,
+            out: out_dir.to_owned(),
+        }),
+        _ => Ok(()),
+    }
+}
+
+fn devices() -> Result<(), AppError> {
+    let list = driver::list_devices()?;
+    if list.is_empty() {
+        return Err(DriverError::NoDevice { index: 0, found: 0 }.into());
+    }
+    for d in &list {
+        let serial = match &d.serial {
+            Ok(s) => s.clone(),
+            Err(why) => format!("unknown ({why})"),
+        };
+        let opened = match (&d.opened, &d.subdevices) {
+            (Err(why), _) => format!("could not open: {why}"),
+            (Ok(()), Ok(sub)) => {
+                let names: Vec<&str> = [
+                    (sub.camera, "camera"),
+                    (sub.motor, "motor"),
+                    (sub.audio, "audio"),
+                ]
+                .into_iter()
+                .filter_map(|(on, n)| on.then_some(n))
+                .collect();
+                format!(
+                    "opened: {}",
+                    if names.is_empty() {
+                        "nothing".into()
+                    } else {
+                        names.join(", ")
+                    }
+                )
+            }
+            (Ok(()), Err(why)) => format!(
+                "opened (camera and motor requested; which subdevices opened is unknown: {why})"
+            ),
+        };
+        println!("#{}  serial {serial}  {opened}", d.index);
+    }
     Ok(())
 }

@@ -59,17 +59,26 @@ pub enum Command {
     },
     /// Live: open the Kinect, record and register until Ctrl-C or a limit.
     Capture {
+        /// Session directory (must not hold a recording yet).
         #[arg(long)]
         out: PathBuf,
+        /// calibration.toml of this sensor (copied into the session).
         #[arg(long)]
         calibration: Option<PathBuf>,
+        /// Stop after this many frames.
         #[arg(long)]
         frames: Option<usize>,
+        /// Stop after this many seconds.
         #[arg(long)]
         seconds: Option<f64>,
+        /// Record only; register later with `kinectd replay`.
         #[arg(long)]
         no_register: bool,
+        #[arg(long)]
+        config: Option<PathBuf>,
     },
+    /// List the connected Kinects: index, serial, which subdevices open.
+    Devices,
     /// The service: wait for a Kinect, run sessions on command, survive unplugging.
     Run {
         #[arg(long)]

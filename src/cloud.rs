@@ -192,13 +192,13 @@ mod tests {
         let raw = DepthImage {
             width: 8,
             height: 6,
-            data: vec![700; 48],
+            data: vec![700; 48].into(),
             units: DepthUnits::RawDisparity,
         };
         let mm = DepthImage {
             width: 8,
             height: 6,
-            data: vec![(z * 1000.0).round() as u16; 48],
+            data: vec![(z * 1000.0).round() as u16; 48].into(),
             units: DepthUnits::Scaled { per_metre: 1000.0 },
         };
         let a = bp.cloud(&raw, 1, 0.4, 7.0);
@@ -221,7 +221,7 @@ mod tests {
         let d = DepthImage {
             width: 4,
             height: 1,
-            data: vec![2047, 0, 700, 1050],
+            data: vec![2047, 0, 700, 1050].into(),
             units: DepthUnits::RawDisparity,
         };
         let c = bp.cloud(&d, 1, 0.4, 7.0);

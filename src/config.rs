@@ -9,12 +9,14 @@ use serde::{Deserialize, Serialize};
 use crate::adjust::map::MapConfig;
 use crate::pipeline::PipelineConfig;
 use crate::registration::RegistrationConfig;
+use crate::source::freenect::driver::AcquisitionConfig;
 use crate::source::replay::ReplayConfig;
 use crate::source::synthetic::SyntheticConfig;
 
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Config {
+    pub acquisition: AcquisitionConfig,
     pub pipeline: PipelineConfig,
     pub registration: RegistrationConfig,
     pub map: MapConfig,
@@ -55,6 +57,7 @@ impl Config {
 
     /// Checks every value; the message names the key.
     pub fn validate(&self) -> Result<(), String> {
+        self.acquisition.validate()?;
         self.pipeline.validate()?;
         self.registration.validate()?;
         self.map.validate()?;

@@ -8,20 +8,26 @@
 //! # Threads and data flow
 //!
 //! ```text
+//!  Kinect ─libfreenect─▶ driver thread: callbacks copy into pooled buffers,
+//!                        pair depth+video by device ticks, decimate to target fps
+//!                                  │ (bounded, counted drops)
+//!                                  ▼
 //!  FrameSource (source thread)                 registration worker              session writer (caller's thread)
 //!  ─────────────────────────                   ───────────────────              ────────────────────────────────
-//!  replay: fakenect / TUM / session   frame    cloud (eqs. 12–14)       pose    odometry.tum line per frame
-//!  synthetic: rendered room  ───────▶ queue ──▶ cells + centroids (29) ─queue─▶ report entries, progress/status
-//!  (live driver: issue #3)     │     (bounded, k-d tree (kiddo)       (bounded,
-//!                              │     block or  ICP (§2.2.2, eq. 15)    lossless)
-//!                              │     drop-oldest, counted)
-//!                              └──▶ record queue (lossless) ──▶ recorder thread: fakenect layout, INDEX.txt
+//!  live: FreenectSource               frame    cloud (eqs. 12–14)       pose    odometry.tum line per frame
+//!  replay: fakenect / TUM / session ─▶ queue ──▶ cells + centroids (29) ─queue─▶ report entries, progress/status
+//!  synthetic: rendered room    │     (bounded, k-d tree (kiddo)       (bounded,
+//!                              │     block, or ICP (§2.2.2, eq. 15)    lossless)
+//!                              │     drop-oldest when live, counted)
+//!                              └──▶ record queue ──▶ recorder thread: fakenect layout, INDEX.txt
+//!                                   (replay waits for it; live counts any overflow as an ERROR)
 //!
 //!  post-session (after the threads end; reads only the input/session directory):
 //!      trajectory.tum (global adjustment §2.3: not built yet, = odometry) → map.ply (voxel fusion, §2.3.1) → report.json
 //! ```
 //!
-//! - [`source`]: the [`source::FrameSource`] trait and its implementations.
+//! - [`source`]: the [`source::FrameSource`] trait and its implementations;
+//!   all `unsafe` is in [`source::freenect::ffi`], beside the bindings.
 //! - [`registration`]: pairwise registration (ICP today; SIFT coarse step: issue #4).
 //! - [`adjust`]: the post-session stage and the map.
 //! - [`session`]: directory layout, recorder, manifest, report.

@@ -93,6 +93,18 @@ pub enum PipelineError {
     Panicked(&'static str),
 }
 
+/// Why the frames stopped.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Ending {
+    /// The recording or walk had no more frames.
+    EndOfInput,
+    /// `stop` was set (Ctrl-C, a frame or time limit).
+    Stopped,
+    /// The live device stopped delivering frames.
+    DeviceLost { serial: String, reason: String },
+}
+
 /// Everything the run produced, for the post-session stage and the report.
 pub struct PipelineOutcome {
     pub registrations: Vec<FrameRegistration>,
@@ -101,22 +113,27 @@ pub struct PipelineOutcome {
     pub bad_frames: Vec<BadFrame>,
     /// Frames the recorder wrote, when recording.
     pub recorded: Option<usize>,
+    pub ending: Ending,
 }
 
 #[derive(Default)]
 struct Counters {
+    /// Frames the source delivered.
+    frames_in: AtomicU64,
     registration_drops: AtomicU64,
+    record_drops: AtomicU64,
     record_errors: AtomicU64,
     bad_frames: Mutex<Vec<BadFrame>>,
 }
 
-/// Runs `source` through registration, writing `odometry.tum` as poses come
-/// and recording every frame with `recorder` when given. `stop` ends the run
-/// early (the frames already read are still processed).
+/// Runs `source` through registration (unless `registration` is `None`),
+/// writing `odometry.tum` as poses come, and records every frame with
+/// `recorder` when given. `stop` ends the run early; the frames already read
+/// are still processed and recorded.
 pub fn run(
     mut source: Box<dyn FrameSource>,
     calibration: &Calibration,
-    registration: &RegistrationConfig,
+    registration: Option<&RegistrationConfig>,
     config: &PipelineConfig,
     recorder: Option<FakenectWriter>,
     out: &OutputDir,
@@ -127,10 +144,13 @@ pub fn run(
     let (frame_tx, frame_rx) = bounded::<SharedFrame>(config.frame_queue_capacity);
     let (pose_tx, pose_rx) = bounded::<FrameRegistration>(config.pose_queue_capacity);
     let (record_tx, record_rx) = bounded::<SharedFrame>(config.record_queue_capacity);
-    let mut odometry = TumWriter::create(
-        &out.odometry(),
-        "kinectd odometry: chained pairwise registrations, world_from_camera",
-    )?;
+    let mut odometry = match registration {
+        Some(_) => Some(TumWriter::create(
+            &out.odometry(),
+            "kinectd odometry: chained pairwise registrations, world_from_camera",
+        )?),
+        None => None,
+    };
     let started = Instant::now();
 
     let recorder_thread = recorder.map(|mut writer| {
@@ -153,33 +173,48 @@ pub fn run(
     });
     let recorder_thread = recorder_thread.transpose()?;
     let recording = recorder_thread.is_some();
+    let registering = registration.is_some();
 
     let source_thread = {
         let counters = Arc::clone(&counters);
-        let overflow = config.overflow;
+        let overflow = if info.live {
+            Overflow::DropOldest
+        } else {
+            config.overflow
+        };
         let drain = frame_rx.clone();
         std::thread::Builder::new()
             .name("source".into())
-            .spawn(move || -> Result<(), SourceError> {
+            .spawn(move || -> Result<Ending, SourceError> {
                 let record_tx = recording.then_some(record_tx);
-                while !stop.load(Ordering::Relaxed) {
+                let frame_tx = registering.then_some(frame_tx);
+                loop {
+                    if stop.load(Ordering::Relaxed) {
+                        return Ok(Ending::Stopped);
+                    }
                     match source.next_frame() {
                         Ok(Some(frame)) => {
+                            counters.frames_in.fetch_add(1, Ordering::Relaxed);
                             let frame = Arc::new(frame);
                             if let Some(tx) = &record_tx {
-                                // Lossless: wait for the recorder.
-                                if tx.send(Arc::clone(&frame)).is_err() {
-                                    error!(
-                                        "recorder stopped; frame {} is not recorded",
-                                        frame.index
-                                    );
+                                record(tx, Arc::clone(&frame), info.live, &counters);
+                            }
+                            if let Some(tx) = &frame_tx {
+                                if !enqueue(tx, &drain, frame, overflow, &counters) {
+                                    return Ok(Ending::Stopped);
                                 }
                             }
-                            if !enqueue(&frame_tx, &drain, frame, overflow, &counters) {
-                                break;
-                            }
                         }
-                        Ok(None) => break,
+                        Ok(None) => {
+                            return Ok(if stop.load(Ordering::Relaxed) {
+                                Ending::Stopped
+                            } else {
+                                Ending::EndOfInput
+                            });
+                        }
+                        Err(SourceError::DeviceLost { serial, reason }) => {
+                            return Ok(Ending::DeviceLost { serial, reason })
+                        }
                         Err(e) if e.is_recoverable() => {
                             let index = match &e {
                                 SourceError::BadFrame { index, .. } => *index,
@@ -200,34 +235,42 @@ pub fn run(
                         Err(e) => return Err(e),
                     }
                 }
-                Ok(())
             })
             .map_err(|_| PipelineError::Panicked("source"))?
     };
 
-    let worker_thread = {
-        let calibration = calibration.clone();
-        let registration = registration.clone();
-        std::thread::Builder::new()
-            .name("registration".into())
-            .spawn(move || {
-                let mut registrar = Registrar::new(registration, calibration);
-                for frame in frame_rx {
-                    if pose_tx.send(registrar.process(&frame)).is_err() {
-                        break;
-                    }
-                }
-            })
-            .map_err(|_| PipelineError::Panicked("registration"))?
+    let worker_thread = match registration {
+        Some(registration) => {
+            let calibration = calibration.clone();
+            let registration = registration.clone();
+            Some(
+                std::thread::Builder::new()
+                    .name("registration".into())
+                    .spawn(move || {
+                        let mut registrar = Registrar::new(registration, calibration);
+                        for frame in frame_rx {
+                            if pose_tx.send(registrar.process(&frame)).is_err() {
+                                break;
+                            }
+                        }
+                    })
+                    .map_err(|_| PipelineError::Panicked("registration"))?,
+            )
+        }
+        None => {
+            drop(pose_tx);
+            None
+        }
     };
 
-    let progress = Progress::new(info.frames, config.status_interval_s);
+    let progress = Progress::new(info.frames, config.status_interval_s, info.live);
     let mut registrations = Vec::new();
     let mut reports = Vec::new();
     let mut write_error = None;
+    let mut failed_in_a_row = 0;
     for r in pose_rx {
-        if write_error.is_none() {
-            if let Err(e) = odometry.push(&Stamped {
+        if let (None, Some(w)) = (&write_error, odometry.as_mut()) {
+            if let Err(e) = w.push(&Stamped {
                 timestamp: r.timestamp,
                 pose: r.world_from_camera,
             }) {
@@ -237,20 +280,40 @@ pub fn run(
         }
         if let Some(f) = &r.failure {
             warn!(frame = r.index, "registration failed: {f}");
+            failed_in_a_row += 1;
+        } else {
+            failed_in_a_row = 0;
         }
         reports.push(FrameReport::from_registration(&r));
         registrations.push(r);
-        progress.update(
-            registrations.len(),
-            started.elapsed(),
-            counters.registration_drops.load(Ordering::Relaxed),
-        );
+        progress.update(&Status {
+            frames_in: counters.frames_in.load(Ordering::Relaxed),
+            registered: registrations.len(),
+            elapsed: started.elapsed(),
+            drops: counters.registration_drops.load(Ordering::Relaxed)
+                + counters.record_drops.load(Ordering::Relaxed),
+            failed_in_a_row,
+        });
+    }
+    if !registering {
+        // Only recording: report progress until the source ends.
+        while !source_thread.is_finished() {
+            progress.update(&Status {
+                frames_in: counters.frames_in.load(Ordering::Relaxed),
+                registered: 0,
+                elapsed: started.elapsed(),
+                drops: counters.record_drops.load(Ordering::Relaxed),
+                failed_in_a_row: 0,
+            });
+            std::thread::park_timeout(Duration::from_millis(200));
+        }
     }
     progress.finish();
     let wall_s = started.elapsed().as_secs_f64();
-    worker_thread
-        .join()
-        .map_err(|_| PipelineError::Panicked("registration"))?;
+    if let Some(t) = worker_thread {
+        t.join()
+            .map_err(|_| PipelineError::Panicked("registration"))?;
+    }
     let source_result = source_thread
         .join()
         .map_err(|_| PipelineError::Panicked("source"))?;
@@ -261,11 +324,13 @@ pub fn run(
             .ok(),
         None => None,
     };
-    odometry.finish()?;
+    if let Some(w) = odometry {
+        w.finish()?;
+    }
     if let Some(e) = write_error {
         return Err(e.into());
     }
-    source_result?;
+    let ending = source_result?;
 
     let bad_frames = counters
         .bad_frames
@@ -281,6 +346,7 @@ pub fn run(
         frames,
         registered,
         failed: frames - registered,
+        frames_in: counters.frames_in.load(Ordering::Relaxed) as usize,
         fps: if wall_s > 0.0 {
             frames as f64 / wall_s
         } else {
@@ -298,7 +364,7 @@ pub fn run(
         },
         drops: Drops {
             registration_queue: counters.registration_drops.load(Ordering::Relaxed),
-            record_queue: 0,
+            record_queue: counters.record_drops.load(Ordering::Relaxed),
             record_errors: counters.record_errors.load(Ordering::Relaxed),
             bad_frames: bad_frames.len() as u64,
         },
@@ -311,7 +377,31 @@ pub fn run(
         totals,
         bad_frames,
         recorded,
+        ending,
     })
+}
+
+/// Hands a frame to the recorder. A replay waits for it (nothing is lost);
+/// a live source cannot wait, so a full record queue loses the frame — an
+/// ERROR, counted, since the recorder is meant never to fall behind.
+fn record(tx: &Sender<SharedFrame>, frame: SharedFrame, live: bool, counters: &Counters) {
+    let index = frame.index;
+    let sent = if live {
+        match tx.try_send(frame) {
+            Ok(()) => true,
+            Err(TrySendError::Full(_)) => {
+                counters.record_drops.fetch_add(1, Ordering::Relaxed);
+                error!("record queue full: frame {index} is NOT recorded (the disk is too slow)");
+                return;
+            }
+            Err(TrySendError::Disconnected(_)) => false,
+        }
+    } else {
+        tx.send(frame).is_ok()
+    };
+    if !sent {
+        error!("recorder stopped; frame {index} is not recorded");
+    }
 }
 
 /// Puts a frame on the frame queue by the overflow policy; false when the
@@ -347,43 +437,82 @@ fn enqueue(
     }
 }
 
+/// What the status line shows.
+struct Status {
+    frames_in: u64,
+    registered: usize,
+    elapsed: Duration,
+    drops: u64,
+    failed_in_a_row: usize,
+}
+
 /// A progress bar on a terminal, plain log lines otherwise.
 struct Progress {
     bar: Option<indicatif::ProgressBar>,
     interval: Duration,
     last_line: Mutex<Instant>,
+    live: bool,
 }
 
 impl Progress {
-    fn new(frames: Option<usize>, interval_s: f64) -> Self {
+    fn new(frames: Option<usize>, interval_s: f64, live: bool) -> Self {
         let bar = std::io::stderr().is_terminal().then(|| {
             let bar = match frames {
                 Some(n) => indicatif::ProgressBar::new(n as u64),
-                None => indicatif::ProgressBar::no_length(),
+                None => indicatif::ProgressBar::new_spinner(),
             };
-            let style = indicatif::ProgressStyle::with_template(
-                "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} frames  {msg}",
-            )
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar());
-            bar.set_style(style);
+            let template = if frames.is_some() {
+                "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} frames  {msg}"
+            } else {
+                "{spinner} [{elapsed_precise}] {msg}"
+            };
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(template)
+                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            );
             bar
         });
         Self {
             bar,
             interval: Duration::from_secs_f64(interval_s),
             last_line: Mutex::new(Instant::now()),
+            live,
         }
     }
 
-    fn update(&self, done: usize, elapsed: Duration, drops: u64) {
-        let fps = done as f64 / elapsed.as_secs_f64().max(1e-9);
+    fn update(&self, s: &Status) {
+        let secs = s.elapsed.as_secs_f64().max(1e-9);
+        let tracking = match s.failed_in_a_row {
+            0 => "tracking".to_owned(),
+            n => format!("LOST tracking ({n} frames)"),
+        };
+        let msg = if self.live {
+            format!(
+                "{} in ({:.1} fps), {} registered ({:.1} fps), {} dropped, {tracking}",
+                s.frames_in,
+                s.frames_in as f64 / secs,
+                s.registered,
+                s.registered as f64 / secs,
+                s.drops
+            )
+        } else {
+            format!(
+                "{:.1} fps  {} dropped  {tracking}",
+                s.registered as f64 / secs,
+                s.drops
+            )
+        };
         if let Some(bar) = &self.bar {
-            bar.set_position(done as u64);
-            bar.set_message(format!("{fps:.1} fps  {drops} dropped"));
+            bar.set_position(if self.live {
+                s.frames_in
+            } else {
+                s.registered as u64
+            });
+            bar.set_message(msg);
         } else if let Ok(mut last) = self.last_line.lock() {
             if last.elapsed() >= self.interval {
                 *last = Instant::now();
-                info!("{done} frames registered, {fps:.1} fps, {drops} dropped");
+                info!("{msg}");
             }
         }
     }
@@ -413,12 +542,12 @@ mod tests {
                 rgb: crate::frame::RgbImage {
                     width: 1,
                     height: 1,
-                    data: vec![0; 3],
+                    data: vec![0; 3].into(),
                 },
                 depth: crate::frame::DepthImage {
                     width: 1,
                     height: 1,
-                    data: vec![0],
+                    data: vec![0].into(),
                     units: crate::frame::DepthUnits::RawDisparity,
                 },
             })

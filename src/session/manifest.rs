@@ -51,6 +51,42 @@ pub enum ManifestError {
 }
 
 impl Manifest {
+    /// The manifest of a recording that starts now (`complete = false`).
+    pub fn started(
+        source: &str,
+        device_serial: &str,
+        video: &str,
+        width: usize,
+        height: usize,
+        calibration: &str,
+    ) -> Self {
+        Self {
+            software: format!("kinectd {}", env!("CARGO_PKG_VERSION")),
+            created_unix_s: std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0.0, |d| d.as_secs_f64()),
+            source: source.to_owned(),
+            device_serial: device_serial.to_owned(),
+            video: video.to_owned(),
+            width,
+            height,
+            depth: "11bit".into(),
+            calibration: calibration.to_owned(),
+            frames: 0,
+            complete: false,
+        }
+    }
+
+    /// Saves this manifest as finished with `frames` frames.
+    pub fn save_finished(&self, frames: usize, path: &Path) -> Result<(), ManifestError> {
+        Manifest {
+            frames,
+            complete: true,
+            ..self.clone()
+        }
+        .save(path)
+    }
+
     pub fn load(path: &Path) -> Result<Self, ManifestError> {
         let text = std::fs::read_to_string(path).map_err(|source| ManifestError::Read {
             path: path.to_owned(),

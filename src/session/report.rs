@@ -89,8 +89,11 @@ pub struct BadFrame {
 /// Whole-run figures.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct Totals {
-    /// Frames read from the source (each has a line in odometry.tum and trajectory.tum).
+    /// Frames registered (each has a line in odometry.tum and trajectory.tum).
     pub frames: usize,
+    /// Frames the source delivered (more than `frames` when the registration
+    /// queue dropped some, or when only recording).
+    pub frames_in: usize,
     pub registered: usize,
     pub failed: usize,
     /// Frames registered per second of wall time, source start to last pose.
@@ -120,6 +123,10 @@ pub struct Report {
     pub input: serde_json::Value,
     pub calibration: serde_json::Value,
     pub config: serde_json::Value,
+    /// Why the frames stopped.
+    pub ending: crate::pipeline::Ending,
+    /// Live captures: the device and the driver's counters.
+    pub acquisition: Option<serde_json::Value>,
     pub totals: Totals,
     pub post_session: Option<PostSession>,
     pub bad_frames: Vec<BadFrame>,

@@ -195,6 +195,8 @@ impl FakenectSource {
             unpaired_rgb: rgb.len() - pairs.len(),
             unpaired_depth: depth.len() - pairs.len(),
             groundtruth,
+            live: false,
+            device_serial: None,
         };
         Ok(Self {
             dir: dir.to_owned(),
@@ -249,13 +251,13 @@ mod tests {
         let d = DepthImage {
             width: 4,
             height: 2,
-            data: vec![700; 8],
+            data: vec![700; 8].into(),
             units: DepthUnits::RawDisparity,
         };
         let r = RgbImage {
             width: 4,
             height: 2,
-            data: vec![9; 24],
+            data: vec![9; 24].into(),
         };
         let dn = entry_file_name(EntryKind::Depth, t, ticks);
         let rn = entry_file_name(EntryKind::Rgb, t + 0.001, ticks.wrapping_add(60_000));

@@ -5,9 +5,10 @@
 //!   (`rgb.txt` + `depth.txt`) and kinectd session directories, with pacing.
 //! - [`synthetic`]: a seeded, textured room rendered with the Kinect's noise
 //!   along a known trajectory: the ground truth for tests and the demo.
-//! - The live libfreenect driver is not built yet (issue #3).
+//! - [`freenect`]: the live Kinect through libfreenect (bindgen).
 
 pub mod fakenect;
+pub mod freenect;
 pub mod pairing;
 pub mod pnm;
 pub mod replay;
@@ -32,6 +33,8 @@ pub enum SourceKind {
     Tum,
     /// The synthetic renderer.
     Synthetic,
+    /// A live Kinect through libfreenect.
+    Device,
 }
 
 impl SourceKind {
@@ -41,6 +44,7 @@ impl SourceKind {
             SourceKind::Session => "kinectd session",
             SourceKind::Tum => "TUM RGB-D folder",
             SourceKind::Synthetic => "synthetic room",
+            SourceKind::Device => "Kinect",
         }
     }
 }
@@ -57,6 +61,10 @@ pub struct SourceInfo {
     pub unpaired_depth: usize,
     /// A ground-truth trajectory that comes with the input.
     pub groundtruth: Option<PathBuf>,
+    /// A live sensor: frames cannot wait, so queues drop rather than block.
+    pub live: bool,
+    /// The device's serial number, for live sources.
+    pub device_serial: Option<String>,
 }
 
 /// Errors of frame sources.
@@ -85,12 +93,59 @@ pub enum SourceError {
     /// One frame could not be read; the source can go on with the next.
     #[error("frame {index} skipped: {reason}")]
     BadFrame { index: usize, reason: String },
+    /// The live device stopped delivering frames.
+    #[error("the Kinect (serial {serial}) was lost: {reason}")]
+    DeviceLost { serial: String, reason: String },
 }
 
 impl SourceError {
     /// True when the source can continue after this error (a bad frame).
     pub fn is_recoverable(&self) -> bool {
         matches!(self, SourceError::BadFrame { .. })
+    }
+}
+
+/// A source cut short after a number of frames or a time, whichever first.
+pub struct Limited<S> {
+    inner: S,
+    max_frames: Option<usize>,
+    max_duration: Option<std::time::Duration>,
+    started: std::time::Instant,
+    delivered: usize,
+}
+
+impl<S: FrameSource> Limited<S> {
+    pub fn new(
+        inner: S,
+        max_frames: Option<usize>,
+        max_duration: Option<std::time::Duration>,
+    ) -> Self {
+        Self {
+            inner,
+            max_frames,
+            max_duration,
+            started: std::time::Instant::now(),
+            delivered: 0,
+        }
+    }
+}
+
+impl<S: FrameSource> FrameSource for Limited<S> {
+    fn info(&self) -> &SourceInfo {
+        self.inner.info()
+    }
+
+    fn next_frame(&mut self) -> Result<Option<Frame>, SourceError> {
+        if self.max_frames.is_some_and(|n| self.delivered >= n)
+            || self
+                .max_duration
+                .is_some_and(|d| self.started.elapsed() >= d)
+        {
+            return Ok(None);
+        }
+        let frame = self.inner.next_frame()?;
+        self.delivered += usize::from(frame.is_some());
+        Ok(frame)
     }
 }
 

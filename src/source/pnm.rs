@@ -197,7 +197,7 @@ pub fn decode_ppm(bytes: &[u8], path: &Path) -> Result<RgbImage, PnmError> {
     Ok(RgbImage {
         width: h.width,
         height: h.height,
-        data: bytes[h.data_offset..h.data_offset + n].to_vec(),
+        data: bytes[h.data_offset..h.data_offset + n].to_vec().into(),
     })
 }
 
@@ -263,7 +263,7 @@ pub fn decode_disparity_pgm(
         DepthImage {
             width: h.width,
             height: h.height,
-            data,
+            data: data.into(),
             units: DepthUnits::RawDisparity,
         },
         order,
@@ -286,7 +286,7 @@ pub fn encode_ppm(image: &RgbImage) -> Vec<u8> {
 pub fn encode_disparity_pgm(image: &DepthImage) -> Vec<u8> {
     let mut out = format!("P5 {} {} 65535\n", image.width, image.height).into_bytes();
     out.reserve(image.data.len() * 2);
-    for d in &image.data {
+    for d in image.data.iter() {
         out.extend_from_slice(&d.to_le_bytes());
     }
     out
@@ -355,7 +355,7 @@ mod tests {
         let img = RgbImage {
             width: 3,
             height: 2,
-            data: (0..18).collect(),
+            data: (0..18).collect::<Vec<u8>>().into(),
         };
         let back = decode_ppm(&encode_ppm(&img), Path::new("r.ppm")).unwrap();
         assert_eq!(back, img);

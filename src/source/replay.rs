@@ -84,7 +84,9 @@ pub fn open(input: &Path, config: &ReplayConfig) -> Result<Box<dyn FrameSource>,
             tolerance_s,
             config.tum_depth_per_metre,
         )?),
-        SourceKind::Synthetic => unreachable!("detect never returns Synthetic"),
+        SourceKind::Synthetic | SourceKind::Device => {
+            unreachable!("detect returns only recorded layouts")
+        }
     })
 }
 

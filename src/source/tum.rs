@@ -98,6 +98,8 @@ impl TumSource {
             unpaired_rgb: rgb.len() - pairs.len(),
             unpaired_depth: depth.len() - pairs.len(),
             groundtruth,
+            live: false,
+            device_serial: None,
         };
         Ok(Self {
             dir: dir.to_owned(),
@@ -145,7 +147,7 @@ pub fn read_rgb_image(path: &Path) -> Result<RgbImage, String> {
     Ok(RgbImage {
         width: w as usize,
         height: h as usize,
-        data: img.into_raw(),
+        data: img.into_raw().into(),
     })
 }
 
@@ -157,7 +159,7 @@ pub fn read_depth_png(path: &Path, per_metre: f64) -> Result<DepthImage, String>
             Ok(DepthImage {
                 width: w as usize,
                 height: h as usize,
-                data: img.into_raw(),
+                data: img.into_raw().into(),
                 units: DepthUnits::Scaled { per_metre },
             })
         }

@@ -102,7 +102,7 @@ fn missing_input_and_unbuilt_parts_say_so() {
         "{}",
         stderr(&o)
     );
-    let o = kinectd(&["capture", "--out", dir.path().join("c").to_str().unwrap()]);
+    let o = kinectd(&["run"]);
     assert_eq!(o.status.code(), Some(69));
     assert!(stderr(&o).contains("not built yet"), "{}", stderr(&o));
     let rec = dir.path().join("rec");

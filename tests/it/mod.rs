@@ -1,6 +1,7 @@
 pub mod cli_errors;
 pub mod demo;
 pub mod eval_cli;
+pub mod fakenect;
 pub mod real_data;
 
 use std::path::{Path, PathBuf};

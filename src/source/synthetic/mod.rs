@@ -281,7 +281,7 @@ impl Renderer {
         DepthImage {
             width: w,
             height: h,
-            data,
+            data: data.into(),
             units: DepthUnits::RawDisparity,
         }
     }
@@ -326,7 +326,7 @@ impl Renderer {
         RgbImage {
             width: w,
             height: h,
-            data: pixels.into_iter().flatten().collect(),
+            data: pixels.into_iter().flatten().collect::<Vec<u8>>().into(),
         }
     }
 }
@@ -351,6 +351,8 @@ impl SyntheticSource {
             unpaired_rgb: 0,
             unpaired_depth: 0,
             groundtruth: None,
+            live: false,
+            device_serial: None,
         };
         Ok(Self {
             renderer,

@@ -1,0 +1,247 @@
+//! The real libfreenect code path, under libfreenect's own `fakenect`
+//! (Debian package libfreenect-bin), which replays a recording behind the
+//! real API. The recording is made by kinectd's synthetic source.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::OnceLock;
+
+use kinectd::session::recorder::FakenectWriter;
+use kinectd::source::synthetic::{SyntheticConfig, SyntheticSource};
+use kinectd::source::FrameSource;
+
+use super::{kinectd, poses, stderr, stdout};
+
+/// Frames in the synthetic recording (fakenect replays at 30 Hz: 1.5 s).
+const FRAMES: usize = 45;
+
+fn recording() -> &'static Path {
+    static DIR: OnceLock<tempfile::TempDir> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let mut source = SyntheticSource::new(&SyntheticConfig {
+            frames: FRAMES,
+            seed: 3,
+            ..SyntheticConfig::default()
+        })
+        .unwrap();
+        let mut writer = FakenectWriter::create(dir.path()).unwrap();
+        while let Some(f) = source.next_frame().unwrap() {
+            writer.write(&f).unwrap();
+        }
+        writer.finish().unwrap();
+        std::fs::write(
+            dir.path().join("calibration.toml"),
+            source.calibration().to_toml(),
+        )
+        .unwrap();
+        dir
+    })
+    .path()
+}
+
+/// `fakenect REC kinectd ARGS`.
+fn under_fakenect(rec: &Path, args: &[&str]) -> Output {
+    let fakenect = ["/usr/bin/fakenect", "/usr/local/bin/fakenect"].into_iter().find(|p| Path::new(p).is_file()).unwrap_or_else(|| {
+        panic!("fakenect is not installed: sudo apt-get install libfreenect-bin (the README's first command does)")
+    });
+    Command::new(fakenect)
+        .arg(rec)
+        .arg(env!("CARGO_BIN_EXE_kinectd"))
+        .args(args)
+        .env("KINECTD_LOG", "info")
+        .output()
+        .expect("fakenect runs")
+}
+
+fn config(dir: &Path, text: &str) -> PathBuf {
+    let p = dir.join("kinectd.toml");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// The sample bytes of every `kind` ('d' or 'r') image, in INDEX order.
+fn images(dir: &Path, kind: char) -> Vec<Vec<u8>> {
+    std::fs::read_to_string(dir.join("INDEX.txt"))
+        .unwrap()
+        .lines()
+        .filter(|l| l.starts_with(kind))
+        .map(|l| {
+            let b = std::fs::read(dir.join(l.trim())).unwrap();
+            let header = b.iter().position(|&c| c == b'\n').unwrap();
+            b[header + 1..].to_vec()
+        })
+        .collect()
+}
+
+#[test]
+fn capture_records_every_frame_and_ends_as_a_lost_device() {
+    let work = tempfile::tempdir().unwrap();
+    let cfg = config(work.path(), "[acquisition]\ntarget_fps = 30.0\n");
+    let a = work.path().join("a");
+    let o = under_fakenect(
+        recording(),
+        &[
+            "capture",
+            "--out",
+            a.to_str().unwrap(),
+            "--config",
+            cfg.to_str().unwrap(),
+        ],
+    );
+    // The end of a fakenect recording is the lost-device path: distinct code, clear message.
+    assert_eq!(o.status.code(), Some(75), "{}\n{}", stdout(&o), stderr(&o));
+    let e = stderr(&o);
+    assert!(e.contains("was lost") && e.contains("finalized"), "{e}");
+    // Every frame arrived, byte for byte.
+    assert_eq!(images(&a, 'd').len(), FRAMES);
+    assert_eq!(images(&a, 'd'), images(recording(), 'd'));
+    assert_eq!(images(&a, 'r'), images(recording(), 'r'));
+    // The session is finalized and has its outputs.
+    let manifest = std::fs::read_to_string(a.join("session.toml")).unwrap();
+    assert!(
+        manifest.contains("complete = true") && manifest.contains(&format!("frames = {FRAMES}")),
+        "{manifest}"
+    );
+    assert_eq!(poses(&a.join("trajectory.tum")), FRAMES);
+    assert!(a.join("map.ply").is_file());
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(a.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["ending"]["kind"], "device_lost");
+    assert_eq!(report["acquisition"]["driver"]["queue_drops"], 0);
+    assert_eq!(report["totals"]["drops"]["record_queue"], 0);
+
+    // What kinectd recorded replays again under fakenect, identically ...
+    let b = work.path().join("b");
+    let o = under_fakenect(
+        &a,
+        &[
+            "capture",
+            "--out",
+            b.to_str().unwrap(),
+            "--config",
+            cfg.to_str().unwrap(),
+            "--no-register",
+        ],
+    );
+    assert_eq!(o.status.code(), Some(75), "{}", stderr(&o));
+    assert_eq!(images(&b, 'd'), images(&a, 'd'));
+    assert_eq!(images(&b, 'r'), images(&a, 'r'));
+    assert!(
+        !b.join("trajectory.tum").exists(),
+        "--no-register only records"
+    );
+    // ... and through kinectd replay, which pairs the same frames.
+    let c = work.path().join("c");
+    let o = kinectd(&["replay", a.to_str().unwrap(), "--out", c.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(poses(&c.join("trajectory.tum")), FRAMES);
+}
+
+#[test]
+fn default_rate_keeps_25_of_every_30_frames_and_limits_stop_cleanly() {
+    let work = tempfile::tempdir().unwrap();
+    let a = work.path().join("a");
+    let o = under_fakenect(recording(), &["capture", "--out", a.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(75), "{}", stderr(&o));
+    let kept = images(&a, 'd').len();
+    // 45 frames at 30 Hz decimated to 25 Hz: 37 or 38.
+    assert!((37..=38).contains(&kept), "{kept} frames kept");
+    let b = work.path().join("b");
+    let o = under_fakenect(
+        recording(),
+        &["capture", "--out", b.to_str().unwrap(), "--frames", "10"],
+    );
+    assert!(
+        o.status.success(),
+        "a frame limit is a normal end: {}",
+        stderr(&o)
+    );
+    assert_eq!(images(&b, 'd').len(), 10);
+    assert_eq!(poses(&b.join("trajectory.tum")), 10);
+    // A session directory is never written over.
+    let o = under_fakenect(
+        recording(),
+        &["capture", "--out", b.to_str().unwrap(), "--frames", "3"],
+    );
+    assert_eq!(o.status.code(), Some(73), "{}", stderr(&o));
+    assert_eq!(images(&b, 'd').len(), 10);
+}
+
+#[test]
+fn devices_lists_one_device_under_fakenect() {
+    let o = under_fakenect(recording(), &["devices"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = stdout(&o);
+    let lines: Vec<&str> = out.lines().filter(|l| l.starts_with('#')).collect();
+    assert_eq!(lines.len(), 1, "{out}");
+    assert!(lines[0].starts_with("#0  serial "), "{out}");
+}
+
+#[test]
+fn without_a_kinect_devices_and_capture_say_so() {
+    // No fakenect: the real libfreenect, and no sensor on this machine.
+    let o = kinectd(&["devices"]);
+    assert_eq!(o.status.code(), Some(69), "{}\n{}", stdout(&o), stderr(&o));
+    let e = stderr(&o);
+    assert!(e.contains("Kinect") || e.contains("libfreenect"), "{e}");
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("s");
+    let o = kinectd(&["capture", "--out", out.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(69), "{}", stderr(&o));
+    assert!(
+        !out.join("INDEX.txt").exists(),
+        "no empty session is left behind"
+    );
+}
+
+#[test]
+fn ctrl_c_ends_a_capture_with_everything_saved() {
+    use std::os::unix::process::CommandExt;
+    let work = tempfile::tempdir().unwrap();
+    let a = work.path().join("a");
+    let child = Command::new("/usr/bin/fakenect")
+        .arg(recording())
+        .arg(env!("CARGO_BIN_EXE_kinectd"))
+        .args(["capture", "--out", a.to_str().unwrap()])
+        .env("KINECTD_LOG", "warn")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .process_group(0)
+        .spawn()
+        .expect("fakenect runs");
+    // Wait until frames are being recorded, then press Ctrl-C (the whole group, as a terminal does).
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+    while images_so_far(&a) < 5 && std::time::Instant::now() < deadline {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let pgid = child.id().to_string();
+    Command::new("kill")
+        .args(["-INT", "--", &format!("-{pgid}")])
+        .status()
+        .unwrap();
+    let o = child.wait_with_output().unwrap();
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "Ctrl-C is a normal end: {}",
+        stderr(&o)
+    );
+    let recorded = images(&a, 'd').len();
+    assert!((5..FRAMES).contains(&recorded), "{recorded} frames");
+    let manifest = std::fs::read_to_string(a.join("session.toml")).unwrap();
+    assert!(
+        manifest.contains("complete = true") && manifest.contains(&format!("frames = {recorded}")),
+        "{manifest}"
+    );
+    assert_eq!(poses(&a.join("trajectory.tum")), recorded);
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(a.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["ending"]["kind"], "stopped");
+}
+
+fn images_so_far(dir: &Path) -> usize {
+    std::fs::read_to_string(dir.join("INDEX.txt"))
+        .map(|t| t.lines().filter(|l| l.starts_with('d')).count())
+        .unwrap_or(0)
+}
