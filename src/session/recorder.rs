@@ -1,10 +1,12 @@
 //! The recorder: writes frames losslessly in the fakenect layout, so that
 //! libfreenect's `fakenect` and kinectd's replay both read the result.
 //!
-//! Crash safety: each image is written to a `.part` file and renamed into
-//! place before its line is appended to `INDEX.txt` and flushed, so INDEX.txt
-//! never names a partial file and every frame listed is readable after a
-//! crash. `finish` syncs the index to disk.
+//! Crash safety: each image is written to a `.part` file, synced to disk and
+//! renamed into place before its line is appended to `INDEX.txt` and
+//! flushed, so INDEX.txt never names a partial file: after a crash every
+//! frame listed is readable, and after a power loss every line that made it
+//! to disk (INDEX.txt is synced every second and at the end) names a
+//! complete frame.
 
 use std::fs::{File, OpenOptions};
 use std::io::{BufWriter, Write};
@@ -33,7 +35,12 @@ pub struct FakenectWriter {
     dir: PathBuf,
     index: BufWriter<File>,
     frames: usize,
+    last_sync: std::time::Instant,
 }
+
+/// INDEX.txt is synced to disk at least this often; every line in it names
+/// files that were synced before the line was written.
+const INDEX_SYNC_INTERVAL: std::time::Duration = std::time::Duration::from_secs(1);
 
 impl FakenectWriter {
     /// Starts a recording in `dir` (created if needed). Refuses a directory
@@ -64,6 +71,7 @@ impl FakenectWriter {
             dir: dir.to_owned(),
             index: BufWriter::new(file),
             frames: 0,
+            last_sync: std::time::Instant::now(),
         })
     }
 
@@ -77,11 +85,8 @@ impl FakenectWriter {
         let rgb_ticks = frame.rgb_ticks.map_or(0, |t| t.0);
         let depth_name = entry_file_name(EntryKind::Depth, frame.timestamp.0, depth_ticks);
         let rgb_name = entry_file_name(EntryKind::Rgb, frame.rgb_timestamp.0, rgb_ticks);
-        pnm::write_atomically(
-            &self.dir.join(&depth_name),
-            &pnm::encode_disparity_pgm(&frame.depth),
-        )?;
-        pnm::write_atomically(&self.dir.join(&rgb_name), &pnm::encode_ppm(&frame.rgb))?;
+        pnm::write_disparity_pgm(&self.dir.join(&depth_name), &frame.depth)?;
+        pnm::write_ppm(&self.dir.join(&rgb_name), &frame.rgb)?;
         let (first, second) = if frame.rgb_timestamp.0 < frame.timestamp.0 {
             (&rgb_name, &depth_name)
         } else {
@@ -94,6 +99,10 @@ impl FakenectWriter {
         };
         writeln!(self.index, "{first}\n{second}").map_err(io)?;
         self.index.flush().map_err(io)?;
+        if self.last_sync.elapsed() >= INDEX_SYNC_INTERVAL {
+            self.index.get_ref().sync_data().map_err(io)?;
+            self.last_sync = std::time::Instant::now();
+        }
         self.frames += 1;
         Ok(())
     }

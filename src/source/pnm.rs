@@ -292,20 +292,50 @@ pub fn encode_disparity_pgm(image: &DepthImage) -> Vec<u8> {
     out
 }
 
-/// Writes bytes to `path` through a temporary file and a rename, so that a
-/// crash leaves either the whole file or none.
-pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), PnmError> {
+/// Writes `path` through a temporary file that is synced to disk and then
+/// renamed into place, so that after a crash or a power loss the file is
+/// either whole or absent, never partial.
+pub fn write_atomically_with(
+    path: &Path,
+    fill: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
+) -> Result<(), PnmError> {
     let tmp = path.with_extension("part");
     let write = || -> std::io::Result<()> {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.flush()?;
-        drop(f);
+        let file = std::fs::File::create(&tmp)?;
+        let mut w = std::io::BufWriter::with_capacity(1 << 16, file);
+        fill(&mut w)?;
+        let file = w.into_inner().map_err(|e| e.into_error())?;
+        file.sync_data()?;
+        drop(file);
         std::fs::rename(&tmp, path)
     };
     write().map_err(|source| PnmError::Write {
         path: path.to_owned(),
         source,
+    })
+}
+
+/// [`write_atomically_with`] for bytes in memory.
+pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), PnmError> {
+    write_atomically_with(path, |w| w.write_all(bytes))
+}
+
+/// Writes an RGB PPM as fakenect-record does, atomically.
+pub fn write_ppm(path: &Path, image: &RgbImage) -> Result<(), PnmError> {
+    write_atomically_with(path, |w| {
+        writeln!(w, "P6 {} {} 255", image.width, image.height)?;
+        w.write_all(&image.data)
+    })
+}
+
+/// Writes a depth PGM as fakenect-record does (little-endian samples), atomically.
+pub fn write_disparity_pgm(path: &Path, image: &DepthImage) -> Result<(), PnmError> {
+    write_atomically_with(path, |w| {
+        writeln!(w, "P5 {} {} 65535", image.width, image.height)?;
+        for d in image.data.iter() {
+            w.write_all(&d.to_le_bytes())?;
+        }
+        Ok(())
     })
 }
 
@@ -348,6 +378,28 @@ mod tests {
         let (back, order) = decode_disparity_pgm(&bytes, p()).unwrap();
         assert_eq!(order, ByteOrder::Big);
         assert_eq!(back.data, d.data);
+    }
+
+    #[test]
+    fn written_files_equal_the_encodings() {
+        let dir = tempfile::tempdir().unwrap();
+        let d = depth(9, 4);
+        let r = RgbImage {
+            width: 2,
+            height: 2,
+            data: (0..12).collect::<Vec<u8>>().into(),
+        };
+        write_disparity_pgm(&dir.path().join("d.pgm"), &d).unwrap();
+        write_ppm(&dir.path().join("r.ppm"), &r).unwrap();
+        assert_eq!(
+            std::fs::read(dir.path().join("d.pgm")).unwrap(),
+            encode_disparity_pgm(&d)
+        );
+        assert_eq!(
+            std::fs::read(dir.path().join("r.ppm")).unwrap(),
+            encode_ppm(&r)
+        );
+        assert!(!dir.path().join("d.part").exists());
     }
 
     #[test]

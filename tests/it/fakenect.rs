@@ -131,7 +131,25 @@ fn capture_records_every_frame_and_ends_as_a_lost_device() {
         !b.join("trajectory.tum").exists(),
         "--no-register only records"
     );
-    // ... and through kinectd replay, which pairs the same frames.
+    // ... and through kinectd's replay source, which pairs the same frames ...
+    let mut original = kinectd::source::replay::open(recording(), &Default::default()).unwrap();
+    let mut captured = kinectd::source::replay::open(&a, &Default::default()).unwrap();
+    let mut n = 0;
+    while let Some(f) = captured.next_frame().unwrap() {
+        let g = original
+            .next_frame()
+            .unwrap()
+            .expect("as many frames as the original");
+        assert!(
+            f.depth.data == g.depth.data
+                && f.rgb.data == g.rgb.data
+                && f.depth_ticks == g.depth_ticks,
+            "frame {n}"
+        );
+        n += 1;
+    }
+    assert_eq!(n, FRAMES);
+    // ... and `kinectd replay` registers them all.
     let c = work.path().join("c");
     let o = kinectd(&["replay", a.to_str().unwrap(), "--out", c.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
