@@ -53,10 +53,10 @@ pub enum AppError {
         path: PathBuf,
         source: std::io::Error,
     },
-    #[error("{what} is not built yet (issue #{issue}). {hint}")]
+    #[error("{what} is not built yet ({issue}). {hint}")]
     NotBuilt {
         what: &'static str,
-        issue: u32,
+        issue: &'static str,
         hint: &'static str,
     },
     #[error(transparent)]
@@ -157,7 +157,7 @@ pub fn run(command: Command) -> Result<(), AppError> {
         Command::Devices => devices(),
         Command::Run { .. } => Err(AppError::NotBuilt {
             what: "the service (`kinectd run`)",
-            issue: 5,
+            issue: "the service issue, after the live driver",
             hint: "`kinectd capture`, `kinectd replay` and `kinectd demo` work now.",
         }),
     }
@@ -356,7 +356,7 @@ fn replay(
     if weights != Weights::None {
         return Err(AppError::NotBuilt {
             what: "the coarse registration with weights (SIFT, RANSAC, weighted least squares, §2.2.1)",
-            issue: 4,
+            issue: "issue #4",
             hint: "Until then registration is ICP alone and only `--weights none` is accepted.",
         });
     }
