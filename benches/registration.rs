@@ -1,5 +1,8 @@
-//! One frame registration (back-projection, cells, k-d tree, ICP against the
-//! previous frame) on two real 640×480 Kinect frames of
+//! One frame's registration against the previous one: the whole of it
+//! (cloud, cells, k-d tree, SIFT, association, matching, RANSAC, WLS, ICP),
+//! its two pipeline stages apart (the preparer's and the registrar's, which
+//! `kinectd replay` runs on two threads), and ICP alone (coarse step off),
+//! on two real 640×480 Kinect frames of
 //! `../shared/data/7scenes-redkitchen-150-199`, or on synthetic frames where
 //! that data is absent (the bench says which).
 
@@ -8,7 +11,7 @@ use std::path::Path;
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
 use kinectd::calibration::Calibration;
 use kinectd::frame::Frame;
-use kinectd::registration::{Registrar, RegistrationConfig};
+use kinectd::registration::{Preparer, Registrar, RegistrationConfig};
 use kinectd::source::replay::{self, ReplayConfig};
 use kinectd::source::synthetic::{SyntheticConfig, SyntheticSource};
 use kinectd::source::FrameSource;
@@ -42,20 +45,47 @@ fn frames() -> (String, Calibration, Frame, Frame) {
 fn registration(c: &mut Criterion) {
     let (what, calibration, a, b) = frames();
     eprintln!("benchmarking on {what}");
-    c.bench_function(
-        "register one 640x480 frame pair (cloud + cells + k-d tree + ICP)",
-        |bench| {
+    let icp_alone = {
+        let mut config = RegistrationConfig::default();
+        config.coarse.enabled = false;
+        config
+    };
+    for (name, config) in [
+        (
+            "register one 640x480 frame pair (SIFT + coarse + ICP)",
+            RegistrationConfig::default(),
+        ),
+        ("register one 640x480 frame pair (ICP alone)", icp_alone),
+    ] {
+        c.bench_function(name, |bench| {
             bench.iter_batched(
                 || {
-                    let mut r = Registrar::new(RegistrationConfig::default(), calibration.clone());
+                    let mut r = Registrar::new(config.clone(), calibration.clone());
                     r.process(&a);
                     r
                 },
                 |mut r| r.process(&b),
                 BatchSize::LargeInput,
             )
-        },
+        });
+    }
+    let config = RegistrationConfig::default();
+    let mut preparer = Preparer::new(config.clone(), calibration.clone());
+    c.bench_function(
+        "prepare stage (cloud, cells, k-d tree, SIFT, association)",
+        |bench| bench.iter(|| preparer.prepare(&b)),
     );
+    c.bench_function("register stage (match, RANSAC, WLS, ICP)", |bench| {
+        bench.iter_batched(
+            || {
+                let mut r = Registrar::new(config.clone(), calibration.clone());
+                r.register(preparer.prepare(&a));
+                (r, preparer.prepare(&b))
+            },
+            |(mut r, prepared)| r.register(prepared),
+            BatchSize::LargeInput,
+        )
+    });
 }
 
 criterion_group! {

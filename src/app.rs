@@ -10,15 +10,16 @@ use tracing::{info, warn};
 
 use crate::adjust::{self, PostSessionError};
 use crate::calibration::{Calibration, CalibrationError};
-use crate::cli::{Command, Weights};
+use crate::cli::Command;
 use crate::config::{Config, ConfigError};
 use crate::eval::{self, EvalError};
 use crate::pipeline::{self, Ending, PipelineError};
+use crate::registration::weights::Weighting;
 use crate::registration::Method;
 use crate::session::layout::{OutputDir, CALIBRATION_FILE};
 use crate::session::manifest::{Manifest, ManifestError};
 use crate::session::recorder::{FakenectWriter, RecorderError};
-use crate::session::report::{PostSession, Report, Totals};
+use crate::session::report::{PostSession, Report, Totals, WeightingTable};
 use crate::source::freenect::driver::{self, DriverError, FreenectSource};
 use crate::source::replay::{self, Pace, Paced};
 use crate::source::synthetic::SyntheticSource;
@@ -301,6 +302,7 @@ fn process(job: Job<'_>) -> Result<RunSummary, AppError> {
         totals: outcome.totals.clone(),
         post_session: post.clone(),
         bad_frames: outcome.bad_frames,
+        weighting_comparison: WeightingTable::build(&outcome.registrations),
         frames: outcome.reports,
     };
     write_json(&job.out.report(), &report)?;
@@ -350,17 +352,13 @@ fn replay(
     out_dir: &Path,
     pace: Pace,
     calibration: Option<&Path>,
-    weights: Weights,
+    weights: Option<Weighting>,
     config: Option<&Path>,
 ) -> Result<(), AppError> {
-    if weights != Weights::None {
-        return Err(AppError::NotBuilt {
-            what: "the coarse registration with weights (SIFT, RANSAC, weighted least squares, §2.2.1)",
-            issue: "issue #4",
-            hint: "Until then registration is ICP alone and only `--weights none` is accepted.",
-        });
+    let mut config = load_config(config)?;
+    if let Some(weights) = weights {
+        config.registration.coarse.weights = weights;
     }
-    let config = load_config(config)?;
     let kind = replay::detect(input)?;
     let calibration = resolve_calibration(calibration, Some(input), kind)?;
     let out = OutputDir::new(out_dir);

@@ -2,7 +2,9 @@
 
 use std::path::PathBuf;
 
-use clap::{Parser, Subcommand, ValueEnum};
+use clap::{Parser, Subcommand};
+
+use crate::registration::weights::Weighting;
 
 use crate::source::replay::Pace;
 
@@ -15,14 +17,6 @@ use crate::source::replay::Pace;
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,
-}
-
-/// Weighting of the coarse registration (§2.2.1.6).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum Weights {
-    None,
-    Z,
-    Xyz,
 }
 
 #[derive(Debug, Subcommand)]
@@ -51,9 +45,9 @@ pub enum Command {
         /// calibration.toml to use instead of the input's own or the built-in defaults.
         #[arg(long)]
         calibration: Option<PathBuf>,
-        /// Weights of the coarse registration (needs SIFT, issue #4).
-        #[arg(long, value_enum, default_value_t = Weights::None)]
-        weights: Weights,
+        /// Weights of the coarse registration (§2.2.1.6); default: registration.coarse.weights (z).
+        #[arg(long, value_enum)]
+        weights: Option<Weighting>,
         #[arg(long)]
         config: Option<PathBuf>,
     },

@@ -51,6 +51,11 @@ impl BackProjector {
         }
     }
 
+    /// The per-pixel rays of the depth camera.
+    pub fn rays(&self) -> &PixelRays {
+        &self.rays
+    }
+
     pub fn fits(&self, depth: &DepthImage) -> bool {
         self.rays.width == depth.width && self.rays.height == depth.height
     }
@@ -113,18 +118,7 @@ impl BackProjector {
                 let z = if radius == 0 {
                     z0
                 } else {
-                    let (mut sum, mut count) = (0.0f32, 0u32);
-                    for b in v.saturating_sub(radius)..(v + radius + 1).min(h) {
-                        for a in u.saturating_sub(radius)..(u + radius + 1).min(w) {
-                            if let Some(zn) = valid(a, b) {
-                                if (zn - z0).abs() <= EDGE_JUMP_RATIO * z0 {
-                                    sum += zn;
-                                    count += 1;
-                                }
-                            }
-                        }
-                    }
-                    sum / count as f32
+                    self.surface_mean(depth, u, v, z0, radius, min_m, max_m)
                 };
                 let p = self.rays.point(i, z);
                 if !p.x.is_finite() {
@@ -148,6 +142,64 @@ impl BackProjector {
             }
         }
         cloud
+    }
+}
+
+impl BackProjector {
+    /// Mean depth of the valid pixels within `radius` of (u, v) on the same
+    /// surface as `z0` (within the discontinuity ratio).
+    #[allow(clippy::too_many_arguments)]
+    fn surface_mean(
+        &self,
+        depth: &DepthImage,
+        u: usize,
+        v: usize,
+        z0: f32,
+        radius: usize,
+        min_m: f32,
+        max_m: f32,
+    ) -> f32 {
+        let (w, h) = (depth.width, depth.height);
+        let (mut sum, mut count) = (0.0f32, 0u32);
+        for b in v.saturating_sub(radius)..(v + radius + 1).min(h) {
+            for a in u.saturating_sub(radius)..(u + radius + 1).min(w) {
+                let zn = self.depth_m(depth, b * w + a);
+                if zn >= min_m && zn <= max_m && zn > 0.0 && (zn - z0).abs() <= EDGE_JUMP_RATIO * z0
+                {
+                    sum += zn;
+                    count += 1;
+                }
+            }
+        }
+        if count == 0 {
+            z0
+        } else {
+            sum / count as f32
+        }
+    }
+
+    /// The 3D point of depth pixel index `i`, depth averaged over `radius`
+    /// on its surface (as [`Self::smoothed_cloud`]); `None` without depth in range.
+    pub fn point(
+        &self,
+        depth: &DepthImage,
+        i: usize,
+        radius: usize,
+        min_m: f32,
+        max_m: f32,
+    ) -> Option<[f32; 3]> {
+        let (u, v) = (i % depth.width, i / depth.width);
+        let z0 = self.depth_m(depth, i);
+        if z0 < min_m || z0 > max_m || z0 <= 0.0 {
+            return None;
+        }
+        let z = if radius == 0 {
+            z0
+        } else {
+            self.surface_mean(depth, u, v, z0, radius, min_m, max_m)
+        };
+        let p = self.rays.point(i, z);
+        p.x.is_finite().then_some([p.x, p.y, p.z])
     }
 }
 

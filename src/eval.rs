@@ -15,7 +15,7 @@ use std::path::Path;
 
 use nalgebra::{Point3, Vector3};
 
-use crate::registration::rigid::kabsch;
+use crate::registration::wls::kabsch;
 use crate::source::pairing::associate;
 use crate::trajectory::{read_tum, Stamped, TrajectoryError};
 

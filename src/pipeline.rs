@@ -21,7 +21,9 @@ use tracing::{error, info, warn};
 
 use crate::calibration::Calibration;
 use crate::frame::SharedFrame;
-use crate::registration::{FrameRegistration, Method, Registrar, RegistrationConfig};
+use crate::registration::{
+    FrameRegistration, Method, PreparedFrame, Preparer, Registrar, RegistrationConfig,
+};
 use crate::session::layout::OutputDir;
 use crate::session::recorder::FakenectWriter;
 use crate::session::report::{BadFrame, Drops, FrameReport, Totals};
@@ -239,23 +241,35 @@ pub fn run(
             .map_err(|_| PipelineError::Panicked("source"))?
     };
 
-    let worker_thread = match registration {
+    // Registration in two stages on two threads: the preparer (clouds,
+    // cells, k-d tree, SIFT) readies frame n + 1 while the registrar
+    // (matching, RANSAC, WLS, ICP) works on frame n.
+    let worker_threads = match registration {
         Some(registration) => {
-            let calibration = calibration.clone();
-            let registration = registration.clone();
-            Some(
-                std::thread::Builder::new()
-                    .name("registration".into())
-                    .spawn(move || {
-                        let mut registrar = Registrar::new(registration, calibration);
-                        for frame in frame_rx {
-                            if pose_tx.send(registrar.process(&frame)).is_err() {
-                                break;
-                            }
+            let (prepared_tx, prepared_rx) = bounded::<PreparedFrame>(1);
+            let mut preparer = Preparer::new(registration.clone(), calibration.clone());
+            let prepare = std::thread::Builder::new()
+                .name("prepare".into())
+                .spawn(move || {
+                    for frame in frame_rx {
+                        if prepared_tx.send(preparer.prepare(&frame)).is_err() {
+                            break;
                         }
-                    })
-                    .map_err(|_| PipelineError::Panicked("registration"))?,
-            )
+                    }
+                })
+                .map_err(|_| PipelineError::Panicked("prepare"))?;
+            let mut registrar = Registrar::new(registration.clone(), calibration.clone());
+            let register = std::thread::Builder::new()
+                .name("registration".into())
+                .spawn(move || {
+                    for prepared in prepared_rx {
+                        if pose_tx.send(registrar.register(prepared)).is_err() {
+                            break;
+                        }
+                    }
+                })
+                .map_err(|_| PipelineError::Panicked("registration"))?;
+            Some((prepare, register))
         }
         None => {
             drop(pose_tx);
@@ -310,8 +324,12 @@ pub fn run(
     }
     progress.finish();
     let wall_s = started.elapsed().as_secs_f64();
-    if let Some(t) = worker_thread {
-        t.join()
+    if let Some((prepare, register)) = worker_threads {
+        prepare
+            .join()
+            .map_err(|_| PipelineError::Panicked("prepare"))?;
+        register
+            .join()
             .map_err(|_| PipelineError::Panicked("registration"))?;
     }
     let source_result = source_thread

@@ -66,7 +66,7 @@
 //!   `accelerate` extrapolates updates that keep their direction (Besl &
 //!   McKay 1992, §IV-C).
 //! - **Covariance.** `σ̂₀² N⁻¹` of the final pairs in the parameters
-//!   (ω, φ, κ, tx, ty, tz) of eq. 15: for point-to-point from [`rigid::solve`];
+//!   (ω, φ, κ, tx, ty, tz) of eq. 15: for point-to-point from [`wls::solve`];
 //!   for point-to-plane from the normal-distance Jacobian, carried over to
 //!   those parameters by the Jacobian of the parameterisation.
 
@@ -75,7 +75,7 @@ use serde::{Deserialize, Serialize};
 
 use super::cells::{Cell, Flatness};
 use super::nn::NearestNeighbour;
-use super::rigid::{self, kabsch, RigidConfig, RigidError};
+use super::wls::{self, kabsch, RigidConfig, RigidError};
 use crate::geometry::se3::{params_from_pose, renormalized, scale_motion};
 use crate::geometry::Pose;
 
@@ -443,7 +443,7 @@ pub fn register(
     }
     let covariance = match config.metric {
         Metric::PointToPoint => {
-            let solution = rigid::solve(
+            let solution = wls::solve(
                 &pairs.targets,
                 &pairs.sources,
                 None,

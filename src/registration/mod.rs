@@ -1,10 +1,12 @@
-//! Pairwise registration (§2.2): each frame against the previous one.
-//!
-//! Built so far: the ICP refinement of §2.2.2 ([`icp`], over the cell
-//! centroids of [`cells`] and the k-d tree of [`nn`]) and the rigid-body least
-//! squares of eq. 15 ([`rigid`]). The coarse SIFT registration of §2.2.1 is not
-//! built yet (issue #4); until it is, ICP starts from the motion prediction
-//! chosen by `initial_guess`.
+//! Pairwise registration (§2.2): each frame against the previous one, in two
+//! steps. The coarse step of §2.2.1 ([`coarse`]: [`sift`], [`matching`],
+//! [`ransac`], [`association`], [`weights`], [`wls`]) gives ICP its start;
+//! the ICP refinement of §2.2.2 ([`icp`], over the cells of [`cells`] and
+//! the k-d tree of [`nn`]) refines it. With fewer than 3 keypoint
+//! correspondences the frame falls back to ICP alone from the motion
+//! prediction (paper, results). When both succeed, `refinement` decides
+//! which pose the frame keeps (DESIGN.md: ICP is not automatically an
+//! improvement on real data).
 //!
 //! [`Registrar`] holds the state between frames: the reference (the last
 //! frame that registered), the chained `world_from_camera` (odometry) and the
@@ -12,26 +14,38 @@
 //! register gets the predicted pose, is marked failed with a typed reason,
 //! and the next frame is registered against the same reference.
 
+pub mod association;
 pub mod cells;
+pub mod coarse;
 pub mod icp;
+pub mod matching;
 pub mod nn;
-pub mod rigid;
+pub mod ransac;
+pub mod sift;
+pub mod weights;
+pub mod wls;
 
 use std::time::Instant;
 
 use nalgebra::Matrix6;
 use serde::{Deserialize, Serialize};
 
+use self::coarse::{
+    CoarseConfig, CoarseFailure, CoarseResult, CoarseStats, FrameFeatures, Refinement,
+};
 pub use self::icp::IcpStats;
-use self::icp::{IcpConfig, IcpFailure};
+use self::icp::{IcpConfig, IcpFailure, IcpResult};
 use self::nn::KdIndex;
+use self::sift::scale_space::Plane;
+use self::sift::Sift;
+use self::weights::{WeightModel, Weighting};
 use crate::calibration::Calibration;
 use crate::cloud::BackProjector;
 use crate::frame::Frame;
 use crate::geometry::se3::{renormalized, scale_motion};
 use crate::geometry::Pose;
 
-/// Where ICP starts.
+/// Where ICP starts when the coarse step gives nothing.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum InitialGuess {
@@ -58,12 +72,13 @@ pub struct RegistrationConfig {
     /// (ICP diverged): 0.3 m and 20° in 33 ms are far beyond a hand-held sensor.
     pub max_translation_per_frame_m: f64,
     pub max_rotation_per_frame_deg: f64,
-    /// A final RMSE above this is a failure.
+    /// A final ICP RMSE above this is a failure.
     pub max_rmse_m: f64,
     /// Keep registering against the same reference frame until the sensor
     /// has moved this far from it (0: every frame is the next reference).
     pub keyframe_translation_m: f64,
     pub keyframe_rotation_deg: f64,
+    pub coarse: CoarseConfig,
     pub icp: IcpConfig,
 }
 
@@ -80,6 +95,7 @@ impl Default for RegistrationConfig {
             max_rmse_m: 0.05,
             keyframe_translation_m: 0.0,
             keyframe_rotation_deg: 0.0,
+            coarse: CoarseConfig::default(),
             icp: IcpConfig::default(),
         }
     }
@@ -117,6 +133,7 @@ impl RegistrationConfig {
                 return Err(format!("registration.{name} = {v} must be positive"));
             }
         }
+        self.coarse.validate()?;
         self.icp.validate()
     }
 }
@@ -127,8 +144,12 @@ impl RegistrationConfig {
 pub enum Method {
     /// The first frame: the world origin.
     First,
-    /// ICP from the motion prediction.
+    /// ICP alone, from the motion prediction (no usable coarse result).
     Icp,
+    /// The coarse SIFT + weighted least squares pose.
+    Coarse,
+    /// ICP started from the coarse pose, its refinement kept.
+    CoarseIcp,
     /// Registration failed; the pose is the motion prediction.
     Failed,
 }
@@ -139,7 +160,7 @@ pub enum Method {
 pub enum RegistrationFailure {
     #[error("ICP: {0}")]
     Icp(IcpFailure),
-    #[error("ICP result moves {translation_m:.3} m and {rotation_deg:.1}° over {frames} frame interval(s), beyond the per-frame limits")]
+    #[error("result moves {translation_m:.3} m and {rotation_deg:.1}° over {frames} frame interval(s), beyond the per-frame limits")]
     MotionTooLarge {
         translation_m: f64,
         rotation_deg: f64,
@@ -155,8 +176,32 @@ pub struct StageTimings {
     pub cloud_ms: f64,
     pub cells_ms: f64,
     pub kdtree_ms: f64,
+    pub sift_ms: f64,
+    pub association_ms: f64,
+    pub match_ms: f64,
+    pub ransac_ms: f64,
+    pub wls_ms: f64,
     pub icp_ms: f64,
     pub total_ms: f64,
+}
+
+/// The coarse step of one frame, for the report.
+#[derive(Debug, Clone, Serialize)]
+pub struct CoarseReport {
+    #[serde(flatten)]
+    pub stats: CoarseStats,
+    /// Why it gave no pose, when it did not.
+    pub failure: Option<CoarseFailure>,
+    /// Weighted keypoint RMS under the coarse and the ICP pose, metres.
+    pub keypoint_rms_coarse_m: Option<f64>,
+    pub keypoint_rms_icp_m: Option<f64>,
+}
+
+/// The pair's solution under each weighting (`compare_weightings`).
+#[derive(Debug, Clone)]
+pub struct WeightingComparison {
+    pub correspondences: usize,
+    pub solutions: Vec<(Weighting, Pose, f64)>,
 }
 
 /// The registration of one frame.
@@ -171,31 +216,49 @@ pub struct FrameRegistration {
     pub reference: Option<usize>,
     pub ref_from_camera: Option<Pose>,
     pub covariance: Option<Matrix6<f64>>,
+    pub coarse: Option<CoarseReport>,
     pub icp: Option<IcpStats>,
     pub failure: Option<RegistrationFailure>,
+    pub weighting: Option<WeightingComparison>,
     pub points: usize,
     pub centroids: usize,
     pub timings: StageTimings,
 }
 
-/// One frame made ready for registration: as search cloud now, as reference next.
-struct Prepared {
+/// One frame made ready for registration (its cloud, cells, k-d tree and
+/// features): the search side now, the reference next. Independent of the
+/// registration state, so that [`Preparer`] can make frame n + 1 ready
+/// while [`Registrar::register`] works on frame n.
+pub struct PreparedFrame {
     index: usize,
+    timestamp: f64,
     cells: Vec<cells::Cell>,
     tree: KdIndex,
     points: usize,
+    features: Option<FrameFeatures>,
+    timings: StageTimings,
 }
 
 struct Reference {
-    frame: Prepared,
+    frame: PreparedFrame,
     world_from_ref: Pose,
+}
+
+/// The per-frame work that needs no other frame: clouds, cells, k-d tree,
+/// SIFT and the keypoints' 3D points. Keeps its buffers between frames.
+pub struct Preparer {
+    config: RegistrationConfig,
+    calibration: Calibration,
+    projector: Option<BackProjector>,
+    projection: Option<association::ColorProjection>,
+    sift: Sift,
 }
 
 /// Frame-to-frame registration state.
 pub struct Registrar {
     config: RegistrationConfig,
     calibration: Calibration,
-    projector: Option<BackProjector>,
+    preparer: Preparer,
     reference: Option<Reference>,
     /// Pose and time of the last frame seen (registered or predicted).
     last: Option<(Pose, f64)>,
@@ -207,19 +270,23 @@ fn ms_since(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
 
-impl Registrar {
+impl Preparer {
     pub fn new(config: RegistrationConfig, calibration: Calibration) -> Self {
+        let sift = Sift::new(config.coarse.sift.clone());
         Self {
             config,
             calibration,
             projector: None,
-            reference: None,
-            last: None,
-            velocity: None,
+            projection: None,
+            sift,
         }
     }
 
-    fn prepare(&mut self, frame: &Frame, timings: &mut StageTimings) -> Prepared {
+    /// Makes one frame ready for [`Registrar::register`].
+    pub fn prepare(&mut self, frame: &Frame) -> PreparedFrame {
+        let start = Instant::now();
+        let mut timings = StageTimings::default();
+        let timings = &mut timings;
         let t = Instant::now();
         if !self
             .projector
@@ -233,11 +300,15 @@ impl Registrar {
             ));
         }
         let projector = self.projector.as_ref().expect("set just above");
+        let range = (
+            self.config.min_depth_m as f32,
+            self.config.max_depth_m as f32,
+        );
         let cloud = projector.smoothed_cloud(
             &frame.depth,
             self.config.cloud_stride_px,
-            self.config.min_depth_m as f32,
-            self.config.max_depth_m as f32,
+            range.0,
+            range.1,
             self.config.smoothing_radius_px,
         );
         timings.cloud_ms = ms_since(t);
@@ -255,13 +326,78 @@ impl Registrar {
         let points = cloud.points.len();
         let tree = KdIndex::with_edges(cloud.points, cloud.edges);
         timings.kdtree_ms = ms_since(t);
-
-        Prepared {
+        let features = self.config.coarse.enabled.then(|| {
+            let t = Instant::now();
+            let grey = Plane::from_rgb(frame.rgb.width, frame.rgb.height, &frame.rgb.data);
+            let features = self.sift.detect(&grey);
+            timings.sift_ms = ms_since(t);
+            let t = Instant::now();
+            let color_size = (frame.rgb.width, frame.rgb.height);
+            if !self
+                .projection
+                .as_ref()
+                .is_some_and(|p| p.fits(&frame.depth, color_size))
+            {
+                self.projection = Some(association::ColorProjection::new(
+                    &self.calibration,
+                    projector,
+                    color_size,
+                ));
+            }
+            let projection = self.projection.as_ref().expect("set just above");
+            let map = association::DepthInColor::build(
+                &frame.depth,
+                projector,
+                projection,
+                color_size,
+                range,
+            );
+            let points = association::keypoint_points(
+                features.keypoints.iter().map(|k| (k.x, k.y)),
+                &map,
+                &frame.depth,
+                projector,
+                self.config.smoothing_radius_px,
+                range,
+            );
+            timings.association_ms = ms_since(t);
+            FrameFeatures { features, points }
+        });
+        timings.total_ms = ms_since(start);
+        PreparedFrame {
             index: frame.index,
+            timestamp: frame.timestamp.0,
             cells,
             tree,
             points,
+            features,
+            timings: timings.clone(),
         }
+    }
+}
+
+impl Registrar {
+    pub fn new(config: RegistrationConfig, calibration: Calibration) -> Self {
+        let preparer = Preparer::new(config.clone(), calibration.clone());
+        Self {
+            config,
+            calibration,
+            preparer,
+            reference: None,
+            last: None,
+            velocity: None,
+        }
+    }
+
+    fn weight_model(&self, mode: Weighting) -> WeightModel {
+        let d = &self.calibration.disparity;
+        WeightModel::new(
+            mode,
+            d.c2,
+            d.sigma,
+            self.calibration.color.fx,
+            self.config.coarse.keypoint_sigma_px,
+        )
     }
 
     /// The predicted `world_from_camera` at time `t`.
@@ -277,22 +413,32 @@ impl Registrar {
         }
     }
 
-    /// Registers one frame.
+    /// Prepares and registers one frame.
     pub fn process(&mut self, frame: &Frame) -> FrameRegistration {
+        let prepared = self.preparer.prepare(frame);
+        self.register(prepared)
+    }
+
+    /// Registers a frame made ready by a [`Preparer`] with the same
+    /// configuration and calibration. `timings.total_ms` is the sum of both
+    /// steps' wall times.
+    pub fn register(&mut self, mut current: PreparedFrame) -> FrameRegistration {
         let start = Instant::now();
-        let mut timings = StageTimings::default();
-        let current = self.prepare(frame, &mut timings);
-        let t = frame.timestamp.0;
+        let mut timings = std::mem::take(&mut current.timings);
+        let prepare_ms = timings.total_ms;
+        let t = current.timestamp;
         let mut out = FrameRegistration {
-            index: frame.index,
+            index: current.index,
             timestamp: t,
             method: Method::First,
             world_from_camera: Pose::identity(),
             reference: None,
             ref_from_camera: None,
             covariance: None,
+            coarse: None,
             icp: None,
             failure: None,
+            weighting: None,
             points: current.points,
             centroids: current.cells.len(),
             timings: StageTimings::default(),
@@ -303,26 +449,65 @@ impl Registrar {
                 frame: current,
                 world_from_ref: Pose::identity(),
             });
-            timings.total_ms = ms_since(start);
+            timings.total_ms = prepare_ms + ms_since(start);
             out.timings = timings;
             return out;
         };
+        out.reference = Some(reference.frame.index);
         let predicted = self.predict(t);
-        let initial = reference.world_from_ref.inverse() * predicted;
+        // The coarse step (§2.2.1).
+        let coarse: Option<Result<CoarseResult, CoarseFailure>> =
+            match (&reference.frame.features, &current.features) {
+                (Some(r), Some(c)) => {
+                    let mut stats = CoarseStats::default();
+                    let result = coarse::register(
+                        r,
+                        c,
+                        &self.config.coarse,
+                        &|mode| self.weight_model(mode),
+                        &mut stats,
+                        &mut timings,
+                    );
+                    out.coarse = Some(CoarseReport {
+                        stats,
+                        failure: result.as_ref().err().cloned(),
+                        keypoint_rms_coarse_m: None,
+                        keypoint_rms_icp_m: None,
+                    });
+                    Some(result)
+                }
+                _ => None,
+            };
+        let coarse_ok = coarse.as_ref().and_then(|c| c.as_ref().ok());
+        if let Some(c) = coarse_ok {
+            if !c.alternatives.is_empty() {
+                out.weighting = Some(WeightingComparison {
+                    correspondences: c.pairs.targets.len(),
+                    solutions: c.alternatives.clone(),
+                });
+            }
+        }
+        // The refinement (§2.2.2), from the coarse pose when there is one.
+        let initial = coarse_ok.map_or_else(
+            || reference.world_from_ref.inverse() * predicted,
+            |c| c.ref_from_cur,
+        );
         let t_icp = Instant::now();
-        let result = icp::register(
+        let icp = icp::register(
             &reference.frame.cells,
             &current.tree,
             &initial,
             &self.config.icp,
         );
         timings.icp_ms = ms_since(t_icp);
-        out.reference = Some(reference.frame.index);
-        let outcome = result.map_err(RegistrationFailure::Icp).and_then(|r| {
+        if let Ok(r) = &icp {
             out.icp = Some(r.stats.clone());
-            let frames = current.index.saturating_sub(reference.frame.index).max(1);
-            let translation_m = r.ref_from_search.translation.vector.norm();
-            let rotation_deg = r.ref_from_search.rotation.angle().to_degrees();
+        }
+        let choice = self.choose(coarse_ok, icp, &mut out);
+        let frames = current.index.saturating_sub(reference.frame.index).max(1);
+        let outcome = choice.and_then(|(method, pose, covariance)| {
+            let translation_m = pose.translation.vector.norm();
+            let rotation_deg = pose.rotation.angle().to_degrees();
             if translation_m > self.config.max_translation_per_frame_m * frames as f64
                 || rotation_deg > self.config.max_rotation_per_frame_deg * frames as f64
             {
@@ -332,32 +517,25 @@ impl Registrar {
                     frames,
                 });
             }
-            if r.stats.rmse_m > self.config.max_rmse_m {
-                return Err(RegistrationFailure::RmseTooHigh {
-                    rmse_m: r.stats.rmse_m,
-                    limit_m: self.config.max_rmse_m,
-                });
-            }
-            Ok(r)
+            Ok((method, pose, covariance))
         });
         let (world_from_last, t_last) = self.last.unwrap_or((Pose::identity(), t));
         match outcome {
-            Ok(r) => {
-                let world_from_camera =
-                    renormalized(&(reference.world_from_ref * r.ref_from_search));
-                out.method = Method::Icp;
+            Ok((method, ref_from_cur, covariance)) => {
+                let world_from_camera = renormalized(&(reference.world_from_ref * ref_from_cur));
+                out.method = method;
                 out.world_from_camera = world_from_camera;
-                out.ref_from_camera = Some(r.ref_from_search);
-                out.covariance = Some(r.covariance);
+                out.ref_from_camera = Some(ref_from_cur);
+                out.covariance = Some(covariance);
                 if t > t_last {
                     self.velocity = Some((
                         renormalized(&(world_from_last.inverse() * world_from_camera)),
                         t - t_last,
                     ));
                 }
-                let moved = r.ref_from_search.translation.vector.norm()
+                let moved = ref_from_cur.translation.vector.norm()
                     >= self.config.keyframe_translation_m
-                    || r.ref_from_search.rotation.angle().to_degrees()
+                    || ref_from_cur.rotation.angle().to_degrees()
                         >= self.config.keyframe_rotation_deg;
                 self.reference = if moved {
                     Some(Reference {
@@ -376,8 +554,50 @@ impl Registrar {
             }
         }
         self.last = Some((out.world_from_camera, t));
-        timings.total_ms = ms_since(start);
+        timings.total_ms = prepare_ms + ms_since(start);
         out.timings = timings;
         out
+    }
+
+    /// Which pose the frame keeps: the coarse one, the ICP refinement, or
+    /// ICP alone when the coarse step failed.
+    fn choose(
+        &self,
+        coarse: Option<&CoarseResult>,
+        icp: Result<IcpResult, IcpFailure>,
+        out: &mut FrameRegistration,
+    ) -> Result<(Method, Pose, Matrix6<f64>), RegistrationFailure> {
+        let icp = icp.map_err(RegistrationFailure::Icp).and_then(|r| {
+            if r.stats.rmse_m > self.config.max_rmse_m {
+                Err(RegistrationFailure::RmseTooHigh {
+                    rmse_m: r.stats.rmse_m,
+                    limit_m: self.config.max_rmse_m,
+                })
+            } else {
+                Ok(r)
+            }
+        });
+        let Some(c) = coarse else {
+            return icp.map(|r| (Method::Icp, r.ref_from_search, r.covariance));
+        };
+        let coarse_pose = (Method::Coarse, c.ref_from_cur, c.covariance);
+        let Ok(r) = icp else { return Ok(coarse_pose) };
+        let rms_coarse = c.pairs.rms(&c.ref_from_cur);
+        let rms_icp = c.pairs.rms(&r.ref_from_search);
+        if let Some(report) = out.coarse.as_mut() {
+            report.keypoint_rms_coarse_m = Some(rms_coarse);
+            report.keypoint_rms_icp_m = Some(rms_icp);
+        }
+        let refined = (Method::CoarseIcp, r.ref_from_search, r.covariance);
+        Ok(match self.config.coarse.refinement {
+            Refinement::Icp => refined,
+            Refinement::Coarse => coarse_pose,
+            Refinement::KeepBetter
+                if rms_icp <= self.config.coarse.acceptance_ratio * rms_coarse =>
+            {
+                refined
+            }
+            Refinement::KeepBetter => coarse_pose,
+        })
     }
 }

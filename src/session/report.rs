@@ -5,7 +5,11 @@ use serde::Serialize;
 
 use crate::geometry::se3::tum_from_pose;
 
-use crate::registration::{FrameRegistration, IcpStats, Method, RegistrationFailure, StageTimings};
+use crate::geometry::Pose;
+use crate::registration::weights::Weighting;
+use crate::registration::{
+    CoarseReport, FrameRegistration, IcpStats, Method, RegistrationFailure, StageTimings,
+};
 
 /// One frame's line in the report.
 #[derive(Debug, Clone, Serialize)]
@@ -17,6 +21,9 @@ pub struct FrameReport {
     pub reference: Option<usize>,
     pub points: usize,
     pub centroids: usize,
+    /// The coarse step (§2.2.1): keypoints, matches, RANSAC inliers,
+    /// correspondences with depth; absent for the first frame or when disabled.
+    pub coarse: Option<CoarseReport>,
     pub icp: Option<IcpStats>,
     /// Present when registration failed; the pose is then the prediction.
     pub failure: Option<FailureReport>,
@@ -52,6 +59,7 @@ impl FrameReport {
             reference: r.reference,
             points: r.points,
             centroids: r.centroids,
+            coarse: r.coarse.clone(),
             icp: r.icp.clone(),
             relative_pose: r.ref_from_camera.as_ref().map(tum_from_pose),
             covariance: r.covariance.map(|c| c.transpose().as_slice().to_vec()),
@@ -130,5 +138,150 @@ pub struct Report {
     pub totals: Totals,
     pub post_session: Option<PostSession>,
     pub bad_frames: Vec<BadFrame>,
+    /// The three weightings of the coarse step on the same pairs (paper, Figs. 11–13).
+    pub weighting_comparison: Option<WeightingTable>,
     pub frames: Vec<FrameReport>,
+}
+
+/// One weighting's solution of one pair.
+#[derive(Debug, Clone, Serialize)]
+pub struct ModeResult {
+    pub weights: Weighting,
+    /// Unweighted RMS of the keypoint discrepancies under this solution, m (Fig. 11).
+    pub rmse_m: f64,
+    /// |Δt| and the rotation angle between this solution and the unweighted one (Fig. 13).
+    pub closure_distance_m: f64,
+    pub closure_angle_deg: f64,
+}
+
+/// One pair of the comparison.
+#[derive(Debug, Clone, Serialize)]
+pub struct WeightingRow {
+    pub index: usize,
+    pub reference: Option<usize>,
+    /// RANSAC inliers (Fig. 12) and those with depth in both frames.
+    pub ransac_inliers: usize,
+    pub correspondences: usize,
+    pub modes: Vec<ModeResult>,
+}
+
+/// One weighting over the whole run.
+#[derive(Debug, Clone, Serialize)]
+pub struct ModeSummary {
+    pub weights: Weighting,
+    pub mean_rmse_m: f64,
+    pub mean_closure_distance_m: f64,
+    pub max_closure_distance_m: f64,
+    pub mean_closure_angle_deg: f64,
+    pub max_closure_angle_deg: f64,
+    /// The pairs' solutions chained over the run, compared with the chained
+    /// unweighted ones at the last pair: how far the weighting moves the end.
+    pub chained_distance_m: f64,
+    pub chained_angle_deg: f64,
+}
+
+/// The comparison of the weightings, built from every frame whose coarse
+/// step solved (the trajectory itself uses `used`).
+#[derive(Debug, Clone, Serialize)]
+pub struct WeightingTable {
+    pub used: Option<Weighting>,
+    pub pairs: usize,
+    pub summary: Vec<ModeSummary>,
+    pub rows: Vec<WeightingRow>,
+}
+
+fn difference(a: &Pose, b: &Pose) -> (f64, f64) {
+    (
+        (a.translation.vector - b.translation.vector).norm(),
+        (a.rotation * b.rotation.inverse()).angle().to_degrees(),
+    )
+}
+
+impl WeightingTable {
+    /// `None` when no frame carries a comparison (`compare_weightings` off or no coarse result).
+    pub fn build(registrations: &[FrameRegistration]) -> Option<Self> {
+        let mut rows = Vec::new();
+        let mut chains: Vec<(Weighting, Pose)> = Vec::new();
+        let mut used = None;
+        for r in registrations {
+            let Some(cmp) = &r.weighting else { continue };
+            let Some(none) = cmp.solutions.iter().find(|s| s.0 == Weighting::None) else {
+                continue;
+            };
+            used = used.or(r.coarse.as_ref().and_then(|c| c.stats.weights));
+            let modes = cmp
+                .solutions
+                .iter()
+                .map(|(weights, pose, rmse_m)| {
+                    let (closure_distance_m, closure_angle_deg) = difference(pose, &none.1);
+                    ModeResult {
+                        weights: *weights,
+                        rmse_m: *rmse_m,
+                        closure_distance_m,
+                        closure_angle_deg,
+                    }
+                })
+                .collect();
+            // Chain only pairs every weighting solved, so the chains stay comparable.
+            for (mode, pose, _) in cmp.solutions.iter().filter(|_| cmp.solutions.len() == 3) {
+                match chains.iter_mut().find(|c| c.0 == *mode) {
+                    Some(c) => c.1 *= pose,
+                    None => chains.push((*mode, *pose)),
+                }
+            }
+            rows.push(WeightingRow {
+                index: r.index,
+                reference: r.reference,
+                ransac_inliers: r.coarse.as_ref().map_or(0, |c| c.stats.ransac_inliers),
+                correspondences: cmp.correspondences,
+                modes,
+            });
+        }
+        if rows.is_empty() {
+            return None;
+        }
+        let chained_none = chains
+            .iter()
+            .find(|c| c.0 == Weighting::None)
+            .map(|c| c.1)
+            .unwrap_or_else(Pose::identity);
+        let summary = [Weighting::None, Weighting::Z, Weighting::Xyz]
+            .into_iter()
+            .filter_map(|mode| {
+                let results: Vec<&ModeResult> = rows
+                    .iter()
+                    .flat_map(|r| r.modes.iter().filter(|m| m.weights == mode))
+                    .collect();
+                if results.is_empty() {
+                    return None;
+                }
+                let n = results.len() as f64;
+                let mean =
+                    |f: &dyn Fn(&ModeResult) -> f64| results.iter().map(|m| f(m)).sum::<f64>() / n;
+                let max = |f: &dyn Fn(&ModeResult) -> f64| {
+                    results.iter().map(|m| f(m)).fold(0.0, f64::max)
+                };
+                let (chained_distance_m, chained_angle_deg) = chains
+                    .iter()
+                    .find(|c| c.0 == mode)
+                    .map_or((0.0, 0.0), |c| difference(&c.1, &chained_none));
+                Some(ModeSummary {
+                    weights: mode,
+                    mean_rmse_m: mean(&|m| m.rmse_m),
+                    mean_closure_distance_m: mean(&|m| m.closure_distance_m),
+                    max_closure_distance_m: max(&|m| m.closure_distance_m),
+                    mean_closure_angle_deg: mean(&|m| m.closure_angle_deg),
+                    max_closure_angle_deg: max(&|m| m.closure_angle_deg),
+                    chained_distance_m,
+                    chained_angle_deg,
+                })
+            })
+            .collect();
+        Some(Self {
+            used,
+            pairs: rows.len(),
+            summary,
+            rows,
+        })
+    }
 }

@@ -113,10 +113,10 @@ fn missing_input_and_unbuilt_parts_say_so() {
         "--out",
         dir.path().join("o").to_str().unwrap(),
         "--weights",
-        "z",
+        "w",
     ]);
-    assert_eq!(o.status.code(), Some(69));
-    assert!(stderr(&o).contains("issue #4"), "{}", stderr(&o));
+    assert_eq!(o.status.code(), Some(64));
+    assert!(stderr(&o).contains("xyz"), "{}", stderr(&o));
     let o = kinectd(&["replay"]);
     assert_eq!(o.status.code(), Some(64));
 }

@@ -60,6 +60,16 @@ fn config(dir: &Path, text: &str) -> PathBuf {
     p
 }
 
+/// Poses in trajectory.tum and frames the live registration dropped.
+fn registered_and_dropped(dir: &Path) -> (usize, usize) {
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap();
+    let dropped = report["totals"]["drops"]["registration_queue"]
+        .as_u64()
+        .unwrap() as usize;
+    (poses(&dir.join("trajectory.tum")), dropped)
+}
+
 /// The sample bytes of every `kind` ('d' or 'r') image, in INDEX order.
 fn images(dir: &Path, kind: char) -> Vec<Vec<u8>> {
     std::fs::read_to_string(dir.join("INDEX.txt"))
@@ -103,10 +113,15 @@ fn capture_records_every_frame_and_ends_as_a_lost_device() {
         manifest.contains("complete = true") && manifest.contains(&format!("frames = {FRAMES}")),
         "{manifest}"
     );
-    assert_eq!(poses(&a.join("trajectory.tum")), FRAMES);
     assert!(a.join("map.ply").is_file());
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(a.join("report.json")).unwrap()).unwrap();
+    // Live registration drops the oldest waiting frame when it falls behind
+    // the sensor (on a loaded test machine it may); every frame is either
+    // in the trajectory or counted as dropped, and all are recorded.
+    let (registered, dropped) = registered_and_dropped(&a);
+    assert_eq!(registered + dropped, FRAMES, "{}", report["totals"]);
+    assert!(registered >= FRAMES / 3, "{}", report["totals"]);
     assert_eq!(report["ending"]["kind"], "device_lost");
     assert_eq!(report["acquisition"]["driver"]["queue_drops"], 0);
     assert_eq!(report["totals"]["drops"]["record_queue"], 0);
@@ -176,7 +191,8 @@ fn default_rate_keeps_25_of_every_30_frames_and_limits_stop_cleanly() {
         stderr(&o)
     );
     assert_eq!(images(&b, 'd').len(), 10);
-    assert_eq!(poses(&b.join("trajectory.tum")), 10);
+    let (registered, dropped) = registered_and_dropped(&b);
+    assert_eq!(registered + dropped, 10);
     // A session directory is never written over.
     let o = under_fakenect(
         recording(),

@@ -47,6 +47,9 @@ pub struct RigidSolution {
     pub params: [f64; 6],
     /// Covariance of `params`, `σ̂₀² N⁻¹`.
     pub covariance: Matrix6<f64>,
+    /// The cofactor matrix `N⁻¹`: the covariance when the weights are the
+    /// inverse variances (a-priori variance factor 1).
+    pub cofactor: Matrix6<f64>,
     /// A-posteriori variance factor σ̂₀².
     pub variance_factor: f64,
     /// Unweighted RMS of the residual distances, metres.
@@ -198,6 +201,7 @@ pub fn solve(
         target_from_source: pose_from_params(&params),
         params,
         covariance: inv * variance_factor,
+        cofactor: inv,
         variance_factor,
         rmse_m: (sq / n_pairs as f64).sqrt(),
         iterations,
@@ -288,6 +292,56 @@ mod tests {
             (sd / predicted - 1.0).abs() < 0.15,
             "empirical {sd}, predicted {predicted}"
         );
+    }
+
+    #[test]
+    fn covariance_shrinks_as_the_weights_grow() {
+        // The same scene observed with noise σ = 4, 2 and 1 mm, weighted by
+        // 1/σ²: each halving of σ multiplies the weights by 4. The motion is
+        // recovered every time and the cofactor N⁻¹ shrinks 4× (up to the
+        // linearisation point). The noise is the same draw scaled, so σ̂₀²
+        // stays put (near 1) and the a-posteriori covariance σ̂₀²N⁻¹ shrinks
+        // 4× as well.
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let source = scene(60, &mut rng);
+        let truth = pose_from_params(&[0.03, -0.02, 0.01, 0.08, -0.04, 0.02]);
+        let unit = Normal::new(0.0, 1.0).unwrap();
+        let draws: Vec<Vector3<f64>> = (0..source.len())
+            .map(|_| Vector3::from_fn(|_, _| unit.sample(&mut rng)))
+            .collect();
+        let mut previous: Option<RigidSolution> = None;
+        for sigma in [0.004, 0.002, 0.001] {
+            let target: Vec<_> = source
+                .iter()
+                .zip(&draws)
+                .map(|(s, e)| (truth * nalgebra::Point3::from(*s)).coords + e * sigma)
+                .collect();
+            let weights = vec![Vector3::repeat(1.0 / (sigma * sigma)); source.len()];
+            let sol = solve(&target, &source, Some(&weights), &RigidConfig::default()).unwrap();
+            let truth_params = params_from_pose(&truth);
+            for (k, t) in truth_params.iter().enumerate() {
+                let err = (sol.params[k] - t).abs();
+                assert!(
+                    err < 4.0 * sol.covariance[(k, k)].sqrt(),
+                    "σ {sigma}: parameter {k} off by {err}"
+                );
+            }
+            assert!(
+                (0.6..1.5).contains(&sol.variance_factor),
+                "σ̂₀² = {}",
+                sol.variance_factor
+            );
+            if let Some(p) = &previous {
+                let cofactor = p.cofactor.trace() / sol.cofactor.trace();
+                let covariance = p.covariance.trace() / sol.covariance.trace();
+                assert!((cofactor - 4.0).abs() < 4e-3, "cofactor ratio {cofactor}");
+                assert!(
+                    (covariance - 4.0).abs() < 4e-2,
+                    "covariance ratio {covariance}"
+                );
+            }
+            previous = Some(sol);
+        }
     }
 
     #[test]

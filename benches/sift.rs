@@ -1,0 +1,78 @@
+//! Our SIFT (§2.2.1.1) on a real 640×480 Kinect colour frame of
+//! `../shared/data/7scenes-redkitchen-150-199` (a synthetic frame where
+//! that data is absent), with and without the doubled first octave, on one
+//! and two threads; then OpenCV's SIFT on the same file in the same run
+//! (`benches/opencv_sift.py`, one thread) when python3 has cv2.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use kinectd::registration::sift::scale_space::Plane;
+use kinectd::registration::sift::{Sift, SiftConfig};
+use kinectd::source::synthetic::{SyntheticConfig, SyntheticSource};
+
+/// The image, and its file when it is a real frame.
+fn image() -> (Plane, Option<PathBuf>) {
+    let dir =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/7scenes-redkitchen-150-199/rgb");
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .map(|d| d.filter_map(|e| e.ok().map(|e| e.path())).collect())
+        .unwrap_or_default();
+    files.sort();
+    if let Some(file) = files.first() {
+        let rgb = image::open(file).expect("a readable PNG").to_rgb8();
+        let (w, h) = rgb.dimensions();
+        eprintln!("benchmarking on {}", file.display());
+        return (
+            Plane::from_rgb(w as usize, h as usize, rgb.as_raw()),
+            Some(file.clone()),
+        );
+    }
+    eprintln!("benchmarking on a synthetic frame (real data absent)");
+    let frame = SyntheticSource::new(&SyntheticConfig::default())
+        .expect("default config")
+        .render(10);
+    (
+        Plane::from_rgb(frame.rgb.width, frame.rgb.height, &frame.rgb.data),
+        None,
+    )
+}
+
+fn sift(c: &mut Criterion) {
+    let (plane, file) = image();
+    for (upsample, threads) in [(false, 1), (false, 2), (true, 1), (true, 2)] {
+        let config = SiftConfig {
+            upsample,
+            threads,
+            ..SiftConfig::default()
+        };
+        let mut detector = Sift::new(config);
+        let n = detector.detect(&plane).len();
+        let name = format!(
+            "SIFT 640x480, {} first octave, {threads} thread(s), {n} keypoints",
+            if upsample { "doubled" } else { "input-size" }
+        );
+        c.bench_function(&name, |b| b.iter(|| detector.detect(&plane)));
+    }
+    let Some(file) = file else { return };
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("benches/opencv_sift.py");
+    match Command::new("python3").arg(&script).arg(&file).output() {
+        Ok(o) if o.status.success() => eprint!("{}", String::from_utf8_lossy(&o.stdout)),
+        Ok(o) => eprintln!(
+            "OpenCV comparison not run (pip install opencv-python-headless): {}",
+            String::from_utf8_lossy(&o.stderr)
+                .lines()
+                .last()
+                .unwrap_or("")
+        ),
+        Err(e) => eprintln!("OpenCV comparison not run: python3: {e}"),
+    }
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default().sample_size(30);
+    targets = sift
+}
+criterion_main!(benches);

@@ -1,0 +1,385 @@
+//! The coarse registration of §2.2.1, end to end: SIFT features of both
+//! frames ([`super::sift`]), ratio-test matches ([`super::matching`]),
+//! outliers removed by the fundamental matrix and the 45° test
+//! ([`super::ransac`]), the surviving keypoints' 3D points
+//! ([`super::association`]), their weights ([`super::weights`]) and the
+//! rigid body by weighted least squares (eq. 15, [`super::wls`]).
+
+use nalgebra::{Matrix6, Point3, Vector3};
+use serde::{Deserialize, Serialize};
+
+use super::matching::{self, MatchConfig};
+use super::ransac::{self, RansacConfig};
+use super::sift::{Features, SiftConfig};
+use super::weights::{WeightModel, Weighting};
+use super::wls::{self, RigidConfig, RigidError};
+use crate::geometry::Pose;
+
+/// Which pose a frame keeps when both the coarse step and ICP succeed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Refinement {
+    /// Always the ICP refinement (the paper).
+    Icp,
+    /// The refinement only when it explains the keypoint correspondences
+    /// about as well as the coarse pose (DESIGN.md: ICP is not
+    /// automatically an improvement on real data).
+    KeepBetter,
+    /// The coarse pose; ICP only where the coarse step fails.
+    Coarse,
+}
+
+/// Coarse registration settings (`[registration.coarse]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CoarseConfig {
+    /// Run the coarse step (false: ICP alone from the motion prediction).
+    pub enabled: bool,
+    pub weights: Weighting,
+    /// σ of keypoint positions, pixels (μ of eqs. 27–28).
+    pub keypoint_sigma_px: f64,
+    /// Fewer 3D correspondences than this: ICP alone (the paper: 3).
+    pub min_correspondences: usize,
+    /// Data snooping: a pair whose standardised 3D residual exceeds this
+    /// many robust σ is a gross error and is dropped (see `robust_solve`).
+    pub outlier_threshold: f64,
+    pub refinement: Refinement,
+    /// `keep_better`: the refined pose is kept when its weighted RMS over the
+    /// keypoint pairs is at most this times the coarse pose's.
+    pub acceptance_ratio: f64,
+    /// Also solve with the other two weightings on every pair, for the
+    /// comparison table in report.json.
+    pub compare_weightings: bool,
+    pub sift: SiftConfig,
+    pub matching: MatchConfig,
+    pub ransac: RansacConfig,
+}
+
+impl Default for CoarseConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            weights: Weighting::Z,
+            keypoint_sigma_px: 0.5,
+            min_correspondences: 3,
+            outlier_threshold: 3.0,
+            refinement: Refinement::KeepBetter,
+            acceptance_ratio: 1.25,
+            compare_weightings: true,
+            sift: SiftConfig::default(),
+            matching: MatchConfig::default(),
+            ransac: RansacConfig::default(),
+        }
+    }
+}
+
+impl CoarseConfig {
+    pub fn validate(&self) -> Result<(), String> {
+        if self.min_correspondences < 3 {
+            return Err(format!(
+                "registration.coarse.min_correspondences = {} must be at least 3",
+                self.min_correspondences
+            ));
+        }
+        if !(self.keypoint_sigma_px > 0.0 && self.keypoint_sigma_px < 10.0) {
+            return Err(format!(
+                "registration.coarse.keypoint_sigma_px = {} must be in (0, 10)",
+                self.keypoint_sigma_px
+            ));
+        }
+        if !(self.outlier_threshold >= 2.0 && self.outlier_threshold.is_finite()) {
+            return Err(format!(
+                "registration.coarse.outlier_threshold = {} must be at least 2",
+                self.outlier_threshold
+            ));
+        }
+        if !(self.acceptance_ratio >= 1.0 && self.acceptance_ratio.is_finite()) {
+            return Err(format!(
+                "registration.coarse.acceptance_ratio = {} must be at least 1",
+                self.acceptance_ratio
+            ));
+        }
+        self.sift.validate()?;
+        self.matching.validate()?;
+        self.ransac.validate()
+    }
+}
+
+/// A frame's features for the coarse step.
+#[derive(Debug, Clone, Default)]
+pub struct FrameFeatures {
+    pub features: Features,
+    /// The 3D point (depth camera frame) behind each keypoint, if any.
+    pub points: Vec<Option<[f32; 3]>>,
+}
+
+/// How the coarse step went, for the report.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct CoarseStats {
+    pub keypoints: usize,
+    pub keypoints_with_depth: usize,
+    pub matches: usize,
+    pub ransac_inliers: usize,
+    pub ransac_iterations: usize,
+    pub angle_rejections: usize,
+    /// Inlier pairs with a 3D point in both frames: the WLS correspondences.
+    pub correspondences: usize,
+    /// Of those, dropped as gross errors in 3D (data snooping).
+    pub rejected_3d: usize,
+    pub weights: Option<Weighting>,
+    /// Weighted RMS of the pairs' residuals at the solution, metres.
+    pub rmse_m: Option<f64>,
+    pub variance_factor: Option<f64>,
+}
+
+/// Why the coarse step gave no pose.
+#[derive(Debug, Clone, PartialEq, thiserror::Error, Serialize)]
+#[serde(tag = "reason", rename_all = "snake_case")]
+pub enum CoarseFailure {
+    #[error("{found} matches, at least 8 are needed for the fundamental matrix")]
+    TooFewMatches { found: usize },
+    #[error("RANSAC found no fundamental matrix")]
+    NoModel,
+    #[error("{found} inlier matches with depth in both frames, at least {needed} needed")]
+    TooFewCorrespondences { found: usize, needed: usize },
+    #[error("the correspondences do not fix the rigid body (condition {condition:.1e})")]
+    Degenerate { condition: f64 },
+}
+
+/// The pairs the WLS used, kept to judge other poses by.
+#[derive(Debug, Clone)]
+pub struct Pairs {
+    pub targets: Vec<Vector3<f64>>,
+    pub sources: Vec<Vector3<f64>>,
+    pub weights: Vec<Vector3<f64>>,
+}
+
+impl Pairs {
+    /// Unweighted RMS of the discrepancies `target − pose·source`, metres
+    /// (comparable between weightings: the paper's Fig. 11).
+    pub fn plain_rms(&self, ref_from_cur: &Pose) -> f64 {
+        let n = self.targets.len().max(1) as f64;
+        let sum: f64 = self
+            .targets
+            .iter()
+            .zip(&self.sources)
+            .map(|(t, s)| ((ref_from_cur * Point3::from(*s)).coords - t).norm_squared())
+            .sum();
+        (sum / n).sqrt()
+    }
+
+    /// Weighted RMS of `target − pose·source`, metres: `√(Σ vᵀWv / Σ tr W / 3)`.
+    pub fn rms(&self, ref_from_cur: &Pose) -> f64 {
+        let (mut num, mut den) = (0.0, 0.0);
+        for ((t, s), w) in self.targets.iter().zip(&self.sources).zip(&self.weights) {
+            let v = (ref_from_cur * Point3::from(*s)).coords - t;
+            num += w.x * v.x * v.x + w.y * v.y * v.y + w.z * v.z * v.z;
+            den += (w.x + w.y + w.z) / 3.0;
+        }
+        if den > 0.0 {
+            (num / den / 3.0).sqrt()
+        } else {
+            f64::INFINITY
+        }
+    }
+}
+
+/// A coarse registration.
+#[derive(Debug, Clone)]
+pub struct CoarseResult {
+    pub ref_from_cur: Pose,
+    /// Covariance of (ω, φ, κ, tx, ty, tz).
+    pub covariance: Matrix6<f64>,
+    pub pairs: Pairs,
+    /// With `compare_weightings`: the solution under each weighting and the
+    /// unweighted RMS of its discrepancies, metres.
+    pub alternatives: Vec<(Weighting, Pose, f64)>,
+}
+
+/// Registers `current` to `reference`: `ref_from_cur`.
+pub fn register(
+    reference: &FrameFeatures,
+    current: &FrameFeatures,
+    config: &CoarseConfig,
+    model_for: &dyn Fn(Weighting) -> WeightModel,
+    stats: &mut CoarseStats,
+    timings: &mut super::StageTimings,
+) -> Result<CoarseResult, CoarseFailure> {
+    let ms = |t: std::time::Instant| t.elapsed().as_secs_f64() * 1e3;
+    let t = std::time::Instant::now();
+    stats.keypoints = current.features.len();
+    stats.keypoints_with_depth = current.points.iter().filter(|p| p.is_some()).count();
+    let matches = matching::match_descriptors(
+        &current.features.descriptors,
+        &reference.features.descriptors,
+        &config.matching,
+    );
+    stats.matches = matches.len();
+    timings.match_ms = ms(t);
+    if matches.len() < 8 {
+        return Err(CoarseFailure::TooFewMatches {
+            found: matches.len(),
+        });
+    }
+    let kp = |f: &Features, i: usize| [f64::from(f.keypoints[i].x), f64::from(f.keypoints[i].y)];
+    let x: Vec<[f64; 2]> = matches
+        .iter()
+        .map(|m| kp(&reference.features, m.train))
+        .collect();
+    let x2: Vec<[f64; 2]> = matches
+        .iter()
+        .map(|m| kp(&current.features, m.query))
+        .collect();
+    let t = std::time::Instant::now();
+    let ransac = ransac::estimate(&x, &x2, &config.ransac);
+    timings.ransac_ms = ms(t);
+    let ransac = ransac.ok_or(CoarseFailure::NoModel)?;
+    stats.ransac_inliers = ransac.inlier_count();
+    stats.ransac_iterations = ransac.iterations;
+    stats.angle_rejections = ransac.angle_rejections;
+    let as_vec = |p: [f32; 3]| Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+    let (targets, sources): (Vec<Vector3<f64>>, Vec<Vector3<f64>>) = matches
+        .iter()
+        .zip(&ransac.inliers)
+        .filter(|(_, inlier)| **inlier)
+        .filter_map(|(m, _)| {
+            Some((
+                as_vec(reference.points[m.train]?),
+                as_vec(current.points[m.query]?),
+            ))
+        })
+        .unzip();
+    stats.correspondences = targets.len();
+    if targets.len() < config.min_correspondences {
+        return Err(CoarseFailure::TooFewCorrespondences {
+            found: targets.len(),
+            needed: config.min_correspondences,
+        });
+    }
+    let t = std::time::Instant::now();
+    let solve = |mode: Weighting| {
+        robust_solve(
+            &targets,
+            &sources,
+            &model_for(mode),
+            config.outlier_threshold,
+        )
+    };
+    let Robust {
+        solution,
+        weights,
+        kept,
+    } = solve(config.weights).map_err(|e| match e {
+        RigidError::Degenerate { condition } => CoarseFailure::Degenerate { condition },
+        RigidError::TooFewPairs { found } => CoarseFailure::TooFewCorrespondences {
+            found,
+            needed: config.min_correspondences,
+        },
+    })?;
+    stats.rejected_3d = targets.len() - kept.iter().filter(|k| **k).count();
+    let keep = |v: &[Vector3<f64>]| {
+        v.iter()
+            .zip(&kept)
+            .filter(|(_, k)| **k)
+            .map(|(p, _)| *p)
+            .collect::<Vec<_>>()
+    };
+    let (targets, sources, weights) = (keep(&targets), keep(&sources), keep(&weights));
+    let pairs = Pairs {
+        targets: targets.clone(),
+        sources: sources.clone(),
+        weights,
+    };
+    stats.weights = Some(config.weights);
+    stats.rmse_m = Some(pairs.rms(&solution.target_from_source));
+    stats.variance_factor = Some(solution.variance_factor);
+    let alternatives = if config.compare_weightings {
+        [Weighting::None, Weighting::Z, Weighting::Xyz]
+            .into_iter()
+            .filter_map(|mode| {
+                let pose = if mode == config.weights {
+                    solution.target_from_source
+                } else {
+                    solve(mode).ok()?.solution.target_from_source
+                };
+                Some((mode, pose, pairs.plain_rms(&pose)))
+            })
+            .collect()
+    } else {
+        Vec::new()
+    };
+    timings.wls_ms = ms(t);
+    Ok(CoarseResult {
+        ref_from_cur: solution.target_from_source,
+        covariance: solution.covariance,
+        pairs,
+        alternatives,
+    })
+}
+
+/// A solution without its gross errors.
+struct Robust {
+    solution: wls::RigidSolution,
+    /// Every pair's weights, and whether the solution kept it.
+    weights: Vec<Vector3<f64>>,
+    kept: Vec<bool>,
+}
+
+/// Weighted least squares with gross errors removed by iterated data
+/// snooping (Baarda): after each solution the pair with the largest
+/// standardised residual goes when that residual exceeds `threshold`, and
+/// the rest is solved again. Keypoints on depth discontinuities take the
+/// background in one frame and the foreground in the other; the epipolar
+/// test cannot see that, the 3D residual can. The residual of pair i is
+/// `√(vᵢᵀWᵢvᵢ / 3)` over the robust scale of all of them (1.4826 × median),
+/// since the weights are relative (Ψ = 1) and the a-priori variance factor
+/// is unknown. Returns the solution, the weights and which pairs it kept.
+fn robust_solve(
+    targets: &[Vector3<f64>],
+    sources: &[Vector3<f64>],
+    model: &WeightModel,
+    threshold: f64,
+) -> Result<Robust, RigidError> {
+    let weights: Vec<Vector3<f64>> = targets
+        .iter()
+        .zip(sources)
+        .map(|(t, s)| model.weight(t, s))
+        .collect();
+    let mut kept = vec![true; targets.len()];
+    loop {
+        let idx: Vec<usize> = (0..targets.len()).filter(|&i| kept[i]).collect();
+        let pick = |v: &[Vector3<f64>]| idx.iter().map(|&i| v[i]).collect::<Vec<_>>();
+        let solution = wls::solve(
+            &pick(targets),
+            &pick(sources),
+            Some(&pick(&weights)),
+            &RigidConfig::default(),
+        )?;
+        let pose = solution.target_from_source;
+        let residual = |i: usize| {
+            let v = (pose * Point3::from(sources[i])).coords - targets[i];
+            let w = weights[i];
+            ((w.x * v.x * v.x + w.y * v.y * v.y + w.z * v.z * v.z) / 3.0).sqrt()
+        };
+        let mut r: Vec<f64> = idx.iter().map(|&i| residual(i)).collect();
+        let worst = idx
+            .iter()
+            .zip(&r)
+            .max_by(|a, b| a.1.total_cmp(b.1))
+            .map(|(&i, &v)| (i, v));
+        r.sort_unstable_by(f64::total_cmp);
+        let scale = 1.4826 * r[r.len() / 2];
+        match worst {
+            Some((i, v)) if idx.len() > 3 && scale > 0.0 && v > threshold * scale => {
+                kept[i] = false
+            }
+            _ => {
+                return Ok(Robust {
+                    solution,
+                    weights,
+                    kept,
+                })
+            }
+        }
+    }
+}

@@ -1,0 +1,423 @@
+//! The Gaussian scale space and its differences (Lowe 2004, §3): octaves of
+//! `s + 3` Gaussian images, each blurred by a factor k = 2^(1/s) from the
+//! previous, and the `s + 2` difference-of-Gaussian images between them.
+//! Blurs are separable, in f32, with OpenCV's kernel size (radius 4σ) and
+//! border rule (reflect-101), written so that the compiler vectorises them.
+
+/// A single-channel f32 image, row-major.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Plane {
+    pub width: usize,
+    pub height: usize,
+    pub data: Vec<f32>,
+}
+
+impl Plane {
+    pub fn new(width: usize, height: usize) -> Self {
+        Self {
+            width,
+            height,
+            data: vec![0.0; width * height],
+        }
+    }
+
+    #[inline]
+    pub fn at(&self, x: usize, y: usize) -> f32 {
+        self.data[y * self.width + x]
+    }
+
+    #[inline]
+    pub fn row(&self, y: usize) -> &[f32] {
+        &self.data[y * self.width..(y + 1) * self.width]
+    }
+
+    /// Grey levels in [0, 1] from 8-bit RGB (ITU-R 601 luma, as OpenCV).
+    pub fn from_rgb(width: usize, height: usize, rgb: &[u8]) -> Self {
+        let data = rgb
+            .chunks_exact(3)
+            .map(|p| {
+                (0.299 * f32::from(p[0]) + 0.587 * f32::from(p[1]) + 0.114 * f32::from(p[2]))
+                    * (1.0 / 255.0)
+            })
+            .collect();
+        Self {
+            width,
+            height,
+            data,
+        }
+    }
+
+    /// Twice the size, bilinear (Lowe's doubled first octave).
+    pub fn upsampled(&self) -> Plane {
+        let mut out = Plane::new(0, 0);
+        self.upsample_into(&mut out);
+        out
+    }
+
+    /// [`Self::upsampled`] into an existing plane. Bilinear with pixel
+    /// centres aligned (OpenCV's `INTER_LINEAR_EXACT`, edges replicated):
+    /// output pixel 2x samples the input at x − ¼ and 2x + 1 at x + ¼, so
+    /// the weights are ¼ and ¾ in each direction.
+    pub fn upsample_into(&self, out: &mut Plane) {
+        let (w, h) = (self.width, self.height);
+        let (ow, oh) = (w * 2, h * 2);
+        out.width = ow;
+        out.height = oh;
+        out.data.resize(ow * oh, 0.0);
+        if w == 0 || h == 0 {
+            return;
+        }
+        // Rows doubled horizontally.
+        let wide: Vec<Vec<f32>> = (0..h)
+            .map(|y| {
+                let r = self.row(y);
+                let mut o = vec![0.0f32; ow];
+                for x in 0..w {
+                    let left = r[x.saturating_sub(1)];
+                    let right = r[(x + 1).min(w - 1)];
+                    o[2 * x] = 0.25 * left + 0.75 * r[x];
+                    o[2 * x + 1] = 0.75 * r[x] + 0.25 * right;
+                }
+                o
+            })
+            .collect();
+        for y in 0..h {
+            let (above, here, below) = (
+                &wide[y.saturating_sub(1)],
+                &wide[y],
+                &wide[(y + 1).min(h - 1)],
+            );
+            let (top, bottom) = out.data[2 * y * ow..(2 * y + 2) * ow].split_at_mut(ow);
+            blend_rows(top, above, here);
+            blend_rows(bottom, below, here);
+        }
+    }
+
+    /// Every second pixel (the next octave's base), into an existing plane.
+    pub fn halve_into(&self, out: &mut Plane) {
+        let (w, h) = (self.width / 2, self.height / 2);
+        out.width = w;
+        out.height = h;
+        out.data.resize(w * h, 0.0);
+        for y in 0..h {
+            let src = self.row(2 * y);
+            for (x, d) in out.data[y * w..(y + 1) * w].iter_mut().enumerate() {
+                *d = src[2 * x];
+            }
+        }
+    }
+}
+
+/// The 1D Gaussian kernel of OpenCV's `getGaussianKernel` for f32 images:
+/// size `round(8σ + 1) | 1`, normalised.
+pub fn gaussian_kernel(sigma: f64) -> Vec<f32> {
+    let size = (((sigma * 8.0 + 1.0).round() as usize) | 1).max(3);
+    let r = (size / 2) as isize;
+    let scale = -0.5 / (sigma * sigma);
+    let raw: Vec<f64> = (-r..=r).map(|i| ((i * i) as f64 * scale).exp()).collect();
+    let sum: f64 = raw.iter().sum();
+    raw.into_iter().map(|v| (v / sum) as f32).collect()
+}
+
+/// Index into [0, n) with OpenCV's reflect-101 border (… 2 1 | 0 1 2 … n−1 | n−2 …).
+#[inline]
+fn reflect(i: isize, n: usize) -> usize {
+    let n = n as isize;
+    if n == 1 {
+        return 0;
+    }
+    let mut i = i;
+    loop {
+        if i < 0 {
+            i = -i;
+        } else if i >= n {
+            i = 2 * n - 2 - i;
+        } else {
+            return i as usize;
+        }
+    }
+}
+
+/// Separable Gaussian blur of `src` into `dst` (same size). The kernel is
+/// symmetric, so each pass adds the two samples a tap weighs alike before
+/// multiplying; both passes run over whole rows so that they vectorise.
+pub fn blur(src: &Plane, sigma: f64, dst: &mut Plane) {
+    blur_and_difference(src, sigma, dst, None, 1);
+}
+
+/// [`blur`], also writing `dst − src` into `dog` row by row while both rows
+/// are in cache (the difference of Gaussians costs no extra pass over
+/// memory), on up to `threads` threads (rows are independent).
+pub fn blur_and_difference(
+    src: &Plane,
+    sigma: f64,
+    dst: &mut Plane,
+    mut dog: Option<&mut Plane>,
+    threads: usize,
+) {
+    let kernel = gaussian_kernel(sigma);
+    let (w, h) = (src.width, src.height);
+    for p in std::iter::once(&mut *dst).chain(dog.as_deref_mut()) {
+        p.width = w;
+        p.height = h;
+        p.data.resize(w * h, 0.0);
+    }
+    if w == 0 || h == 0 {
+        return;
+    }
+    // Small images are not worth a thread.
+    let threads = if w * h >= 128 * 1024 {
+        threads.clamp(1, 8)
+    } else {
+        1
+    };
+    let rows_per = h.div_ceil(threads);
+    let dst_chunks = dst.data.chunks_mut(rows_per * w);
+    match dog {
+        Some(dog) if threads > 1 => std::thread::scope(|s| {
+            for (i, (d, g)) in dst_chunks
+                .zip(dog.data.chunks_mut(rows_per * w))
+                .enumerate()
+            {
+                let kernel = &kernel;
+                s.spawn(move || blur_rows(src, kernel, i * rows_per, d, Some(g)));
+            }
+        }),
+        Some(dog) => blur_rows(src, &kernel, 0, &mut dst.data, Some(&mut dog.data)),
+        None if threads > 1 => std::thread::scope(|s| {
+            for (i, d) in dst_chunks.enumerate() {
+                let kernel = &kernel;
+                s.spawn(move || blur_rows(src, kernel, i * rows_per, d, None));
+            }
+        }),
+        None => blur_rows(src, &kernel, 0, &mut dst.data, None),
+    }
+}
+
+/// Blurs the rows of `src` starting at `y0` into `out` (whole rows).
+fn blur_rows(src: &Plane, kernel: &[f32], y0: usize, out: &mut [f32], mut dog: Option<&mut [f32]>) {
+    let r = kernel.len() / 2;
+    let (k0, side) = (kernel[r], &kernel[r + 1..]);
+    let (w, h) = (src.width, src.height);
+    let mut padded = vec![0.0f32; w + 2 * r];
+    let mut column = vec![0.0f32; w];
+    for (dy, row_out) in out.chunks_mut(w).enumerate() {
+        let y = y0 + dy;
+        // Vertical pass for this row into `column`.
+        let centre = src.row(y);
+        scale_row(&mut column, centre, k0);
+        for (j, &kv) in side.iter().enumerate() {
+            let d = j as isize + 1;
+            add_symmetric_tap(
+                &mut column,
+                src.row(reflect(y as isize - d, h)),
+                src.row(reflect(y as isize + d, h)),
+                kv,
+            );
+        }
+        // Horizontal pass: pad by reflection, then symmetric taps.
+        padded[r..r + w].copy_from_slice(&column);
+        for i in 0..r {
+            padded[r - 1 - i] = column[reflect(-(i as isize) - 1, w)];
+            padded[r + w + i] = column[reflect((w + i) as isize, w)];
+        }
+        scale_row(row_out, &padded[r..r + w], k0);
+        for (j, &kv) in side.iter().enumerate() {
+            let d = j + 1;
+            add_symmetric_tap(
+                row_out,
+                &padded[r - d..r - d + w],
+                &padded[r + d..r + d + w],
+                kv,
+            );
+        }
+        if let Some(dog) = dog.as_deref_mut() {
+            difference(&mut dog[dy * w..(dy + 1) * w], centre, row_out);
+        }
+    }
+}
+
+/// `out[x] = k·a[x]`.
+#[inline(never)]
+fn scale_row(out: &mut [f32], a: &[f32], k: f32) {
+    let n = out.len().min(a.len());
+    let (out, a) = (&mut out[..n], &a[..n]);
+    for x in 0..n {
+        out[x] = k * a[x];
+    }
+}
+
+/// `out[x] = ¼·far[x] + ¾·near[x]`.
+#[inline(never)]
+fn blend_rows(out: &mut [f32], far: &[f32], near: &[f32]) {
+    let n = out.len().min(far.len()).min(near.len());
+    let (out, far, near) = (&mut out[..n], &far[..n], &near[..n]);
+    for x in 0..n {
+        out[x] = 0.25 * far[x] + 0.75 * near[x];
+    }
+}
+
+/// `out[x] = b[x] − a[x]`.
+#[inline(never)]
+fn difference(out: &mut [f32], a: &[f32], b: &[f32]) {
+    let n = out.len().min(a.len()).min(b.len());
+    let (out, a, b) = (&mut out[..n], &a[..n], &b[..n]);
+    for x in 0..n {
+        out[x] = b[x] - a[x];
+    }
+}
+
+/// `out[x] += k·(a[x] + b[x])`. A function of its own so that the slices are
+/// known not to overlap and the loop vectorises.
+#[inline(never)]
+fn add_symmetric_tap(out: &mut [f32], a: &[f32], b: &[f32], k: f32) {
+    let n = out.len().min(a.len()).min(b.len());
+    let (out, a, b) = (&mut out[..n], &a[..n], &b[..n]);
+    for x in 0..n {
+        out[x] += k * (a[x] + b[x]);
+    }
+}
+
+/// One octave: `s + 3` Gaussian images and `s + 2` differences.
+#[derive(Debug, Clone)]
+pub struct Octave {
+    pub gaussians: Vec<Plane>,
+    pub dogs: Vec<Plane>,
+}
+
+/// The whole pyramid.
+#[derive(Debug, Clone)]
+pub struct ScaleSpace {
+    pub octaves: Vec<Octave>,
+    /// Octave 0 is the input doubled (Lowe's first octave at −1).
+    pub upsampled: bool,
+    pub layers: usize,
+    pub sigma: f64,
+    /// Threads the blurs may use.
+    pub threads: usize,
+}
+
+impl ScaleSpace {
+    /// Builds the pyramid of a grey image (values in [0, 1]); the input is
+    /// assumed blurred by σ = 0.5 already (the camera), as in Lowe.
+    pub fn build(image: &Plane, layers: usize, sigma: f64, upsample: bool) -> Self {
+        let mut space = Self {
+            octaves: Vec::new(),
+            upsampled: upsample,
+            layers,
+            sigma,
+            threads: 1,
+        };
+        space.rebuild(image, &mut Plane::new(0, 0));
+        space
+    }
+
+    /// Rebuilds the pyramid for a new image of the same kind, reusing this
+    /// pyramid's memory (a frame's pyramid is tens of megabytes: allocating
+    /// it afresh costs more page faults than the blurs cost arithmetic).
+    /// `scratch` holds the doubled image between calls.
+    pub fn rebuild(&mut self, image: &Plane, scratch: &mut Plane) {
+        const INITIAL_SIGMA: f64 = 0.5;
+        let (layers, sigma, threads) = (self.layers, self.sigma, self.threads);
+        let initial = if self.upsampled {
+            image.upsample_into(scratch);
+            2.0 * INITIAL_SIGMA
+        } else {
+            INITIAL_SIGMA
+        };
+        let source = if self.upsampled { &*scratch } else { image };
+        let min_side = source.width.min(source.height) as f64;
+        let n_octaves = ((min_side.log2().round() as i64) - 2).max(1) as usize;
+        // Incremental blurs: level i has total σ·k^i within its octave.
+        let k = 2f64.powf(1.0 / layers as f64);
+        let increments: Vec<f64> = (1..layers + 3)
+            .map(|i| {
+                let previous = sigma * k.powi(i as i32 - 1);
+                let total = previous * k;
+                (total * total - previous * previous).sqrt()
+            })
+            .collect();
+        self.octaves.resize_with(n_octaves, || Octave {
+            gaussians: (0..layers + 3).map(|_| Plane::new(0, 0)).collect(),
+            dogs: (0..layers + 2).map(|_| Plane::new(0, 0)).collect(),
+        });
+        let mut built = 0;
+        for o in 0..n_octaves {
+            let (done, rest) = self.octaves.split_at_mut(o);
+            let octave = &mut rest[0];
+            if o == 0 {
+                let diff = (sigma * sigma - initial * initial).max(0.01).sqrt();
+                blur_and_difference(source, diff, &mut octave.gaussians[0], None, threads);
+            } else {
+                let previous = &done[o - 1].gaussians[layers];
+                if previous.width < 8 || previous.height < 8 {
+                    break;
+                }
+                previous.halve_into(&mut octave.gaussians[0]);
+            }
+            for (i, inc) in increments.iter().enumerate() {
+                let (lower, upper) = octave.gaussians.split_at_mut(i + 1);
+                blur_and_difference(
+                    &lower[i],
+                    *inc,
+                    &mut upper[0],
+                    Some(&mut octave.dogs[i]),
+                    threads,
+                );
+            }
+            built += 1;
+        }
+        self.octaves.truncate(built);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn kernel_matches_opencv_size_and_sums_to_one() {
+        let k = gaussian_kernel(1.6);
+        assert_eq!(k.len(), 15); // round(8·1.6 + 1) = 14 → 15
+        assert!((k.iter().sum::<f32>() - 1.0).abs() < 1e-6);
+        assert!(k[7] > k[6] && (k[6] - k[8]).abs() < 1e-9);
+    }
+
+    #[test]
+    fn blur_keeps_a_constant_and_spreads_an_impulse_like_a_gaussian() {
+        let mut img = Plane::new(41, 41);
+        img.data.fill(0.5);
+        let mut out = Plane::new(0, 0);
+        blur(&img, 2.0, &mut out);
+        assert!(out.data.iter().all(|v| (v - 0.5).abs() < 1e-5));
+        let mut imp = Plane::new(41, 41);
+        imp.data[20 * 41 + 20] = 1.0;
+        blur(&imp, 2.0, &mut out);
+        // Second moment of the blurred impulse along x = σ².
+        let mut m2 = 0.0;
+        for x in 0..41 {
+            let col: f32 = (0..41).map(|y| out.at(x, y)).sum();
+            m2 += col as f64 * ((x as f64) - 20.0).powi(2);
+        }
+        assert!((m2 - 4.0).abs() < 0.01, "variance {m2}");
+    }
+
+    #[test]
+    fn pyramid_has_the_expected_shape() {
+        let img = Plane::new(640, 480);
+        let s = ScaleSpace::build(&img, 3, 1.6, false);
+        // round(log2(480)) − 2 = 7 octaves.
+        assert_eq!(s.octaves.len(), 7);
+        assert_eq!(s.octaves[0].gaussians.len(), 6);
+        assert_eq!(s.octaves[0].dogs.len(), 5);
+        assert_eq!(
+            (
+                s.octaves[1].gaussians[0].width,
+                s.octaves[1].gaussians[0].height
+            ),
+            (320, 240)
+        );
+        let up = ScaleSpace::build(&img, 3, 1.6, true);
+        assert_eq!(up.octaves[0].gaussians[0].width, 1280);
+    }
+}
