@@ -75,17 +75,20 @@ fn registration(c: &mut Criterion) {
         "prepare stage (cloud, cells, k-d tree, SIFT, association)",
         |bench| bench.iter(|| preparer.prepare(&b)),
     );
-    c.bench_function("register stage (match, RANSAC, WLS, ICP)", |bench| {
-        bench.iter_batched(
-            || {
-                let mut r = Registrar::new(config.clone(), calibration.clone());
-                r.register(preparer.prepare(&a));
-                (r, preparer.prepare(&b))
-            },
-            |(mut r, prepared)| r.register(prepared),
-            BatchSize::LargeInput,
-        )
-    });
+    c.bench_function(
+        "register stage (cloud, cells, k-d tree, match, RANSAC, WLS, ICP)",
+        |bench| {
+            bench.iter_batched(
+                || {
+                    let mut r = Registrar::new(config.clone(), calibration.clone());
+                    r.register(&a, preparer.prepare(&a));
+                    (r, preparer.prepare(&b))
+                },
+                |(mut r, prepared)| r.register(&b, prepared),
+                BatchSize::LargeInput,
+            )
+        },
+    );
 }
 
 criterion_group! {

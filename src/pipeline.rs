@@ -241,18 +241,19 @@ pub fn run(
             .map_err(|_| PipelineError::Panicked("source"))?
     };
 
-    // Registration in two stages on two threads: the preparer (clouds,
-    // cells, k-d tree, SIFT) readies frame n + 1 while the registrar
-    // (matching, RANSAC, WLS, ICP) works on frame n.
+    // Registration in two stages on two threads: the preparer (SIFT and the
+    // keypoints' 3D points) readies frame n + 1 while the registrar (cloud,
+    // cells, k-d tree, matching, RANSAC, WLS, ICP) works on frame n.
     let worker_threads = match registration {
         Some(registration) => {
-            let (prepared_tx, prepared_rx) = bounded::<PreparedFrame>(1);
+            let (prepared_tx, prepared_rx) = bounded::<(SharedFrame, PreparedFrame)>(1);
             let mut preparer = Preparer::new(registration.clone(), calibration.clone());
             let prepare = std::thread::Builder::new()
                 .name("prepare".into())
                 .spawn(move || {
                     for frame in frame_rx {
-                        if prepared_tx.send(preparer.prepare(&frame)).is_err() {
+                        let prepared = preparer.prepare(&frame);
+                        if prepared_tx.send((frame, prepared)).is_err() {
                             break;
                         }
                     }
@@ -262,8 +263,8 @@ pub fn run(
             let register = std::thread::Builder::new()
                 .name("registration".into())
                 .spawn(move || {
-                    for prepared in prepared_rx {
-                        if pose_tx.send(registrar.register(prepared)).is_err() {
+                    for (frame, prepared) in prepared_rx {
+                        if pose_tx.send(registrar.register(&frame, prepared)).is_err() {
                             break;
                         }
                     }

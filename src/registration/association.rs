@@ -1,16 +1,18 @@
 //! Keypoint → 3D (§2.2.1.4). SIFT keypoints live in the colour image; their
 //! 3D points come from the depth image, which is another camera unless the
-//! input is registered. Every depth pixel is projected into the colour
-//! camera through the calibration (`color_from_depth`, colour intrinsics and
+//! input is registered. Depth pixels are projected into the colour camera
+//! through the calibration (`color_from_depth`, colour intrinsics and
 //! distortion) and the nearest one wins each colour pixel (a z-buffer); a
 //! keypoint takes the depth sample nearest to it within one pixel, and its
 //! point is that depth pixel's, with the depth averaged over its surface
 //! (the same smoothing as the registration clouds). Keypoints with no such
 //! sample are dropped, and counted.
 //!
-//! This replaces the epipolar-line search of dos Santos & Khoshelham (2015)
-//! that the paper cites: with the calibration known, projecting the depth
-//! pixels gives the same association directly.
+//! Only the depth pixels that can land near a keypoint are projected: those
+//! around the keypoint's epipolar segment in the depth image, between the
+//! depth range's ends (the search of dos Santos & Khoshelham 2015 that the
+//! paper cites, with the calibration known). The result is the full
+//! z-buffer's, at a few percent of its cost.
 
 use crate::calibration::Calibration;
 use crate::cloud::BackProjector;
@@ -102,95 +104,148 @@ impl ColorProjection {
     }
 }
 
-/// The depth pixel seen at each colour pixel.
-pub struct DepthInColor {
-    width: usize,
-    height: usize,
-    /// Depth pixel index per colour pixel (`u32::MAX`: none).
-    source: Vec<u32>,
-    z: Vec<f32>,
+/// Pixels either side of the epipolar segment that are searched: a colour
+/// pixel's footprint, the keypoint's 1-pixel radius and rounding.
+const MARGIN_PX: f64 = 3.0;
+/// Depths sampled along the segment to bound it (it bends with distortion).
+const SEGMENT_SAMPLES: usize = 12;
+
+/// The colour pixels within one pixel of (u, v), nearest first.
+fn candidates(u: f32, v: f32, width: usize, height: usize) -> Vec<(f32, usize, usize)> {
+    let (u0, v0) = (u.floor() as isize, v.floor() as isize);
+    let mut out: Vec<(f32, usize, usize)> = (v0..=v0 + 1)
+        .flat_map(|y| (u0..=u0 + 1).map(move |x| (x, y)))
+        .filter(|&(x, y)| x >= 0 && y >= 0 && (x as usize) < width && (y as usize) < height)
+        .map(|(x, y)| {
+            (
+                (x as f32 - u).powi(2) + (y as f32 - v).powi(2),
+                x as usize,
+                y as usize,
+            )
+        })
+        .filter(|c| c.0 <= 1.0)
+        .collect();
+    out.sort_by(|a, b| a.0.total_cmp(&b.0));
+    out
 }
 
-impl DepthInColor {
-    /// Projects every depth pixel with depth in range into a colour image of
-    /// `color_size`; `projection` must fit the depth image (see
-    /// [`ColorProjection::fits`]).
-    pub fn build(
-        depth: &DepthImage,
-        projector: &BackProjector,
-        projection: &ColorProjection,
-        color_size: (usize, usize),
-        range_m: (f32, f32),
-    ) -> Self {
-        let (cw, ch) = color_size;
-        let mut map = Self {
-            width: cw,
-            height: ch,
-            source: vec![u32::MAX; cw * ch],
-            z: vec![f32::INFINITY; cw * ch],
+/// The depth pixels whose samples can project near colour position (u, v):
+/// a box around the epipolar segment from the nearest to the farthest depth.
+fn search_box(
+    calibration: &Calibration,
+    depth_size: (usize, usize),
+    (u, v): (f32, f32),
+    range_m: (f32, f32),
+) -> Option<(usize, usize, usize, usize)> {
+    let (x, y) = calibration
+        .color
+        .unproject_normalized(f64::from(u), f64::from(v))?;
+    let depth_from_color = calibration.color_from_depth.inverse();
+    let (near, far) = (f64::from(range_m.0).max(0.05), f64::from(range_m.1));
+    let (mut lo, mut hi) = (
+        (f64::INFINITY, f64::INFINITY),
+        (f64::NEG_INFINITY, f64::NEG_INFINITY),
+    );
+    for k in 0..SEGMENT_SAMPLES {
+        // Geometric spacing: the segment is denser in pixels near the camera.
+        let z = near * (far / near).powf(k as f64 / (SEGMENT_SAMPLES - 1) as f64);
+        let p = depth_from_color * nalgebra::Point3::new(x * z, y * z, z);
+        let Some((du, dv)) = calibration.depth.project(&p) else {
+            continue;
         };
-        for i in 0..depth.data.len() {
+        lo = (lo.0.min(du), lo.1.min(dv));
+        hi = (hi.0.max(du), hi.1.max(dv));
+    }
+    let (w, h) = (depth_size.0 as f64, depth_size.1 as f64);
+    let (x0, y0) = ((lo.0 - MARGIN_PX).max(0.0), (lo.1 - MARGIN_PX).max(0.0));
+    let (x1, y1) = (
+        (hi.0 + MARGIN_PX).min(w - 1.0),
+        (hi.1 + MARGIN_PX).min(h - 1.0),
+    );
+    (x0 <= x1 && y0 <= y1).then(|| {
+        (
+            x0 as usize,
+            y0 as usize,
+            x1.ceil() as usize,
+            y1.ceil() as usize,
+        )
+    })
+}
+
+/// The depth pixel seen at the colour pixel nearest to (u, v) within one
+/// pixel that sees any: the z-buffer's winner there.
+pub fn depth_pixel_near(
+    (u, v): (f32, f32),
+    depth: &DepthImage,
+    projector: &BackProjector,
+    projection: &ColorProjection,
+    calibration: &Calibration,
+    color_size: (usize, usize),
+    range_m: (f32, f32),
+) -> Option<usize> {
+    let cands = candidates(u, v, color_size.0, color_size.1);
+    if cands.is_empty() {
+        return None;
+    }
+    let in_range = |z: f32| z >= range_m.0 && z <= range_m.1 && z > 0.0;
+    if projection.registered {
+        return cands
+            .iter()
+            .map(|&(_, x, y)| y * depth.width + x)
+            .find(|&i| in_range(projector.depth_m(depth, i)));
+    }
+    // (z, depth pixel) of the nearest sample landing in each candidate.
+    let mut best = vec![(f32::INFINITY, usize::MAX); cands.len()];
+    let (x0, y0, x1, y1) = search_box(calibration, (depth.width, depth.height), (u, v), range_m)?;
+    for dy in y0..=y1 {
+        for dx in x0..=x1 {
+            let i = dy * depth.width + dx;
             let z = projector.depth_m(depth, i);
-            if !(z >= range_m.0 && z <= range_m.1 && z > 0.0) {
+            if !in_range(z) {
                 continue;
             }
-            let target = if projection.registered {
-                i
-            } else {
-                let Some((u, v)) = projection.project(i, z) else {
-                    continue;
-                };
-                // The nearest pixel: + ½ then truncation (non-negative here), no libm call.
-                let (u, v) = (u + 0.5, v + 0.5);
-                if !(u >= 0.0 && v >= 0.0 && u < cw as f32 && v < ch as f32) {
-                    continue;
-                }
-                v as usize * cw + u as usize
+            let Some((cu, cv)) = projection.project(i, z) else {
+                continue;
             };
-            if z < map.z[target] {
-                map.z[target] = z;
-                map.source[target] = i as u32;
+            let (cu, cv) = (cu + 0.5, cv + 0.5);
+            if !(cu >= 0.0 && cv >= 0.0) {
+                continue;
             }
-        }
-        map
-    }
-
-    /// The depth pixel nearest to colour position (u, v) within one pixel.
-    pub fn depth_pixel_near(&self, u: f32, v: f32) -> Option<usize> {
-        let mut best: Option<(f32, usize)> = None;
-        let (u0, v0) = (u.floor() as isize, v.floor() as isize);
-        for y in v0..=v0 + 1 {
-            for x in u0..=u0 + 1 {
-                if x < 0 || y < 0 || x >= self.width as isize || y >= self.height as isize {
-                    continue;
-                }
-                let k = y as usize * self.width + x as usize;
-                if self.source[k] == u32::MAX {
-                    continue;
-                }
-                let d2 = (x as f32 - u).powi(2) + (y as f32 - v).powi(2);
-                if d2 <= 1.0 && best.is_none_or(|(b, _)| d2 < b) {
-                    best = Some((d2, self.source[k] as usize));
+            let (cx, cy) = (cu as usize, cv as usize);
+            if let Some(k) = cands.iter().position(|&(_, x, y)| x == cx && y == cy) {
+                if z < best[k].0 {
+                    best[k] = (z, i);
                 }
             }
         }
-        best.map(|(_, i)| i)
     }
+    best.into_iter().find(|b| b.1 != usize::MAX).map(|b| b.1)
 }
 
 /// 3D points (depth camera frame) of keypoints at colour positions.
+#[allow(clippy::too_many_arguments)]
 pub fn keypoint_points(
     positions: impl Iterator<Item = (f32, f32)>,
-    map: &DepthInColor,
     depth: &DepthImage,
     projector: &BackProjector,
+    projection: &ColorProjection,
+    calibration: &Calibration,
+    color_size: (usize, usize),
     smoothing_radius: usize,
     range_m: (f32, f32),
 ) -> Vec<Option<[f32; 3]>> {
     positions
-        .map(|(u, v)| {
-            map.depth_pixel_near(u, v)
-                .and_then(|i| projector.point(depth, i, smoothing_radius, range_m.0, range_m.1))
+        .map(|p| {
+            depth_pixel_near(
+                p,
+                depth,
+                projector,
+                projection,
+                calibration,
+                color_size,
+                range_m,
+            )
+            .and_then(|i| projector.point(depth, i, smoothing_radius, range_m.0, range_m.1))
         })
         .collect()
 }
@@ -200,31 +255,79 @@ mod tests {
     use super::*;
     use crate::frame::DepthUnits;
 
+    /// The whole z-buffer, every depth pixel projected: the reference.
+    fn full_zbuffer(
+        depth: &DepthImage,
+        projector: &BackProjector,
+        projection: &ColorProjection,
+        (cw, ch): (usize, usize),
+        range_m: (f32, f32),
+    ) -> Vec<u32> {
+        let mut source = vec![u32::MAX; cw * ch];
+        let mut zbuf = vec![f32::INFINITY; cw * ch];
+        for i in 0..depth.data.len() {
+            let z = projector.depth_m(depth, i);
+            if !(z >= range_m.0 && z <= range_m.1 && z > 0.0) {
+                continue;
+            }
+            let Some((u, v)) = projection.project(i, z) else {
+                continue;
+            };
+            let (u, v) = (u + 0.5, v + 0.5);
+            if !(u >= 0.0 && v >= 0.0 && u < cw as f32 && v < ch as f32) {
+                continue;
+            }
+            let k = v as usize * cw + u as usize;
+            if z < zbuf[k] {
+                zbuf[k] = z;
+                source[k] = i as u32;
+            }
+        }
+        source
+    }
+
+    fn frame(calib: &Calibration, depth_at: impl Fn(usize, usize) -> f64) -> DepthImage {
+        let data: Vec<u16> = (0..640 * 480)
+            .map(|i| {
+                let z = depth_at(i % 640, i / 640);
+                if z > 0.0 {
+                    calib.disparity.disparity_of_depth(z).round() as u16
+                } else {
+                    2047
+                }
+            })
+            .collect();
+        DepthImage {
+            width: 640,
+            height: 480,
+            data: data.into(),
+            units: DepthUnits::RawDisparity,
+        }
+    }
+
     #[test]
     fn a_keypoint_finds_the_depth_point_behind_it() {
         // A flat wall at 2 m seen by the Kinect's depth camera; the colour
         // camera sits 2.5 cm to the side.
         let calib = Calibration::kinect_default();
-        let raw = calib.disparity.disparity_of_depth(2.0).round() as u16;
-        let z = calib.disparity.depth_m(raw).unwrap() as f32;
-        let depth = DepthImage {
-            width: 640,
-            height: 480,
-            data: vec![raw; 640 * 480].into(),
-            units: DepthUnits::RawDisparity,
-        };
+        let depth = frame(&calib, |_, _| 2.0);
+        let z = calib.disparity.depth_m(depth.data[0]).unwrap() as f32;
         let projector = BackProjector::new(&calib, 640, 480);
         let projection = ColorProjection::new(&calib, &projector, (640, 480));
-        let map = DepthInColor::build(&depth, &projector, &projection, (640, 480), (0.4, 7.0));
-        let p = keypoint_points(
-            [(400.3f32, 120.6f32)].into_iter(),
-            &map,
-            &depth,
-            &projector,
-            0,
-            (0.4, 7.0),
-        )[0]
-        .expect("depth behind it");
+        let range = (0.4, 7.0);
+        let points = |at: (f32, f32)| {
+            keypoint_points(
+                [at].into_iter(),
+                &depth,
+                &projector,
+                &projection,
+                &calib,
+                (640, 480),
+                0,
+                range,
+            )[0]
+        };
+        let p = points((400.3, 120.6)).expect("depth behind it");
         // Projecting the point back into the colour camera lands on the keypoint.
         let (u, v) = calib
             .color_pixel_of_depth_point(&nalgebra::Point3::new(
@@ -238,7 +341,52 @@ mod tests {
             "({u}, {v})"
         );
         assert!((p[2] - z).abs() < 1e-6);
-        // Outside the depth camera's view there is no point.
-        assert!(map.depth_pixel_near(-5.0, 10.0).is_none());
+        // Outside the colour image there is no point.
+        assert!(points((-5.0, 10.0)).is_none());
+    }
+
+    #[test]
+    fn the_epipolar_search_finds_what_the_whole_zbuffer_finds() {
+        // Boxes at 0.6 to 1.5 m in front of a wall at 4 m, with holes: the
+        // occlusion edges are where a wrong search window would show.
+        let calib = Calibration::kinect_default();
+        let depth = frame(&calib, |x, y| {
+            if (x / 37 + y / 23) % 7 == 0 {
+                0.0
+            } else if (100..260).contains(&x) && (80..300).contains(&y) {
+                0.6
+            } else if (300..520).contains(&x) && (200..420).contains(&y) {
+                1.5 + 0.001 * x as f64
+            } else {
+                4.0
+            }
+        });
+        let projector = BackProjector::new(&calib, 640, 480);
+        let projection = ColorProjection::new(&calib, &projector, (640, 480));
+        let range = (0.4, 6.0);
+        let reference = full_zbuffer(&depth, &projector, &projection, (640, 480), range);
+        let (mut found, mut compared) = (0, 0);
+        for k in 0..4000 {
+            // A dense spread of sub-pixel positions, edges included.
+            let (u, v) = ((k * 37 % 640) as f32 + 0.37, (k * 53 % 480) as f32 + 0.71);
+            let expected = candidates(u, v, 640, 480)
+                .into_iter()
+                .map(|(_, x, y)| reference[y * 640 + x])
+                .find(|&s| s != u32::MAX)
+                .map(|s| s as usize);
+            let got = depth_pixel_near(
+                (u, v),
+                &depth,
+                &projector,
+                &projection,
+                &calib,
+                (640, 480),
+                range,
+            );
+            assert_eq!(got, expected, "keypoint at ({u}, {v})");
+            compared += 1;
+            found += usize::from(got.is_some());
+        }
+        assert!(found > compared / 2, "{found} of {compared} have depth");
     }
 }

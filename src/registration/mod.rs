@@ -225,27 +225,32 @@ pub struct FrameRegistration {
     pub timings: StageTimings,
 }
 
-/// One frame made ready for registration (its cloud, cells, k-d tree and
-/// features): the search side now, the reference next. Independent of the
-/// registration state, so that [`Preparer`] can make frame n + 1 ready
-/// while [`Registrar::register`] works on frame n.
+/// A frame's features made ready for registration (SIFT and the keypoints'
+/// 3D points). Independent of the registration state, so that a
+/// [`Preparer`] can ready frame n + 1 while [`Registrar::register`] works
+/// on frame n: the two halves of a frame's work cost about the same.
 pub struct PreparedFrame {
     index: usize,
-    timestamp: f64,
-    cells: Vec<cells::Cell>,
-    tree: KdIndex,
-    points: usize,
     features: Option<FrameFeatures>,
     timings: StageTimings,
 }
 
+/// A frame as the registration uses it: the search side now, the reference next.
+struct Ready {
+    index: usize,
+    cells: Vec<cells::Cell>,
+    tree: KdIndex,
+    points: usize,
+    features: Option<FrameFeatures>,
+}
+
 struct Reference {
-    frame: PreparedFrame,
+    frame: Ready,
     world_from_ref: Pose,
 }
 
-/// The per-frame work that needs no other frame: clouds, cells, k-d tree,
-/// SIFT and the keypoints' 3D points. Keeps its buffers between frames.
+/// The per-frame work on the colour image: SIFT and the keypoints' 3D
+/// points (§2.2.1.1, §2.2.1.4). Keeps its buffers between frames.
 pub struct Preparer {
     config: RegistrationConfig,
     calibration: Calibration,
@@ -259,6 +264,7 @@ pub struct Registrar {
     config: RegistrationConfig,
     calibration: Calibration,
     preparer: Preparer,
+    projector: Option<BackProjector>,
     reference: Option<Reference>,
     /// Pose and time of the last frame seen (registered or predicted).
     last: Option<(Pose, f64)>,
@@ -287,45 +293,11 @@ impl Preparer {
         let start = Instant::now();
         let mut timings = StageTimings::default();
         let timings = &mut timings;
-        let t = Instant::now();
-        if !self
-            .projector
-            .as_ref()
-            .is_some_and(|p| p.fits(&frame.depth))
-        {
-            self.projector = Some(BackProjector::new(
-                &self.calibration,
-                frame.depth.width,
-                frame.depth.height,
-            ));
-        }
-        let projector = self.projector.as_ref().expect("set just above");
+        let projector = projector_for(&mut self.projector, &self.calibration, &frame.depth);
         let range = (
             self.config.min_depth_m as f32,
             self.config.max_depth_m as f32,
         );
-        let cloud = projector.smoothed_cloud(
-            &frame.depth,
-            self.config.cloud_stride_px,
-            range.0,
-            range.1,
-            self.config.smoothing_radius_px,
-        );
-        timings.cloud_ms = ms_since(t);
-        let t = Instant::now();
-        let noise_at_1m = self.calibration.disparity.depth_sigma_m(1.0);
-        let cells = cells::cells(
-            &cloud.points,
-            self.config.icp.cell_size_m,
-            self.config.icp.min_points_per_cell,
-            self.config.icp.flatness(noise_at_1m),
-            self.config.icp.subdivide_cells,
-        );
-        timings.cells_ms = ms_since(t);
-        let t = Instant::now();
-        let points = cloud.points.len();
-        let tree = KdIndex::with_edges(cloud.points, cloud.edges);
-        timings.kdtree_ms = ms_since(t);
         let features = self.config.coarse.enabled.then(|| {
             let t = Instant::now();
             let grey = Plane::from_rgb(frame.rgb.width, frame.rgb.height, &frame.rgb.data);
@@ -345,18 +317,13 @@ impl Preparer {
                 ));
             }
             let projection = self.projection.as_ref().expect("set just above");
-            let map = association::DepthInColor::build(
+            let points = association::keypoint_points(
+                features.keypoints.iter().map(|k| (k.x, k.y)),
                 &frame.depth,
                 projector,
                 projection,
+                &self.calibration,
                 color_size,
-                range,
-            );
-            let points = association::keypoint_points(
-                features.keypoints.iter().map(|k| (k.x, k.y)),
-                &map,
-                &frame.depth,
-                projector,
                 self.config.smoothing_radius_px,
                 range,
             );
@@ -366,14 +333,22 @@ impl Preparer {
         timings.total_ms = ms_since(start);
         PreparedFrame {
             index: frame.index,
-            timestamp: frame.timestamp.0,
-            cells,
-            tree,
-            points,
             features,
             timings: timings.clone(),
         }
     }
+}
+
+/// The back-projector in `slot`, made anew when the depth size changed.
+fn projector_for<'a>(
+    slot: &'a mut Option<BackProjector>,
+    calibration: &Calibration,
+    depth: &crate::frame::DepthImage,
+) -> &'a BackProjector {
+    if !slot.as_ref().is_some_and(|p| p.fits(depth)) {
+        *slot = Some(BackProjector::new(calibration, depth.width, depth.height));
+    }
+    slot.as_ref().expect("set just above")
 }
 
 impl Registrar {
@@ -383,6 +358,7 @@ impl Registrar {
             config,
             calibration,
             preparer,
+            projector: None,
             reference: None,
             last: None,
             velocity: None,
@@ -413,20 +389,66 @@ impl Registrar {
         }
     }
 
+    /// The frame's registration cloud, its cells and k-d tree (§2.2.2).
+    fn geometry(
+        &mut self,
+        frame: &Frame,
+        timings: &mut StageTimings,
+    ) -> (Vec<cells::Cell>, KdIndex, usize) {
+        let t = Instant::now();
+        let projector = projector_for(&mut self.projector, &self.calibration, &frame.depth);
+        let range = (
+            self.config.min_depth_m as f32,
+            self.config.max_depth_m as f32,
+        );
+        let cloud = projector.smoothed_cloud(
+            &frame.depth,
+            self.config.cloud_stride_px,
+            range.0,
+            range.1,
+            self.config.smoothing_radius_px,
+        );
+        timings.cloud_ms = ms_since(t);
+        let t = Instant::now();
+        let noise_at_1m = self.calibration.disparity.depth_sigma_m(1.0);
+        let cells = cells::cells(
+            &cloud.points,
+            self.config.icp.cell_size_m,
+            self.config.icp.min_points_per_cell,
+            self.config.icp.flatness(noise_at_1m),
+            self.config.icp.subdivide_cells,
+        );
+        timings.cells_ms = ms_since(t);
+        let t = Instant::now();
+        let points = cloud.points.len();
+        let tree = KdIndex::with_edges(cloud.points, cloud.edges);
+        timings.kdtree_ms = ms_since(t);
+        (cells, tree, points)
+    }
+
     /// Prepares and registers one frame.
     pub fn process(&mut self, frame: &Frame) -> FrameRegistration {
         let prepared = self.preparer.prepare(frame);
-        self.register(prepared)
+        self.register(frame, prepared)
     }
 
-    /// Registers a frame made ready by a [`Preparer`] with the same
-    /// configuration and calibration. `timings.total_ms` is the sum of both
-    /// steps' wall times.
-    pub fn register(&mut self, mut current: PreparedFrame) -> FrameRegistration {
+    /// Registers `frame`, its features readied by a [`Preparer`] with the
+    /// same configuration and calibration. `timings.total_ms` is the sum of
+    /// both steps' wall times.
+    pub fn register(&mut self, frame: &Frame, prepared: PreparedFrame) -> FrameRegistration {
         let start = Instant::now();
-        let mut timings = std::mem::take(&mut current.timings);
+        assert_eq!(prepared.index, frame.index, "features of another frame");
+        let mut timings = prepared.timings;
         let prepare_ms = timings.total_ms;
-        let t = current.timestamp;
+        let (cells, tree, points) = self.geometry(frame, &mut timings);
+        let current = Ready {
+            index: frame.index,
+            cells,
+            tree,
+            points,
+            features: prepared.features,
+        };
+        let t = frame.timestamp.0;
         let mut out = FrameRegistration {
             index: current.index,
             timestamp: t,

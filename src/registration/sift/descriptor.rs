@@ -156,7 +156,7 @@ pub fn describe(
 }
 
 /// Magnitudes and orientations of gradient samples.
-#[inline(never)]
+#[multiversion::multiversion(targets("x86_64+avx2", "x86_64+avx"))]
 fn gradients(dx: &[f32], dy: &[f32], magnitude: &mut [f32], orientation: &mut [f32]) {
     let n = dx
         .len()

@@ -4,6 +4,8 @@
 //! Blurs are separable, in f32, with OpenCV's kernel size (radius 4σ) and
 //! border rule (reflect-101), written so that the compiler vectorises them.
 
+use multiversion::multiversion;
+
 /// A single-channel f32 image, row-major.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Plane {
@@ -201,49 +203,71 @@ fn blur_rows(src: &Plane, kernel: &[f32], y0: usize, out: &mut [f32], mut dog: O
     let (w, h) = (src.width, src.height);
     let mut padded = vec![0.0f32; w + 2 * r];
     let mut column = vec![0.0f32; w];
+    let horizontal: Vec<(usize, usize)> = (1..=r).map(|d| (r - d, r + d)).collect();
+    let mut vertical = Vec::with_capacity(r);
     for (dy, row_out) in out.chunks_mut(w).enumerate() {
         let y = y0 + dy;
-        // Vertical pass for this row into `column`.
-        let centre = src.row(y);
-        scale_row(&mut column, centre, k0);
-        for (j, &kv) in side.iter().enumerate() {
-            let d = j as isize + 1;
-            add_symmetric_tap(
-                &mut column,
-                src.row(reflect(y as isize - d, h)),
-                src.row(reflect(y as isize + d, h)),
-                kv,
-            );
-        }
-        // Horizontal pass: pad by reflection, then symmetric taps.
+        // Vertical pass for this row into `column`: the taps are whole rows of `src`.
+        vertical.clear();
+        vertical.extend((1..=r).map(|d| {
+            (
+                reflect(y as isize - d as isize, h) * w,
+                reflect((y + d) as isize, h) * w,
+            )
+        }));
+        symmetric_filter(&mut column, &src.data, y * w, &vertical, k0, side);
+        // Horizontal pass: pad by reflection, then the taps are shifts of the padded row.
         padded[r..r + w].copy_from_slice(&column);
         for i in 0..r {
             padded[r - 1 - i] = column[reflect(-(i as isize) - 1, w)];
             padded[r + w + i] = column[reflect((w + i) as isize, w)];
         }
-        scale_row(row_out, &padded[r..r + w], k0);
-        for (j, &kv) in side.iter().enumerate() {
-            let d = j + 1;
-            add_symmetric_tap(
-                row_out,
-                &padded[r - d..r - d + w],
-                &padded[r + d..r + d + w],
-                kv,
-            );
-        }
+        symmetric_filter(row_out, &padded, r, &horizontal, k0, side);
         if let Some(dog) = dog.as_deref_mut() {
-            difference(&mut dog[dy * w..(dy + 1) * w], centre, row_out);
+            difference(&mut dog[dy * w..(dy + 1) * w], src.row(y), row_out);
         }
     }
 }
 
-/// `out[x] = k·a[x]`.
-#[inline(never)]
-fn scale_row(out: &mut [f32], a: &[f32], k: f32) {
-    let n = out.len().min(a.len());
-    let (out, a) = (&mut out[..n], &a[..n]);
-    for x in 0..n {
-        out[x] = k * a[x];
+/// `out[x] = k0·data[centre + x] + Σⱼ kⱼ·(data[aⱼ + x] + data[bⱼ + x])` for a
+/// symmetric kernel, taps `(aⱼ, bⱼ)` given as offsets into `data`. Blocks of
+/// 32 outputs (four independent AVX accumulators) stay in registers while all taps are added (one store per
+/// output instead of one per tap); the block loop vectorises, 8 wide where
+/// the CPU has AVX (chosen at run time; the same arithmetic either way, so
+/// the same results).
+#[multiversion(targets("x86_64+avx2", "x86_64+avx"))]
+fn symmetric_filter(
+    out: &mut [f32],
+    data: &[f32],
+    centre: usize,
+    taps: &[(usize, usize)],
+    k0: f32,
+    k: &[f32],
+) {
+    const L: usize = 32;
+    let n = out.len();
+    let mut x = 0;
+    while x + L <= n {
+        let mut acc = [0.0f32; L];
+        let c = &data[centre + x..centre + x + L];
+        for i in 0..L {
+            acc[i] = k0 * c[i];
+        }
+        for (&(a, b), &kv) in taps.iter().zip(k) {
+            let (a, b) = (&data[a + x..a + x + L], &data[b + x..b + x + L]);
+            for i in 0..L {
+                acc[i] += kv * (a[i] + b[i]);
+            }
+        }
+        out[x..x + L].copy_from_slice(&acc);
+        x += L;
+    }
+    for x in x..n {
+        let mut acc = k0 * data[centre + x];
+        for (&(a, b), &kv) in taps.iter().zip(k) {
+            acc += kv * (data[a + x] + data[b + x]);
+        }
+        out[x] = acc;
     }
 }
 
@@ -258,23 +282,12 @@ fn blend_rows(out: &mut [f32], far: &[f32], near: &[f32]) {
 }
 
 /// `out[x] = b[x] − a[x]`.
-#[inline(never)]
+#[multiversion(targets("x86_64+avx2", "x86_64+avx"))]
 fn difference(out: &mut [f32], a: &[f32], b: &[f32]) {
     let n = out.len().min(a.len()).min(b.len());
     let (out, a, b) = (&mut out[..n], &a[..n], &b[..n]);
     for x in 0..n {
         out[x] = b[x] - a[x];
-    }
-}
-
-/// `out[x] += k·(a[x] + b[x])`. A function of its own so that the slices are
-/// known not to overlap and the loop vectorises.
-#[inline(never)]
-fn add_symmetric_tap(out: &mut [f32], a: &[f32], b: &[f32], k: f32) {
-    let n = out.len().min(a.len()).min(b.len());
-    let (out, a, b) = (&mut out[..n], &a[..n], &b[..n]);
-    for x in 0..n {
-        out[x] += k * (a[x] + b[x]);
     }
 }
 
