@@ -76,7 +76,7 @@ fn registration(c: &mut Criterion) {
         |bench| bench.iter(|| preparer.prepare(&b)),
     );
     c.bench_function(
-        "register stage (cloud, cells, k-d tree, match, RANSAC, WLS, ICP)",
+        "register stage (k-d tree, match, RANSAC, WLS, ICP)",
         |bench| {
             bench.iter_batched(
                 || {

@@ -241,9 +241,9 @@ pub fn run(
             .map_err(|_| PipelineError::Panicked("source"))?
     };
 
-    // Registration in two stages on two threads: the preparer (SIFT and the
-    // keypoints' 3D points) readies frame n + 1 while the registrar (cloud,
-    // cells, k-d tree, matching, RANSAC, WLS, ICP) works on frame n.
+    // Registration in two stages on two threads: the preparer (cloud, cells,
+    // SIFT, the keypoints' 3D points) readies frame n + 1 while the
+    // registrar (k-d tree, matching, RANSAC, WLS, ICP) works on frame n.
     let worker_threads = match registration {
         Some(registration) => {
             let (prepared_tx, prepared_rx) = bounded::<(SharedFrame, PreparedFrame)>(1);

@@ -225,12 +225,15 @@ pub struct FrameRegistration {
     pub timings: StageTimings,
 }
 
-/// A frame's features made ready for registration (SIFT and the keypoints'
-/// 3D points). Independent of the registration state, so that a
-/// [`Preparer`] can ready frame n + 1 while [`Registrar::register`] works
-/// on frame n: the two halves of a frame's work cost about the same.
+/// A frame made ready for registration: its cloud and cells, SIFT features
+/// and the keypoints' 3D points. Independent of the registration state, so
+/// that a [`Preparer`] can ready frame n + 1 while [`Registrar::register`]
+/// works on frame n (k-d tree, matching, RANSAC, WLS, ICP): the two halves
+/// of a frame's work cost about the same.
 pub struct PreparedFrame {
     index: usize,
+    cells: Vec<cells::Cell>,
+    cloud: crate::cloud::Cloud,
     features: Option<FrameFeatures>,
     timings: StageTimings,
 }
@@ -249,8 +252,9 @@ struct Reference {
     world_from_ref: Pose,
 }
 
-/// The per-frame work on the colour image: SIFT and the keypoints' 3D
-/// points (§2.2.1.1, §2.2.1.4). Keeps its buffers between frames.
+/// The per-frame work that needs no other frame: the registration cloud and
+/// its cells (§2.2.2), SIFT and the keypoints' 3D points (§2.2.1.1,
+/// §2.2.1.4). Keeps its buffers between frames.
 pub struct Preparer {
     config: RegistrationConfig,
     calibration: Calibration,
@@ -264,7 +268,6 @@ pub struct Registrar {
     config: RegistrationConfig,
     calibration: Calibration,
     preparer: Preparer,
-    projector: Option<BackProjector>,
     reference: Option<Reference>,
     /// Pose and time of the last frame seen (registered or predicted).
     last: Option<(Pose, f64)>,
@@ -288,11 +291,45 @@ impl Preparer {
         }
     }
 
+    /// The frame's registration cloud and its cells (§2.2.2).
+    fn geometry(
+        &mut self,
+        frame: &Frame,
+        timings: &mut StageTimings,
+    ) -> (Vec<cells::Cell>, crate::cloud::Cloud) {
+        let t = Instant::now();
+        let projector = projector_for(&mut self.projector, &self.calibration, &frame.depth);
+        let range = (
+            self.config.min_depth_m as f32,
+            self.config.max_depth_m as f32,
+        );
+        let cloud = projector.smoothed_cloud(
+            &frame.depth,
+            self.config.cloud_stride_px,
+            range.0,
+            range.1,
+            self.config.smoothing_radius_px,
+        );
+        timings.cloud_ms = ms_since(t);
+        let t = Instant::now();
+        let noise_at_1m = self.calibration.disparity.depth_sigma_m(1.0);
+        let cells = cells::cells(
+            &cloud.points,
+            self.config.icp.cell_size_m,
+            self.config.icp.min_points_per_cell,
+            self.config.icp.flatness(noise_at_1m),
+            self.config.icp.subdivide_cells,
+        );
+        timings.cells_ms = ms_since(t);
+        (cells, cloud)
+    }
+
     /// Makes one frame ready for [`Registrar::register`].
     pub fn prepare(&mut self, frame: &Frame) -> PreparedFrame {
         let start = Instant::now();
         let mut timings = StageTimings::default();
         let timings = &mut timings;
+        let (cells, cloud) = self.geometry(frame, timings);
         let projector = projector_for(&mut self.projector, &self.calibration, &frame.depth);
         let range = (
             self.config.min_depth_m as f32,
@@ -333,6 +370,8 @@ impl Preparer {
         timings.total_ms = ms_since(start);
         PreparedFrame {
             index: frame.index,
+            cells,
+            cloud,
             features,
             timings: timings.clone(),
         }
@@ -358,7 +397,6 @@ impl Registrar {
             config,
             calibration,
             preparer,
-            projector: None,
             reference: None,
             last: None,
             velocity: None,
@@ -389,43 +427,6 @@ impl Registrar {
         }
     }
 
-    /// The frame's registration cloud, its cells and k-d tree (§2.2.2).
-    fn geometry(
-        &mut self,
-        frame: &Frame,
-        timings: &mut StageTimings,
-    ) -> (Vec<cells::Cell>, KdIndex, usize) {
-        let t = Instant::now();
-        let projector = projector_for(&mut self.projector, &self.calibration, &frame.depth);
-        let range = (
-            self.config.min_depth_m as f32,
-            self.config.max_depth_m as f32,
-        );
-        let cloud = projector.smoothed_cloud(
-            &frame.depth,
-            self.config.cloud_stride_px,
-            range.0,
-            range.1,
-            self.config.smoothing_radius_px,
-        );
-        timings.cloud_ms = ms_since(t);
-        let t = Instant::now();
-        let noise_at_1m = self.calibration.disparity.depth_sigma_m(1.0);
-        let cells = cells::cells(
-            &cloud.points,
-            self.config.icp.cell_size_m,
-            self.config.icp.min_points_per_cell,
-            self.config.icp.flatness(noise_at_1m),
-            self.config.icp.subdivide_cells,
-        );
-        timings.cells_ms = ms_since(t);
-        let t = Instant::now();
-        let points = cloud.points.len();
-        let tree = KdIndex::with_edges(cloud.points, cloud.edges);
-        timings.kdtree_ms = ms_since(t);
-        (cells, tree, points)
-    }
-
     /// Prepares and registers one frame.
     pub fn process(&mut self, frame: &Frame) -> FrameRegistration {
         let prepared = self.preparer.prepare(frame);
@@ -440,10 +441,13 @@ impl Registrar {
         assert_eq!(prepared.index, frame.index, "features of another frame");
         let mut timings = prepared.timings;
         let prepare_ms = timings.total_ms;
-        let (cells, tree, points) = self.geometry(frame, &mut timings);
+        let t_tree = Instant::now();
+        let points = prepared.cloud.points.len();
+        let tree = KdIndex::with_edges(prepared.cloud.points, prepared.cloud.edges);
+        timings.kdtree_ms = ms_since(t_tree);
         let current = Ready {
             index: frame.index,
-            cells,
+            cells: prepared.cells,
             tree,
             points,
             features: prepared.features,
