@@ -71,10 +71,9 @@ fn registration(c: &mut Criterion) {
     }
     let config = RegistrationConfig::default();
     let mut preparer = Preparer::new(config.clone(), calibration.clone());
-    c.bench_function(
-        "prepare stage (cloud, cells, k-d tree, SIFT, association)",
-        |bench| bench.iter(|| preparer.prepare(&b)),
-    );
+    c.bench_function("prepare stage (cloud, cells, SIFT, association)", |bench| {
+        bench.iter(|| preparer.prepare(&b))
+    });
     c.bench_function(
         "register stage (k-d tree, match, RANSAC, WLS, ICP)",
         |bench| {

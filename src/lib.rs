@@ -12,15 +12,17 @@
 //!                        pair depth+video by device ticks, decimate to target fps
 //!                                  │ (bounded, counted drops)
 //!                                  ▼
-//!  FrameSource (source thread)                 registration worker              session writer (caller's thread)
-//!  ─────────────────────────                   ───────────────────              ────────────────────────────────
-//!  live: FreenectSource               frame    cloud (eqs. 12–14)       pose    odometry.tum line per frame
-//!  replay: fakenect / TUM / session ─▶ queue ──▶ cells + centroids (29) ─queue─▶ report entries, progress/status
-//!  synthetic: rendered room    │     (bounded, k-d tree (kiddo)       (bounded,
-//!                              │     block, or ICP (§2.2.2, eq. 15)    lossless)
-//!                              │     drop-oldest when live, counted)
-//!                              └──▶ record queue ──▶ recorder thread: fakenect layout, INDEX.txt
-//!                                   (replay waits for it; live counts any overflow as an ERROR)
+//!  FrameSource (source thread)           prepare thread           registration thread         session writer (caller's thread)
+//!  ─────────────────────────             ──────────────           ───────────────────         ────────────────────────────────
+//!  live: FreenectSource          frame   cloud (eqs. 12–14)       k-d tree (kiddo)     pose   odometry.tum line per frame
+//!  replay: fakenect / TUM / ────▶ queue ─▶ cells + centroids (29) ─▶ SIFT matches, RANSAC ─queue─▶ report entries, progress/status
+//!    session                (bounded,    SIFT (§2.2.1.1)          on F, WLS (§2.2.1)  (bounded,
+//!  synthetic: rendered room  block, or   keypoints → 3D           ICP (§2.2.2) from    lossless)
+//!                         │  drop-oldest (§2.2.1.4)               the coarse pose
+//!                         │  when live,
+//!                         │  counted)
+//!                         └──▶ record queue ──▶ recorder thread: fakenect layout, INDEX.txt
+//!                              (replay waits for it; live counts any overflow as an ERROR)
 //!
 //!  post-session (after the threads end; reads only the input/session directory):
 //!      trajectory.tum (global adjustment §2.3: not built yet, = odometry) → map.ply (voxel fusion, §2.3.1) → report.json
@@ -28,7 +30,8 @@
 //!
 //! - [`source`]: the [`source::FrameSource`] trait and its implementations;
 //!   all `unsafe` is in [`source::freenect::ffi`], beside the bindings.
-//! - [`registration`]: pairwise registration (ICP today; SIFT coarse step: issue #4).
+//! - [`registration`]: pairwise registration: the coarse SIFT + weighted least
+//!   squares step (§2.2.1) and the ICP refinement (§2.2.2).
 //! - [`adjust`]: the post-session stage and the map.
 //! - [`session`]: directory layout, recorder, manifest, report.
 //! - [`pipeline`]: the threads and queues above.
