@@ -1,13 +1,15 @@
 //! Our SIFT (§2.2.1.1) on a real 640×480 Kinect colour frame of
 //! `../shared/data/7scenes-redkitchen-150-199` (a synthetic frame where
 //! that data is absent), with and without the doubled first octave, on one
-//! and two threads; then OpenCV's SIFT on the same file in the same run
+//! and two threads; descriptor matching at 1000 × 1000; then OpenCV's SIFT on the same file in the same run
 //! (`benches/opencv_sift.py`, one thread) when python3 has cv2.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use criterion::{criterion_group, criterion_main, Criterion};
+use kinectd::registration::matching::{match_descriptors, MatchConfig};
+use kinectd::registration::sift::descriptor::LEN;
 use kinectd::registration::sift::scale_space::Plane;
 use kinectd::registration::sift::{Sift, SiftConfig};
 use kinectd::source::synthetic::{SyntheticConfig, SyntheticSource};
@@ -54,6 +56,29 @@ fn sift(c: &mut Criterion) {
             if upsample { "doubled" } else { "input-size" }
         );
         c.bench_function(&name, |b| b.iter(|| detector.detect(&plane)));
+    }
+    // Matching at the size the issue names: 1000 × 1000 descriptors (the
+    // frame's own, repeated with small changes so that the ratio test works).
+    let base = Sift::new(SiftConfig {
+        upsample: true,
+        ..SiftConfig::default()
+    })
+    .detect(&plane)
+    .descriptors;
+    if !base.is_empty() {
+        let grow = |shift: u8| -> Vec<[u8; LEN]> {
+            (0..1000)
+                .map(|i| {
+                    let mut d = base[i % base.len()];
+                    d[i % LEN] = d[i % LEN].wrapping_add(shift + (i / base.len()) as u8);
+                    d
+                })
+                .collect()
+        };
+        let (query, train) = (grow(1), grow(3));
+        c.bench_function("match 1000 x 1000 descriptors (ratio test)", |b| {
+            b.iter(|| match_descriptors(&query, &train, &MatchConfig::default()))
+        });
     }
     let Some(file) = file else { return };
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("benches/opencv_sift.py");
