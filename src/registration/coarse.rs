@@ -21,9 +21,18 @@ use crate::geometry::Pose;
 pub enum Refinement {
     /// Always the ICP refinement (the paper).
     Icp,
-    /// The refinement only when it explains the keypoint correspondences
-    /// about as well as the coarse pose (DESIGN.md: ICP is not
-    /// automatically an improvement on real data).
+    /// Whichever of the two explains both kinds of data better (DESIGN.md:
+    /// ICP is not automatically an improvement on real data). Each pose is
+    /// judged by the data the other was fitted to, relative to its own fit:
+    /// ICP is kept when `rms_kp(icp) / rms_kp(coarse)`, how much worse ICP
+    /// explains the keypoint pairs, is at most `acceptance_ratio ×
+    /// rms_geo(coarse) / rms_geo(icp)`, how much worse the coarse pose
+    /// explains ICP's final point-to-plane pairs. (Judging by the keypoints
+    /// alone, as DESIGN.md suggests, is biased: WLS minimises exactly that
+    /// RMS, so the coarse pose wins precisely where the keypoints are poor —
+    /// measured on 7-Scenes, where the frames it kept had three times the
+    /// usual variance factor and up to 0.8° of rotation error while ICP's
+    /// were 0.05–0.14°.)
     KeepBetter,
     /// The coarse pose; ICP only where the coarse step fails.
     Coarse,
@@ -44,8 +53,9 @@ pub struct CoarseConfig {
     /// many robust σ is a gross error and is dropped (see `robust_solve`).
     pub outlier_threshold: f64,
     pub refinement: Refinement,
-    /// `keep_better`: the refined pose is kept when its weighted RMS over the
-    /// keypoint pairs is at most this times the coarse pose's.
+    /// `keep_better`: the factor by which ICP's relative loss on the
+    /// keypoints may exceed the coarse pose's relative loss on the geometry
+    /// (1: a fair comparison; larger favours ICP).
     pub acceptance_ratio: f64,
     /// Also solve with the other two weightings on every pair, for the
     /// comparison table in report.json.
@@ -64,7 +74,7 @@ impl Default for CoarseConfig {
             min_correspondences: 3,
             outlier_threshold: 3.0,
             refinement: Refinement::KeepBetter,
-            acceptance_ratio: 1.25,
+            acceptance_ratio: 1.0,
             compare_weightings: true,
             sift: SiftConfig::default(),
             matching: MatchConfig::default(),

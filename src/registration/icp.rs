@@ -253,6 +253,32 @@ pub struct IcpResult {
     /// Covariance of (ω, φ, κ, tx, ty, tz), rad and m.
     pub covariance: Matrix6<f64>,
     pub stats: IcpStats,
+    /// The final correspondences, to judge other poses by (see
+    /// [`IcpResult::geometric_rms`]).
+    pairs: Pairs,
+    metric: Metric,
+}
+
+impl IcpResult {
+    /// RMS residual of ICP's final correspondences under `ref_from_search`
+    /// in ICP's own metric (distance to the reference cell's plane, or
+    /// between the points), metres: how well another pose explains the
+    /// geometry ICP fitted.
+    pub fn geometric_rms(&self, ref_from_search: &Pose) -> f64 {
+        match self.metric {
+            Metric::PointToPoint => rms_distance(&self.pairs, ref_from_search),
+            Metric::PointToPlane => {
+                let p = &self.pairs;
+                let sum: f64 = (0..p.len())
+                    .map(|i| {
+                        let tp = (ref_from_search * Point3::from(p.sources[i])).coords;
+                        p.normals[i].dot(&(tp - p.targets[i])).powi(2)
+                    })
+                    .sum();
+                (sum / p.len().max(1) as f64).sqrt()
+            }
+        }
+    }
 }
 
 /// How an ICP run went, for the report.
@@ -291,7 +317,7 @@ pub enum IcpFailure {
 }
 
 /// The pairs of one iteration.
-#[derive(Default)]
+#[derive(Debug, Clone, Default)]
 struct Pairs {
     /// Reference centroids (reference frame).
     targets: Vec<Vector3<f64>>,
@@ -478,6 +504,8 @@ pub fn register(
             weak_directions,
             converged,
         },
+        pairs,
+        metric: config.metric,
     })
 }
 
@@ -796,6 +824,16 @@ mod tests {
                 .symmetric_eigenvalues()
                 .iter()
                 .all(|e| *e > 0.0));
+            // Its own pose explains its pairs best; 1 cm off along the
+            // walls' normals explains them worse, by about that much.
+            let own = r.geometric_rms(&r.ref_from_search);
+            let off = pose_from_params(&[0.0, 0.0, 0.0, 0.01, 0.01, 0.01]) * r.ref_from_search;
+            let shifted = r.geometric_rms(&off);
+            assert!(own > 0.0 && own < 0.015, "{metric:?}: own {own}");
+            assert!(
+                shifted > own + 0.003 && shifted < 0.03,
+                "{metric:?}: own {own}, shifted {shifted}"
+            );
         }
     }
 

@@ -42,7 +42,7 @@ use self::weights::{WeightModel, Weighting};
 use crate::calibration::Calibration;
 use crate::cloud::BackProjector;
 use crate::frame::Frame;
-use crate::geometry::se3::{renormalized, scale_motion};
+use crate::geometry::se3::{params_from_pose, renormalized, scale_motion};
 use crate::geometry::Pose;
 
 /// Where ICP starts when the coarse step gives nothing.
@@ -195,6 +195,12 @@ pub struct CoarseReport {
     /// Weighted keypoint RMS under the coarse and the ICP pose, metres.
     pub keypoint_rms_coarse_m: Option<f64>,
     pub keypoint_rms_icp_m: Option<f64>,
+    /// Squared Mahalanobis distance of the ICP pose from the coarse one
+    /// under the coarse covariance (6 degrees of freedom).
+    pub icp_mahalanobis2: Option<f64>,
+    /// ICP's final geometric RMS under the coarse and the ICP pose, metres.
+    pub geometric_rms_coarse_m: Option<f64>,
+    pub geometric_rms_icp_m: Option<f64>,
 }
 
 /// The pair's solution under each weighting (`compare_weightings`).
@@ -499,6 +505,9 @@ impl Registrar {
                         failure: result.as_ref().err().cloned(),
                         keypoint_rms_coarse_m: None,
                         keypoint_rms_icp_m: None,
+                        icp_mahalanobis2: None,
+                        geometric_rms_coarse_m: None,
+                        geometric_rms_icp_m: None,
                     });
                     Some(result)
                 }
@@ -610,20 +619,79 @@ impl Registrar {
         let Ok(r) = icp else { return Ok(coarse_pose) };
         let rms_coarse = c.pairs.rms(&c.ref_from_cur);
         let rms_icp = c.pairs.rms(&r.ref_from_search);
+        let mahalanobis2 = mahalanobis2(&c.ref_from_cur, &c.covariance, &r.ref_from_search);
         if let Some(report) = out.coarse.as_mut() {
             report.keypoint_rms_coarse_m = Some(rms_coarse);
             report.keypoint_rms_icp_m = Some(rms_icp);
+            report.icp_mahalanobis2 = mahalanobis2;
+            report.geometric_rms_coarse_m = Some(r.geometric_rms(&c.ref_from_cur));
+            report.geometric_rms_icp_m = Some(r.geometric_rms(&r.ref_from_search));
         }
         let refined = (Method::CoarseIcp, r.ref_from_search, r.covariance);
         Ok(match self.config.coarse.refinement {
             Refinement::Icp => refined,
             Refinement::Coarse => coarse_pose,
             Refinement::KeepBetter
-                if rms_icp <= self.config.coarse.acceptance_ratio * rms_coarse =>
+                if keep_refined(
+                    [rms_coarse, rms_icp],
+                    [
+                        r.geometric_rms(&c.ref_from_cur),
+                        r.geometric_rms(&r.ref_from_search),
+                    ],
+                    self.config.coarse.acceptance_ratio,
+                ) =>
             {
                 refined
             }
             Refinement::KeepBetter => coarse_pose,
         })
+    }
+}
+
+/// The `keep_better` rule (see [`Refinement::KeepBetter`]): from the
+/// keypoint RMS and the geometric RMS, each `[under coarse, under ICP]`,
+/// whether ICP's pose is kept. Cross-multiplied, so that a zero RMS (a
+/// perfect fit) cannot divide by zero.
+fn keep_refined(keypoints: [f64; 2], geometry: [f64; 2], acceptance_ratio: f64) -> bool {
+    keypoints[1] * geometry[1] <= acceptance_ratio * keypoints[0] * geometry[0]
+}
+
+/// `δᵀ C⁻¹ δ` with δ the difference of the six parameters (ω, φ, κ, tx, ty,
+/// tz) of `other` and `estimate`, C the covariance of `estimate`'s; `None`
+/// when C cannot be inverted.
+fn mahalanobis2(estimate: &Pose, covariance: &Matrix6<f64>, other: &Pose) -> Option<f64> {
+    let (a, b) = (params_from_pose(estimate), params_from_pose(other));
+    let delta = nalgebra::Vector6::from_fn(|i, _| b[i] - a[i]);
+    let inverse = covariance.try_inverse()?;
+    let d2 = (delta.transpose() * inverse * delta)[(0, 0)];
+    d2.is_finite().then_some(d2)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keep_better_weighs_each_pose_by_the_other_data() {
+        // ICP 10 % worse on the keypoints, coarse 50 % worse on the geometry: ICP.
+        assert!(keep_refined([4e-3, 4.4e-3], [6e-3, 4e-3], 1.0));
+        // ICP 50 % worse on the keypoints, coarse 10 % worse on the geometry: coarse.
+        assert!(!keep_refined([4e-3, 6e-3], [4.4e-3, 4e-3], 1.0));
+        // A tie keeps ICP; a ratio above 1 favours it.
+        assert!(keep_refined([4e-3, 4.4e-3], [4.4e-3, 4e-3], 1.0));
+        assert!(keep_refined([4e-3, 6e-3], [4.4e-3, 4e-3], 1.5));
+        // Perfect fits do not divide by zero.
+        assert!(keep_refined([0.0, 0.0], [0.0, 0.0], 1.0));
+        assert!(!keep_refined([0.0, 1e-3], [1e-3, 1e-3], 1.0));
+    }
+
+    #[test]
+    fn mahalanobis_distance_scales_with_the_covariance() {
+        let a = Pose::identity();
+        let b = crate::geometry::se3::pose_from_params(&[0.0, 0.0, 0.0, 0.002, 0.0, 0.0]);
+        let c = Matrix6::identity() * 1e-6; // σ = 1 mm on every parameter
+        let d2 = mahalanobis2(&a, &c, &b).expect("invertible");
+        assert!((d2 - 4.0).abs() < 1e-9, "{d2}");
+        assert_eq!(mahalanobis2(&a, &Matrix6::zeros(), &b), None);
     }
 }
