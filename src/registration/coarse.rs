@@ -36,6 +36,9 @@ pub enum Refinement {
     KeepBetter,
     /// The coarse pose; ICP only where the coarse step fails.
     Coarse,
+    /// ICP that also fits the keypoint pairs, each term by its own variance
+    /// (see `icp::register_with`).
+    Joint,
 }
 
 /// Coarse registration settings (`[registration.coarse]`).
@@ -57,6 +60,8 @@ pub struct CoarseConfig {
     /// keypoints may exceed the coarse pose's relative loss on the geometry
     /// (1: a fair comparison; larger favours ICP).
     pub acceptance_ratio: f64,
+    /// `joint`: weight of the keypoint term relative to the geometry.
+    pub joint_strength: f64,
     /// Also solve with the other two weightings on every pair, for the
     /// comparison table in report.json.
     pub compare_weightings: bool,
@@ -75,6 +80,7 @@ impl Default for CoarseConfig {
             outlier_threshold: 3.0,
             refinement: Refinement::KeepBetter,
             acceptance_ratio: 1.0,
+            joint_strength: 1.0,
             compare_weightings: true,
             sift: SiftConfig::default(),
             matching: MatchConfig::default(),
@@ -176,6 +182,17 @@ impl Pairs {
             .map(|(t, s)| ((ref_from_cur * Point3::from(*s)).coords - t).norm_squared())
             .sum();
         (sum / n).sqrt()
+    }
+
+    /// Variance factor of unit weight under `ref_from_cur`:
+    /// `Σ vᵀWv / (3n − 6)`.
+    pub fn variance_factor(&self, ref_from_cur: &Pose) -> f64 {
+        let mut sum = 0.0;
+        for ((t, s), w) in self.targets.iter().zip(&self.sources).zip(&self.weights) {
+            let v = (ref_from_cur * Point3::from(*s)).coords - t;
+            sum += w.x * v.x * v.x + w.y * v.y * v.y + w.z * v.z * v.z;
+        }
+        sum / (3 * self.targets.len()).saturating_sub(6).max(1) as f64
     }
 
     /// Weighted RMS of `target − pose·source`, metres: `√(Σ vᵀWv / Σ tr W / 3)`.

@@ -76,7 +76,7 @@ use serde::{Deserialize, Serialize};
 use super::cells::{Cell, Flatness};
 use super::nn::NearestNeighbour;
 use super::wls::{self, kabsch, RigidConfig, RigidError};
-use crate::geometry::se3::{params_from_pose, renormalized, scale_motion};
+use crate::geometry::se3::{params_from_pose, renormalized, scale_motion, skew};
 use crate::geometry::Pose;
 
 /// The residual ICP minimises.
@@ -356,6 +356,54 @@ fn to_f32(p: &Point3<f64>) -> [f32; 3] {
 const MIN_UPDATE_M: f64 = 5e-5;
 const MIN_UPDATE_RAD: f64 = 5e-5;
 
+/// Keypoint pairs that a point-to-plane ICP also fits (`refinement =
+/// "joint"`): `targets` in the reference frame, `sources` in the search
+/// frame, relative weights per coordinate, and the variance factor of unit
+/// weight they had at their own optimum.
+pub struct KeypointPrior<'a> {
+    pub targets: &'a [Vector3<f64>],
+    pub sources: &'a [Vector3<f64>],
+    pub weights: &'a [Vector3<f64>],
+    pub variance_factor: f64,
+    /// Relative weight of the keypoint term (1: each observation by its own
+    /// variance).
+    pub strength: f64,
+}
+
+impl KeypointPrior<'_> {
+    /// `Σ JᵀWJ` and `Σ JᵀWv` of the keypoint residuals `v = T·p − q` for a
+    /// left perturbation of T, divided by the variance factor.
+    fn normal_equations(&self, ref_from_search: &Pose) -> (Matrix6<f64>, Vector6<f64>) {
+        let mut n = Matrix6::zeros();
+        let mut g = Vector6::zeros();
+        for ((q, p), w) in self.targets.iter().zip(self.sources).zip(self.weights) {
+            let tp = (ref_from_search * Point3::from(*p)).coords;
+            let v = tp - q;
+            let k = skew(&tp);
+            for axis in 0..3 {
+                // Row of J for this coordinate: d v_axis / d(ω, t) = (−[tp]× row, e_axis).
+                let j = Vector6::new(
+                    -k[(axis, 0)],
+                    -k[(axis, 1)],
+                    -k[(axis, 2)],
+                    f64::from(axis == 0),
+                    f64::from(axis == 1),
+                    f64::from(axis == 2),
+                );
+                n += j * j.transpose() * w[axis];
+                g += j * (w[axis] * v[axis]);
+            }
+        }
+        let s = self.variance_factor.max(1e-12);
+        (n / s, g / s)
+    }
+}
+
+/// The plane residuals' σ is taken as at least this when it weighs the
+/// keypoints (a perfect fit must not silence them): below the Kinect's
+/// depth noise at its nearest range.
+const MIN_PLANE_SIGMA_M: f64 = 5e-4;
+
 /// Registers the search cloud (through `search`) to the reference cells,
 /// starting from `initial` (`ref_from_search`).
 pub fn register(
@@ -363,6 +411,21 @@ pub fn register(
     search: &dyn NearestNeighbour,
     initial: &Pose,
     config: &IcpConfig,
+) -> Result<IcpResult, IcpFailure> {
+    register_with(reference, search, initial, config, None)
+}
+
+/// [`register`], with keypoint pairs fitted jointly in the point-to-plane
+/// metric (Henry et al. 2012, RGB-D Mapping: one cost over sparse features
+/// and dense geometry). Each term is weighted by its own variance: the
+/// plane residuals' weighted mean square, re-estimated every iteration, and
+/// the keypoints' variance factor.
+pub fn register_with(
+    reference: &[Cell],
+    search: &dyn NearestNeighbour,
+    initial: &Pose,
+    config: &IcpConfig,
+    prior: Option<&KeypointPrior>,
 ) -> Result<IcpResult, IcpFailure> {
     let needed = config.min_correspondences;
     if reference.len() < needed || search.len() < needed {
@@ -416,14 +479,23 @@ pub fn register(
         ref_from_search = match config.metric {
             Metric::PointToPoint => kabsch(&pairs.targets, &pairs.sources, None),
             Metric::PointToPlane => {
-                let (n, g, _) =
+                let (mut n, mut g, sum) =
                     plane_normal_equations(&pairs, &ref_from_search, config.robust_scale);
-                let (geometry, _, _) = if config.robust_scale > 0.0 && config.degeneracy_ratio > 0.0
-                {
-                    plane_normal_equations(&pairs, &ref_from_search, 0.0)
-                } else {
-                    (n, g, 0.0)
-                };
+                let (mut geometry, _, _) =
+                    if config.robust_scale > 0.0 && config.degeneracy_ratio > 0.0 {
+                        plane_normal_equations(&pairs, &ref_from_search, 0.0)
+                    } else {
+                        (n, g, 0.0)
+                    };
+                if let Some(prior) = prior {
+                    let plane_variance = (sum / (pairs.len().saturating_sub(6)).max(1) as f64)
+                        .max(MIN_PLANE_SIGMA_M * MIN_PLANE_SIGMA_M);
+                    let (nk, gk) = prior.normal_equations(&ref_from_search);
+                    let scale = prior.strength * plane_variance;
+                    n += nk * scale;
+                    g += gk * scale;
+                    geometry += nk * scale;
+                }
                 let (delta, weak) = constrained_step(
                     &n,
                     &g,
@@ -490,7 +562,9 @@ pub fn register(
             ref_from_search = solution.target_from_source;
             solution.covariance
         }
-        Metric::PointToPlane => plane_covariance(&pairs, &ref_from_search, config.robust_scale)?,
+        Metric::PointToPlane => {
+            plane_covariance(&pairs, &ref_from_search, config.robust_scale, prior)?
+        }
     };
     Ok(IcpResult {
         ref_from_search,
@@ -626,12 +700,20 @@ fn plane_normal_equations(
 /// Covariance of eq. 15's parameters from the point-to-plane fit:
 /// `Σ_ξ = σ̂₀² N⁻¹` with `σ̂₀² = Σ r² / (n − 6)`, then `A Σ_ξ Aᵀ` with A the
 /// Jacobian of the parameters of `exp(ξ)·T` at ξ = 0 (central differences).
+/// With keypoints fitted jointly, N includes their term.
 fn plane_covariance(
     pairs: &Pairs,
     ref_from_search: &Pose,
     robust_scale: f64,
+    prior: Option<&KeypointPrior>,
 ) -> Result<Matrix6<f64>, IcpFailure> {
-    let (n, _, sum) = plane_normal_equations(pairs, ref_from_search, robust_scale);
+    let (mut n, _, sum) = plane_normal_equations(pairs, ref_from_search, robust_scale);
+    let dof = (pairs.len().saturating_sub(6)).max(1) as f64;
+    if let Some(prior) = prior {
+        // N/σ̂² + N_k/s_k, kept in the plane term's units: N + (σ̂²/s_k)·N_k.
+        let plane_variance = (sum / dof).max(MIN_PLANE_SIGMA_M * MIN_PLANE_SIGMA_M);
+        n += prior.normal_equations(ref_from_search).0 * (prior.strength * plane_variance);
+    }
     let eig = n.symmetric_eigenvalues();
     let (min, max) = eig.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), &e| {
         (lo.min(e), hi.max(e.abs()))
@@ -643,7 +725,6 @@ fn plane_covariance(
     let inv = n
         .try_inverse()
         .ok_or(IcpFailure::Degenerate { condition })?;
-    let dof = (pairs.len().saturating_sub(6)).max(1) as f64;
     let cov_xi = inv * (sum / dof);
     let h = 1e-6;
     let mut a = Matrix6::zeros();
@@ -906,6 +987,72 @@ mod tests {
         )
         .unwrap_err();
         assert!(matches!(err, IcpFailure::Degenerate { .. }), "{err}");
+    }
+
+    #[test]
+    fn keypoints_fitted_jointly_fix_what_a_plane_cannot() {
+        // A textured wall: the geometry fixes depth and tilt, only the
+        // keypoints can fix the slide along it and the turn about its normal.
+        let mut rng = ChaCha8Rng::seed_from_u64(16);
+        let truth = pose_from_params(&[0.0, 0.0, 0.02, 0.04, -0.03, 0.01]);
+        let wall = |rng: &mut ChaCha8Rng| {
+            Vector3::new(
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                2.0,
+            )
+        };
+        let reference: Vec<[f32; 3]> = (0..20_000)
+            .map(|_| {
+                let p = wall(&mut rng);
+                [p.x as f32, p.y as f32, p.z as f32]
+            })
+            .collect();
+        let noise = Normal::new(0.0, 0.001).unwrap();
+        let search: Vec<[f32; 3]> = (0..20_000)
+            .map(|_| {
+                let s = truth.inverse() * Point3::from(wall(&mut rng));
+                [
+                    s.x as f32,
+                    s.y as f32,
+                    (s.z + noise.sample(&mut rng)) as f32,
+                ]
+            })
+            .collect();
+        let targets: Vec<Vector3<f64>> = (0..60).map(|_| wall(&mut rng)).collect();
+        let sources: Vec<Vector3<f64>> = targets
+            .iter()
+            .map(|q| {
+                (truth.inverse() * Point3::from(*q)).coords
+                    + Vector3::from_fn(|_, _| noise.sample(&mut rng))
+            })
+            .collect();
+        let weights = vec![Vector3::new(1.0, 1.0, 1.0); targets.len()];
+        let prior = KeypointPrior {
+            targets: &targets,
+            sources: &sources,
+            weights: &weights,
+            variance_factor: 1e-6,
+            strength: 1.0,
+        };
+        let reference_cells = cells(&reference, 0.1, 8, Flatness::ANY, false);
+        let search = KdIndex::new(search);
+        let config = IcpConfig::default();
+        let alone = register(&reference_cells, &search, &Pose::identity(), &config);
+        assert!(alone.is_err(), "a plane alone must not fix the slide");
+        let joint = register_with(
+            &reference_cells,
+            &search,
+            &Pose::identity(),
+            &config,
+            Some(&prior),
+        )
+        .expect("the keypoints fix the rest");
+        let (t, a) = errors(&joint.ref_from_search, &truth);
+        assert!(t < 0.002 && a < 0.1, "error {t} m, {a}°");
+        // The slide along the wall is known to about σ / √n, not to the plane's precision.
+        let sd_tx = joint.covariance[(3, 3)].sqrt();
+        assert!(sd_tx > 1e-5 && sd_tx < 1e-3, "σ_tx = {sd_tx}");
     }
 
     #[test]

@@ -528,11 +528,21 @@ impl Registrar {
             |c| c.ref_from_cur,
         );
         let t_icp = Instant::now();
-        let icp = icp::register(
+        let prior = coarse_ok
+            .filter(|_| self.config.coarse.refinement == Refinement::Joint)
+            .map(|c| icp::KeypointPrior {
+                targets: &c.pairs.targets,
+                sources: &c.pairs.sources,
+                weights: &c.pairs.weights,
+                variance_factor: c.pairs.variance_factor(&c.ref_from_cur),
+                strength: self.config.coarse.joint_strength,
+            });
+        let icp = icp::register_with(
             &reference.frame.cells,
             &current.tree,
             &initial,
             &self.config.icp,
+            prior.as_ref(),
         );
         timings.icp_ms = ms_since(t_icp);
         if let Ok(r) = &icp {
@@ -629,7 +639,7 @@ impl Registrar {
         }
         let refined = (Method::CoarseIcp, r.ref_from_search, r.covariance);
         Ok(match self.config.coarse.refinement {
-            Refinement::Icp => refined,
+            Refinement::Icp | Refinement::Joint => refined,
             Refinement::Coarse => coarse_pose,
             Refinement::KeepBetter
                 if keep_refined(
