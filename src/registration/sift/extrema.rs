@@ -173,15 +173,52 @@ fn refine(
     })
 }
 
-/// True when any of the values exceeds `t` in magnitude (branch-free, so
-/// that it vectorises).
-#[inline]
-fn any_above(v: &[f32], t: f32) -> bool {
-    let mut any = false;
-    for &x in v {
-        any |= x.abs() > t;
+/// Lanes of the in-layer prefilter.
+const LANES: usize = 16;
+
+/// Which of the `LANES` pixels from `x` in row `y` of `d` (width `w`) are
+/// above `t` in magnitude and extrema of their own 3 × 3 neighbourhood in
+/// the layer (ties allowed, as in [`is_extremum`]): a bit per pixel. Most
+/// pixels fail this, so the scalar 26-neighbour test runs on few; written
+/// over fixed-size lanes without branches so that it vectorises.
+#[multiversion::multiversion(targets("x86_64+avx2", "x86_64+avx"))]
+fn in_layer_candidates(d: &[f32], w: usize, x: usize, y: usize, t: f32) -> u32 {
+    let row = |dy: usize| -> &[f32; LANES + 2] {
+        let start = (y + dy - 1) * w + x - 1;
+        d[start..start + LANES + 2]
+            .try_into()
+            .expect("a slice of LANES + 2")
+    };
+    let (top, mid, bottom) = (row(0), row(1), row(2));
+    let max = |a: f32, b: f32| if a > b { a } else { b };
+    let min = |a: f32, b: f32| if a < b { a } else { b };
+    let mut keep = [0u8; LANES];
+    for i in 0..LANES {
+        let v = mid[i + 1];
+        let hi = max(
+            max(max(top[i], top[i + 1]), max(top[i + 2], mid[i])),
+            max(
+                max(mid[i + 2], bottom[i]),
+                max(bottom[i + 1], bottom[i + 2]),
+            ),
+        );
+        let lo = min(
+            min(min(top[i], top[i + 1]), min(top[i + 2], mid[i])),
+            min(
+                min(mid[i + 2], bottom[i]),
+                min(bottom[i + 1], bottom[i + 2]),
+            ),
+        );
+        let is_max = (v > t) & (v >= hi);
+        let is_min = (v < -t) & (v <= lo);
+        keep[i] = u8::from(is_max | is_min);
     }
-    any
+    if u128::from_ne_bytes(keep) == 0 {
+        return 0;
+    }
+    keep.iter()
+        .enumerate()
+        .fold(0u32, |m, (i, &k)| m | (u32::from(k) << i))
 }
 
 /// All refined extrema of the pyramid. `contrast` is Lowe's threshold for
@@ -203,20 +240,27 @@ pub fn find(space: &ScaleSpace, contrast: f32, edge_ratio: f32) -> Vec<Extremum>
                 let row = &d[y * w..(y + 1) * w];
                 let mut x = BORDER;
                 while x < end {
-                    // Most pixels are below the threshold: skip 16 at a time where all are.
-                    if x + 16 <= end && !any_above(&row[x..x + 16], threshold) {
-                        x += 16;
-                        continue;
-                    }
-                    let v = row[x];
-                    if v.abs() > threshold && is_extremum(dogs, layer, x, y, v) {
-                        if let Some(e) =
-                            refine(dogs, layers, o, (x, y, layer), contrast, edge_ratio)
-                        {
-                            out.push(e);
+                    // LANES pixels at a time through the in-layer prefilter
+                    // (it reads one pixel either side: BORDER ≥ 1 keeps that inside).
+                    let mask = if x + LANES <= end {
+                        in_layer_candidates(d, w, x, y, threshold)
+                    } else {
+                        u32::MAX >> (32 - (end - x))
+                    };
+                    let mut bits = mask;
+                    while bits != 0 {
+                        let xi = x + bits.trailing_zeros() as usize;
+                        bits &= bits - 1;
+                        let v = row[xi];
+                        if v.abs() > threshold && is_extremum(dogs, layer, xi, y, v) {
+                            if let Some(e) =
+                                refine(dogs, layers, o, (xi, y, layer), contrast, edge_ratio)
+                            {
+                                out.push(e);
+                            }
                         }
                     }
-                    x += 1;
+                    x += LANES;
                 }
             }
         }
@@ -253,6 +297,49 @@ mod tests {
         // The scale-normalised DoG of a Gaussian blob peaks near σ = σ_b = 4 px.
         let sigma = 1.6 * 2f32.powf((best.layer as f32 + best.layer_offset) / 3.0) * scale;
         assert!((3.5..9.0).contains(&sigma), "σ = {sigma}");
+    }
+
+    #[test]
+    fn the_prefilter_keeps_every_extremum_the_full_test_finds() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let (w, h) = (70, 9);
+        // Coarse values so that ties (equal neighbours) occur.
+        let dogs: Vec<Plane> = (0..3)
+            .map(|_| Plane {
+                width: w,
+                height: h,
+                data: (0..w * h)
+                    .map(|_| f32::from(rng.random_range(-8i8..=8)) / 100.0)
+                    .collect(),
+            })
+            .collect();
+        let t = 0.02;
+        let (mut found, mut candidates) = (0, 0);
+        for y in 1..h - 1 {
+            let mut x = 1;
+            while x + LANES < w {
+                let mask = in_layer_candidates(&dogs[1].data, w, x, y, t);
+                for i in 0..LANES {
+                    let v = dogs[1].at(x + i, y);
+                    let full = v.abs() > t && is_extremum(&dogs, 1, x + i, y, v);
+                    let pre = mask >> i & 1 == 1;
+                    assert!(
+                        !full || pre,
+                        "({}, {y}) is an extremum the prefilter dropped",
+                        x + i
+                    );
+                    found += usize::from(full);
+                    candidates += usize::from(pre);
+                }
+                x += LANES;
+            }
+        }
+        // It must also filter: far fewer candidates than pixels.
+        assert!(
+            found > 0 && candidates < (w - 2) * (h - 2) / 3,
+            "{found} {candidates}"
+        );
     }
 
     #[test]
