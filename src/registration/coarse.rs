@@ -184,17 +184,6 @@ impl Pairs {
         (sum / n).sqrt()
     }
 
-    /// Variance factor of unit weight under `ref_from_cur`:
-    /// `Σ vᵀWv / (3n − 6)`.
-    pub fn variance_factor(&self, ref_from_cur: &Pose) -> f64 {
-        let mut sum = 0.0;
-        for ((t, s), w) in self.targets.iter().zip(&self.sources).zip(&self.weights) {
-            let v = (ref_from_cur * Point3::from(*s)).coords - t;
-            sum += w.x * v.x * v.x + w.y * v.y * v.y + w.z * v.z * v.z;
-        }
-        sum / (3 * self.targets.len()).saturating_sub(6).max(1) as f64
-    }
-
     /// Weighted RMS of `target − pose·source`, metres: `√(Σ vᵀWv / Σ tr W / 3)`.
     pub fn rms(&self, ref_from_cur: &Pose) -> f64 {
         let (mut num, mut den) = (0.0, 0.0);
@@ -217,6 +206,8 @@ pub struct CoarseResult {
     pub ref_from_cur: Pose,
     /// Covariance of (ω, φ, κ, tx, ty, tz).
     pub covariance: Matrix6<f64>,
+    /// The WLS's a-posteriori variance factor of unit weight, `Σ vᵀWv / (3n − 6)`.
+    pub variance_factor: f64,
     pub pairs: Pairs,
     /// With `compare_weightings`: the solution under each weighting and the
     /// unweighted RMS of its discrepancies, metres.
@@ -313,8 +304,8 @@ pub fn register(
     };
     let (targets, sources, weights) = (keep(&targets), keep(&sources), keep(&weights));
     let pairs = Pairs {
-        targets: targets.clone(),
-        sources: sources.clone(),
+        targets,
+        sources,
         weights,
     };
     stats.weights = Some(config.weights);
@@ -339,6 +330,7 @@ pub fn register(
     Ok(CoarseResult {
         ref_from_cur: solution.target_from_source,
         covariance: solution.covariance,
+        variance_factor: solution.variance_factor,
         pairs,
         alternatives,
     })

@@ -534,7 +534,7 @@ impl Registrar {
                 targets: &c.pairs.targets,
                 sources: &c.pairs.sources,
                 weights: &c.pairs.weights,
-                variance_factor: c.pairs.variance_factor(&c.ref_from_cur),
+                variance_factor: c.variance_factor,
                 strength: self.config.coarse.joint_strength,
             });
         let icp = icp::register_with(
@@ -627,29 +627,28 @@ impl Registrar {
         };
         let coarse_pose = (Method::Coarse, c.ref_from_cur, c.covariance);
         let Ok(r) = icp else { return Ok(coarse_pose) };
-        let rms_coarse = c.pairs.rms(&c.ref_from_cur);
-        let rms_icp = c.pairs.rms(&r.ref_from_search);
-        let mahalanobis2 = mahalanobis2(&c.ref_from_cur, &c.covariance, &r.ref_from_search);
+        let keypoints = [
+            c.pairs.rms(&c.ref_from_cur),
+            c.pairs.rms(&r.ref_from_search),
+        ];
+        let geometry = [
+            r.geometric_rms(&c.ref_from_cur),
+            r.geometric_rms(&r.ref_from_search),
+        ];
         if let Some(report) = out.coarse.as_mut() {
-            report.keypoint_rms_coarse_m = Some(rms_coarse);
-            report.keypoint_rms_icp_m = Some(rms_icp);
-            report.icp_mahalanobis2 = mahalanobis2;
-            report.geometric_rms_coarse_m = Some(r.geometric_rms(&c.ref_from_cur));
-            report.geometric_rms_icp_m = Some(r.geometric_rms(&r.ref_from_search));
+            report.keypoint_rms_coarse_m = Some(keypoints[0]);
+            report.keypoint_rms_icp_m = Some(keypoints[1]);
+            report.icp_mahalanobis2 =
+                mahalanobis2(&c.ref_from_cur, &c.covariance, &r.ref_from_search);
+            report.geometric_rms_coarse_m = Some(geometry[0]);
+            report.geometric_rms_icp_m = Some(geometry[1]);
         }
         let refined = (Method::CoarseIcp, r.ref_from_search, r.covariance);
         Ok(match self.config.coarse.refinement {
             Refinement::Icp | Refinement::Joint => refined,
             Refinement::Coarse => coarse_pose,
             Refinement::KeepBetter
-                if keep_refined(
-                    [rms_coarse, rms_icp],
-                    [
-                        r.geometric_rms(&c.ref_from_cur),
-                        r.geometric_rms(&r.ref_from_search),
-                    ],
-                    self.config.coarse.acceptance_ratio,
-                ) =>
+                if keep_refined(keypoints, geometry, self.config.coarse.acceptance_ratio) =>
             {
                 refined
             }
