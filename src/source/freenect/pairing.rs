@@ -73,20 +73,19 @@ impl<D, V> Pairer<D, V> {
 
     /// A depth image arrived; returns a frame when one is complete and kept.
     pub fn push_depth(&mut self, d: Pending<D>) -> Option<(Pending<D>, Pending<V>)> {
-        match closest(&self.video, d.ticks.0, self.tolerance_ticks) {
-            Some(i) => {
-                self.counts.unpaired_video += i as u64;
-                self.video.drain(..i);
-                let v = self.video.pop_front().expect("index found above");
-                self.drop_older_depth(d.ticks.0);
+        let ticks = d.ticks.0;
+        match take_partner(
+            &mut self.video,
+            ticks,
+            self.tolerance_ticks,
+            &mut self.counts.unpaired_video,
+        ) {
+            Some(v) => {
+                drop_older(&mut self.depth, ticks, &mut self.counts.unpaired_depth);
                 self.decimate(d, v)
             }
             None => {
-                self.depth.push_back(d);
-                if self.depth.len() > QUEUE {
-                    self.depth.pop_front();
-                    self.counts.unpaired_depth += 1;
-                }
+                wait(&mut self.depth, d, &mut self.counts.unpaired_depth);
                 None
             }
         }
@@ -94,45 +93,21 @@ impl<D, V> Pairer<D, V> {
 
     /// A video image arrived; returns a frame when one is complete and kept.
     pub fn push_video(&mut self, v: Pending<V>) -> Option<(Pending<D>, Pending<V>)> {
-        match closest(&self.depth, v.ticks.0, self.tolerance_ticks) {
-            Some(i) => {
-                self.counts.unpaired_depth += i as u64;
-                self.depth.drain(..i);
-                let d = self.depth.pop_front().expect("index found above");
-                self.drop_older_video(v.ticks.0);
+        let ticks = v.ticks.0;
+        match take_partner(
+            &mut self.depth,
+            ticks,
+            self.tolerance_ticks,
+            &mut self.counts.unpaired_depth,
+        ) {
+            Some(d) => {
+                drop_older(&mut self.video, ticks, &mut self.counts.unpaired_video);
                 self.decimate(d, v)
             }
             None => {
-                self.video.push_back(v);
-                if self.video.len() > QUEUE {
-                    self.video.pop_front();
-                    self.counts.unpaired_video += 1;
-                }
+                wait(&mut self.video, v, &mut self.counts.unpaired_video);
                 None
             }
-        }
-    }
-
-    /// Depth images older than a paired frame can no longer pair.
-    fn drop_older_depth(&mut self, ticks: u32) {
-        while self
-            .depth
-            .front()
-            .is_some_and(|p| tick_diff(p.ticks.0, ticks) < 0)
-        {
-            self.depth.pop_front();
-            self.counts.unpaired_depth += 1;
-        }
-    }
-
-    fn drop_older_video(&mut self, ticks: u32) {
-        while self
-            .video
-            .front()
-            .is_some_and(|p| tick_diff(p.ticks.0, ticks) < 0)
-        {
-            self.video.pop_front();
-            self.counts.unpaired_video += 1;
         }
     }
 
@@ -159,6 +134,42 @@ impl<D, V> Pairer<D, V> {
             self.counts.decimated += 1;
             None
         }
+    }
+}
+
+/// The other stream's image closest to `ticks` within the tolerance, taken
+/// from its queue; the older ones before it can no longer pair and are
+/// dropped into `dropped`.
+fn take_partner<T>(
+    queue: &mut VecDeque<Pending<T>>,
+    ticks: u32,
+    tolerance: i64,
+    dropped: &mut u64,
+) -> Option<Pending<T>> {
+    let i = closest(queue, ticks, tolerance)?;
+    *dropped += i as u64;
+    queue.drain(..i);
+    queue.pop_front()
+}
+
+/// Images of a stream older than a paired frame can no longer pair.
+fn drop_older<T>(queue: &mut VecDeque<Pending<T>>, ticks: u32, dropped: &mut u64) {
+    while queue
+        .front()
+        .is_some_and(|p| tick_diff(p.ticks.0, ticks) < 0)
+    {
+        queue.pop_front();
+        *dropped += 1;
+    }
+}
+
+/// Queues an image to wait for its partner, giving up the oldest beyond
+/// `QUEUE`.
+fn wait<T>(queue: &mut VecDeque<Pending<T>>, image: Pending<T>, dropped: &mut u64) {
+    queue.push_back(image);
+    if queue.len() > QUEUE {
+        queue.pop_front();
+        *dropped += 1;
     }
 }
 
