@@ -5,7 +5,10 @@
 //! (Lu & Milios, and the 6-DoF pose graph with loop closures) is not built
 //! yet; until it is, `trajectory.tum` is the odometry and the report says so.
 
+pub mod graph;
 pub mod map;
+pub mod optimize;
+pub mod sparse;
 
 use std::collections::HashSet;
 use std::path::Path;

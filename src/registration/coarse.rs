@@ -211,7 +211,7 @@ pub struct CoarseResult {
     pub pairs: Pairs,
     /// With `compare_weightings`: the solution under each weighting and the
     /// unweighted RMS of its discrepancies, metres.
-    pub alternatives: Vec<(Weighting, Pose, f64)>,
+    pub alternatives: Vec<super::pair::WeightingSolution>,
 }
 
 /// Registers `current` to `reference`: `ref_from_cur`.
@@ -320,7 +320,11 @@ pub fn register(
                 } else {
                     solve(mode).ok()?.solution.target_from_source
                 };
-                Some((mode, pose, pairs.plain_rms(&pose)))
+                Some(super::pair::WeightingSolution {
+                    weights: mode,
+                    ref_from_cur: pose,
+                    rmse_m: pairs.plain_rms(&pose),
+                })
             })
             .collect()
     } else {

@@ -20,6 +20,7 @@ pub mod coarse;
 pub mod icp;
 pub mod matching;
 pub mod nn;
+pub mod pair;
 pub mod ransac;
 pub mod sift;
 pub mod weights;
@@ -30,19 +31,19 @@ use std::time::Instant;
 use nalgebra::Matrix6;
 use serde::{Deserialize, Serialize};
 
-use self::coarse::{
-    CoarseConfig, CoarseFailure, CoarseResult, CoarseStats, FrameFeatures, Refinement,
-};
+use self::coarse::{CoarseConfig, FrameFeatures};
+use self::icp::IcpConfig;
 pub use self::icp::IcpStats;
-use self::icp::{IcpConfig, IcpFailure, IcpResult};
-use self::nn::KdIndex;
+pub use self::pair::{
+    register_pair, CoarseReport, PairOptions, PairResult, RegistrationFailure, RegistrationFrame,
+    RelativePose, WeightingComparison,
+};
 use self::sift::scale_space::Plane;
 use self::sift::Sift;
-use self::weights::{WeightModel, Weighting};
 use crate::calibration::Calibration;
 use crate::cloud::BackProjector;
 use crate::frame::Frame;
-use crate::geometry::se3::{params_from_pose, renormalized, scale_motion};
+use crate::geometry::se3::{renormalized, scale_motion};
 use crate::geometry::Pose;
 
 /// Where ICP starts when the coarse step gives nothing.
@@ -154,22 +155,6 @@ pub enum Method {
     Failed,
 }
 
-/// Why a frame did not register.
-#[derive(Debug, Clone, PartialEq, thiserror::Error, Serialize)]
-#[serde(tag = "reason", rename_all = "snake_case")]
-pub enum RegistrationFailure {
-    #[error("ICP: {0}")]
-    Icp(IcpFailure),
-    #[error("result moves {translation_m:.3} m and {rotation_deg:.1}° over {frames} frame interval(s), beyond the per-frame limits")]
-    MotionTooLarge {
-        translation_m: f64,
-        rotation_deg: f64,
-        frames: usize,
-    },
-    #[error("ICP ended with RMSE {rmse_m:.4} m, above the limit of {limit_m:.4} m")]
-    RmseTooHigh { rmse_m: f64, limit_m: f64 },
-}
-
 /// Per-stage wall time of one frame, milliseconds.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct StageTimings {
@@ -183,31 +168,6 @@ pub struct StageTimings {
     pub wls_ms: f64,
     pub icp_ms: f64,
     pub total_ms: f64,
-}
-
-/// The coarse step of one frame, for the report.
-#[derive(Debug, Clone, Serialize)]
-pub struct CoarseReport {
-    #[serde(flatten)]
-    pub stats: CoarseStats,
-    /// Why it gave no pose, when it did not.
-    pub failure: Option<CoarseFailure>,
-    /// Weighted keypoint RMS under the coarse and the ICP pose, metres.
-    pub keypoint_rms_coarse_m: Option<f64>,
-    pub keypoint_rms_icp_m: Option<f64>,
-    /// Squared Mahalanobis distance of the ICP pose from the coarse one
-    /// under the coarse covariance (6 degrees of freedom).
-    pub icp_mahalanobis2: Option<f64>,
-    /// ICP's final geometric RMS under the coarse and the ICP pose, metres.
-    pub geometric_rms_coarse_m: Option<f64>,
-    pub geometric_rms_icp_m: Option<f64>,
-}
-
-/// The pair's solution under each weighting (`compare_weightings`).
-#[derive(Debug, Clone)]
-pub struct WeightingComparison {
-    pub correspondences: usize,
-    pub solutions: Vec<(Weighting, Pose, f64)>,
 }
 
 /// The registration of one frame.
@@ -237,24 +197,15 @@ pub struct FrameRegistration {
 /// works on frame n (k-d tree, matching, RANSAC, WLS, ICP): the two halves
 /// of a frame's work cost about the same.
 pub struct PreparedFrame {
-    index: usize,
-    cells: Vec<cells::Cell>,
-    cloud: crate::cloud::Cloud,
-    features: Option<FrameFeatures>,
-    timings: StageTimings,
-}
-
-/// A frame as the registration uses it: the search side now, the reference next.
-struct Ready {
-    index: usize,
-    cells: Vec<cells::Cell>,
-    tree: KdIndex,
-    points: usize,
-    features: Option<FrameFeatures>,
+    pub(crate) index: usize,
+    pub(crate) cells: Vec<cells::Cell>,
+    pub(crate) cloud: crate::cloud::Cloud,
+    pub(crate) features: Option<FrameFeatures>,
+    pub timings: StageTimings,
 }
 
 struct Reference {
-    frame: Ready,
+    frame: RegistrationFrame,
     world_from_ref: Pose,
 }
 
@@ -281,7 +232,7 @@ pub struct Registrar {
     velocity: Option<(Pose, f64)>,
 }
 
-fn ms_since(t: Instant) -> f64 {
+pub(crate) fn ms_since(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
 
@@ -409,17 +360,6 @@ impl Registrar {
         }
     }
 
-    fn weight_model(&self, mode: Weighting) -> WeightModel {
-        let d = &self.calibration.disparity;
-        WeightModel::new(
-            mode,
-            d.c2,
-            d.sigma,
-            self.calibration.color.fx,
-            self.config.coarse.keypoint_sigma_px,
-        )
-    }
-
     /// The predicted `world_from_camera` at time `t`.
     fn predict(&self, t: f64) -> Pose {
         let Some((world_from_last, t_last)) = self.last else {
@@ -440,25 +380,16 @@ impl Registrar {
     }
 
     /// Registers `frame`, its features readied by a [`Preparer`] with the
-    /// same configuration and calibration. `timings.total_ms` is the sum of
-    /// both steps' wall times.
+    /// same configuration and calibration, against the reference frame by
+    /// [`register_pair`]. `timings.total_ms` is the sum of both steps' wall
+    /// times.
     pub fn register(&mut self, frame: &Frame, prepared: PreparedFrame) -> FrameRegistration {
         let start = Instant::now();
         assert_eq!(prepared.index, frame.index, "features of another frame");
-        let mut timings = prepared.timings;
+        let mut timings = prepared.timings.clone();
         let prepare_ms = timings.total_ms;
-        let t_tree = Instant::now();
-        let points = prepared.cloud.points.len();
-        let tree = KdIndex::with_edges(prepared.cloud.points, prepared.cloud.edges);
-        timings.kdtree_ms = ms_since(t_tree);
-        let current = Ready {
-            index: frame.index,
-            cells: prepared.cells,
-            tree,
-            points,
-            features: prepared.features,
-        };
         let t = frame.timestamp.0;
+        let current = RegistrationFrame::from_prepared(prepared, t, &mut timings);
         let mut out = FrameRegistration {
             index: current.index,
             timestamp: t,
@@ -472,7 +403,7 @@ impl Registrar {
             failure: None,
             weighting: None,
             points: current.points,
-            centroids: current.cells.len(),
+            centroids: current.centroids(),
             timings: StageTimings::default(),
         };
         let Some(reference) = self.reference.take() else {
@@ -487,91 +418,32 @@ impl Registrar {
         };
         out.reference = Some(reference.frame.index);
         let predicted = self.predict(t);
-        // The coarse step (§2.2.1).
-        let coarse: Option<Result<CoarseResult, CoarseFailure>> =
-            match (&reference.frame.features, &current.features) {
-                (Some(r), Some(c)) => {
-                    let mut stats = CoarseStats::default();
-                    let result = coarse::register(
-                        r,
-                        c,
-                        &self.config.coarse,
-                        &|mode| self.weight_model(mode),
-                        &mut stats,
-                        &mut timings,
-                    );
-                    out.coarse = Some(CoarseReport {
-                        stats,
-                        failure: result.as_ref().err().cloned(),
-                        keypoint_rms_coarse_m: None,
-                        keypoint_rms_icp_m: None,
-                        icp_mahalanobis2: None,
-                        geometric_rms_coarse_m: None,
-                        geometric_rms_icp_m: None,
-                    });
-                    Some(result)
-                }
-                _ => None,
-            };
-        let coarse_ok = coarse.as_ref().and_then(|c| c.as_ref().ok());
-        if let Some(c) = coarse_ok {
-            if !c.alternatives.is_empty() {
-                out.weighting = Some(WeightingComparison {
-                    correspondences: c.pairs.targets.len(),
-                    solutions: c.alternatives.clone(),
-                });
-            }
-        }
-        // The refinement (§2.2.2), from the coarse pose when there is one.
-        let initial = coarse_ok.map_or_else(
-            || reference.world_from_ref.inverse() * predicted,
-            |c| c.ref_from_cur,
+        let guess = reference.world_from_ref.inverse() * predicted;
+        let options = PairOptions {
+            frames_apart: current.index.saturating_sub(reference.frame.index),
+            min_coarse_correspondences: None,
+        };
+        let pair = register_pair(
+            &reference.frame,
+            &current,
+            &guess,
+            &options,
+            &self.config,
+            &self.calibration,
+            &mut timings,
         );
-        let t_icp = Instant::now();
-        let prior = coarse_ok
-            .filter(|_| self.config.coarse.refinement == Refinement::Joint)
-            .map(|c| icp::KeypointPrior {
-                targets: &c.pairs.targets,
-                sources: &c.pairs.sources,
-                weights: &c.pairs.weights,
-                variance_factor: c.variance_factor,
-                strength: self.config.coarse.joint_strength,
-            });
-        let icp = icp::register_with(
-            &reference.frame.cells,
-            &current.tree,
-            &initial,
-            &self.config.icp,
-            prior.as_ref(),
-        );
-        timings.icp_ms = ms_since(t_icp);
-        if let Ok(r) = &icp {
-            out.icp = Some(r.stats.clone());
-        }
-        let choice = self.choose(coarse_ok, icp, &mut out);
-        let frames = current.index.saturating_sub(reference.frame.index).max(1);
-        let outcome = choice.and_then(|(method, pose, covariance)| {
-            let translation_m = pose.translation.vector.norm();
-            let rotation_deg = pose.rotation.angle().to_degrees();
-            if translation_m > self.config.max_translation_per_frame_m * frames as f64
-                || rotation_deg > self.config.max_rotation_per_frame_deg * frames as f64
-            {
-                return Err(RegistrationFailure::MotionTooLarge {
-                    translation_m,
-                    rotation_deg,
-                    frames,
-                });
-            }
-            Ok((method, pose, covariance))
-        });
+        out.coarse = pair.coarse;
+        out.icp = pair.icp;
+        out.weighting = pair.weighting;
         let (world_from_last, t_last) = self.last.unwrap_or((Pose::identity(), t));
-        match outcome {
-            Ok((method, ref_from_cur, covariance)) => {
+        match pair.outcome {
+            Ok(relative) => {
+                let ref_from_cur = relative.ref_from_cur;
                 let world_from_camera = renormalized(&(reference.world_from_ref * ref_from_cur));
-                out.method = method;
+                out.method = pair.method;
                 out.world_from_camera = world_from_camera;
                 out.ref_from_camera = Some(ref_from_cur);
-                out.covariance = Some(covariance);
+                out.covariance = Some(relative.covariance);
                 if t > t_last {
                     self.velocity = Some((
                         renormalized(&(world_from_last.inverse() * world_from_camera)),
@@ -602,105 +474,5 @@ impl Registrar {
         timings.total_ms = prepare_ms + ms_since(start);
         out.timings = timings;
         out
-    }
-
-    /// Which pose the frame keeps: the coarse one, the ICP refinement, or
-    /// ICP alone when the coarse step failed.
-    fn choose(
-        &self,
-        coarse: Option<&CoarseResult>,
-        icp: Result<IcpResult, IcpFailure>,
-        out: &mut FrameRegistration,
-    ) -> Result<(Method, Pose, Matrix6<f64>), RegistrationFailure> {
-        let icp = icp.map_err(RegistrationFailure::Icp).and_then(|r| {
-            if r.stats.rmse_m > self.config.max_rmse_m {
-                Err(RegistrationFailure::RmseTooHigh {
-                    rmse_m: r.stats.rmse_m,
-                    limit_m: self.config.max_rmse_m,
-                })
-            } else {
-                Ok(r)
-            }
-        });
-        let Some(c) = coarse else {
-            return icp.map(|r| (Method::Icp, r.ref_from_search, r.covariance));
-        };
-        let coarse_pose = (Method::Coarse, c.ref_from_cur, c.covariance);
-        let Ok(r) = icp else { return Ok(coarse_pose) };
-        let keypoints = [
-            c.pairs.rms(&c.ref_from_cur),
-            c.pairs.rms(&r.ref_from_search),
-        ];
-        let geometry = [
-            r.geometric_rms(&c.ref_from_cur),
-            r.geometric_rms(&r.ref_from_search),
-        ];
-        if let Some(report) = out.coarse.as_mut() {
-            report.keypoint_rms_coarse_m = Some(keypoints[0]);
-            report.keypoint_rms_icp_m = Some(keypoints[1]);
-            report.icp_mahalanobis2 =
-                mahalanobis2(&c.ref_from_cur, &c.covariance, &r.ref_from_search);
-            report.geometric_rms_coarse_m = Some(geometry[0]);
-            report.geometric_rms_icp_m = Some(geometry[1]);
-        }
-        let refined = (Method::CoarseIcp, r.ref_from_search, r.covariance);
-        Ok(match self.config.coarse.refinement {
-            Refinement::Icp | Refinement::Joint => refined,
-            Refinement::Coarse => coarse_pose,
-            Refinement::KeepBetter
-                if keep_refined(keypoints, geometry, self.config.coarse.acceptance_ratio) =>
-            {
-                refined
-            }
-            Refinement::KeepBetter => coarse_pose,
-        })
-    }
-}
-
-/// The `keep_better` rule (see [`Refinement::KeepBetter`]): from the
-/// keypoint RMS and the geometric RMS, each `[under coarse, under ICP]`,
-/// whether ICP's pose is kept. Cross-multiplied, so that a zero RMS (a
-/// perfect fit) cannot divide by zero.
-fn keep_refined(keypoints: [f64; 2], geometry: [f64; 2], acceptance_ratio: f64) -> bool {
-    keypoints[1] * geometry[1] <= acceptance_ratio * keypoints[0] * geometry[0]
-}
-
-/// `δᵀ C⁻¹ δ` with δ the difference of the six parameters (ω, φ, κ, tx, ty,
-/// tz) of `other` and `estimate`, C the covariance of `estimate`'s; `None`
-/// when C cannot be inverted.
-fn mahalanobis2(estimate: &Pose, covariance: &Matrix6<f64>, other: &Pose) -> Option<f64> {
-    let (a, b) = (params_from_pose(estimate), params_from_pose(other));
-    let delta = nalgebra::Vector6::from_fn(|i, _| b[i] - a[i]);
-    let inverse = covariance.try_inverse()?;
-    let d2 = (delta.transpose() * inverse * delta)[(0, 0)];
-    d2.is_finite().then_some(d2)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn keep_better_weighs_each_pose_by_the_other_data() {
-        // ICP 10 % worse on the keypoints, coarse 50 % worse on the geometry: ICP.
-        assert!(keep_refined([4e-3, 4.4e-3], [6e-3, 4e-3], 1.0));
-        // ICP 50 % worse on the keypoints, coarse 10 % worse on the geometry: coarse.
-        assert!(!keep_refined([4e-3, 6e-3], [4.4e-3, 4e-3], 1.0));
-        // A tie keeps ICP; a ratio above 1 favours it.
-        assert!(keep_refined([4e-3, 4.4e-3], [4.4e-3, 4e-3], 1.0));
-        assert!(keep_refined([4e-3, 6e-3], [4.4e-3, 4e-3], 1.5));
-        // Perfect fits do not divide by zero.
-        assert!(keep_refined([0.0, 0.0], [0.0, 0.0], 1.0));
-        assert!(!keep_refined([0.0, 1e-3], [1e-3, 1e-3], 1.0));
-    }
-
-    #[test]
-    fn mahalanobis_distance_scales_with_the_covariance() {
-        let a = Pose::identity();
-        let b = crate::geometry::se3::pose_from_params(&[0.0, 0.0, 0.0, 0.002, 0.0, 0.0]);
-        let c = Matrix6::identity() * 1e-6; // σ = 1 mm on every parameter
-        let d2 = mahalanobis2(&a, &c, &b).expect("invertible");
-        assert!((d2 - 4.0).abs() < 1e-9, "{d2}");
-        assert_eq!(mahalanobis2(&a, &Matrix6::zeros(), &b), None);
     }
 }

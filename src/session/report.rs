@@ -205,28 +205,29 @@ impl WeightingTable {
         let mut used = None;
         for r in registrations {
             let Some(cmp) = &r.weighting else { continue };
-            let Some(none) = cmp.solutions.iter().find(|s| s.0 == Weighting::None) else {
+            let Some(none) = cmp.solutions.iter().find(|s| s.weights == Weighting::None) else {
                 continue;
             };
             used = used.or(r.coarse.as_ref().and_then(|c| c.stats.weights));
             let modes = cmp
                 .solutions
                 .iter()
-                .map(|(weights, pose, rmse_m)| {
-                    let (closure_distance_m, closure_angle_deg) = difference(pose, &none.1);
+                .map(|s| {
+                    let (closure_distance_m, closure_angle_deg) =
+                        difference(&s.ref_from_cur, &none.ref_from_cur);
                     ModeResult {
-                        weights: *weights,
-                        rmse_m: *rmse_m,
+                        weights: s.weights,
+                        rmse_m: s.rmse_m,
                         closure_distance_m,
                         closure_angle_deg,
                     }
                 })
                 .collect();
             // Chain only pairs every weighting solved, so the chains stay comparable.
-            for (mode, pose, _) in cmp.solutions.iter().filter(|_| cmp.solutions.len() == 3) {
-                match chains.iter_mut().find(|c| c.0 == *mode) {
-                    Some(c) => c.1 *= pose,
-                    None => chains.push((*mode, *pose)),
+            for s in cmp.solutions.iter().filter(|_| cmp.solutions.len() == 3) {
+                match chains.iter_mut().find(|c| c.0 == s.weights) {
+                    Some(c) => c.1 *= s.ref_from_cur,
+                    None => chains.push((s.weights, s.ref_from_cur)),
                 }
             }
             rows.push(WeightingRow {

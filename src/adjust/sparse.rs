@@ -1,0 +1,278 @@
+//! Block-sparse normal equations `N x = b` of the global adjustment: `n`
+//! unknowns of `D` parameters each (D = 3 for the paper's adjustment of
+//! translations, 6 for the pose graph), one dense `D × D` block per pair of
+//! unknowns that an observation links. The pattern is fixed when the system
+//! is made, so the fill-reducing ordering (faer's AMD) and the symbolic
+//! Cholesky factorisation are computed once; every solve after that only
+//! refills the values and factorises them numerically.
+
+use faer::linalg::solvers::Solve;
+use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
+use faer::sparse::{Argsort, Pair, SparseColMat, SymbolicSparseColMat};
+use faer::Side;
+use nalgebra::{SMatrix, SVector};
+use rustc_hash::FxHashMap;
+
+/// Why the system could not be solved.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SolveError {
+    #[error("the normal equations are not positive definite (an unknown no observation fixes)")]
+    NotPositiveDefinite,
+    #[error("the sparse solver failed: {0}")]
+    Solver(String),
+}
+
+/// `N x = b` with `N` symmetric, block-sparse; only the lower triangle is stored.
+pub struct BlockSystem<const D: usize> {
+    n: usize,
+    /// Off-diagonal block `(row, col)` with `row > col` → its slot.
+    slot: FxHashMap<(usize, usize), usize>,
+    symbolic: SymbolicSparseColMat<usize>,
+    argsort: Argsort<usize>,
+    llt: SymbolicLlt<usize>,
+    /// Values in the order the pattern was given: the lower triangles of the
+    /// `n` diagonal blocks (`D(D+1)/2` each), then the off-diagonal blocks
+    /// (`D²` each, row-major).
+    values: Vec<f64>,
+    rhs: Vec<f64>,
+}
+
+impl<const D: usize> BlockSystem<D> {
+    const DIAG: usize = D * (D + 1) / 2;
+
+    /// A system of `n` unknowns whose off-diagonal blocks are the `links`
+    /// (pairs of distinct unknowns, in any order, repeats allowed).
+    pub fn new(
+        n: usize,
+        links: impl IntoIterator<Item = (usize, usize)>,
+    ) -> Result<Self, SolveError> {
+        let mut slot = FxHashMap::default();
+        let mut pairs = Vec::new();
+        for (a, b) in links {
+            if a == b {
+                continue;
+            }
+            let key = (a.max(b), a.min(b));
+            if let std::collections::hash_map::Entry::Vacant(v) = slot.entry(key) {
+                v.insert(pairs.len());
+                pairs.push(key);
+            }
+        }
+        let mut idx = Vec::with_capacity(n * Self::DIAG + pairs.len() * D * D);
+        for k in 0..n {
+            for c in 0..D {
+                for r in c..D {
+                    idx.push(Pair {
+                        row: k * D + r,
+                        col: k * D + c,
+                    });
+                }
+            }
+        }
+        for &(i, j) in &pairs {
+            for r in 0..D {
+                for c in 0..D {
+                    idx.push(Pair {
+                        row: i * D + r,
+                        col: j * D + c,
+                    });
+                }
+            }
+        }
+        let dim = n * D;
+        let (symbolic, argsort) = SymbolicSparseColMat::try_new_from_indices(dim, dim, &idx)
+            .map_err(|e| SolveError::Solver(format!("{e:?}")))?;
+        let llt = SymbolicLlt::try_new(symbolic.as_ref(), Side::Lower)
+            .map_err(|e| SolveError::Solver(format!("{e:?}")))?;
+        Ok(Self {
+            n,
+            slot,
+            symbolic,
+            argsort,
+            llt,
+            values: vec![0.0; idx.len()],
+            rhs: vec![0.0; dim],
+        })
+    }
+
+    /// Unknowns.
+    pub fn len(&self) -> usize {
+        self.n
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.n == 0
+    }
+
+    /// Sets `N` and `b` to zero.
+    pub fn clear(&mut self) {
+        self.values.iter_mut().for_each(|v| *v = 0.0);
+        self.rhs.iter_mut().for_each(|v| *v = 0.0);
+    }
+
+    /// `N[i][i] += block` (the block is symmetric; its lower triangle is used).
+    pub fn add_diagonal(&mut self, i: usize, block: &SMatrix<f64, D, D>) {
+        let mut k = i * Self::DIAG;
+        for c in 0..D {
+            for r in c..D {
+                self.values[k] += block[(r, c)];
+                k += 1;
+            }
+        }
+    }
+
+    /// `N[i][j] += block` and, by symmetry, `N[j][i] += blockᵀ`. Panics when
+    /// `(i, j)` was not among the links the system was made with: that is a
+    /// bug in the caller, not a property of the data.
+    pub fn add_off_diagonal(&mut self, i: usize, j: usize, block: &SMatrix<f64, D, D>) {
+        let (row, col, transposed) = if i > j { (i, j, false) } else { (j, i, true) };
+        let s = self.slot[&(row, col)];
+        let base = self.n * Self::DIAG + s * D * D;
+        for r in 0..D {
+            for c in 0..D {
+                let v = if transposed {
+                    block[(c, r)]
+                } else {
+                    block[(r, c)]
+                };
+                self.values[base + r * D + c] += v;
+            }
+        }
+    }
+
+    /// `b[i] += v`.
+    pub fn add_rhs(&mut self, i: usize, v: &SVector<f64, D>) {
+        for r in 0..D {
+            self.rhs[i * D + r] += v[r];
+        }
+    }
+
+    /// Diagonal entry `r` of block `i`.
+    pub fn diagonal(&self, i: usize, r: usize) -> f64 {
+        // Column r of the lower triangle starts after columns 0..r.
+        let offset: usize = (0..r).map(|c| D - c).sum();
+        self.values[i * Self::DIAG + offset]
+    }
+
+    /// `x` with `(N + λ·diag(N) + μ·I) x = b`: λ is Levenberg–Marquardt's
+    /// damping scaled by the diagonal (Marquardt), μ a floor for unknowns the
+    /// observations hardly fix. `N` itself is left as it was.
+    pub fn solve_damped(&self, lambda: f64, mu: f64) -> Result<Vec<SVector<f64, D>>, SolveError> {
+        let mut values = self.values.clone();
+        if lambda != 0.0 || mu != 0.0 {
+            for i in 0..self.n {
+                let mut k = i * Self::DIAG;
+                for c in 0..D {
+                    values[k] += lambda * values[k] + mu;
+                    k += D - c;
+                }
+            }
+        }
+        let matrix = SparseColMat::<usize, f64>::new_from_argsort(
+            self.symbolic.clone(),
+            &self.argsort,
+            &values,
+        )
+        .map_err(|e| SolveError::Solver(format!("{e:?}")))?;
+        let llt = Llt::try_new_with_symbolic(self.llt.clone(), matrix.as_ref(), Side::Lower)
+            .map_err(|e| match e {
+                faer::sparse::linalg::LltError::Numeric(_) => SolveError::NotPositiveDefinite,
+                other => SolveError::Solver(format!("{other:?}")),
+            })?;
+        let mut x = faer::Mat::<f64>::from_fn(self.n * D, 1, |i, _| self.rhs[i]);
+        llt.solve_in_place(x.as_mut());
+        let solution: Vec<SVector<f64, D>> = (0..self.n)
+            .map(|i| SVector::<f64, D>::from_fn(|r, _| x[(i * D + r, 0)]))
+            .collect();
+        if solution.iter().any(|v| v.iter().any(|x| !x.is_finite())) {
+            return Err(SolveError::NotPositiveDefinite);
+        }
+        Ok(solution)
+    }
+
+    /// `x` with `N x = b`.
+    pub fn solve(&self) -> Result<Vec<SVector<f64, D>>, SolveError> {
+        self.solve_damped(0.0, 0.0)
+    }
+
+    /// `N x` for the current values (for tests and residual checks).
+    pub fn multiply(&self, x: &[SVector<f64, D>]) -> Vec<SVector<f64, D>> {
+        let mut out = vec![SVector::<f64, D>::zeros(); self.n];
+        for i in 0..self.n {
+            let mut k = i * Self::DIAG;
+            for c in 0..D {
+                for r in c..D {
+                    let v = self.values[k];
+                    out[i][r] += v * x[i][c];
+                    if r != c {
+                        out[i][c] += v * x[i][r];
+                    }
+                    k += 1;
+                }
+            }
+        }
+        for (&(i, j), &s) in &self.slot {
+            let base = self.n * Self::DIAG + s * D * D;
+            for r in 0..D {
+                for c in 0..D {
+                    let v = self.values[base + r * D + c];
+                    out[i][r] += v * x[j][c];
+                    out[j][c] += v * x[i][r];
+                }
+            }
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Matrix3, Vector3};
+
+    #[test]
+    fn block_system_solves_a_chain_with_a_loop_like_a_dense_solver() {
+        // A ring of 6 unknowns (chain plus the link 5–0) and a prior on 0.
+        let n = 6;
+        let links: Vec<(usize, usize)> = (0..n).map(|i| (i, (i + 1) % n)).collect();
+        let mut sys = BlockSystem::<3>::new(n, links.iter().copied()).unwrap();
+        let mut dense = nalgebra::DMatrix::<f64>::zeros(3 * n, 3 * n);
+        let mut b = nalgebra::DVector::<f64>::zeros(3 * n);
+        let w =
+            |k: usize| Matrix3::new(2.0, 0.3, 0.1, 0.3, 1.5, 0.2, 0.1, 0.2, 1.0) * (1.0 + k as f64);
+        for (k, &(i, j)) in links.iter().enumerate() {
+            let m = w(k);
+            sys.add_diagonal(i, &m);
+            sys.add_diagonal(j, &m);
+            sys.add_off_diagonal(i, j, &(-m));
+            for r in 0..3 {
+                for c in 0..3 {
+                    dense[(3 * i + r, 3 * i + c)] += m[(r, c)];
+                    dense[(3 * j + r, 3 * j + c)] += m[(r, c)];
+                    dense[(3 * i + r, 3 * j + c)] -= m[(r, c)];
+                    dense[(3 * j + r, 3 * i + c)] -= m[(c, r)];
+                }
+            }
+        }
+        sys.add_diagonal(0, &Matrix3::identity());
+        for r in 0..3 {
+            dense[(r, r)] += 1.0;
+        }
+        for i in 0..n {
+            let v = Vector3::new(i as f64, 1.0 - i as f64, 0.5);
+            sys.add_rhs(i, &v);
+            b.fixed_rows_mut::<3>(3 * i).copy_from(&v);
+        }
+        let x = sys.solve().unwrap();
+        let expected = dense.clone().cholesky().unwrap().solve(&b);
+        for i in 0..n {
+            for r in 0..3 {
+                assert!((x[i][r] - expected[3 * i + r]).abs() < 1e-9);
+            }
+        }
+        let nx = sys.multiply(&x);
+        for (i, v) in nx.iter().enumerate() {
+            assert!((v - b.fixed_rows::<3>(3 * i)).norm() < 1e-9);
+        }
+    }
+}

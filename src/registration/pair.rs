@@ -1,0 +1,415 @@
+//! Pairwise registration (§2.2): frame B against frame A from an initial
+//! guess, with no state of its own. The odometry ([`super::Registrar`]), the
+//! post-session registration of frames the live queue dropped, and the
+//! verification of loop-closure candidates all call [`register_pair`], so
+//! that one code path and one set of gates decide what a relative pose is.
+//!
+//! The steps: the coarse SIFT + weighted least squares step of §2.2.1
+//! ([`super::coarse`]); ICP (§2.2.2, [`super::icp`]) from the coarse pose, or
+//! from the guess when the coarse step gave none; then the choice between the
+//! two ([`super::coarse::Refinement`]) and the gates: ICP's RMSE limit and the
+//! motion limit per frame interval.
+
+use std::time::Instant;
+
+use nalgebra::Matrix6;
+use serde::Serialize;
+
+use super::cells::Cell;
+use super::coarse::{self, CoarseFailure, CoarseResult, CoarseStats, FrameFeatures, Refinement};
+use super::icp::{self, IcpFailure, IcpResult, IcpStats};
+use super::nn::KdIndex;
+use super::weights::{WeightModel, Weighting};
+use super::{ms_since, Method, PreparedFrame, RegistrationConfig, StageTimings};
+use crate::calibration::Calibration;
+use crate::geometry::se3::params_from_pose;
+use crate::geometry::Pose;
+
+/// One frame as pairwise registration uses it: its cells when it is the
+/// reference, its k-d tree when it is the current frame, and its SIFT
+/// features (when the coarse step runs) either way.
+pub struct RegistrationFrame {
+    pub index: usize,
+    pub timestamp: f64,
+    pub(crate) cells: Vec<Cell>,
+    pub(crate) tree: KdIndex,
+    /// Points of the registration cloud.
+    pub points: usize,
+    pub(crate) features: Option<FrameFeatures>,
+}
+
+impl RegistrationFrame {
+    /// Builds the frame's k-d tree from its prepared cloud; the time goes
+    /// into `timings.kdtree_ms`.
+    pub fn from_prepared(
+        prepared: PreparedFrame,
+        timestamp: f64,
+        timings: &mut StageTimings,
+    ) -> Self {
+        let t = Instant::now();
+        let points = prepared.cloud.points.len();
+        let tree = KdIndex::with_edges(prepared.cloud.points, prepared.cloud.edges);
+        timings.kdtree_ms = ms_since(t);
+        Self {
+            index: prepared.index,
+            timestamp,
+            cells: prepared.cells,
+            tree,
+            points,
+            features: prepared.features,
+        }
+    }
+
+    /// Reference cell centroids (eq. 29).
+    pub fn centroids(&self) -> usize {
+        self.cells.len()
+    }
+
+    pub fn features(&self) -> Option<&FrameFeatures> {
+        self.features.as_ref()
+    }
+
+    /// Replaces the frame's features (e.g. by ones computed earlier).
+    pub fn set_features(&mut self, features: Option<FrameFeatures>) {
+        self.features = features;
+    }
+}
+
+/// Why a frame did not register.
+#[derive(Debug, Clone, PartialEq, thiserror::Error, Serialize)]
+#[serde(tag = "reason", rename_all = "snake_case")]
+pub enum RegistrationFailure {
+    #[error("ICP: {0}")]
+    Icp(IcpFailure),
+    #[error("result moves {translation_m:.3} m and {rotation_deg:.1}° over {frames} frame interval(s), beyond the per-frame limits")]
+    MotionTooLarge {
+        translation_m: f64,
+        rotation_deg: f64,
+        frames: usize,
+    },
+    #[error("ICP ended with RMSE {rmse_m:.4} m, above the limit of {limit_m:.4} m")]
+    RmseTooHigh { rmse_m: f64, limit_m: f64 },
+    /// The caller asked for a coarse result ([`PairOptions::min_coarse_correspondences`])
+    /// and the coarse step gave none, or too few correspondences.
+    #[error("the coarse step is required and gave {correspondences} correspondences (at least {needed} needed){}", failure.as_ref().map(|f| format!(": {f}")).unwrap_or_default())]
+    CoarseRequired {
+        correspondences: usize,
+        needed: usize,
+        failure: Option<CoarseFailure>,
+    },
+}
+
+/// The coarse step of one pair, for the report.
+#[derive(Debug, Clone, Serialize)]
+pub struct CoarseReport {
+    #[serde(flatten)]
+    pub stats: CoarseStats,
+    /// Why it gave no pose, when it did not.
+    pub failure: Option<CoarseFailure>,
+    /// Weighted keypoint RMS under the coarse and the ICP pose, metres.
+    pub keypoint_rms_coarse_m: Option<f64>,
+    pub keypoint_rms_icp_m: Option<f64>,
+    /// Squared Mahalanobis distance of the ICP pose from the coarse one
+    /// under the coarse covariance (6 degrees of freedom).
+    pub icp_mahalanobis2: Option<f64>,
+    /// ICP's final geometric RMS under the coarse and the ICP pose, metres.
+    pub geometric_rms_coarse_m: Option<f64>,
+    pub geometric_rms_icp_m: Option<f64>,
+}
+
+/// One weighting's solution of a pair (`compare_weightings`).
+#[derive(Debug, Clone, Copy)]
+pub struct WeightingSolution {
+    pub weights: Weighting,
+    pub ref_from_cur: Pose,
+    /// Unweighted RMS of the keypoint discrepancies under it, metres (Fig. 11).
+    pub rmse_m: f64,
+}
+
+/// The pair's solution under each weighting.
+#[derive(Debug, Clone)]
+pub struct WeightingComparison {
+    pub correspondences: usize,
+    pub solutions: Vec<WeightingSolution>,
+}
+
+/// A registered pair: `ref_from_cur` and the covariance of its parameters
+/// (ω, φ, κ, tx, ty, tz), radians and metres.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RelativePose {
+    pub ref_from_cur: Pose,
+    pub covariance: Matrix6<f64>,
+}
+
+/// What one pairwise registration found.
+#[derive(Debug, Clone)]
+pub struct PairResult {
+    /// `Icp`, `Coarse`, `CoarseIcp`, or `Failed`.
+    pub method: Method,
+    pub outcome: Result<RelativePose, RegistrationFailure>,
+    pub coarse: Option<CoarseReport>,
+    pub icp: Option<IcpStats>,
+    pub weighting: Option<WeightingComparison>,
+}
+
+impl PairResult {
+    /// Correspondences the coarse step's WLS used (0 when it did not solve).
+    pub fn coarse_correspondences(&self) -> usize {
+        self.coarse
+            .as_ref()
+            .filter(|c| c.failure.is_none())
+            .map_or(0, |c| c.stats.correspondences - c.stats.rejected_3d)
+    }
+}
+
+/// What the caller knows about the pair.
+#[derive(Debug, Clone, Copy)]
+pub struct PairOptions {
+    /// Frame intervals between the two frames: the motion limits
+    /// (`max_translation_per_frame_m`, `max_rotation_per_frame_deg`) scale with it.
+    pub frames_apart: usize,
+    /// Require the coarse step to solve with at least this many
+    /// correspondences, else fail without running ICP (loop closure: the
+    /// guess is only the drifting odometry, and the keypoints are the
+    /// evidence that the two views show the same place).
+    pub min_coarse_correspondences: Option<usize>,
+}
+
+/// The weight model of `mode` for this calibration (§2.2.1.6).
+pub fn weight_model(
+    config: &RegistrationConfig,
+    calibration: &Calibration,
+    mode: Weighting,
+) -> WeightModel {
+    let d = &calibration.disparity;
+    WeightModel::new(
+        mode,
+        d.c2,
+        d.sigma,
+        calibration.color.fx,
+        config.coarse.keypoint_sigma_px,
+    )
+}
+
+/// Registers `current` against `reference`, starting ICP from `guess`
+/// (`ref_from_cur`) when the coarse step gives nothing. Stage times go into
+/// `timings` (match, RANSAC, WLS, ICP).
+pub fn register_pair(
+    reference: &RegistrationFrame,
+    current: &RegistrationFrame,
+    guess: &Pose,
+    options: &PairOptions,
+    config: &RegistrationConfig,
+    calibration: &Calibration,
+    timings: &mut StageTimings,
+) -> PairResult {
+    let mut out = PairResult {
+        method: Method::Failed,
+        outcome: Err(RegistrationFailure::CoarseRequired {
+            correspondences: 0,
+            needed: 0,
+            failure: None,
+        }),
+        coarse: None,
+        icp: None,
+        weighting: None,
+    };
+    // The coarse step (§2.2.1).
+    let coarse: Option<Result<CoarseResult, CoarseFailure>> =
+        match (&reference.features, &current.features) {
+            (Some(r), Some(c)) => {
+                let mut stats = CoarseStats::default();
+                let result = coarse::register(
+                    r,
+                    c,
+                    &config.coarse,
+                    &|mode| weight_model(config, calibration, mode),
+                    &mut stats,
+                    timings,
+                );
+                out.coarse = Some(CoarseReport {
+                    stats,
+                    failure: result.as_ref().err().cloned(),
+                    keypoint_rms_coarse_m: None,
+                    keypoint_rms_icp_m: None,
+                    icp_mahalanobis2: None,
+                    geometric_rms_coarse_m: None,
+                    geometric_rms_icp_m: None,
+                });
+                Some(result)
+            }
+            _ => None,
+        };
+    let coarse_ok = coarse.as_ref().and_then(|c| c.as_ref().ok());
+    if let Some(needed) = options.min_coarse_correspondences {
+        let correspondences = coarse_ok.map_or(0, |c| c.pairs.targets.len());
+        if correspondences < needed {
+            out.outcome = Err(RegistrationFailure::CoarseRequired {
+                correspondences,
+                needed,
+                failure: coarse.and_then(|c| c.err()),
+            });
+            return out;
+        }
+    }
+    if let Some(c) = coarse_ok {
+        if !c.alternatives.is_empty() {
+            out.weighting = Some(WeightingComparison {
+                correspondences: c.pairs.targets.len(),
+                solutions: c.alternatives.clone(),
+            });
+        }
+    }
+    // The refinement (§2.2.2), from the coarse pose when there is one.
+    let initial = coarse_ok.map_or(*guess, |c| c.ref_from_cur);
+    let t_icp = Instant::now();
+    let prior = coarse_ok
+        .filter(|_| config.coarse.refinement == Refinement::Joint)
+        .map(|c| icp::KeypointPrior {
+            targets: &c.pairs.targets,
+            sources: &c.pairs.sources,
+            weights: &c.pairs.weights,
+            variance_factor: c.variance_factor,
+            strength: config.coarse.joint_strength,
+        });
+    let icp = icp::register_with(
+        &reference.cells,
+        &current.tree,
+        &initial,
+        &config.icp,
+        prior.as_ref(),
+    );
+    timings.icp_ms = ms_since(t_icp);
+    if let Ok(r) = &icp {
+        out.icp = Some(r.stats.clone());
+    }
+    let choice = choose(config, coarse_ok, icp, &mut out.coarse);
+    let frames = options.frames_apart.max(1);
+    let outcome = choice.and_then(|(method, pose, covariance)| {
+        let translation_m = pose.translation.vector.norm();
+        let rotation_deg = pose.rotation.angle().to_degrees();
+        if translation_m > config.max_translation_per_frame_m * frames as f64
+            || rotation_deg > config.max_rotation_per_frame_deg * frames as f64
+        {
+            return Err(RegistrationFailure::MotionTooLarge {
+                translation_m,
+                rotation_deg,
+                frames,
+            });
+        }
+        Ok((method, pose, covariance))
+    });
+    match outcome {
+        Ok((method, ref_from_cur, covariance)) => {
+            out.method = method;
+            out.outcome = Ok(RelativePose {
+                ref_from_cur,
+                covariance,
+            });
+        }
+        Err(failure) => {
+            out.method = Method::Failed;
+            out.outcome = Err(failure);
+        }
+    }
+    out
+}
+
+/// Which pose the pair keeps: the coarse one, the ICP refinement, or ICP
+/// alone when the coarse step failed. Fills the comparison figures of `report`.
+fn choose(
+    config: &RegistrationConfig,
+    coarse: Option<&CoarseResult>,
+    icp: Result<IcpResult, IcpFailure>,
+    report: &mut Option<CoarseReport>,
+) -> Result<(Method, Pose, Matrix6<f64>), RegistrationFailure> {
+    let icp = icp.map_err(RegistrationFailure::Icp).and_then(|r| {
+        if r.stats.rmse_m > config.max_rmse_m {
+            Err(RegistrationFailure::RmseTooHigh {
+                rmse_m: r.stats.rmse_m,
+                limit_m: config.max_rmse_m,
+            })
+        } else {
+            Ok(r)
+        }
+    });
+    let Some(c) = coarse else {
+        return icp.map(|r| (Method::Icp, r.ref_from_search, r.covariance));
+    };
+    let coarse_pose = (Method::Coarse, c.ref_from_cur, c.covariance);
+    let Ok(r) = icp else { return Ok(coarse_pose) };
+    let keypoints = [
+        c.pairs.rms(&c.ref_from_cur),
+        c.pairs.rms(&r.ref_from_search),
+    ];
+    let geometry = [
+        r.geometric_rms(&c.ref_from_cur),
+        r.geometric_rms(&r.ref_from_search),
+    ];
+    if let Some(report) = report.as_mut() {
+        report.keypoint_rms_coarse_m = Some(keypoints[0]);
+        report.keypoint_rms_icp_m = Some(keypoints[1]);
+        report.icp_mahalanobis2 = mahalanobis2(&c.ref_from_cur, &c.covariance, &r.ref_from_search);
+        report.geometric_rms_coarse_m = Some(geometry[0]);
+        report.geometric_rms_icp_m = Some(geometry[1]);
+    }
+    let refined = (Method::CoarseIcp, r.ref_from_search, r.covariance);
+    Ok(match config.coarse.refinement {
+        Refinement::Icp | Refinement::Joint => refined,
+        Refinement::Coarse => coarse_pose,
+        Refinement::KeepBetter
+            if keep_refined(keypoints, geometry, config.coarse.acceptance_ratio) =>
+        {
+            refined
+        }
+        Refinement::KeepBetter => coarse_pose,
+    })
+}
+
+/// The `keep_better` rule (see [`Refinement::KeepBetter`]): from the
+/// keypoint RMS and the geometric RMS, each `[under coarse, under ICP]`,
+/// whether ICP's pose is kept. Cross-multiplied, so that a zero RMS (a
+/// perfect fit) cannot divide by zero.
+fn keep_refined(keypoints: [f64; 2], geometry: [f64; 2], acceptance_ratio: f64) -> bool {
+    keypoints[1] * geometry[1] <= acceptance_ratio * keypoints[0] * geometry[0]
+}
+
+/// `δᵀ C⁻¹ δ` with δ the difference of the six parameters (ω, φ, κ, tx, ty,
+/// tz) of `other` and `estimate`, C the covariance of `estimate`'s; `None`
+/// when C cannot be inverted.
+fn mahalanobis2(estimate: &Pose, covariance: &Matrix6<f64>, other: &Pose) -> Option<f64> {
+    let (a, b) = (params_from_pose(estimate), params_from_pose(other));
+    let delta = nalgebra::Vector6::from_fn(|i, _| b[i] - a[i]);
+    let inverse = covariance.try_inverse()?;
+    let d2 = (delta.transpose() * inverse * delta)[(0, 0)];
+    d2.is_finite().then_some(d2)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keep_better_weighs_each_pose_by_the_other_data() {
+        // ICP 10 % worse on the keypoints, coarse 50 % worse on the geometry: ICP.
+        assert!(keep_refined([4e-3, 4.4e-3], [6e-3, 4e-3], 1.0));
+        // ICP 50 % worse on the keypoints, coarse 10 % worse on the geometry: coarse.
+        assert!(!keep_refined([4e-3, 6e-3], [4.4e-3, 4e-3], 1.0));
+        // A tie keeps ICP; a ratio above 1 favours it.
+        assert!(keep_refined([4e-3, 4.4e-3], [4.4e-3, 4e-3], 1.0));
+        assert!(keep_refined([4e-3, 6e-3], [4.4e-3, 4e-3], 1.5));
+        // Perfect fits do not divide by zero.
+        assert!(keep_refined([0.0, 0.0], [0.0, 0.0], 1.0));
+        assert!(!keep_refined([0.0, 1e-3], [1e-3, 1e-3], 1.0));
+    }
+
+    #[test]
+    fn mahalanobis_distance_scales_with_the_covariance() {
+        let a = Pose::identity();
+        let b = crate::geometry::se3::pose_from_params(&[0.0, 0.0, 0.0, 0.002, 0.0, 0.0]);
+        let c = Matrix6::identity() * 1e-6; // σ = 1 mm on every parameter
+        let d2 = mahalanobis2(&a, &c, &b).expect("invertible");
+        assert!((d2 - 4.0).abs() < 1e-9, "{d2}");
+        assert_eq!(mahalanobis2(&a, &Matrix6::zeros(), &b), None);
+    }
+}
