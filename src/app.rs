@@ -1,6 +1,5 @@
 //! The subcommands: what `main` calls once flags are parsed.
 
-use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
@@ -8,23 +7,22 @@ use std::sync::Arc;
 use serde_json::json;
 use tracing::{info, warn};
 
-use crate::adjust::{self, PostSessionError};
+use crate::adjust::{self, PostSession, PostSessionError, PostSessionInput};
 use crate::calibration::{Calibration, CalibrationError};
 use crate::cli::Command;
 use crate::config::{Config, ConfigError};
 use crate::eval::{self, EvalError};
 use crate::pipeline::{self, Ending, PipelineError};
 use crate::registration::weights::Weighting;
-use crate::registration::Method;
 use crate::session::layout::{OutputDir, CALIBRATION_FILE};
 use crate::session::manifest::{Manifest, ManifestError};
 use crate::session::recorder::{FakenectWriter, RecorderError};
-use crate::session::report::{PostSession, Report, Totals, WeightingTable};
+use crate::session::report::{Report, Totals, WeightingTable};
 use crate::source::freenect::driver::{self, DriverError, FreenectSource};
 use crate::source::replay::{self, Pace, Paced};
 use crate::source::synthetic::SyntheticSource;
-use crate::source::{FrameSource, Limited, SourceError, SourceKind};
-use crate::trajectory::{read_tum, write_tum, Stamped, TrajectoryError};
+use crate::source::{FrameReader, FrameSource, Limited, SourceError, SourceKind};
+use crate::trajectory::{write_tum, Stamped, TrajectoryError};
 
 /// Every way a command can fail, with its exit code (sysexits.h).
 #[derive(Debug, thiserror::Error)]
@@ -89,9 +87,13 @@ impl AppError {
             AppError::Eval(_) => 65,
             AppError::Pipeline(PipelineError::Source(SourceError::Io { .. })) => 66,
             AppError::Pipeline(PipelineError::Source(_)) => 65,
-            AppError::Pipeline(PipelineError::Output(_)) => 74,
+            AppError::Pipeline(PipelineError::Output(_) | PipelineError::Graph(_)) => 74,
             AppError::Pipeline(PipelineError::Panicked(_)) => 70,
-            AppError::PostSession(PostSessionError::Source(_)) => 65,
+            AppError::PostSession(PostSessionError::Source(_))
+            | AppError::PostSession(PostSessionError::Graph(adjust::graph::GraphError::Format {
+                ..
+            })) => 65,
+            AppError::PostSession(PostSessionError::Input(_)) => 66,
             AppError::PostSession(_) => 74,
             AppError::Recorder(RecorderError::Exists { .. }) => 73,
             AppError::Recorder(_) | AppError::Manifest(_) | AppError::Output { .. } => 74,
@@ -139,7 +141,8 @@ pub fn run(command: Command) -> Result<(), AppError> {
             dir,
             calibration,
             config,
-        } => adjust_dir(&dir, calibration.as_deref(), config.as_deref()),
+            close,
+        } => adjust_dir(&dir, calibration.as_deref(), config.as_deref(), &close),
         Command::Capture {
             out,
             calibration,
@@ -234,8 +237,8 @@ struct RunSummary {
 /// One run of the pipeline and what goes around it.
 struct Job<'a> {
     source: Box<dyn FrameSource>,
-    /// Opens the frames again for the post-session stage.
-    reopen: &'a dyn Fn() -> Result<Box<dyn FrameSource>, SourceError>,
+    /// Opens the recorded frames for the post-session stage.
+    reopen: &'a dyn Fn() -> Result<Box<dyn FrameReader>, SourceError>,
     calibration: &'a Calibration,
     config: &'a Config,
     /// False: record only (no registration, no post-session stage).
@@ -257,6 +260,7 @@ fn process(job: Job<'_>) -> Result<RunSummary, AppError> {
         job.source,
         job.calibration,
         job.register.then_some(&config.registration),
+        &config.adjust.loop_closure.keyframe_rule(),
         &config.pipeline,
         job.recorder,
         job.out,
@@ -266,29 +270,17 @@ fn process(job: Job<'_>) -> Result<RunSummary, AppError> {
         (job.on_recorded)(n)?;
     }
     let post = if job.register {
-        let poses: Vec<Stamped> = outcome
-            .registrations
-            .iter()
-            .map(|r| Stamped {
-                timestamp: r.timestamp,
-                pose: r.world_from_camera,
-            })
-            .collect();
-        let failed: HashSet<usize> = outcome
-            .registrations
-            .iter()
-            .filter(|r| r.method == Method::Failed)
-            .map(|r| r.index)
-            .collect();
-        let mut again = (job.reopen)()?;
-        Some(adjust::run(
-            again.as_mut(),
-            &poses,
-            &failed,
-            job.calibration,
-            &config.map,
-            job.out,
-        )?)
+        let reader = (job.reopen)()?;
+        Some(adjust::run(&PostSessionInput {
+            reader: reader.as_ref(),
+            calibration: job.calibration,
+            registration: &config.registration,
+            adjust: &config.adjust,
+            map: &config.map,
+            closures: &[],
+            features: &outcome.keyframe_features,
+            out: job.out,
+        })?)
     } else {
         None
     };
@@ -329,15 +321,7 @@ fn print_summary(command: &str, out: &OutputDir, s: &RunSummary) {
     );
     println!("outputs in {}:", out.root.display());
     println!("  {}", out.odometry().display());
-    println!(
-        "  {}  ({})",
-        out.trajectory().display(),
-        if post.adjusted {
-            "adjusted"
-        } else {
-            "= odometry: global adjustment not built yet"
-        }
-    );
+    print_post_session(out, post);
     println!(
         "  {}  ({} points, {} m voxels)",
         out.map().display(),
@@ -387,7 +371,7 @@ fn replay(
         Pace::Fast => source,
         Pace::Recorded => Box::new(Paced::new(source)),
     };
-    let reopen = || replay::open(input, &config.replay);
+    let reopen = || replay::open_reader(input, &config.replay);
     let summary = process(Job {
         source,
         reopen: &reopen,
@@ -515,7 +499,7 @@ fn demo(
         config.synthetic.seed,
         out_dir.display()
     );
-    let reopen = || replay::open(out_dir, &config.replay);
+    let reopen = || replay::open_reader(out_dir, &config.replay);
     let on_recorded =
         |n: usize| -> Result<(), AppError> { Ok(manifest.save_finished(n, &out.manifest())?) };
     let summary = process(Job {
@@ -541,57 +525,126 @@ fn demo(
     Ok(())
 }
 
+/// What the post-session stage did, for the terminal.
+fn print_post_session(out: &OutputDir, post: &PostSession) {
+    println!("  {}  ({})", out.trajectory().display(), post.note);
+    if post.recovery.missing > 0 {
+        println!(
+            "  {} frames the live registration dropped: {} registered from the recording, {} interpolated",
+            post.recovery.missing,
+            post.recovery.registered,
+            post.recovery.failed.len()
+        );
+    }
+    if post.keyframes > 0 {
+        let verified = post.loop_candidates.iter().filter(|c| c.verified).count();
+        println!(
+            "  loop closure: {} keyframes, {} candidates, {} verified, {} kept; largest correction {:.3} m / {:.2}°",
+            post.keyframes,
+            post.loop_candidates.len(),
+            verified,
+            post.loop_edges_kept,
+            post.largest_correction_m,
+            post.largest_correction_deg
+        );
+    }
+    println!("  {}", out.graph().display());
+}
+
+/// `A:B` of `--close`.
+fn parse_closure(text: &str) -> Result<(usize, usize), AppError> {
+    let bad = || {
+        AppError::Usage(format!(
+            "--close {text}: expected two frame indices A:B (e.g. --close 0:74, the last frame to the first)"
+        ))
+    };
+    let (a, b) = text.split_once(':').ok_or_else(bad)?;
+    let (a, b): (usize, usize) = (
+        a.trim().parse().map_err(|_| bad())?,
+        b.trim().parse().map_err(|_| bad())?,
+    );
+    if a == b {
+        return Err(bad());
+    }
+    Ok((a.min(b), a.max(b)))
+}
+
+/// The recording whose outputs are in `dir`: `dir` itself when it is one,
+/// else the input named in its report.json (a replay written elsewhere).
+fn recording_of(dir: &Path) -> Result<PathBuf, AppError> {
+    if replay::detect(dir).is_ok() {
+        return Ok(dir.to_owned());
+    }
+    let report = OutputDir::new(dir).report();
+    let input = std::fs::read_to_string(&report)
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .and_then(|r| r["input"]["path"].as_str().map(PathBuf::from));
+    match input {
+        Some(p) if replay::detect(&p).is_ok() => Ok(p),
+        _ => Err(AppError::Usage(format!(
+            "{} holds no recording, and its {} names none that can be read",
+            dir.display(),
+            report.display()
+        ))),
+    }
+}
+
 fn adjust_dir(
     dir: &Path,
     calibration: Option<&Path>,
     config: Option<&Path>,
+    close: &[String],
 ) -> Result<(), AppError> {
     let config = load_config(config)?;
+    let closures = close
+        .iter()
+        .map(|c| parse_closure(c))
+        .collect::<Result<Vec<_>, _>>()?;
     let out = OutputDir::new(dir);
-    if !adjust::has_odometry(dir) {
+    if !out.odometry().is_file() {
         return Err(AppError::Usage(format!(
             "{} has no odometry.tum: run `kinectd replay` or `kinectd capture` into it first",
             dir.display()
         )));
     }
-    let kind = replay::detect(dir)?;
-    let calibration = resolve_calibration(calibration, Some(dir), kind)?;
-    let poses = read_tum(&out.odometry())?;
-    // Failed frames (from the report, when there is one) stay out of the map.
-    let report: Option<serde_json::Value> = std::fs::read_to_string(out.report())
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok());
-    let failed: HashSet<usize> = report
-        .as_ref()
-        .and_then(|r| r["frames"].as_array())
-        .map(|frames| {
-            frames
-                .iter()
-                .filter(|f| f["method"] == "failed")
-                .filter_map(|f| f["index"].as_u64().map(|i| i as usize))
-                .collect()
-        })
-        .unwrap_or_default();
-    let mut source = replay::open(dir, &config.replay)?;
-    let post = adjust::run(
-        source.as_mut(),
-        &poses,
-        &failed,
-        &calibration,
-        &config.map,
-        &out,
-    )?;
-    if let Some(mut r) = report {
-        r["post_session"] = serde_json::to_value(&post).unwrap_or_default();
+    let recording = recording_of(dir)?;
+    let kind = replay::detect(&recording)?;
+    let calibration = resolve_calibration(calibration, Some(&recording), kind)?;
+    let reader = replay::open_reader(&recording, &config.replay)?;
+    let post = adjust::run(&PostSessionInput {
+        reader: reader.as_ref(),
+        calibration: &calibration,
+        registration: &config.registration,
+        adjust: &config.adjust,
+        map: &config.map,
+        closures: &closures,
+        features: &Default::default(),
+        out: &out,
+    })?;
+    if let Ok(text) = std::fs::read_to_string(out.report()) {
+        let mut r: serde_json::Value =
+            serde_json::from_str(&text).map_err(|e| AppError::Output {
+                path: out.report(),
+                source: std::io::Error::other(format!("report.json is not valid JSON: {e}")),
+            })?;
+        r["post_session"] = serde_json::to_value(&post).map_err(|e| AppError::Output {
+            path: out.report(),
+            source: std::io::Error::other(e.to_string()),
+        })?;
         write_json(&out.report(), &r)?;
     }
-    println!("kinectd adjust: {}", post.note);
     println!(
-        "  {}\n  {}  ({} points from {} frames)",
-        out.trajectory().display(),
+        "kinectd adjust: {} frames of {}",
+        post.frames,
+        recording.display()
+    );
+    print_post_session(&out, &post);
+    println!(
+        "  {}  ({} points from {} frames)",
         out.map().display(),
         post.map_points,
-        post.map_frames
+        post.map.frames
     );
     Ok(())
 }
@@ -676,7 +729,7 @@ fn capture(
         frames,
         seconds.map(std::time::Duration::from_secs_f64),
     );
-    let reopen = || replay::open(out_dir, &config.replay);
+    let reopen = || replay::open_reader(out_dir, &config.replay);
     let on_recorded =
         |n: usize| -> Result<(), AppError> { Ok(manifest.save_finished(n, &out.manifest())?) };
     let acquisition = || {

@@ -95,5 +95,8 @@ pub enum Command {
         calibration: Option<PathBuf>,
         #[arg(long)]
         config: Option<PathBuf>,
+        /// Close the circuit between frames A and B (e.g. 0:74, the last to the first), as in the paper's experiments; repeatable.
+        #[arg(long, value_name = "A:B")]
+        close: Vec<String>,
     },
 }

@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::adjust::map::MapConfig;
+use crate::adjust::AdjustConfig;
 use crate::pipeline::PipelineConfig;
 use crate::registration::RegistrationConfig;
 use crate::source::freenect::driver::AcquisitionConfig;
@@ -19,6 +20,7 @@ pub struct Config {
     pub acquisition: AcquisitionConfig,
     pub pipeline: PipelineConfig,
     pub registration: RegistrationConfig,
+    pub adjust: AdjustConfig,
     pub map: MapConfig,
     pub replay: ReplayConfig,
     pub synthetic: SyntheticConfig,
@@ -60,6 +62,7 @@ impl Config {
         self.acquisition.validate()?;
         self.pipeline.validate()?;
         self.registration.validate()?;
+        self.adjust.validate()?;
         self.map.validate()?;
         if !(self.replay.max_pair_gap_ms > 0.0 && self.replay.max_pair_gap_ms <= 1000.0) {
             return Err(format!(

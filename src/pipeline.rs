@@ -19,10 +19,13 @@ use crossbeam_channel::{bounded, Receiver, Sender, TrySendError};
 use serde::{Deserialize, Serialize};
 use tracing::{error, info, warn};
 
+use crate::adjust::graph::{chain_edge, EdgeKind, G2oWriter, GraphError, Vertex};
+use crate::adjust::loop_closure::{FeatureCache, KeyframeRule};
 use crate::calibration::Calibration;
 use crate::frame::SharedFrame;
 use crate::registration::{
-    FrameRegistration, Method, PreparedFrame, Preparer, Registrar, RegistrationConfig,
+    EdgeUncertainty, FrameRegistration, Method, PreparedFrame, Preparer, Registrar,
+    RegistrationConfig,
 };
 use crate::session::layout::OutputDir;
 use crate::session::recorder::FakenectWriter;
@@ -91,6 +94,8 @@ pub enum PipelineError {
     Source(#[from] SourceError),
     #[error(transparent)]
     Output(#[from] TrajectoryError),
+    #[error(transparent)]
+    Graph(#[from] GraphError),
     #[error("the {0} thread panicked")]
     Panicked(&'static str),
 }
@@ -115,6 +120,12 @@ pub struct PipelineOutcome {
     pub bad_frames: Vec<BadFrame>,
     /// Frames the recorder wrote, when recording.
     pub recorded: Option<usize>,
+    /// Odometry edges whose covariance could not be inverted and that got
+    /// the fallback information in `graph.g2o`.
+    pub substituted_information: usize,
+    /// SIFT features of the keyframes, for the post-session loop closure
+    /// (the other frames' features are dropped as they go).
+    pub keyframe_features: FeatureCache,
     pub ending: Ending,
 }
 
@@ -129,13 +140,16 @@ struct Counters {
 }
 
 /// Runs `source` through registration (unless `registration` is `None`),
-/// writing `odometry.tum` as poses come, and records every frame with
-/// `recorder` when given. `stop` ends the run early; the frames already read
+/// writing `odometry.tum` and `graph.g2o` as poses come, and records every
+/// frame with `recorder` when given; keeps the features of the frames
+/// `keyframes` picks. `stop` ends the run early; the frames already read
 /// are still processed and recorded.
+#[allow(clippy::too_many_arguments)]
 pub fn run(
     mut source: Box<dyn FrameSource>,
     calibration: &Calibration,
     registration: Option<&RegistrationConfig>,
+    keyframes: &KeyframeRule,
     config: &PipelineConfig,
     recorder: Option<FakenectWriter>,
     out: &OutputDir,
@@ -153,6 +167,14 @@ pub fn run(
         )?),
         None => None,
     };
+    let mut graph = match registration {
+        Some(_) => Some(G2oWriter::create(&out.graph())?),
+        None => None,
+    };
+    let mut substituted_information = 0;
+    let uncertainty = registration
+        .map(|r| r.uncertainty.clone())
+        .unwrap_or_default();
     let started = Instant::now();
 
     let recorder_thread = recorder.map(|mut writer| {
@@ -281,16 +303,36 @@ pub fn run(
     let progress = Progress::new(info.frames, config.status_interval_s, info.live);
     let mut registrations = Vec::new();
     let mut reports = Vec::new();
-    let mut write_error = None;
+    let mut write_error: Option<PipelineError> = None;
     let mut failed_in_a_row = 0;
-    for r in pose_rx {
+    let mut keyframe_features = FeatureCache::default();
+    let mut last_keyframe = None;
+    for mut r in pose_rx {
+        let features = r.features.take();
+        if r.method != Method::Failed
+            && last_keyframe.is_none_or(|last| keyframes.is_new(&last, &r.world_from_camera))
+        {
+            last_keyframe = Some(r.world_from_camera);
+            if let Some(f) = features {
+                keyframe_features.insert(r.index, f);
+            }
+        }
         if let (None, Some(w)) = (&write_error, odometry.as_mut()) {
             if let Err(e) = w.push(&Stamped {
                 timestamp: r.timestamp,
                 pose: r.world_from_camera,
             }) {
                 error!("{e}");
-                write_error = Some(e);
+                write_error = Some(e.into());
+            }
+        }
+        if let (None, Some(g)) = (&write_error, graph.as_mut()) {
+            match graph_lines(g, &r, &uncertainty) {
+                Ok(substituted) => substituted_information += usize::from(substituted),
+                Err(e) => {
+                    error!("{e}");
+                    write_error = Some(e.into());
+                }
             }
         }
         if let Some(f) = &r.failure {
@@ -346,8 +388,11 @@ pub fn run(
     if let Some(w) = odometry {
         w.finish()?;
     }
+    if let Some(g) = graph {
+        g.finish()?;
+    }
     if let Some(e) = write_error {
-        return Err(e.into());
+        return Err(e);
     }
     let ending = source_result?;
 
@@ -389,6 +434,7 @@ pub fn run(
         },
         unpaired_rgb: info.unpaired_rgb,
         unpaired_depth: info.unpaired_depth,
+        fallback_information_edges: substituted_information,
     };
     Ok(PipelineOutcome {
         registrations,
@@ -396,8 +442,48 @@ pub fn run(
         totals,
         bad_frames,
         recorded,
+        substituted_information,
+        keyframe_features,
         ending,
     })
+}
+
+/// The frame's station and odometry edge in `graph.g2o`: the first frame
+/// and every registered one are stations; a failed frame (its pose only a
+/// prediction) is not. True when the edge got the fallback information.
+fn graph_lines(
+    graph: &mut G2oWriter,
+    r: &FrameRegistration,
+    uncertainty: &EdgeUncertainty,
+) -> Result<bool, GraphError> {
+    if r.method == Method::Failed {
+        return Ok(false);
+    }
+    graph.push_vertex(&Vertex {
+        id: r.index,
+        timestamp: r.timestamp,
+        world_from_camera: r.world_from_camera,
+    })?;
+    let (Some(reference), Some(rel), Some(cov)) = (r.reference, r.ref_from_camera, r.covariance)
+    else {
+        return Ok(false);
+    };
+    let (edge, substituted) = chain_edge(
+        reference,
+        r.index,
+        &rel,
+        &cov,
+        uncertainty,
+        EdgeKind::Odometry,
+    );
+    if let Some(why) = &substituted {
+        warn!(
+            frame = r.index,
+            "odometry covariance: {why}; its edge in graph.g2o gets the fallback information"
+        );
+    }
+    graph.push_edge(&edge)?;
+    Ok(substituted.is_some())
 }
 
 /// Hands a frame to the recorder. A replay waits for it (nothing is lost);

@@ -98,6 +98,89 @@ pub struct PoseGraph {
     pub edges: Vec<Edge>,
 }
 
+/// Why a graph cannot be adjusted as it is.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum StructureError {
+    #[error("the graph has no vertex {0} to hold fixed")]
+    NoSuchVertex(usize),
+    #[error("edge {from} → {to} names a vertex the graph does not have")]
+    DanglingEdge { from: usize, to: usize },
+}
+
+/// Which vertices an adjustment moves: those linked to the fixed one.
+pub struct Component {
+    /// Position of the fixed vertex in `vertices`.
+    pub root: usize,
+    /// Each edge's ends as positions in `vertices`.
+    pub ends: Vec<(usize, usize)>,
+    /// Unknown number of each vertex (`None`: the fixed one, or not linked to it).
+    pub unknown: Vec<Option<usize>>,
+    /// Number of unknowns.
+    pub unknowns: usize,
+    /// Edges within the component, by index into `edges`.
+    pub active: Vec<usize>,
+}
+
+impl PoseGraph {
+    /// The vertices linked to vertex `fixed` by edges (union–find), numbered as unknowns.
+    pub fn component(&self, fixed: usize) -> Result<Component, StructureError> {
+        let position: rustc_hash::FxHashMap<usize, usize> = self
+            .vertices
+            .iter()
+            .enumerate()
+            .map(|(k, v)| (v.id, k))
+            .collect();
+        let root = *position
+            .get(&fixed)
+            .ok_or(StructureError::NoSuchVertex(fixed))?;
+        let mut ends = Vec::with_capacity(self.edges.len());
+        for e in &self.edges {
+            match (position.get(&e.from), position.get(&e.to)) {
+                (Some(&a), Some(&b)) => ends.push((a, b)),
+                _ => {
+                    return Err(StructureError::DanglingEdge {
+                        from: e.from,
+                        to: e.to,
+                    })
+                }
+            }
+        }
+        let mut parent: Vec<usize> = (0..self.vertices.len()).collect();
+        fn find(parent: &mut [usize], mut x: usize) -> usize {
+            while parent[x] != x {
+                parent[x] = parent[parent[x]];
+                x = parent[x];
+            }
+            x
+        }
+        for &(a, b) in &ends {
+            let (ra, rb) = (find(&mut parent, a), find(&mut parent, b));
+            if ra != rb {
+                parent[ra] = rb;
+            }
+        }
+        let root_set = find(&mut parent, root);
+        let mut unknown = vec![None; self.vertices.len()];
+        let mut unknowns = 0;
+        for (k, slot) in unknown.iter_mut().enumerate() {
+            if k != root && find(&mut parent, k) == root_set {
+                *slot = Some(unknowns);
+                unknowns += 1;
+            }
+        }
+        let active = (0..self.edges.len())
+            .filter(|&k| find(&mut parent, ends[k].0) == root_set)
+            .collect();
+        Ok(Component {
+            root,
+            ends,
+            unknown,
+            unknowns,
+            active,
+        })
+    }
+}
+
 /// The right Jacobian of `R = Rz(κ)·Ry(φ)·Rx(ω)`: with `R(p + δp) ≈ R(p)·Exp(J δp)`,
 /// `J = [e_x, Rxᵀ e_y, (Ry·Rx)ᵀ e_z]` for `δp = (δω, δφ, δκ)`.
 fn opk_right_jacobian(omega: f64, phi: f64) -> Matrix3<f64> {
@@ -143,12 +226,37 @@ pub enum InformationError {
     IllConditioned { condition: f64 },
 }
 
-/// Information of the edge `(e_t, e_θ)` from the registration's covariance
-/// of `(ω, φ, κ, tx, ty, tz)`: the inverse of [`error_covariance`], checked
-/// for being finite, positive definite and of condition below `max_condition`.
+/// The error covariance the registration's own covariance does not show:
+/// `σ_θ = rotation_floor + rotation_fraction·θ` and `σ_t = translation_floor +
+/// translation_fraction·|t| + lever_m·σ_θ` per axis, for an edge that turns
+/// by θ and moves by t (see [`crate::registration::EdgeUncertainty`]).
+pub fn model_covariance(
+    from_from_to: &Pose,
+    u: &crate::registration::EdgeUncertainty,
+) -> Matrix6<f64> {
+    let angle = from_from_to.rotation.angle();
+    let sigma_r = u.rotation_floor_deg.to_radians() + u.rotation_fraction * angle;
+    let sigma_t = u.translation_floor_m
+        + u.translation_fraction * from_from_to.translation.vector.norm()
+        + u.lever_m * sigma_r;
+    let mut m = Matrix6::zeros();
+    for k in 0..3 {
+        m[(k, k)] = sigma_t * sigma_t;
+        m[(k + 3, k + 3)] = sigma_r * sigma_r;
+    }
+    m
+}
+
+/// Information of the edge `(e_t, e_θ)`: the inverse of the registration's
+/// covariance of `(ω, φ, κ, tx, ty, tz)` carried into the error coordinates
+/// ([`error_covariance`]) plus the errors it does not show
+/// ([`model_covariance`]). The registration's covariance is first checked
+/// for being finite, positive definite and of condition below
+/// `max_condition` (a degenerate registration is not an edge).
 pub fn information_from_registration(
     from_from_to: &Pose,
     covariance: &Matrix6<f64>,
+    uncertainty: &crate::registration::EdgeUncertainty,
     max_condition: f64,
 ) -> Result<Matrix6<f64>, InformationError> {
     if covariance.iter().any(|v| !v.is_finite()) {
@@ -165,6 +273,8 @@ pub fn information_from_registration(
     if condition > max_condition {
         return Err(InformationError::IllConditioned { condition });
     }
+    let total = c + model_covariance(from_from_to, uncertainty);
+    let eigen = total.symmetric_eigen();
     let inverse_values = eigen.eigenvalues.map(|v| 1.0 / v);
     let information = eigen.eigenvectors
         * Matrix6::from_diagonal(&inverse_values)
@@ -256,20 +366,7 @@ pub fn to_g2o(graph: &PoseGraph) -> String {
         let _ = writeln!(out, "FIX {}", first.id);
     }
     for e in &graph.edges {
-        let _ = writeln!(out, "# kinectd edge {}", e.kind.tag());
-        let [x, y, z, qx, qy, qz, qw] = tum_numbers(&e.from_from_to);
-        let _ = write!(
-            out,
-            "EDGE_SE3:QUAT {} {} {x} {y} {z} {qx} {qy} {qz} {qw}",
-            e.from, e.to
-        );
-        let info = to_g2o_information(&e.information);
-        for r in 0..6 {
-            for c in r..6 {
-                let _ = write!(out, " {}", info[(r, c)]);
-            }
-        }
-        out.push('\n');
+        out.push_str(&edge_lines(e));
     }
     out
 }
@@ -439,6 +536,145 @@ pub fn from_g2o(text: &str, path: &Path) -> Result<PoseGraph, GraphError> {
     Ok(graph)
 }
 
+/// σ of the information an edge gets when its registration covariance
+/// cannot be inverted (1 cm and 1°): weak, so the edge links the stations
+/// without claiming a precision nobody measured.
+pub const FALLBACK_SIGMA_M: f64 = 0.01;
+pub const FALLBACK_SIGMA_RAD: f64 = 0.017_453_292_519_943_295;
+
+/// The information of [`FALLBACK_SIGMA_M`] and [`FALLBACK_SIGMA_RAD`].
+pub fn fallback_information() -> Matrix6<f64> {
+    let mut m = Matrix6::zeros();
+    for k in 0..3 {
+        m[(k, k)] = 1.0 / (FALLBACK_SIGMA_M * FALLBACK_SIGMA_M);
+        m[(k + 3, k + 3)] = 1.0 / (FALLBACK_SIGMA_RAD * FALLBACK_SIGMA_RAD);
+    }
+    m
+}
+
+/// The odometry-chain edge of a registered pair. When its covariance
+/// cannot become an information matrix the edge gets the
+/// [`fallback_information`] and the reason is returned with it, so that
+/// the chain stays connected and the substitution is counted.
+pub fn chain_edge(
+    from: usize,
+    to: usize,
+    from_from_to: &Pose,
+    covariance: &Matrix6<f64>,
+    uncertainty: &crate::registration::EdgeUncertainty,
+    kind: EdgeKind,
+) -> (Edge, Option<InformationError>) {
+    // 1e12: a pair whose best direction is known a million times better
+    // than its worst is degenerate; its worst direction is left to the loops.
+    let (information, substituted) =
+        match information_from_registration(from_from_to, covariance, uncertainty, 1e12) {
+            Ok(i) => (i, None),
+            Err(e) => (fallback_information(), Some(e)),
+        };
+    (
+        Edge {
+            from,
+            to,
+            from_from_to: *from_from_to,
+            information,
+            kind,
+        },
+        substituted,
+    )
+}
+
+/// Appends stations and edges to `graph.g2o` as the odometry produces them,
+/// each line flushed, so that a session that ends abruptly keeps its graph
+/// up to its last registered frame. (The post-session stage then rewrites
+/// the file whole, atomically, with the loop edges and the adjusted stations.)
+pub struct G2oWriter {
+    path: PathBuf,
+    out: std::io::BufWriter<std::fs::File>,
+    fixed: bool,
+}
+
+impl G2oWriter {
+    pub fn create(path: &Path) -> Result<Self, GraphError> {
+        let err = |source| GraphError::Write {
+            path: path.to_owned(),
+            source,
+        };
+        let file = std::fs::File::create(path).map_err(err)?;
+        let mut w = Self {
+            path: path.to_owned(),
+            out: std::io::BufWriter::new(file),
+            fixed: false,
+        };
+        w.write(G2O_HEADER)?;
+        Ok(w)
+    }
+
+    fn write(&mut self, text: &str) -> Result<(), GraphError> {
+        use std::io::Write;
+        let path = &self.path;
+        self.out
+            .write_all(text.as_bytes())
+            .and_then(|_| self.out.flush())
+            .map_err(|source| GraphError::Write {
+                path: path.clone(),
+                source,
+            })
+    }
+
+    /// A station (before any edge that names it); the first one is fixed.
+    pub fn push_vertex(&mut self, v: &Vertex) -> Result<(), GraphError> {
+        let mut text = String::new();
+        let [x, y, z, qx, qy, qz, qw] = tum_numbers(&v.world_from_camera);
+        let _ = writeln!(
+            text,
+            "VERTEX_SE3:QUAT {} {x} {y} {z} {qx} {qy} {qz} {qw}",
+            v.id
+        );
+        let _ = writeln!(text, "# kinectd time {} {}", v.id, v.timestamp);
+        if !self.fixed {
+            let _ = writeln!(text, "FIX {}", v.id);
+            self.fixed = true;
+        }
+        self.write(&text)
+    }
+
+    pub fn push_edge(&mut self, e: &Edge) -> Result<(), GraphError> {
+        let text = edge_lines(e);
+        self.write(&text)
+    }
+
+    pub fn finish(mut self) -> Result<(), GraphError> {
+        self.write("")?;
+        self.out
+            .get_ref()
+            .sync_all()
+            .map_err(|source| GraphError::Write {
+                path: self.path.clone(),
+                source,
+            })
+    }
+}
+
+/// The kinectd mark and the `EDGE_SE3:QUAT` line of one edge.
+fn edge_lines(e: &Edge) -> String {
+    let mut out = String::new();
+    let _ = writeln!(out, "# kinectd edge {}", e.kind.tag());
+    let [x, y, z, qx, qy, qz, qw] = tum_numbers(&e.from_from_to);
+    let _ = write!(
+        out,
+        "EDGE_SE3:QUAT {} {} {x} {y} {z} {qx} {qy} {qz} {qw}",
+        e.from, e.to
+    );
+    let info = to_g2o_information(&e.information);
+    for r in 0..6 {
+        for c in r..6 {
+            let _ = write!(out, " {}", info[(r, c)]);
+        }
+    }
+    out.push('\n');
+    out
+}
+
 /// Writes `graph` to `path` atomically.
 pub fn write_g2o(graph: &PoseGraph, path: &Path) -> Result<(), GraphError> {
     crate::source::pnm::write_atomically(path, to_g2o(graph).as_bytes()).map_err(|e| {
@@ -592,10 +828,16 @@ mod tests {
             sampled += e * e.transpose();
         }
         assert!((c - sampled).norm() < 1e-4 * c.norm(), "{c}\n{sampled}");
-        let info = information_from_registration(&z, &cov, 1e12).unwrap();
+        let none = crate::registration::EdgeUncertainty::NONE;
+        let info = information_from_registration(&z, &cov, &none, 1e12).unwrap();
         assert!((info * c - Matrix6::identity()).norm() < 1e-9);
+        // The model adds its variances to the error covariance.
+        let u = crate::registration::EdgeUncertainty::default();
+        let with_model = information_from_registration(&z, &cov, &u, 1e12).unwrap();
+        let total = c + model_covariance(&z, &u);
+        assert!((with_model * total - Matrix6::identity()).norm() < 1e-9);
         assert!(matches!(
-            information_from_registration(&z, &Matrix6::zeros(), 1e12),
+            information_from_registration(&z, &Matrix6::zeros(), &none, 1e12),
             Err(InformationError::NotPositiveDefinite { .. })
         ));
     }

@@ -1,19 +1,34 @@
-//! The map (§2.3.1): every frame's cloud moved by its pose into the world
-//! frame and fused in a voxel grid (one point per occupied voxel, the mean of
-//! the points and colours that fell in it), written as a binary
+//! The map (§2.3.1): every frame's cloud moved by its adjusted pose into
+//! the world frame and fused in a voxel grid, written as a binary
 //! little-endian PLY with float x y z and uchar red green blue.
+//!
+//! - **Noise-aware fusion.** Each sample counts by the inverse variance of
+//!   its depth, `σ_Z ∝ Z²` (eqs. 20–21), so with weight `(1 m / Z)⁴`: a
+//!   surface seen at 1 m and at 3 m lands where the 1 m view puts it. A
+//!   voxel's point is the weighted mean of its samples, its colour the
+//!   weighted mean of theirs.
+//! - **Isolated voxels** (no occupied voxel among their 26 neighbours) are
+//!   left out of the PLY: a lone sample is a flying pixel at a depth edge or
+//!   a speck of noise, not a surface.
+//! - **Parallel.** Frames are read and fused on `threads` threads, each into
+//!   its own grid; the grids are merged at the end (sums, so the order does
+//!   not change the result beyond rounding).
 
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 use nalgebra::Point3;
 use rustc_hash::FxHashMap;
 use serde::{Deserialize, Serialize};
+use tracing::warn;
 
+use super::parallel::map_indexed;
 use crate::calibration::Calibration;
 use crate::cloud::{color_of, BackProjector};
 use crate::frame::Frame;
 use crate::geometry::Pose;
+use crate::source::FrameReader;
 
 /// Map settings (`[map]` in the config).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -26,15 +41,29 @@ pub struct MapConfig {
     pub min_depth_m: f64,
     /// Far points are noisy (σ_Z ≈ 23 mm at 4 m) and smear the map.
     pub max_depth_m: f64,
+    /// Weigh samples by their depth noise (false: every sample counts the same).
+    pub noise_weighting: bool,
+    /// Leave out voxels with no occupied neighbour.
+    pub remove_isolated: bool,
+    /// Fuse a frame only when it has moved this far or turned this much
+    /// from the last frame fused (0 and 0: every frame). At 30 Hz a
+    /// hand-held sensor moves about 1 cm and 1° per frame, so consecutive
+    /// frames add the same surfaces from the same view again.
+    pub min_motion_m: f64,
+    pub min_motion_deg: f64,
 }
 
 impl Default for MapConfig {
     fn default() -> Self {
         Self {
             voxel_m: 0.01,
-            stride_px: 1,
+            stride_px: 2,
             min_depth_m: 0.4,
             max_depth_m: 4.5,
+            noise_weighting: true,
+            remove_isolated: true,
+            min_motion_m: 0.02,
+            min_motion_deg: 2.0,
         }
     }
 }
@@ -53,6 +82,14 @@ impl MapConfig {
         if !(self.min_depth_m >= 0.0 && self.min_depth_m < self.max_depth_m) {
             return Err("map.min_depth_m must be ≥ 0 and below map.max_depth_m".into());
         }
+        for (name, v) in [
+            ("min_motion_m", self.min_motion_m),
+            ("min_motion_deg", self.min_motion_deg),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!("map.{name} = {v} must be zero or positive"));
+            }
+        }
         Ok(())
     }
 }
@@ -66,60 +103,200 @@ pub struct MapError {
 
 #[derive(Clone, Copy, Default)]
 struct Voxel {
-    /// Sum of offsets from the voxel's corner, metres.
+    /// Weighted sum of offsets from the voxel's corner, metres.
     offset: [f32; 3],
-    color: [u32; 3],
-    count: u32,
+    /// Weighted sum of colours.
+    color: [f32; 3],
+    weight: f32,
+}
+
+/// Voxel coordinates packed into one key: 21 bits each, ±10 km at 1 cm.
+#[inline]
+fn pack(x: i32, y: i32, z: i32) -> u64 {
+    let b = |v: i32| (v as i64 + (1 << 20)) as u64 & ((1 << 21) - 1);
+    b(x) << 42 | b(y) << 21 | b(z)
+}
+
+#[inline]
+fn unpack(k: u64) -> (i32, i32, i32) {
+    let b = |v: u64| (v & ((1 << 21) - 1)) as i64 as i32 - (1 << 20);
+    (b(k >> 42), b(k >> 21), b(k))
+}
+
+/// Voxels are stored in blocks of 4 × 4 × 4 found by a hash of the block:
+/// neighbouring samples of a frame fall in the same block, so most samples
+/// cost no hash lookup (the last block is remembered) and touch memory that
+/// is already in the cache. A voxel is 28 bytes, a block 1.8 KB.
+const BLOCK_SHIFT: i32 = 2;
+const BLOCK_MASK: i32 = (1 << BLOCK_SHIFT) - 1;
+const BLOCK_VOXELS: usize = 1 << (3 * BLOCK_SHIFT);
+
+#[inline]
+fn split(x: i32, y: i32, z: i32) -> (u64, usize) {
+    let block = pack(x >> BLOCK_SHIFT, y >> BLOCK_SHIFT, z >> BLOCK_SHIFT);
+    let local = (x & BLOCK_MASK) as usize
+        | ((y & BLOCK_MASK) as usize) << BLOCK_SHIFT
+        | ((z & BLOCK_MASK) as usize) << (2 * BLOCK_SHIFT);
+    (block, local)
 }
 
 /// A voxel grid of coloured points.
 pub struct VoxelMap {
     voxel_m: f64,
-    voxels: FxHashMap<(i32, i32, i32), Voxel>,
+    /// Block key → index into `blocks`.
+    index: FxHashMap<u64, u32>,
+    blocks: Vec<[Voxel; BLOCK_VOXELS]>,
+    /// Occupied voxels.
+    occupied: usize,
+    /// The block the last sample went to.
+    last: Option<(u64, u32)>,
     projector: Option<BackProjector>,
     pub frames: usize,
 }
+
+/// Neighbour offsets, the six faces first (most surface voxels have one).
+const NEIGHBOURS: [(i32, i32, i32); 26] = {
+    let mut out = [(0, 0, 0); 26];
+    let faces = [
+        (1, 0, 0),
+        (-1, 0, 0),
+        (0, 1, 0),
+        (0, -1, 0),
+        (0, 0, 1),
+        (0, 0, -1),
+    ];
+    let mut n = 0;
+    while n < 6 {
+        out[n] = faces[n];
+        n += 1;
+    }
+    let mut x = -1;
+    while x <= 1 {
+        let mut y = -1;
+        while y <= 1 {
+            let mut z = -1;
+            while z <= 1 {
+                let manhattan = (x * x + y * y + z * z) as usize;
+                if manhattan > 1 {
+                    out[n] = (x, y, z);
+                    n += 1;
+                }
+                z += 1;
+            }
+            y += 1;
+        }
+        x += 1;
+    }
+    out
+};
 
 impl VoxelMap {
     pub fn new(voxel_m: f64) -> Self {
         Self {
             voxel_m,
-            voxels: FxHashMap::default(),
+            index: FxHashMap::default(),
+            blocks: Vec::new(),
+            occupied: 0,
+            last: None,
             projector: None,
             frames: 0,
         }
     }
 
+    /// Occupied voxels.
     pub fn len(&self) -> usize {
-        self.voxels.len()
+        self.occupied
     }
 
     pub fn is_empty(&self) -> bool {
-        self.voxels.is_empty()
+        self.occupied == 0
     }
 
-    /// Adds one point in world coordinates.
+    /// The voxel at grid coordinates, made when it does not exist.
     #[inline]
-    pub fn insert(&mut self, p: &Point3<f64>, color: [u8; 3]) {
+    fn voxel_mut(&mut self, x: i32, y: i32, z: i32) -> &mut Voxel {
+        let (block, local) = split(x, y, z);
+        let b = match self.last {
+            Some((key, b)) if key == block => b,
+            _ => {
+                let next = self.blocks.len() as u32;
+                let b = *self.index.entry(block).or_insert(next);
+                if b == next {
+                    self.blocks.push([Voxel::default(); BLOCK_VOXELS]);
+                }
+                self.last = Some((block, b));
+                b
+            }
+        };
+        let v = &mut self.blocks[b as usize][local];
+        if v.weight == 0.0 {
+            self.occupied += 1;
+        }
+        v
+    }
+
+    /// The voxel at grid coordinates, if it holds samples.
+    #[inline]
+    fn voxel(&self, x: i32, y: i32, z: i32) -> Option<&Voxel> {
+        let (block, local) = split(x, y, z);
+        let b = *self.index.get(&block)?;
+        let v = &self.blocks[b as usize][local];
+        (v.weight > 0.0).then_some(v)
+    }
+
+    /// Every occupied voxel with its grid coordinates.
+    fn occupied_voxels(&self) -> impl Iterator<Item = ((i32, i32, i32), &Voxel)> + '_ {
+        self.index.iter().flat_map(move |(&key, &b)| {
+            let (bx, by, bz) = unpack(key);
+            self.blocks[b as usize]
+                .iter()
+                .enumerate()
+                .filter(|(_, v)| v.weight > 0.0)
+                .map(move |(local, v)| {
+                    let l = local as i32;
+                    (
+                        (
+                            (bx << BLOCK_SHIFT) | (l & BLOCK_MASK),
+                            (by << BLOCK_SHIFT) | ((l >> BLOCK_SHIFT) & BLOCK_MASK),
+                            (bz << BLOCK_SHIFT) | (l >> (2 * BLOCK_SHIFT)),
+                        ),
+                        v,
+                    )
+                })
+        })
+    }
+
+    /// Adds one point in world coordinates with weight `w`.
+    #[inline]
+    pub fn insert_weighted(&mut self, p: &Point3<f64>, color: [u8; 3], w: f32) {
         let inv = 1.0 / self.voxel_m;
-        let key = (
+        let (x, y, z) = (
             (p.x * inv).floor() as i32,
             (p.y * inv).floor() as i32,
             (p.z * inv).floor() as i32,
         );
         let corner = [
-            f64::from(key.0) * self.voxel_m,
-            f64::from(key.1) * self.voxel_m,
-            f64::from(key.2) * self.voxel_m,
+            f64::from(x) * self.voxel_m,
+            f64::from(y) * self.voxel_m,
+            f64::from(z) * self.voxel_m,
         ];
-        let v = self.voxels.entry(key).or_default();
-        v.offset[0] += (p.x - corner[0]) as f32;
-        v.offset[1] += (p.y - corner[1]) as f32;
-        v.offset[2] += (p.z - corner[2]) as f32;
-        for (sum, c) in v.color.iter_mut().zip(color) {
-            *sum += u32::from(c);
+        if w <= 0.0 {
+            return;
         }
-        v.count += 1;
+        let v = self.voxel_mut(x, y, z);
+        v.offset[0] += w * (p.x - corner[0]) as f32;
+        v.offset[1] += w * (p.y - corner[1]) as f32;
+        v.offset[2] += w * (p.z - corner[2]) as f32;
+        for (sum, c) in v.color.iter_mut().zip(color) {
+            *sum += w * f32::from(c);
+        }
+        v.weight += w;
+    }
+
+    /// Adds one point in world coordinates with weight 1.
+    #[inline]
+    pub fn insert(&mut self, p: &Point3<f64>, color: [u8; 3]) {
+        self.insert_weighted(p, color, 1.0);
     }
 
     /// Fuses one frame seen from `world_from_camera`. Points without a colour
@@ -131,68 +308,127 @@ impl VoxelMap {
         calibration: &Calibration,
         config: &MapConfig,
     ) {
-        if !self
-            .projector
-            .as_ref()
-            .is_some_and(|p| p.fits(&frame.depth))
-        {
-            self.projector = Some(BackProjector::new(
-                calibration,
-                frame.depth.width,
-                frame.depth.height,
-            ));
-        }
-        let Some(projector) = self.projector.as_ref() else {
-            return;
+        let projector = match self.projector.take() {
+            Some(p) if p.fits(&frame.depth) => p,
+            _ => BackProjector::new(calibration, frame.depth.width, frame.depth.height),
         };
-        let cloud = projector.cloud(
-            &frame.depth,
-            config.stride_px,
-            config.min_depth_m as f32,
-            config.max_depth_m as f32,
-        );
-        let mut colored = Vec::with_capacity(cloud.len());
-        for (p, px) in cloud.points.iter().zip(&cloud.pixels) {
-            if let Some(c) = color_of(calibration, &frame.rgb, p, *px, frame.depth.width) {
-                let world = world_from_camera
-                    * Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
-                colored.push((world, c));
+        let (w, h) = (frame.depth.width, frame.depth.height);
+        let stride = config.stride_px.max(1);
+        let (min_m, max_m) = (config.min_depth_m as f32, config.max_depth_m as f32);
+        let rotation = world_from_camera
+            .rotation
+            .to_rotation_matrix()
+            .into_inner()
+            .cast::<f32>();
+        let translation = world_from_camera.translation.vector.cast::<f32>();
+        for v in (0..h).step_by(stride) {
+            for u in (0..w).step_by(stride) {
+                let i = v * w + u;
+                let z = projector.depth_m(&frame.depth, i);
+                if !(z >= min_m && z <= max_m && z > 0.0) {
+                    continue;
+                }
+                let p = projector.rays().point(i, z);
+                if !p.x.is_finite() {
+                    continue;
+                }
+                let Some(c) = color_of(calibration, &frame.rgb, &[p.x, p.y, p.z], i as u32, w)
+                else {
+                    continue;
+                };
+                let world = rotation * p + translation;
+                // Inverse variance of eq. 20, relative to 1 m: (1/Z)⁴.
+                let weight = if config.noise_weighting {
+                    let inv = 1.0 / z;
+                    (inv * inv) * (inv * inv)
+                } else {
+                    1.0
+                };
+                self.insert_weighted(
+                    &Point3::new(f64::from(world.x), f64::from(world.y), f64::from(world.z)),
+                    c,
+                    weight,
+                );
             }
         }
-        for (p, c) in colored {
-            self.insert(&p, c);
-        }
+        self.projector = Some(projector);
         self.frames += 1;
     }
 
-    /// The fused points: mean position and colour per voxel, in a stable order.
-    pub fn points(&self) -> Vec<([f32; 3], [u8; 3])> {
-        let mut keys: Vec<_> = self.voxels.keys().copied().collect();
-        keys.sort_unstable();
-        keys.into_iter()
-            .map(|k| {
-                let v = self.voxels[&k];
-                let n = v.count as f32;
-                let n64 = f64::from(v.count);
-                let corner = [
-                    f64::from(k.0) * self.voxel_m,
-                    f64::from(k.1) * self.voxel_m,
-                    f64::from(k.2) * self.voxel_m,
-                ];
-                let p = [
-                    (corner[0] + f64::from(v.offset[0] / n)) as f32,
-                    (corner[1] + f64::from(v.offset[1] / n)) as f32,
-                    (corner[2] + f64::from(v.offset[2] / n)) as f32,
-                ];
-                let c = [0, 1, 2].map(|i| (f64::from(v.color[i]) / n64).round() as u8);
-                (p, c)
-            })
-            .collect()
+    /// Adds the samples of `other` (a grid of the same voxel size).
+    pub fn merge(&mut self, other: VoxelMap) {
+        debug_assert_eq!(self.voxel_m, other.voxel_m);
+        let (mut big, small) = if other.occupied > self.occupied {
+            (other, std::mem::replace(self, VoxelMap::new(self.voxel_m)))
+        } else {
+            (std::mem::replace(self, VoxelMap::new(other.voxel_m)), other)
+        };
+        big.frames += small.frames;
+        big.last = None;
+        for ((x, y, z), v) in small.occupied_voxels() {
+            let t = big.voxel_mut(x, y, z);
+            for i in 0..3 {
+                t.offset[i] += v.offset[i];
+                t.color[i] += v.color[i];
+            }
+            t.weight += v.weight;
+        }
+        big.projector = big.projector.take().or(small.projector);
+        *self = big;
     }
 
-    /// Writes the map as binary little-endian PLY.
-    pub fn write_ply(&self, path: &Path) -> Result<usize, MapError> {
-        let points = self.points();
+    fn has_neighbour(&self, (x, y, z): (i32, i32, i32)) -> bool {
+        NEIGHBOURS
+            .iter()
+            .any(|(dx, dy, dz)| self.voxel(x + dx, y + dy, z + dz).is_some())
+    }
+
+    /// The fused points: weighted mean position and colour per voxel, in a
+    /// stable order (by voxel); isolated voxels left out when `remove_isolated`.
+    pub fn points(&self, remove_isolated: bool) -> Vec<([f32; 3], [u8; 3])> {
+        self.points_with(remove_isolated, 1)
+    }
+
+    /// [`Self::points`] on `threads` threads.
+    pub fn points_with(&self, remove_isolated: bool, threads: usize) -> Vec<([f32; 3], [u8; 3])> {
+        let mut voxels: Vec<((i32, i32, i32), &Voxel)> = self.occupied_voxels().collect();
+        voxels.sort_unstable_by_key(|(c, _)| *c);
+        const CHUNK: usize = 1 << 16;
+        let chunks = voxels.len().div_ceil(CHUNK);
+        let (parts, _) = map_indexed(
+            chunks,
+            threads,
+            || (),
+            |_, c| {
+                voxels[c * CHUNK..((c + 1) * CHUNK).min(voxels.len())]
+                    .iter()
+                    .filter(|(k, _)| !remove_isolated || self.has_neighbour(*k))
+                    .map(|(k, v)| self.point_of(*k, v))
+                    .collect::<Vec<_>>()
+            },
+        );
+        parts.into_iter().flatten().collect()
+    }
+
+    fn point_of(&self, (x, y, z): (i32, i32, i32), v: &Voxel) -> ([f32; 3], [u8; 3]) {
+        let corner = [
+            f64::from(x) * self.voxel_m,
+            f64::from(y) * self.voxel_m,
+            f64::from(z) * self.voxel_m,
+        ];
+        let p = [0, 1, 2].map(|i| (corner[i] + f64::from(v.offset[i] / v.weight)) as f32);
+        let c = [0, 1, 2].map(|i| (v.color[i] / v.weight).round().clamp(0.0, 255.0) as u8);
+        (p, c)
+    }
+
+    /// Writes the map as binary little-endian PLY; returns the points written.
+    pub fn write_ply(
+        &self,
+        path: &Path,
+        remove_isolated: bool,
+        threads: usize,
+    ) -> Result<usize, MapError> {
+        let points = self.points_with(remove_isolated, threads);
         let err = |source| MapError {
             path: path.to_owned(),
             source,
@@ -207,17 +443,87 @@ impl VoxelMap {
             points.len()
         )
         .map_err(err)?;
+        let mut bytes = Vec::with_capacity(points.len() * 15);
         for (p, c) in &points {
             for v in p {
-                w.write_all(&v.to_le_bytes()).map_err(err)?;
+                bytes.extend_from_slice(&v.to_le_bytes());
             }
-            w.write_all(c).map_err(err)?;
+            bytes.extend_from_slice(c);
         }
+        w.write_all(&bytes).map_err(err)?;
         w.flush().map_err(err)?;
         drop(w);
         std::fs::rename(&tmp, path).map_err(err)?;
         Ok(points.len())
     }
+}
+
+/// What the fusion did.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct FusionStats {
+    pub frames: usize,
+    pub unreadable_frames: usize,
+    pub voxels: usize,
+    pub wall_ms: f64,
+}
+
+/// The frames of `poses` (in time order) that the map fuses: the first, then
+/// each that moved `min_motion_m` or turned `min_motion_deg` from the last kept.
+pub fn select_frames(poses: &[(usize, Pose)], config: &MapConfig) -> Vec<(usize, Pose)> {
+    let mut out: Vec<(usize, Pose)> = Vec::with_capacity(poses.len());
+    for &(k, p) in poses {
+        let keep = out.last().is_none_or(|(_, last)| {
+            let d = last.inverse() * p;
+            d.translation.vector.norm() >= config.min_motion_m
+                || d.rotation.angle().to_degrees() >= config.min_motion_deg
+        });
+        if keep {
+            out.push((k, p));
+        }
+    }
+    out
+}
+
+/// Fuses the frames `poses` lists (frame index in `reader`, `world_from_camera`)
+/// on `threads` threads.
+pub fn fuse(
+    reader: &dyn FrameReader,
+    poses: &[(usize, Pose)],
+    calibration: &Calibration,
+    config: &MapConfig,
+    threads: usize,
+) -> (VoxelMap, FusionStats) {
+    let t = Instant::now();
+    let (read, maps) = map_indexed(
+        poses.len(),
+        threads,
+        || VoxelMap::new(config.voxel_m),
+        |map, i| {
+            let (index, pose) = poses[i];
+            match reader.read(index) {
+                Ok(frame) => {
+                    map.add_frame(&frame, &pose, calibration, config);
+                    true
+                }
+                Err(e) => {
+                    warn!("map: {e}");
+                    false
+                }
+            }
+        },
+    );
+    let mut maps = maps.into_iter();
+    let mut map = maps.next().unwrap_or_else(|| VoxelMap::new(config.voxel_m));
+    for m in maps {
+        map.merge(m);
+    }
+    let stats = FusionStats {
+        frames: map.frames,
+        unreadable_frames: read.iter().filter(|ok| !**ok).count(),
+        voxels: map.len(),
+        wall_ms: t.elapsed().as_secs_f64() * 1e3,
+    };
+    (map, stats)
 }
 
 #[cfg(test)]
@@ -230,11 +536,40 @@ mod tests {
         m.insert(&Point3::new(0.001, 0.002, 0.003), [10, 20, 30]);
         m.insert(&Point3::new(0.003, 0.004, 0.005), [30, 40, 50]);
         m.insert(&Point3::new(-0.005, 0.0, 0.0), [0, 0, 0]);
-        let pts = m.points();
+        let pts = m.points(false);
         assert_eq!(pts.len(), 2);
         let (p, c) = pts.iter().find(|(p, _)| p[0] > 0.0).unwrap();
         assert!((p[0] - 0.002).abs() < 1e-6 && (p[2] - 0.004).abs() < 1e-6);
         assert_eq!(*c, [20, 30, 40]);
+    }
+
+    #[test]
+    fn near_samples_count_more_and_lone_voxels_go() {
+        let mut m = VoxelMap::new(0.01);
+        // Two samples in one voxel: one seen at 1 m (weight 1), one at 2 m (1/16).
+        m.insert_weighted(&Point3::new(0.001, 0.0, 0.0), [160, 0, 0], 1.0);
+        m.insert_weighted(&Point3::new(0.009, 0.0, 0.0), [0, 0, 0], 1.0 / 16.0);
+        // Its neighbour, and a voxel far from both.
+        m.insert(&Point3::new(0.015, 0.0, 0.0), [0, 0, 0]);
+        m.insert(&Point3::new(0.5, 0.5, 0.5), [9, 9, 9]);
+        let all = m.points(false);
+        assert_eq!(all.len(), 3);
+        let kept = m.points(true);
+        assert_eq!(kept.len(), 2, "the lone voxel goes");
+        let (p, c) = kept[0];
+        let expected = (0.001 + 0.009 / 16.0) / (1.0 + 1.0 / 16.0);
+        assert!((f64::from(p[0]) - expected).abs() < 1e-6, "{p:?}");
+        assert_eq!(c[0], (160.0f64 / (1.0 + 1.0 / 16.0)).round() as u8);
+        // Merging two halves equals inserting everything into one grid.
+        let mut a = VoxelMap::new(0.01);
+        let mut b = VoxelMap::new(0.01);
+        a.insert_weighted(&Point3::new(0.001, 0.0, 0.0), [160, 0, 0], 1.0);
+        b.insert_weighted(&Point3::new(0.009, 0.0, 0.0), [0, 0, 0], 1.0 / 16.0);
+        b.insert(&Point3::new(0.015, 0.0, 0.0), [0, 0, 0]);
+        b.insert(&Point3::new(0.5, 0.5, 0.5), [9, 9, 9]);
+        a.merge(b);
+        assert_eq!(a.points(false), all);
+        assert_eq!(unpack(pack(-5, 7, -(1 << 20))), (-5, 7, -(1 << 20)));
     }
 
     #[test]
@@ -245,7 +580,7 @@ mod tests {
         for i in 0..10 {
             m.insert(&Point3::new(i as f64 * 0.1, 1.0, -2.0), [i as u8, 2, 3]);
         }
-        assert_eq!(m.write_ply(&path).unwrap(), 10);
+        assert_eq!(m.write_ply(&path, false, 2).unwrap(), 10);
         let mut f = std::fs::File::open(&path).unwrap();
         let parser = ply_rs_bw::parser::Parser::<ply_rs_bw::ply::DefaultElement>::new();
         let ply = parser.read_ply(&mut f).unwrap();

@@ -1,29 +1,109 @@
-//! The post-session stage: it reads only the session (or input) directory and
-//! the odometry, so it can be rerun offline (`kinectd adjust DIR`).
+//! The post-session stage (§2.3): it reads only the session's recording and
+//! the odometry the session wrote (`graph.g2o`, `odometry.tum`), so it can
+//! be rerun offline (`kinectd adjust DIR`). In order:
 //!
-//! Built so far: the map (§2.3.1, [`map`]). The global adjustment of §2.3
-//! (Lu & Milios, and the 6-DoF pose graph with loop closures) is not built
-//! yet; until it is, `trajectory.tum` is the odometry and the report says so.
+//! 1. [`recover`]: register the frames the live queue dropped;
+//! 2. [`loop_closure`]: keyframes, the place index ([`vocabulary`]),
+//!    candidates, verification by pairwise registration; and the pairs the
+//!    user names (`--close A:B`);
+//! 3. the adjustment, by `adjust.method`: none, the paper's adjustment of
+//!    translations ([`lum`], eq. 35), or the 6-DoF pose graph ([`optimize`]);
+//!    both on the sparse normal equations of [`sparse`], the graph in [`graph`];
+//! 4. frames outside the graph (registration failed) follow their nearest
+//!    station; frames that could not be registered at all are interpolated;
+//! 5. outputs: `graph.g2o`, `trajectory.tum`, `odometry.tum` (now with the
+//!    recovered frames), and the map ([`map`], fused on all cores).
 
 pub mod graph;
+pub mod loop_closure;
+pub mod lum;
 pub mod map;
 pub mod optimize;
+pub mod parallel;
+pub mod recover;
 pub mod sparse;
+pub mod vocabulary;
 
-use std::collections::HashSet;
-use std::path::Path;
+use std::collections::BTreeMap;
+use std::time::Instant;
 
+use serde::{Deserialize, Serialize};
 use tracing::{info, warn};
 
-use self::map::{MapConfig, MapError, VoxelMap};
+use self::graph::{Edge, EdgeKind, GraphError, PoseGraph, Vertex};
+use self::loop_closure::{LoopCandidate, LoopClosureConfig, Station};
+use self::lum::{LumConfig, LumError};
+use self::map::{FusionStats, MapConfig, MapError};
+use self::optimize::{OptimizeError, PoseGraphConfig};
+use self::recover::RecoveryStats;
 use crate::calibration::Calibration;
+use crate::geometry::Pose;
+use crate::registration::{register_pair, PairOptions, Preparer, RegistrationConfig, StageTimings};
 use crate::session::layout::OutputDir;
-use crate::session::report::PostSession;
-use crate::source::{FrameSource, SourceError};
-use crate::trajectory::{write_tum, Stamped, TrajectoryError};
+use crate::source::{FrameReader, SourceError};
+use crate::trajectory::{read_tum, write_tum, Stamped, TrajectoryError};
 
-pub const NOT_ADJUSTED_NOTE: &str =
-    "global adjustment (§2.3) is not built yet: trajectory.tum equals odometry.tum (chained pairwise registrations)";
+/// Which global adjustment the post-session stage runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum AdjustMethod {
+    /// None: `trajectory.tum` is the odometry.
+    #[serde(rename = "none")]
+    None,
+    /// The paper's adjustment of the translations (eq. 35), rotations kept.
+    #[serde(rename = "translation-lum")]
+    TranslationLum,
+    /// The 6-DoF pose graph with a robust kernel on the loop edges.
+    #[serde(rename = "pose-graph")]
+    PoseGraph,
+}
+
+impl AdjustMethod {
+    pub fn name(self) -> &'static str {
+        match self {
+            AdjustMethod::None => "none",
+            AdjustMethod::TranslationLum => "translation-lum",
+            AdjustMethod::PoseGraph => "pose-graph",
+        }
+    }
+}
+
+/// Post-session settings (`[adjust]` in the config).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AdjustConfig {
+    pub method: AdjustMethod,
+    /// Threads for reading frames, loop verification and the map (0: all cores).
+    pub threads: usize,
+    /// Register the frames the live registration dropped.
+    pub recover_dropped: bool,
+    pub loop_closure: LoopClosureConfig,
+    pub pose_graph: PoseGraphConfig,
+    pub lum: LumConfig,
+}
+
+impl Default for AdjustConfig {
+    fn default() -> Self {
+        Self {
+            method: AdjustMethod::PoseGraph,
+            threads: 0,
+            recover_dropped: true,
+            loop_closure: LoopClosureConfig::default(),
+            pose_graph: PoseGraphConfig::default(),
+            lum: LumConfig::default(),
+        }
+    }
+}
+
+impl AdjustConfig {
+    pub fn validate(&self) -> Result<(), String> {
+        if self.threads > 256 {
+            return Err(format!("adjust.threads = {} must be 0..=256", self.threads));
+        }
+        self.loop_closure.validate()?;
+        self.pose_graph.validate()?;
+        self.lum.validate()
+    }
+}
 
 #[derive(Debug, thiserror::Error)]
 pub enum PostSessionError {
@@ -33,65 +113,535 @@ pub enum PostSessionError {
     Trajectory(#[from] TrajectoryError),
     #[error(transparent)]
     Map(#[from] MapError),
+    #[error(transparent)]
+    Graph(#[from] GraphError),
+    #[error("pose graph: {0}")]
+    Optimize(#[from] OptimizeError),
+    #[error("translation adjustment: {0}")]
+    Lum(#[from] LumError),
+    #[error("{0}")]
+    Input(String),
 }
 
-/// Writes `trajectory.tum` and `map.ply` from the odometry `poses` (one per
-/// frame, by timestamp) and the frames of `source`. Frames whose registration
-/// failed (`skip`) are left out of the map: their pose is only a prediction.
-pub fn run(
-    source: &mut dyn FrameSource,
-    poses: &[Stamped],
-    skip: &HashSet<usize>,
-    calibration: &Calibration,
-    config: &MapConfig,
-    out: &OutputDir,
-) -> Result<PostSession, PostSessionError> {
-    write_tum(&out.trajectory(), NOT_ADJUSTED_NOTE, poses)?;
-    let mut map = VoxelMap::new(config.voxel_m);
-    let mut k = 0;
-    loop {
-        let frame = match source.next_frame() {
-            Ok(Some(f)) => f,
-            Ok(None) => break,
-            Err(e) if e.is_recoverable() => {
-                warn!("map: {e}");
-                continue;
-            }
-            Err(e) => return Err(e.into()),
-        };
-        // Poses are matched to frames by timestamp, never by position.
-        while k < poses.len() && poses[k].timestamp < frame.timestamp.0 - 1e-6 {
-            k += 1;
-        }
-        let Some(p) = poses
-            .get(k)
-            .filter(|p| (p.timestamp - frame.timestamp.0).abs() <= 1e-6)
-        else {
-            continue;
-        };
-        if skip.contains(&frame.index) {
-            continue;
-        }
-        map.add_frame(&frame, &p.pose, calibration, config);
+/// Wall time of each step, milliseconds.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct PostTimings {
+    pub recovery_ms: f64,
+    pub loop_closure: loop_closure::LoopTimings,
+    pub adjustment_ms: f64,
+    pub map_ms: f64,
+    pub total_ms: f64,
+}
+
+/// The adjustment's own figures.
+#[derive(Debug, Clone, Serialize)]
+#[serde(tag = "method", rename_all = "snake_case")]
+pub enum AdjustmentReport {
+    None,
+    TranslationLum {
+        rejected_loops: usize,
+        weighted_sum_of_squares: f64,
+        redundancy: usize,
+    },
+    PoseGraph {
+        iterations: usize,
+        converged: bool,
+        initial_cost: f64,
+        final_cost: f64,
+    },
+}
+
+/// What the post-session stage did (report.json `post_session`).
+#[derive(Debug, Clone, Serialize)]
+pub struct PostSession {
+    pub method: AdjustMethod,
+    /// True when trajectory.tum differs from the odometry by an adjustment.
+    pub adjusted: bool,
+    pub note: String,
+    /// Recorded frames, and of them stations of the graph.
+    pub frames: usize,
+    pub stations: usize,
+    /// Frames posed without registration (interpolated between neighbours).
+    pub interpolated_frames: usize,
+    pub recovery: RecoveryStats,
+    pub keyframes: usize,
+    pub vocabulary_words: usize,
+    pub odometry_edges: usize,
+    pub loop_edges: usize,
+    pub loop_edges_kept: usize,
+    pub adjustment: AdjustmentReport,
+    /// The largest move of a station by the adjustment.
+    pub largest_correction_m: f64,
+    pub largest_correction_deg: f64,
+    /// Every loop candidate, with its verification and its fate in the adjustment.
+    pub loop_candidates: Vec<LoopCandidate>,
+    /// The pairs named with `--close A:B`.
+    pub closures: Vec<LoopCandidate>,
+    pub map_points: usize,
+    pub map_voxel_m: f64,
+    pub map: FusionStats,
+    pub timings_ms: PostTimings,
+}
+
+/// What the post-session stage reads.
+pub struct PostSessionInput<'a> {
+    /// The recording's frames.
+    pub reader: &'a dyn FrameReader,
+    pub calibration: &'a Calibration,
+    pub registration: &'a RegistrationConfig,
+    pub adjust: &'a AdjustConfig,
+    pub map: &'a MapConfig,
+    /// Pairs of frames to close (`--close A:B`), frame indices.
+    pub closures: &'a [(usize, usize)],
+    /// Keyframe features the session computed already, by the session's
+    /// frame index (= vertex id in `graph.g2o`).
+    pub features: &'a loop_closure::FeatureCache,
+    /// Where `graph.g2o` and `odometry.tum` are, and the outputs go.
+    pub out: &'a OutputDir,
+}
+
+/// Frames whose times are within this of each other are the same frame
+/// (file names carry microseconds; frames are at least 16 ms apart).
+const SAME_FRAME_S: f64 = 1e-4;
+
+/// The frame of `reader` at time `t`, if any.
+fn frame_at(times: &[f64], t: f64) -> Option<usize> {
+    let k = times.partition_point(|&x| x < t - SAME_FRAME_S);
+    (k < times.len() && (times[k] - t).abs() <= SAME_FRAME_S).then_some(k)
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+/// Runs the post-session stage and writes its outputs.
+pub fn run(input: &PostSessionInput<'_>) -> Result<PostSession, PostSessionError> {
+    let start = Instant::now();
+    let config = input.adjust;
+    let threads = parallel::threads(config.threads);
+    let reader = input.reader;
+    let out = input.out;
+    let times: Vec<f64> = (0..reader.len()).map(|i| reader.timestamp(i)).collect();
+    if times.windows(2).any(|w| w[1] < w[0]) {
+        return Err(PostSessionError::Input(
+            "the recording's frames are not in time order".into(),
+        ));
     }
-    let map_points = map.write_ply(&out.map())?;
+    // The odometry: every processed frame's pose, and the graph's chain.
+    let odometry = read_tum(&out.odometry())?;
+    let graph_path = out.graph();
+    if !graph_path.is_file() {
+        return Err(PostSessionError::Input(format!(
+            "{} is missing: the odometry's pose graph is written during the session; \
+             register the recording again with `kinectd replay`",
+            graph_path.display()
+        )));
+    }
+    let session_graph = graph::read_g2o(&graph_path)?;
+    let mut odo_pose: BTreeMap<usize, Pose> = BTreeMap::new();
+    for s in &odometry {
+        match frame_at(&times, s.timestamp) {
+            Some(k) => {
+                odo_pose.insert(k, s.pose);
+            }
+            None => warn!(
+                "{}: pose at {:.6} s matches no frame of the recording",
+                out.odometry().display(),
+                s.timestamp
+            ),
+        }
+    }
+    // Stations: the graph's vertices, renumbered by the recording's frames.
+    let mut frame_of_vertex = rustc_hash::FxHashMap::default();
+    let mut stations: BTreeMap<usize, Station> = BTreeMap::new();
+    for v in &session_graph.vertices {
+        let Some(k) = frame_at(&times, v.timestamp) else {
+            return Err(PostSessionError::Input(format!(
+                "{}: vertex {} at {:.6} s matches no frame of the recording",
+                graph_path.display(),
+                v.id,
+                v.timestamp
+            )));
+        };
+        frame_of_vertex.insert(v.id, k);
+        let pose = odo_pose.get(&k).copied().unwrap_or(v.world_from_camera);
+        odo_pose.entry(k).or_insert(pose);
+        stations.insert(
+            k,
+            Station {
+                frame: k,
+                timestamp: times[k],
+                world_from_camera: pose,
+            },
+        );
+    }
+    let mut edges: Vec<Edge> = session_graph
+        .edges
+        .iter()
+        .filter(|e| !e.kind.is_loop())
+        .map(|e| Edge {
+            from: frame_of_vertex[&e.from],
+            to: frame_of_vertex[&e.to],
+            ..*e
+        })
+        .collect();
+    // 1. Frames the live registration dropped.
+    let t = Instant::now();
+    let missing: Vec<usize> = (0..times.len())
+        .filter(|k| !odo_pose.contains_key(k))
+        .collect();
+    let recovery = if config.recover_dropped && !missing.is_empty() {
+        let (new, new_edges, stats) = recover::recover(
+            reader,
+            &missing,
+            &stations,
+            input.registration,
+            input.calibration,
+        );
+        for s in new {
+            stations.insert(s.frame, s);
+            odo_pose.insert(s.frame, s.world_from_camera);
+        }
+        edges.extend(new_edges);
+        stats
+    } else {
+        RecoveryStats {
+            missing: missing.len(),
+            ..RecoveryStats::default()
+        }
+    };
+    let recovery_ms = ms(t);
+    let station_list: Vec<Station> = stations.values().copied().collect();
+    // The session's features, renumbered by the recording's frames.
+    let features: loop_closure::FeatureCache = input
+        .features
+        .iter()
+        .filter_map(|(id, f)| Some((*frame_of_vertex.get(id)?, std::sync::Arc::clone(f))))
+        .collect();
+    // 2. Loop closures, and the closures the user named.
+    let loops = (config.loop_closure.enabled && config.method != AdjustMethod::None).then(|| {
+        loop_closure::find_loops(
+            reader,
+            &station_list,
+            &features,
+            input.registration,
+            input.calibration,
+            &config.loop_closure,
+            threads,
+        )
+    });
+    let mut closures = Vec::new();
+    let mut closure_edges = Vec::new();
+    for &(a, b) in input.closures {
+        let (c, e) = close(input, &stations, &times, a, b)?;
+        closures.push(c);
+        closure_edges.push(e);
+    }
+    // 3. The adjustment.
+    let t = Instant::now();
+    let odometry_edges = edges.len();
+    let mut graph = PoseGraph {
+        vertices: station_list
+            .iter()
+            .map(|s| Vertex {
+                id: s.frame,
+                timestamp: s.timestamp,
+                world_from_camera: s.world_from_camera,
+            })
+            .collect(),
+        edges,
+    };
+    let (loop_edges, mut candidates, edge_candidate, keyframes, vocabulary_words, loop_timings) =
+        match loops {
+            Some(l) => (
+                l.edges,
+                l.candidates,
+                l.edge_candidate,
+                l.keyframes.len(),
+                l.vocabulary_words,
+                l.timings,
+            ),
+            None => (Vec::new(), Vec::new(), Vec::new(), 0, 0, Default::default()),
+        };
+    let first_loop = graph.edges.len();
+    graph.edges.extend(loop_edges.iter().copied());
+    let first_closure = graph.edges.len();
+    graph.edges.extend(closure_edges.iter().copied());
+    let fixed = graph.vertices.first().map(|v| v.id);
+    let mut adjustment = AdjustmentReport::None;
+    let mut loop_edges_kept = 0;
+    let mut fate = |k: usize, chi2: Option<f64>, scale: Option<f64>, kept: bool| {
+        let target = if k >= first_closure {
+            closures.get_mut(k - first_closure)
+        } else {
+            edge_candidate
+                .get(k - first_loop)
+                .and_then(|&c| candidates.get_mut(c))
+        };
+        if let Some(c) = target {
+            c.chi2 = chi2;
+            c.kernel_scale = scale;
+            c.kept = Some(kept);
+        }
+    };
+    match (config.method, fixed) {
+        (AdjustMethod::PoseGraph, Some(fixed)) => {
+            let r = optimize::optimize(&mut graph, fixed, &config.pose_graph)?;
+            for k in first_loop..graph.edges.len() {
+                let kept =
+                    r.edge_scale[k].is_some_and(|s| s >= config.pose_graph.reject_below_scale);
+                loop_edges_kept += usize::from(kept);
+                fate(k, r.edge_chi2[k], r.edge_scale[k], kept);
+            }
+            adjustment = AdjustmentReport::PoseGraph {
+                iterations: r.iterations,
+                converged: r.converged,
+                initial_cost: r.initial_cost,
+                final_cost: r.final_cost,
+            };
+        }
+        (AdjustMethod::TranslationLum, Some(fixed)) => {
+            let r = lum::adjust_translations(&mut graph, fixed, &config.lum)?;
+            for k in first_loop..graph.edges.len() {
+                let kept = r.loop_statistic[k].is_some() && !r.rejected.contains(&k);
+                loop_edges_kept += usize::from(kept);
+                fate(k, r.loop_statistic[k], None, kept);
+            }
+            adjustment = AdjustmentReport::TranslationLum {
+                rejected_loops: r.rejected.len(),
+                weighted_sum_of_squares: r.weighted_sum_of_squares,
+                redundancy: r.redundancy,
+            };
+        }
+        _ => {}
+    }
+    let adjustment_ms = ms(t);
+    // 4. Every frame's pose: stations as adjusted; other frames with an
+    // odometry pose follow the station before them (or after, at the start);
+    // frames with none are interpolated between their neighbours.
+    let adjusted: BTreeMap<usize, Pose> = graph
+        .vertices
+        .iter()
+        .map(|v| (v.id, v.world_from_camera))
+        .collect();
+    let (mut largest_m, mut largest_deg) = (0.0f64, 0.0f64);
+    for (k, p) in &adjusted {
+        let d = odo_pose[k].inverse() * p;
+        largest_m = largest_m.max(d.translation.vector.norm());
+        largest_deg = largest_deg.max(d.rotation.angle().to_degrees());
+    }
+    let follow = |k: usize, pose: &Pose| -> Pose {
+        let anchor = adjusted
+            .range(..k)
+            .next_back()
+            .or_else(|| adjusted.range(k..).next());
+        match anchor {
+            Some((a, adj)) => {
+                crate::geometry::se3::renormalized(&(adj * odo_pose[a].inverse() * pose))
+            }
+            None => *pose,
+        }
+    };
+    let mut trajectory: BTreeMap<usize, Pose> = BTreeMap::new();
+    for (&k, pose) in &odo_pose {
+        let p = adjusted.get(&k).copied().unwrap_or_else(|| follow(k, pose));
+        trajectory.insert(k, p);
+    }
+    let interpolated: Vec<usize> = (0..times.len())
+        .filter(|k| !trajectory.contains_key(k))
+        .collect();
+    for &k in &interpolated {
+        let fill = |poses: &BTreeMap<usize, Pose>| -> Option<Pose> {
+            let before = poses.range(..k).next_back();
+            let after = poses.range(k + 1..).next();
+            Some(match (before, after) {
+                (Some((&a, pa)), Some((&b, pb))) => {
+                    recover::interpolate(pa, times[a], pb, times[b], times[k])
+                }
+                (Some((_, p)), None) | (None, Some((_, p))) => *p,
+                (None, None) => return None,
+            })
+        };
+        if let (Some(o), Some(p)) = (fill(&odo_pose), fill(&trajectory)) {
+            odo_pose.insert(k, o);
+            trajectory.insert(k, p);
+        }
+    }
+    // 5. Outputs.
+    let stamped = |poses: &BTreeMap<usize, Pose>| -> Vec<Stamped> {
+        poses
+            .iter()
+            .map(|(&k, p)| Stamped {
+                timestamp: times[k],
+                pose: *p,
+            })
+            .collect()
+    };
+    if recovery.registered > 0 || !interpolated.is_empty() {
+        write_tum(
+            &out.odometry(),
+            "kinectd odometry: chained pairwise registrations, world_from_camera (frames the live queue dropped registered after the session)",
+            &stamped(&odo_pose),
+        )?;
+    }
+    let method = if fixed.is_some() {
+        config.method
+    } else {
+        AdjustMethod::None
+    };
+    let note = match method {
+        AdjustMethod::None => {
+            "trajectory.tum equals odometry.tum: no global adjustment (adjust.method = \"none\")".to_owned()
+        }
+        AdjustMethod::TranslationLum => format!(
+            "trajectory.tum: the paper's adjustment of the translations (eq. 35) over {} odometry and {} loop edges; rotations from the odometry",
+            odometry_edges,
+            graph.edges.len() - odometry_edges
+        ),
+        AdjustMethod::PoseGraph => format!(
+            "trajectory.tum: 6-DoF pose graph over {} odometry and {} loop edges ({} kept by the robust kernel)",
+            odometry_edges,
+            graph.edges.len() - odometry_edges,
+            loop_edges_kept
+        ),
+    };
+    write_tum(&out.trajectory(), &note, &stamped(&trajectory))?;
+    graph::write_g2o(&graph, &graph_path)?;
+    let t = Instant::now();
+    let failed_stations = odo_pose.len() - stations.len() - interpolated.len();
+    let map_frames: Vec<(usize, Pose)> = trajectory
+        .iter()
+        .filter(|(k, _)| stations.contains_key(k))
+        .map(|(&k, p)| (k, *p))
+        .collect();
+    let map_frames = map::select_frames(&map_frames, input.map);
+    let (voxels, fusion) = map::fuse(reader, &map_frames, input.calibration, input.map, threads);
+    let map_points = voxels.write_ply(&out.map(), input.map.remove_isolated, threads)?;
+    let map_ms = ms(t);
     info!(
         "map: {} points from {} frames at {} m voxels → {}",
         map_points,
-        map.frames,
-        config.voxel_m,
+        fusion.frames,
+        input.map.voxel_m,
         out.map().display()
     );
-    Ok(PostSession {
-        adjusted: false,
-        note: NOT_ADJUSTED_NOTE.to_owned(),
+    if failed_stations > 0 {
+        info!("{failed_stations} frames whose registration failed follow their nearest station and stay out of the map");
+    }
+    let post = PostSession {
+        method,
+        adjusted: method != AdjustMethod::None,
+        note,
+        frames: times.len(),
+        stations: stations.len(),
+        interpolated_frames: interpolated.len(),
+        recovery,
+        keyframes,
+        vocabulary_words,
+        odometry_edges,
+        loop_edges: graph.edges.len() - odometry_edges,
+        loop_edges_kept,
+        adjustment,
+        largest_correction_m: largest_m,
+        largest_correction_deg: largest_deg,
+        loop_candidates: candidates,
+        closures,
         map_points,
-        map_voxel_m: config.voxel_m,
-        map_frames: map.frames,
-    })
+        map_voxel_m: input.map.voxel_m,
+        map: fusion,
+        timings_ms: PostTimings {
+            recovery_ms,
+            loop_closure: loop_timings,
+            adjustment_ms,
+            map_ms,
+            total_ms: ms(start),
+        },
+    };
+    Ok(post)
 }
 
-/// True when `dir` has an odometry to adjust.
-pub fn has_odometry(dir: &Path) -> bool {
-    OutputDir::new(dir).odometry().is_file()
+/// Registers the pair the user named (`--close A:B`): frame `b` against
+/// frame `a`, from the odometry's relative pose; an error when it does not
+/// register, since the user asked for exactly this closure.
+fn close(
+    input: &PostSessionInput<'_>,
+    stations: &BTreeMap<usize, Station>,
+    times: &[f64],
+    a: usize,
+    b: usize,
+) -> Result<(LoopCandidate, Edge), PostSessionError> {
+    let n = times.len();
+    let station = |k: usize| {
+        stations.get(&k).copied().ok_or_else(|| {
+            PostSessionError::Input(if k >= n {
+                format!(
+                    "--close {a}:{b}: the recording has frames 0 to {}",
+                    n.saturating_sub(1)
+                )
+            } else {
+                format!("--close {a}:{b}: frame {k} has no registered pose to close")
+            })
+        })
+    };
+    let (sa, sb) = (station(a)?, station(b)?);
+    let mut preparer = Preparer::new(input.registration.clone(), input.calibration.clone());
+    let ready = |k: usize, preparer: &mut Preparer| -> Result<_, PostSessionError> {
+        let frame = input.reader.read(k)?;
+        let prepared = preparer.prepare(&frame);
+        Ok(crate::registration::RegistrationFrame::from_prepared(
+            prepared,
+            frame.timestamp.0,
+            &mut StageTimings::default(),
+        ))
+    };
+    let (ra, rb) = (ready(a, &mut preparer)?, ready(b, &mut preparer)?);
+    let guess = sa.world_from_camera.inverse() * sb.world_from_camera;
+    let pair = register_pair(
+        &ra,
+        &rb,
+        &guess,
+        &PairOptions {
+            frames_apart: a.abs_diff(b),
+            min_coarse_correspondences: None,
+        },
+        input.registration,
+        input.calibration,
+        &mut StageTimings::default(),
+    );
+    let rel = pair.outcome.clone().map_err(|f| {
+        PostSessionError::Input(format!(
+            "--close {a}:{b}: frame {b} does not register against frame {a}: {f}"
+        ))
+    })?;
+    let (edge, substituted) = graph::chain_edge(
+        a,
+        b,
+        &rel.ref_from_cur,
+        &rel.covariance,
+        &input.registration.uncertainty,
+        EdgeKind::Closure,
+    );
+    if let Some(why) = substituted {
+        warn!("--close {a}:{b}: {why}; the closure gets the fallback information");
+    }
+    let d = guess.inverse() * rel.ref_from_cur;
+    let candidate = LoopCandidate {
+        from: a,
+        to: b,
+        sources: Vec::new(),
+        odometry_distance_m: guess.translation.vector.norm(),
+        odometry_angle_deg: guess.rotation.angle().to_degrees(),
+        verified: true,
+        failure: None,
+        method: pair.method,
+        coarse_correspondences: pair.coarse_correspondences(),
+        icp_rmse_m: pair.icp.as_ref().map(|s| s.rmse_m),
+        icp_iterations: pair.icp.as_ref().map(|s| s.iterations),
+        correction_m: Some(d.translation.vector.norm()),
+        correction_deg: Some(d.rotation.angle().to_degrees()),
+        chi2: None,
+        kernel_scale: None,
+        kept: None,
+    };
+    Ok((candidate, edge))
 }

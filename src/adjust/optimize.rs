@@ -21,10 +21,9 @@
 //!   failed) are not unknowns; the caller carries them along.
 
 use nalgebra::{Matrix3, Matrix6, UnitQuaternion, Vector3, Vector6};
-use rustc_hash::FxHashMap;
 use serde::{Deserialize, Serialize};
 
-use super::graph::{edge_error, PoseGraph};
+use super::graph::{edge_error, Component, PoseGraph, StructureError};
 use super::sparse::{BlockSystem, SolveError};
 use crate::geometry::se3::{renormalized, skew};
 use crate::geometry::Pose;
@@ -99,10 +98,8 @@ impl PoseGraphConfig {
 /// Why the optimisation could not run.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum OptimizeError {
-    #[error("the graph has no vertex {0} to hold fixed")]
-    NoSuchVertex(usize),
-    #[error("edge {from} → {to} names a vertex the graph does not have")]
-    DanglingEdge { from: usize, to: usize },
+    #[error(transparent)]
+    Structure(#[from] StructureError),
     #[error(transparent)]
     Solve(#[from] SolveError),
 }
@@ -178,55 +175,13 @@ pub fn optimize(
     fixed: usize,
     config: &PoseGraphConfig,
 ) -> Result<OptimizeResult, OptimizeError> {
-    let position: FxHashMap<usize, usize> = graph
-        .vertices
-        .iter()
-        .enumerate()
-        .map(|(k, v)| (v.id, k))
-        .collect();
-    let root = *position
-        .get(&fixed)
-        .ok_or(OptimizeError::NoSuchVertex(fixed))?;
-    let mut ends = Vec::with_capacity(graph.edges.len());
-    for e in &graph.edges {
-        match (position.get(&e.from), position.get(&e.to)) {
-            (Some(&a), Some(&b)) => ends.push((a, b)),
-            _ => {
-                return Err(OptimizeError::DanglingEdge {
-                    from: e.from,
-                    to: e.to,
-                })
-            }
-        }
-    }
-    // The component of the fixed station (union–find over the edges).
-    let mut parent: Vec<usize> = (0..graph.vertices.len()).collect();
-    fn find(parent: &mut [usize], mut x: usize) -> usize {
-        while parent[x] != x {
-            parent[x] = parent[parent[x]];
-            x = parent[x];
-        }
-        x
-    }
-    for &(a, b) in &ends {
-        let (ra, rb) = (find(&mut parent, a), find(&mut parent, b));
-        if ra != rb {
-            parent[ra] = rb;
-        }
-    }
-    let root_set = find(&mut parent, root);
-    // Unknown number of each station (None: fixed or outside the component).
-    let mut unknown = vec![None; graph.vertices.len()];
-    let mut n = 0;
-    for (k, slot) in unknown.iter_mut().enumerate() {
-        if k != root && find(&mut parent, k) == root_set {
-            *slot = Some(n);
-            n += 1;
-        }
-    }
-    let active: Vec<usize> = (0..graph.edges.len())
-        .filter(|&k| find(&mut parent, ends[k].0) == root_set)
-        .collect();
+    let Component {
+        ends,
+        unknown,
+        unknowns: n,
+        active,
+        ..
+    } = graph.component(fixed)?;
     let mut result = OptimizeResult {
         iterations: 0,
         converged: true,
@@ -544,7 +499,7 @@ mod tests {
         assert_eq!(graph.vertices.last().unwrap().world_from_camera, lonely);
         assert!(matches!(
             optimize(&mut graph, 1234, &PoseGraphConfig::default()),
-            Err(OptimizeError::NoSuchVertex(1234))
+            Err(OptimizeError::Structure(StructureError::NoSuchVertex(1234)))
         ));
     }
 }

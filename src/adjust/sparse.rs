@@ -22,6 +22,53 @@ pub enum SolveError {
     Solver(String),
 }
 
+/// A factorised system: solves `N x = r` for any right-hand side.
+pub struct Factor<const D: usize> {
+    llt: Llt<usize, f64>,
+    n: usize,
+}
+
+impl<const D: usize> Factor<D> {
+    /// `x` with `N x = rhs`.
+    pub fn solve(&self, rhs: &[SVector<f64, D>]) -> Result<Vec<SVector<f64, D>>, SolveError> {
+        let mut x = faer::Mat::<f64>::from_fn(self.n * D, 1, |i, _| rhs[i / D][i % D]);
+        self.llt.solve_in_place(x.as_mut());
+        let solution: Vec<SVector<f64, D>> = (0..self.n)
+            .map(|i| SVector::<f64, D>::from_fn(|r, _| x[(i * D + r, 0)]))
+            .collect();
+        if solution.iter().any(|v| v.iter().any(|x| !x.is_finite())) {
+            return Err(SolveError::NotPositiveDefinite);
+        }
+        Ok(solution)
+    }
+
+    /// `X` with `N X = R` for the `D` columns of `R`, given by blocks
+    /// (`columns[c][i]` is block `i` of column `c`).
+    pub fn solve_columns(
+        &self,
+        columns: &[Vec<SVector<f64, D>>],
+    ) -> Result<Vec<Vec<SVector<f64, D>>>, SolveError> {
+        let mut x =
+            faer::Mat::<f64>::from_fn(self.n * D, columns.len(), |i, c| columns[c][i / D][i % D]);
+        self.llt.solve_in_place(x.as_mut());
+        let out: Vec<Vec<SVector<f64, D>>> = (0..columns.len())
+            .map(|c| {
+                (0..self.n)
+                    .map(|i| SVector::<f64, D>::from_fn(|r, _| x[(i * D + r, c)]))
+                    .collect()
+            })
+            .collect();
+        if out
+            .iter()
+            .flatten()
+            .any(|v| v.iter().any(|x| !x.is_finite()))
+        {
+            return Err(SolveError::NotPositiveDefinite);
+        }
+        Ok(out)
+    }
+}
+
 /// `N x = b` with `N` symmetric, block-sparse; only the lower triangle is stored.
 pub struct BlockSystem<const D: usize> {
     n: usize,
@@ -154,10 +201,10 @@ impl<const D: usize> BlockSystem<D> {
         self.values[i * Self::DIAG + offset]
     }
 
-    /// `x` with `(N + λ·diag(N) + μ·I) x = b`: λ is Levenberg–Marquardt's
-    /// damping scaled by the diagonal (Marquardt), μ a floor for unknowns the
-    /// observations hardly fix. `N` itself is left as it was.
-    pub fn solve_damped(&self, lambda: f64, mu: f64) -> Result<Vec<SVector<f64, D>>, SolveError> {
+    /// The Cholesky factor of `N + λ·diag(N) + μ·I`: λ is Levenberg–
+    /// Marquardt's damping scaled by the diagonal (Marquardt), μ a floor for
+    /// unknowns the observations hardly fix. `N` itself is left as it was.
+    pub fn factor(&self, lambda: f64, mu: f64) -> Result<Factor<D>, SolveError> {
         let mut values = self.values.clone();
         if lambda != 0.0 || mu != 0.0 {
             for i in 0..self.n {
@@ -179,15 +226,19 @@ impl<const D: usize> BlockSystem<D> {
                 faer::sparse::linalg::LltError::Numeric(_) => SolveError::NotPositiveDefinite,
                 other => SolveError::Solver(format!("{other:?}")),
             })?;
-        let mut x = faer::Mat::<f64>::from_fn(self.n * D, 1, |i, _| self.rhs[i]);
-        llt.solve_in_place(x.as_mut());
-        let solution: Vec<SVector<f64, D>> = (0..self.n)
-            .map(|i| SVector::<f64, D>::from_fn(|r, _| x[(i * D + r, 0)]))
-            .collect();
-        if solution.iter().any(|v| v.iter().any(|x| !x.is_finite())) {
-            return Err(SolveError::NotPositiveDefinite);
-        }
-        Ok(solution)
+        Ok(Factor { llt, n: self.n })
+    }
+
+    /// `x` with `(N + λ·diag(N) + μ·I) x = b` (see [`Self::factor`]).
+    pub fn solve_damped(&self, lambda: f64, mu: f64) -> Result<Vec<SVector<f64, D>>, SolveError> {
+        self.factor(lambda, mu)?.solve(&self.rhs_blocks())
+    }
+
+    /// `b` by blocks.
+    pub fn rhs_blocks(&self) -> Vec<SVector<f64, D>> {
+        (0..self.n)
+            .map(|i| SVector::<f64, D>::from_fn(|r, _| self.rhs[i * D + r]))
+            .collect()
     }
 
     /// `x` with `N x = b`.

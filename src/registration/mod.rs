@@ -56,6 +56,71 @@ pub enum InitialGuess {
     ConstantVelocity,
 }
 
+/// What a registration's covariance leaves out, as standard deviations of
+/// the relative pose's error (`[registration.uncertainty]`). The covariance
+/// of WLS and ICP, `σ̂₀² N⁻¹`, assumes independent errors; measured against
+/// ground truth on real Kinect data its σ is 3–16 times smaller than the
+/// errors (correlated keypoint and depth errors, calibration, the
+/// rotation under-estimate of depth-based registration, the time between
+/// the depth and colour images), and the excess grows with the motion: per
+/// frame on TUM fr1 (6.5° steps) 0.6° and 6 mm, on keyframe pairs 10–30°
+/// apart 1–3° and 12–20 mm. The adjustment adds this model to every edge's
+/// covariance, so that odometry and loop edges are weighed by what they
+/// are worth: `σ_θ = rotation_floor_deg + rotation_fraction·θ`,
+/// `σ_t = translation_floor_m + translation_fraction·|t| + lever_m·σ_θ`
+/// (per axis; θ, t the edge's motion; σ_θ in radians).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EdgeUncertainty {
+    pub rotation_floor_deg: f64,
+    pub rotation_fraction: f64,
+    pub translation_floor_m: f64,
+    pub translation_fraction: f64,
+    /// Metres of translation error per radian of rotation error: a rotation
+    /// error of ICP about the scene, about this far away, moves the camera.
+    pub lever_m: f64,
+}
+
+impl EdgeUncertainty {
+    /// No model: the registration's covariance alone.
+    pub const NONE: EdgeUncertainty = EdgeUncertainty {
+        rotation_floor_deg: 0.0,
+        rotation_fraction: 0.0,
+        translation_floor_m: 0.0,
+        translation_fraction: 0.0,
+        lever_m: 0.0,
+    };
+
+    pub fn validate(&self) -> Result<(), String> {
+        for (name, v) in [
+            ("rotation_floor_deg", self.rotation_floor_deg),
+            ("rotation_fraction", self.rotation_fraction),
+            ("translation_floor_m", self.translation_floor_m),
+            ("translation_fraction", self.translation_fraction),
+            ("lever_m", self.lever_m),
+        ] {
+            if !(v.is_finite() && (0.0..=10.0).contains(&v)) {
+                return Err(format!(
+                    "registration.uncertainty.{name} = {v} must be in [0, 10]"
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Default for EdgeUncertainty {
+    fn default() -> Self {
+        Self {
+            rotation_floor_deg: 0.1,
+            rotation_fraction: 0.05,
+            translation_floor_m: 0.002,
+            translation_fraction: 0.02,
+            lever_m: 0.5,
+        }
+    }
+}
+
 /// Registration settings (`[registration]` in the config).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -79,6 +144,7 @@ pub struct RegistrationConfig {
     /// has moved this far from it (0: every frame is the next reference).
     pub keyframe_translation_m: f64,
     pub keyframe_rotation_deg: f64,
+    pub uncertainty: EdgeUncertainty,
     pub coarse: CoarseConfig,
     pub icp: IcpConfig,
 }
@@ -96,6 +162,7 @@ impl Default for RegistrationConfig {
             max_rmse_m: 0.05,
             keyframe_translation_m: 0.0,
             keyframe_rotation_deg: 0.0,
+            uncertainty: EdgeUncertainty::default(),
             coarse: CoarseConfig::default(),
             icp: IcpConfig::default(),
         }
@@ -134,6 +201,7 @@ impl RegistrationConfig {
                 return Err(format!("registration.{name} = {v} must be positive"));
             }
         }
+        self.uncertainty.validate()?;
         self.coarse.validate()?;
         self.icp.validate()
     }
@@ -189,6 +257,9 @@ pub struct FrameRegistration {
     pub points: usize,
     pub centroids: usize,
     pub timings: StageTimings,
+    /// The frame's SIFT features and keypoint points (shared, not copied),
+    /// for the post-session stage's loop closure.
+    pub features: Option<std::sync::Arc<FrameFeatures>>,
 }
 
 /// A frame made ready for registration: its cloud and cells, SIFT features
@@ -200,7 +271,7 @@ pub struct PreparedFrame {
     pub(crate) index: usize,
     pub(crate) cells: Vec<cells::Cell>,
     pub(crate) cloud: crate::cloud::Cloud,
-    pub(crate) features: Option<FrameFeatures>,
+    pub(crate) features: Option<std::sync::Arc<FrameFeatures>>,
     pub timings: StageTimings,
 }
 
@@ -281,56 +352,82 @@ impl Preparer {
         (cells, cloud)
     }
 
-    /// Makes one frame ready for [`Registrar::register`].
-    pub fn prepare(&mut self, frame: &Frame) -> PreparedFrame {
-        let start = Instant::now();
-        let mut timings = StageTimings::default();
-        let timings = &mut timings;
-        let (cells, cloud) = self.geometry(frame, timings);
+    /// SIFT features of the frame and the keypoints' 3D points (§2.2.1.1,
+    /// §2.2.1.4); `None` when the coarse step is off.
+    pub fn features(&mut self, frame: &Frame, timings: &mut StageTimings) -> Option<FrameFeatures> {
+        if !self.config.coarse.enabled {
+            return None;
+        }
         let projector = projector_for(&mut self.projector, &self.calibration, &frame.depth);
         let range = (
             self.config.min_depth_m as f32,
             self.config.max_depth_m as f32,
         );
-        let features = self.config.coarse.enabled.then(|| {
-            let t = Instant::now();
-            let grey = Plane::from_rgb(frame.rgb.width, frame.rgb.height, &frame.rgb.data);
-            let features = self.sift.detect(&grey);
-            timings.sift_ms = ms_since(t);
-            let t = Instant::now();
-            let color_size = (frame.rgb.width, frame.rgb.height);
-            if !self
-                .projection
-                .as_ref()
-                .is_some_and(|p| p.fits(&frame.depth, color_size))
-            {
-                self.projection = Some(association::ColorProjection::new(
-                    &self.calibration,
-                    projector,
-                    color_size,
-                ));
-            }
-            let projection = self.projection.as_ref().expect("set just above");
-            let points = association::keypoint_points(
-                features.keypoints.iter().map(|k| (k.x, k.y)),
-                &frame.depth,
-                projector,
-                projection,
+        let t = Instant::now();
+        let grey = Plane::from_rgb(frame.rgb.width, frame.rgb.height, &frame.rgb.data);
+        let features = self.sift.detect(&grey);
+        timings.sift_ms = ms_since(t);
+        let t = Instant::now();
+        let color_size = (frame.rgb.width, frame.rgb.height);
+        if !self
+            .projection
+            .as_ref()
+            .is_some_and(|p| p.fits(&frame.depth, color_size))
+        {
+            self.projection = Some(association::ColorProjection::new(
                 &self.calibration,
+                projector,
                 color_size,
-                self.config.smoothing_radius_px,
-                range,
-            );
-            timings.association_ms = ms_since(t);
-            FrameFeatures { features, points }
-        });
+            ));
+        }
+        let projection = self.projection.as_ref().expect("set just above");
+        let points = association::keypoint_points(
+            features.keypoints.iter().map(|k| (k.x, k.y)),
+            &frame.depth,
+            projector,
+            projection,
+            &self.calibration,
+            color_size,
+            self.config.smoothing_radius_px,
+            range,
+        );
+        timings.association_ms = ms_since(t);
+        Some(FrameFeatures { features, points })
+    }
+
+    /// The frame with its cloud and cells and the given features (computed
+    /// earlier by [`Self::features`], or none).
+    pub fn prepare_with(
+        &mut self,
+        frame: &Frame,
+        features: Option<std::sync::Arc<FrameFeatures>>,
+    ) -> PreparedFrame {
+        let start = Instant::now();
+        let mut timings = StageTimings::default();
+        let (cells, cloud) = self.geometry(frame, &mut timings);
         timings.total_ms = ms_since(start);
         PreparedFrame {
             index: frame.index,
             cells,
             cloud,
             features,
-            timings: timings.clone(),
+            timings,
+        }
+    }
+
+    /// Makes one frame ready for [`Registrar::register`].
+    pub fn prepare(&mut self, frame: &Frame) -> PreparedFrame {
+        let start = Instant::now();
+        let mut timings = StageTimings::default();
+        let (cells, cloud) = self.geometry(frame, &mut timings);
+        let features = self.features(frame, &mut timings).map(std::sync::Arc::new);
+        timings.total_ms = ms_since(start);
+        PreparedFrame {
+            index: frame.index,
+            cells,
+            cloud,
+            features,
+            timings,
         }
     }
 }
@@ -405,6 +502,7 @@ impl Registrar {
             points: current.points,
             centroids: current.centroids(),
             timings: StageTimings::default(),
+            features: current.features.clone(),
         };
         let Some(reference) = self.reference.take() else {
             self.last = Some((Pose::identity(), t));

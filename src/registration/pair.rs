@@ -35,7 +35,7 @@ pub struct RegistrationFrame {
     pub(crate) tree: KdIndex,
     /// Points of the registration cloud.
     pub points: usize,
-    pub(crate) features: Option<FrameFeatures>,
+    pub(crate) features: Option<std::sync::Arc<FrameFeatures>>,
 }
 
 impl RegistrationFrame {
@@ -66,12 +66,7 @@ impl RegistrationFrame {
     }
 
     pub fn features(&self) -> Option<&FrameFeatures> {
-        self.features.as_ref()
-    }
-
-    /// Replaces the frame's features (e.g. by ones computed earlier).
-    pub fn set_features(&mut self, features: Option<FrameFeatures>) {
-        self.features = features;
+        self.features.as_deref()
     }
 }
 
@@ -215,40 +210,18 @@ pub fn register_pair(
         weighting: None,
     };
     // The coarse step (§2.2.1).
-    let coarse: Option<Result<CoarseResult, CoarseFailure>> =
-        match (&reference.features, &current.features) {
-            (Some(r), Some(c)) => {
-                let mut stats = CoarseStats::default();
-                let result = coarse::register(
-                    r,
-                    c,
-                    &config.coarse,
-                    &|mode| weight_model(config, calibration, mode),
-                    &mut stats,
-                    timings,
-                );
-                out.coarse = Some(CoarseReport {
-                    stats,
-                    failure: result.as_ref().err().cloned(),
-                    keypoint_rms_coarse_m: None,
-                    keypoint_rms_icp_m: None,
-                    icp_mahalanobis2: None,
-                    geometric_rms_coarse_m: None,
-                    geometric_rms_icp_m: None,
-                });
-                Some(result)
-            }
-            _ => None,
-        };
+    let coarse = match (&reference.features, &current.features) {
+        (Some(r), Some(c)) => {
+            let (result, report) = coarse_step(r, c, config, calibration, timings);
+            out.coarse = Some(report);
+            Some(result)
+        }
+        _ => None,
+    };
     let coarse_ok = coarse.as_ref().and_then(|c| c.as_ref().ok());
     if let Some(needed) = options.min_coarse_correspondences {
-        let correspondences = coarse_ok.map_or(0, |c| c.pairs.targets.len());
-        if correspondences < needed {
-            out.outcome = Err(RegistrationFailure::CoarseRequired {
-                correspondences,
-                needed,
-                failure: coarse.and_then(|c| c.err()),
-            });
+        if let Err(failure) = coarse_gate(coarse.as_ref(), needed) {
+            out.outcome = Err(failure);
             return out;
         }
     }
@@ -313,6 +286,74 @@ pub fn register_pair(
         }
     }
     out
+}
+
+/// The coarse step of a pair and its report.
+fn coarse_step(
+    reference: &FrameFeatures,
+    current: &FrameFeatures,
+    config: &RegistrationConfig,
+    calibration: &Calibration,
+    timings: &mut StageTimings,
+) -> (Result<CoarseResult, CoarseFailure>, CoarseReport) {
+    let mut stats = CoarseStats::default();
+    let result = coarse::register(
+        reference,
+        current,
+        &config.coarse,
+        &|mode| weight_model(config, calibration, mode),
+        &mut stats,
+        timings,
+    );
+    let report = CoarseReport {
+        stats,
+        failure: result.as_ref().err().cloned(),
+        keypoint_rms_coarse_m: None,
+        keypoint_rms_icp_m: None,
+        icp_mahalanobis2: None,
+        geometric_rms_coarse_m: None,
+        geometric_rms_icp_m: None,
+    };
+    (result, report)
+}
+
+/// [`PairOptions::min_coarse_correspondences`]: the coarse step solved with
+/// at least `needed` correspondences.
+fn coarse_gate(
+    coarse: Option<&Result<CoarseResult, CoarseFailure>>,
+    needed: usize,
+) -> Result<(), RegistrationFailure> {
+    let solved = coarse.and_then(|c| c.as_ref().ok());
+    let correspondences = solved.map_or(0, |c| c.pairs.targets.len());
+    if correspondences >= needed {
+        return Ok(());
+    }
+    Err(RegistrationFailure::CoarseRequired {
+        correspondences,
+        needed,
+        failure: coarse.and_then(|c| c.as_ref().err().cloned()),
+    })
+}
+
+/// The gate of [`PairOptions::min_coarse_correspondences`] on the two frames'
+/// features alone, before their clouds exist: the same coarse step and the
+/// same test [`register_pair`] applies, so that a pair that would fail it
+/// costs no cloud, cells or k-d tree.
+pub fn coarse_precheck(
+    reference: &FrameFeatures,
+    current: &FrameFeatures,
+    needed: usize,
+    config: &RegistrationConfig,
+    calibration: &Calibration,
+) -> Result<(), RegistrationFailure> {
+    let (result, _) = coarse_step(
+        reference,
+        current,
+        config,
+        calibration,
+        &mut StageTimings::default(),
+    );
+    coarse_gate(Some(&result), needed)
 }
 
 /// Which pose the pair keeps: the coarse one, the ICP refinement, or ICP

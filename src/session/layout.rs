@@ -12,6 +12,7 @@ pub const ODOMETRY_FILE: &str = "odometry.tum";
 pub const TRAJECTORY_FILE: &str = "trajectory.tum";
 pub const MAP_FILE: &str = "map.ply";
 pub const REPORT_FILE: &str = "report.json";
+pub const GRAPH_FILE: &str = "graph.g2o";
 
 /// The paths of one output directory.
 #[derive(Debug, Clone)]
@@ -40,6 +41,10 @@ impl OutputDir {
 
     pub fn report(&self) -> PathBuf {
         self.root.join(REPORT_FILE)
+    }
+
+    pub fn graph(&self) -> PathBuf {
+        self.root.join(GRAPH_FILE)
     }
 
     pub fn groundtruth(&self) -> PathBuf {

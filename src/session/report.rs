@@ -111,17 +111,9 @@ pub struct Totals {
     pub drops: Drops,
     pub unpaired_rgb: usize,
     pub unpaired_depth: usize,
-}
-
-/// What the post-session stage did.
-#[derive(Debug, Clone, Serialize)]
-pub struct PostSession {
-    /// False until the global adjustment (§2.3) is built; trajectory.tum is then a copy of odometry.tum.
-    pub adjusted: bool,
-    pub note: String,
-    pub map_points: usize,
-    pub map_voxel_m: f64,
-    pub map_frames: usize,
+    /// Odometry edges whose covariance could not be inverted; graph.g2o gives
+    /// them a weak fallback information (1 cm, 1°).
+    pub fallback_information_edges: usize,
 }
 
 /// The whole report.
@@ -136,7 +128,7 @@ pub struct Report {
     /// Live captures: the device and the driver's counters.
     pub acquisition: Option<serde_json::Value>,
     pub totals: Totals,
-    pub post_session: Option<PostSession>,
+    pub post_session: Option<crate::adjust::PostSession>,
     pub bad_frames: Vec<BadFrame>,
     /// The three weightings of the coarse step on the same pairs (paper, Figs. 11–13).
     pub weighting_comparison: Option<WeightingTable>,

@@ -129,7 +129,7 @@ pub struct FakenectSource {
     /// Paired (depth, rgb) entries in depth-time order.
     pairs: Vec<(IndexEntry, IndexEntry)>,
     next: usize,
-    warned_big_endian: bool,
+    warned_big_endian: std::sync::atomic::AtomicBool,
 }
 
 impl FakenectSource {
@@ -203,16 +203,19 @@ impl FakenectSource {
             info,
             pairs,
             next: 0,
-            warned_big_endian: false,
+            warned_big_endian: std::sync::atomic::AtomicBool::new(false),
         })
     }
 
-    fn read_pair(&mut self, index: usize) -> Result<Frame, String> {
+    fn read_pair(&self, index: usize) -> Result<Frame, String> {
         let (d, r) = &self.pairs[index];
         let (depth, order) =
             pnm::read_disparity_pgm(&self.dir.join(&d.file)).map_err(|e| e.to_string())?;
-        if order == ByteOrder::Big && !self.warned_big_endian {
-            self.warned_big_endian = true;
+        if order == ByteOrder::Big
+            && !self
+                .warned_big_endian
+                .swap(true, std::sync::atomic::Ordering::Relaxed)
+        {
             warn!(file = %d.file, "depth PGM samples are big-endian (fakenect writes little-endian); reading them as big-endian");
         }
         let rgb = pnm::read_ppm(&self.dir.join(&r.file)).map_err(|e| e.to_string())?;
@@ -225,6 +228,25 @@ impl FakenectSource {
             rgb,
             depth,
         })
+    }
+}
+
+impl super::FrameReader for FakenectSource {
+    fn info(&self) -> &SourceInfo {
+        &self.info
+    }
+
+    fn len(&self) -> usize {
+        self.pairs.len()
+    }
+
+    fn timestamp(&self, index: usize) -> f64 {
+        self.pairs[index].0.host_time_s
+    }
+
+    fn read(&self, index: usize) -> Result<Frame, SourceError> {
+        self.read_pair(index)
+            .map_err(|reason| SourceError::BadFrame { index, reason })
     }
 }
 

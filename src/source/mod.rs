@@ -166,6 +166,21 @@ pub(crate) fn next_indexed(
         .map_err(|reason| SourceError::BadFrame { index, reason })
 }
 
+/// Random access to the frames of a recording, from any thread: the
+/// post-session stage reads the frames it needs by index, in parallel.
+pub trait FrameReader: Send + Sync {
+    fn info(&self) -> &SourceInfo;
+    /// Frames `0..len`.
+    fn len(&self) -> usize;
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// Time of frame `index` (its depth image), known without reading it.
+    fn timestamp(&self, index: usize) -> f64;
+    /// Frame `index`; a [`SourceError::BadFrame`] when it cannot be read.
+    fn read(&self, index: usize) -> Result<Frame, SourceError>;
+}
+
 /// A producer of RGB + depth frames.
 pub trait FrameSource: Send {
     fn info(&self) -> &SourceInfo;

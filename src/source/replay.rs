@@ -90,6 +90,27 @@ pub fn open(input: &Path, config: &ReplayConfig) -> Result<Box<dyn FrameSource>,
     })
 }
 
+/// Opens any replayable input for reading frames by index.
+pub fn open_reader(
+    input: &Path,
+    config: &ReplayConfig,
+) -> Result<Box<dyn super::FrameReader>, SourceError> {
+    let tolerance_s = config.max_pair_gap_ms * 1e-3;
+    Ok(match detect(input)? {
+        kind @ (SourceKind::Session | SourceKind::Fakenect) => {
+            Box::new(FakenectSource::open(input, kind, tolerance_s)?)
+        }
+        SourceKind::Tum => Box::new(TumSource::open(
+            input,
+            tolerance_s,
+            config.tum_depth_per_metre,
+        )?),
+        SourceKind::Synthetic | SourceKind::Device => {
+            unreachable!("detect returns only recorded layouts")
+        }
+    })
+}
+
 /// Delivers the frames of `inner` at their recorded times.
 pub struct Paced<S> {
     inner: S,

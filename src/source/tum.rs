@@ -171,6 +171,25 @@ pub fn read_depth_png(path: &Path, per_metre: f64) -> Result<DepthImage, String>
     }
 }
 
+impl super::FrameReader for TumSource {
+    fn info(&self) -> &SourceInfo {
+        &self.info
+    }
+
+    fn len(&self) -> usize {
+        self.pairs.len()
+    }
+
+    fn timestamp(&self, index: usize) -> f64 {
+        self.pairs[index].0
+    }
+
+    fn read(&self, index: usize) -> Result<Frame, SourceError> {
+        Self::read(&self.dir, self.depth_per_metre, &self.pairs, index)
+            .map_err(|reason| SourceError::BadFrame { index, reason })
+    }
+}
+
 impl FrameSource for TumSource {
     fn info(&self) -> &SourceInfo {
         &self.info

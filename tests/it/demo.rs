@@ -38,7 +38,9 @@ fn demo_100_frame_walk_is_within_1cm_ate_and_replays_identically() {
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
     assert_eq!(report["frames"].as_array().unwrap().len(), 100);
     assert_eq!(report["totals"]["frames"], 100);
-    assert_eq!(report["post_session"]["adjusted"], false);
+    assert_eq!(report["post_session"]["adjusted"], true);
+    assert_eq!(report["post_session"]["method"], "pose-graph");
+    assert!(out.join("graph.g2o").is_file());
     assert!(report["frames"][5]["icp"]["iterations"].as_u64().unwrap() > 0);
     assert!(
         report["frames"][5]["timings_ms"]["icp_ms"]

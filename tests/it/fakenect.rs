@@ -60,14 +60,17 @@ fn config(dir: &Path, text: &str) -> PathBuf {
     p
 }
 
-/// Poses in trajectory.tum and frames the live registration dropped.
+/// Frames the live registration took and those it dropped.
 fn registered_and_dropped(dir: &Path) -> (usize, usize) {
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap();
     let dropped = report["totals"]["drops"]["registration_queue"]
         .as_u64()
         .unwrap() as usize;
-    (poses(&dir.join("trajectory.tum")), dropped)
+    (
+        report["totals"]["frames"].as_u64().unwrap() as usize,
+        dropped,
+    )
 }
 
 /// The sample bytes of every `kind` ('d' or 'r') image, in INDEX order.
@@ -118,10 +121,13 @@ fn capture_records_every_frame_and_ends_as_a_lost_device() {
         serde_json::from_str(&std::fs::read_to_string(a.join("report.json")).unwrap()).unwrap();
     // Live registration drops the oldest waiting frame when it falls behind
     // the sensor (on a loaded test machine it may); every frame is either
-    // in the trajectory or counted as dropped, and all are recorded.
+    // registered live or counted as dropped, all are recorded, and after the
+    // session every one has a pose.
     let (registered, dropped) = registered_and_dropped(&a);
     assert_eq!(registered + dropped, FRAMES, "{}", report["totals"]);
     assert!(registered >= FRAMES / 3, "{}", report["totals"]);
+    assert_eq!(poses(&a.join("trajectory.tum")), FRAMES);
+    assert_eq!(poses(&a.join("odometry.tum")), FRAMES);
     assert_eq!(report["ending"]["kind"], "device_lost");
     assert_eq!(report["acquisition"]["driver"]["queue_drops"], 0);
     assert_eq!(report["totals"]["drops"]["record_queue"], 0);
@@ -172,6 +178,84 @@ fn capture_records_every_frame_and_ends_as_a_lost_device() {
 }
 
 #[test]
+fn frames_the_live_queue_dropped_get_a_pose_after_the_session() {
+    // A registration slower than the sensor: a one-frame queue at 30 Hz and
+    // SIFT on a doubled first octave (about 2.5 times the work).
+    let work = tempfile::tempdir().unwrap();
+    let cfg = config(
+        work.path(),
+        "[acquisition]\ntarget_fps = 30.0\n[pipeline]\nframe_queue_capacity = 1\n\
+         [registration.coarse.sift]\nupsample = true\n",
+    );
+    let a = work.path().join("a");
+    let o = under_fakenect(
+        recording(),
+        &[
+            "capture",
+            "--out",
+            a.to_str().unwrap(),
+            "--config",
+            cfg.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(o.status.code(), Some(75), "{}\n{}", stdout(&o), stderr(&o));
+    let (registered, dropped) = registered_and_dropped(&a);
+    assert_eq!(registered + dropped, FRAMES);
+    assert!(
+        dropped > 0,
+        "the setup must make the live queue drop frames"
+    );
+    // Every recorded frame has a pose, in both trajectories, and the report
+    // says how many were registered after the session.
+    assert_eq!(poses(&a.join("trajectory.tum")), FRAMES);
+    assert_eq!(poses(&a.join("odometry.tum")), FRAMES);
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(a.join("report.json")).unwrap()).unwrap();
+    let recovery = &report["post_session"]["recovery"];
+    assert_eq!(recovery["missing"], dropped as u64, "{recovery}");
+    assert_eq!(recovery["registered"], dropped as u64, "{recovery}");
+    assert!(recovery["failed"].as_array().unwrap().is_empty());
+    // The recovered frames are stations of the graph with their own edges.
+    let graph = std::fs::read_to_string(a.join("graph.g2o")).unwrap();
+    assert_eq!(graph.matches("# kinectd edge recovered").count(), dropped);
+    let vertices = graph
+        .lines()
+        .filter(|l| l.starts_with("VERTEX_SE3:QUAT "))
+        .count();
+    assert_eq!(vertices, FRAMES);
+    // Against the synthetic truth the recovered poses are as good as the
+    // live ones: the whole trajectory within the demo's 1 cm.
+    let truth = work.path().join("truth.tum");
+    let source = SyntheticSource::new(&SyntheticConfig {
+        frames: FRAMES,
+        seed: 3,
+        ..SyntheticConfig::default()
+    })
+    .unwrap();
+    // The capture's times are fakenect's delivery times: pair by frame order.
+    let est = kinectd::trajectory::read_tum(&a.join("trajectory.tum")).unwrap();
+    let gt: Vec<kinectd::trajectory::Stamped> = source
+        .groundtruth()
+        .into_iter()
+        .zip(&est)
+        .map(|((_, pose), e)| kinectd::trajectory::Stamped {
+            timestamp: e.timestamp,
+            pose,
+        })
+        .collect();
+    kinectd::trajectory::write_tum(&truth, "truth", &gt).unwrap();
+    let o = kinectd(&[
+        "eval",
+        "--gt",
+        truth.to_str().unwrap(),
+        "--est",
+        a.join("trajectory.tum").to_str().unwrap(),
+    ]);
+    let ate = super::metric(&stdout(&o), "ate_rmse_m").expect("eval prints the ATE");
+    assert!(ate < 0.01, "ATE {ate}: {}", stdout(&o));
+}
+
+#[test]
 fn default_rate_keeps_25_of_every_30_frames_and_limits_stop_cleanly() {
     let work = tempfile::tempdir().unwrap();
     let a = work.path().join("a");
@@ -193,6 +277,7 @@ fn default_rate_keeps_25_of_every_30_frames_and_limits_stop_cleanly() {
     assert_eq!(images(&b, 'd').len(), 10);
     let (registered, dropped) = registered_and_dropped(&b);
     assert_eq!(registered + dropped, 10);
+    assert_eq!(poses(&b.join("trajectory.tum")), 10);
     // A session directory is never written over.
     let o = under_fakenect(
         recording(),

@@ -1,3 +1,4 @@
+pub mod adjust;
 pub mod cli_errors;
 pub mod demo;
 pub mod eval_cli;

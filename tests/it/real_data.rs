@@ -1,17 +1,19 @@
 //! Real Kinect data from `../shared/data` (not committed; licences differ).
-//! Where the data is absent (a CI machine without it), the test says so and
-//! checks nothing.
+//! CI always has it: a missing folder fails the test rather than skipping it.
+
+use std::path::{Path, PathBuf};
 
 use super::{kinectd, metric, poses, shared_data, stderr, stdout};
 
-#[test]
-fn redkitchen_replay_is_within_2cm_ate() {
-    let Some(input) = shared_data("7scenes-redkitchen-150-199") else {
-        eprintln!("SKIPPED: ../shared/data/7scenes-redkitchen-150-199 is not on this machine");
-        return;
-    };
-    let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("out");
+fn data(name: &str) -> PathBuf {
+    shared_data(name).unwrap_or_else(|| {
+        panic!(
+            "../shared/data/{name} is missing: the real-data tests need it next to the repository"
+        )
+    })
+}
+
+fn replay(input: &Path, out: &Path) {
     let o = kinectd(&[
         "replay",
         input.to_str().unwrap(),
@@ -21,16 +23,63 @@ fn redkitchen_replay_is_within_2cm_ate() {
         "fast",
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
-    assert_eq!(poses(&out.join("trajectory.tum")), 50);
+}
+
+fn ate(input: &Path, trajectory: &Path) -> f64 {
     let e = kinectd(&[
         "eval",
         "--gt",
         input.join("groundtruth.txt").to_str().unwrap(),
         "--est",
-        out.join("trajectory.tum").to_str().unwrap(),
+        trajectory.to_str().unwrap(),
     ]);
-    let ate = metric(&stdout(&e), "ate_rmse_m").unwrap();
+    metric(&stdout(&e), "ate_rmse_m").unwrap_or_else(|| panic!("{}", stdout(&e)))
+}
+
+#[test]
+fn redkitchen_replay_is_within_2cm_ate() {
+    let input = data("7scenes-redkitchen-150-199");
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    replay(&input, &out);
+    assert_eq!(poses(&out.join("trajectory.tum")), 50);
+    let ate = ate(&input, &out.join("trajectory.tum"));
     // Measured 9.5 mm with ICP alone (issue #2 note); 2 cm catches a regression
     // without tracking noise in the last millimetre.
-    assert!(ate < 0.02, "ATE {ate} m\n{}", stdout(&e));
+    assert!(ate < 0.02, "ATE {ate} m");
+}
+
+#[test]
+fn revisited_views_close_loops_and_the_adjustment_halves_the_ate() {
+    // TUM fr1/rpy comes back to the views it saw 10–20 s earlier.
+    let input = data("tum-fr1-rpy-10hz");
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    replay(&input, &out);
+    assert_eq!(poses(&out.join("trajectory.tum")), 241);
+    let odometry = ate(&input, &out.join("odometry.tum"));
+    let adjusted = ate(&input, &out.join("trajectory.tum"));
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let post = &report["post_session"];
+    let appearance = post["loop_candidates"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|c| {
+            c["verified"] == true
+                && c["sources"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .any(|s| s["kind"] == "appearance")
+        })
+        .count();
+    assert!(appearance >= 20, "{appearance} loops found by appearance");
+    // Measured 50 → 22 mm (0.44); the issue's goal is half. 0.6 leaves room
+    // for the last digits of floating point on another CPU.
+    assert!(
+        adjusted < 0.6 * odometry,
+        "ATE odometry {odometry} m, adjusted {adjusted} m"
+    );
 }

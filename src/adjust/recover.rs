@@ -1,0 +1,194 @@
+//! Frames the live registration dropped (its queue drops the oldest frame
+//! when the machine is slower than the sensor) are in the recording but not
+//! in the odometry. The post-session stage registers each of them from the
+//! recording with [`register_pair`], against the nearest earlier station
+//! from a guess interpolated between its neighbours, or against the next
+//! station when that fails, so that every recorded frame gets a pose.
+
+use std::collections::BTreeMap;
+
+use serde::Serialize;
+use tracing::{info, warn};
+
+use super::graph::{chain_edge, Edge, EdgeKind};
+use super::loop_closure::Station;
+use crate::calibration::Calibration;
+use crate::geometry::Pose;
+use crate::registration::{
+    register_pair, PairOptions, Preparer, RegistrationConfig, RegistrationFrame, StageTimings,
+};
+use crate::source::FrameReader;
+
+/// What the recovery did.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct RecoveryStats {
+    /// Recorded frames the odometry had no pose for.
+    pub missing: usize,
+    /// Of those, registered after the session.
+    pub registered: usize,
+    /// The others, with why; their pose is interpolated.
+    pub failed: Vec<RecoveryFailure>,
+    /// Recovered edges whose covariance had to be replaced (see `graph::fallback_information`).
+    pub substituted_information: usize,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct RecoveryFailure {
+    pub frame: usize,
+    pub reason: String,
+}
+
+/// The pose at time `t` between `a` (at `ta`) and `b` (at `tb`): linear in
+/// translation, spherical-linear in rotation.
+pub fn interpolate(a: &Pose, ta: f64, b: &Pose, tb: f64, t: f64) -> Pose {
+    let s = if tb > ta {
+        ((t - ta) / (tb - ta)).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    Pose::from_parts(
+        nalgebra::Translation3::from(a.translation.vector * (1.0 - s) + b.translation.vector * s),
+        a.rotation.slerp(&b.rotation, s),
+    )
+}
+
+/// Registers the `missing` frames (indices into `reader`) against the
+/// `stations` (by frame), adding a station and a recovered edge for each
+/// that registers; returns the new stations and edges.
+pub fn recover(
+    reader: &dyn FrameReader,
+    missing: &[usize],
+    stations: &BTreeMap<usize, Station>,
+    registration: &RegistrationConfig,
+    calibration: &Calibration,
+) -> (Vec<Station>, Vec<Edge>, RecoveryStats) {
+    let mut stats = RecoveryStats {
+        missing: missing.len(),
+        ..RecoveryStats::default()
+    };
+    let mut all = stations.clone();
+    let mut new_stations = Vec::new();
+    let mut edges = Vec::new();
+    let mut preparer = Preparer::new(registration.clone(), calibration.clone());
+    // The last frame made ready, kept for a run of consecutive drops.
+    let mut cached: Option<RegistrationFrame> = None;
+    let ready = |k: usize, preparer: &mut Preparer, cached: &mut Option<RegistrationFrame>| {
+        if cached.as_ref().is_some_and(|f| f.index == k) {
+            return cached.take().ok_or_else(|| "cache".to_string());
+        }
+        let frame = reader.read(k).map_err(|e| e.to_string())?;
+        let prepared = preparer.prepare(&frame);
+        Ok(RegistrationFrame::from_prepared(
+            prepared,
+            frame.timestamp.0,
+            &mut StageTimings::default(),
+        ))
+    };
+    for &k in missing {
+        let t = reader.timestamp(k);
+        let before = all.range(..k).next_back().map(|(_, s)| *s);
+        let after = all.range(k + 1..).next().map(|(_, s)| *s);
+        let guess_world = match (before, after) {
+            (Some(a), Some(b)) => interpolate(
+                &a.world_from_camera,
+                a.timestamp,
+                &b.world_from_camera,
+                b.timestamp,
+                t,
+            ),
+            (Some(a), None) => a.world_from_camera,
+            (None, Some(b)) => b.world_from_camera,
+            (None, None) => {
+                stats.failed.push(RecoveryFailure {
+                    frame: k,
+                    reason: "no registered frame to register against".into(),
+                });
+                continue;
+            }
+        };
+        let current = match ready(k, &mut preparer, &mut cached) {
+            Ok(f) => f,
+            Err(reason) => {
+                stats.failed.push(RecoveryFailure { frame: k, reason });
+                continue;
+            }
+        };
+        let mut reasons = Vec::new();
+        let mut registered = None;
+        for anchor in [before, after].into_iter().flatten() {
+            let reference = match ready(anchor.frame, &mut preparer, &mut cached) {
+                Ok(f) => f,
+                Err(reason) => {
+                    reasons.push(format!("frame {}: {reason}", anchor.frame));
+                    continue;
+                }
+            };
+            let guess = anchor.world_from_camera.inverse() * guess_world;
+            let options = PairOptions {
+                frames_apart: k.abs_diff(anchor.frame),
+                min_coarse_correspondences: None,
+            };
+            let pair = register_pair(
+                &reference,
+                &current,
+                &guess,
+                &options,
+                registration,
+                calibration,
+                &mut StageTimings::default(),
+            );
+            match pair.outcome {
+                Ok(rel) => {
+                    registered = Some((anchor, rel));
+                    break;
+                }
+                Err(f) => reasons.push(format!("against frame {}: {f}", anchor.frame)),
+            }
+        }
+        match registered {
+            Some((anchor, rel)) => {
+                let station = Station {
+                    frame: k,
+                    timestamp: t,
+                    world_from_camera: crate::geometry::se3::renormalized(
+                        &(anchor.world_from_camera * rel.ref_from_cur),
+                    ),
+                };
+                let (edge, substituted) = chain_edge(
+                    anchor.frame,
+                    k,
+                    &rel.ref_from_cur,
+                    &rel.covariance,
+                    &registration.uncertainty,
+                    EdgeKind::Recovered,
+                );
+                if let Some(why) = substituted {
+                    warn!("recovered frame {k}: {why}; its edge gets the fallback information");
+                    stats.substituted_information += 1;
+                }
+                edges.push(edge);
+                all.insert(k, station);
+                new_stations.push(station);
+                stats.registered += 1;
+                cached = Some(current);
+            }
+            None => {
+                warn!(
+                    "frame {k}, dropped live, does not register: {}",
+                    reasons.join("; ")
+                );
+                stats.failed.push(RecoveryFailure {
+                    frame: k,
+                    reason: reasons.join("; "),
+                });
+            }
+        }
+    }
+    if stats.missing > 0 {
+        info!(
+            "registered {} of the {} frames the live registration dropped",
+            stats.registered, stats.missing
+        );
+    }
+    (new_stations, edges, stats)
+}
