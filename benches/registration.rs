@@ -6,40 +6,18 @@
 //! `../shared/data/7scenes-redkitchen-150-199`, or on synthetic frames where
 //! that data is absent (the bench says which).
 
-use std::path::Path;
+mod common;
 
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
 use kinectd::calibration::Calibration;
 use kinectd::frame::Frame;
 use kinectd::registration::{Preparer, Registrar, RegistrationConfig};
-use kinectd::source::replay::{self, ReplayConfig};
-use kinectd::source::synthetic::{SyntheticConfig, SyntheticSource};
-use kinectd::source::FrameSource;
 
 fn frames() -> (String, Calibration, Frame, Frame) {
-    let real =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/7scenes-redkitchen-150-199");
-    if real.is_dir() {
-        let calibration =
-            Calibration::load(&real.join("calibration.toml")).expect("shipped calibration");
-        let mut source = replay::open(&real, &ReplayConfig::default()).expect("readable data");
-        let a = source.next_frame().expect("frame").expect("frame");
-        let b = source.next_frame().expect("frame").expect("frame");
-        (
-            "7scenes redkitchen frames 150-151".into(),
-            calibration,
-            a,
-            b,
-        )
-    } else {
-        let source = SyntheticSource::new(&SyntheticConfig::default()).expect("default config");
-        (
-            "synthetic frames 10-11 (real data absent)".into(),
-            source.calibration().clone(),
-            source.render(10),
-            source.render(11),
-        )
-    }
+    let (label, calibration, mut frames) = common::frames(2);
+    let b = frames.pop().expect("two frames");
+    let a = frames.pop().expect("two frames");
+    (label, calibration, a, b)
 }
 
 fn registration(c: &mut Criterion) {

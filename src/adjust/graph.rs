@@ -29,6 +29,7 @@ use nalgebra::{Matrix3, Matrix6, Quaternion, Translation3, UnitQuaternion, Vecto
 use serde::Serialize;
 
 use crate::geometry::Pose;
+use crate::trajectory::Stamped;
 
 /// Where an edge comes from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize)]
@@ -122,6 +123,50 @@ pub struct Component {
 }
 
 impl PoseGraph {
+    /// The stations' poses at their times, as a trajectory file holds them.
+    pub fn trajectory(&self) -> Vec<Stamped> {
+        self.vertices
+            .iter()
+            .map(|v| Stamped {
+                timestamp: v.timestamp,
+                pose: v.world_from_camera,
+            })
+            .collect()
+    }
+
+    /// A graph of stations `0..=n` placed by chaining its chain edges
+    /// (odometry, recovered) from `start`: the odometry's own trajectory.
+    /// Station k is `timestamp_s(k)` in time; a station no chain edge
+    /// reaches is left out.
+    pub fn chained(start: Pose, edges: Vec<Edge>, timestamp_s: impl Fn(usize) -> f64) -> Self {
+        let n = edges
+            .iter()
+            .map(|e| e.from.max(e.to))
+            .max()
+            .map_or(1, |m| m + 1);
+        let mut poses = vec![None; n];
+        poses[0] = Some(start);
+        let mut chain: Vec<&Edge> = edges.iter().filter(|e| !e.kind.is_loop()).collect();
+        chain.sort_by_key(|e| e.to);
+        for e in chain {
+            if let Some(p) = poses[e.from] {
+                poses[e.to] = Some(crate::geometry::se3::renormalized(&(p * e.from_from_to)));
+            }
+        }
+        let vertices = poses
+            .into_iter()
+            .enumerate()
+            .filter_map(|(k, p)| {
+                Some(Vertex {
+                    id: k,
+                    timestamp: timestamp_s(k),
+                    world_from_camera: p?,
+                })
+            })
+            .collect();
+        Self { vertices, edges }
+    }
+
     /// The vertices linked to vertex `fixed` by edges (union–find), numbered as unknowns.
     pub fn component(&self, fixed: usize) -> Result<Component, StructureError> {
         let position: rustc_hash::FxHashMap<usize, usize> = self
@@ -352,18 +397,8 @@ const G2O_HEADER: &str = "\
 /// Text of `graph` in g2o's format, with kinectd's annotations as comments.
 pub fn to_g2o(graph: &PoseGraph) -> String {
     let mut out = String::from(G2O_HEADER);
-    for v in &graph.vertices {
-        let [x, y, z, qx, qy, qz, qw] = tum_numbers(&v.world_from_camera);
-        // `{}` writes the shortest text that reads back to the same f64.
-        let _ = writeln!(
-            out,
-            "VERTEX_SE3:QUAT {} {x} {y} {z} {qx} {qy} {qz} {qw}",
-            v.id
-        );
-        let _ = writeln!(out, "# kinectd time {} {}", v.id, v.timestamp);
-    }
-    if let Some(first) = graph.vertices.first() {
-        let _ = writeln!(out, "FIX {}", first.id);
+    for (k, v) in graph.vertices.iter().enumerate() {
+        out.push_str(&vertex_lines(v, k == 0));
     }
     for e in &graph.edges {
         out.push_str(&edge_lines(e));
@@ -623,18 +658,8 @@ impl G2oWriter {
 
     /// A station (before any edge that names it); the first one is fixed.
     pub fn push_vertex(&mut self, v: &Vertex) -> Result<(), GraphError> {
-        let mut text = String::new();
-        let [x, y, z, qx, qy, qz, qw] = tum_numbers(&v.world_from_camera);
-        let _ = writeln!(
-            text,
-            "VERTEX_SE3:QUAT {} {x} {y} {z} {qx} {qy} {qz} {qw}",
-            v.id
-        );
-        let _ = writeln!(text, "# kinectd time {} {}", v.id, v.timestamp);
-        if !self.fixed {
-            let _ = writeln!(text, "FIX {}", v.id);
-            self.fixed = true;
-        }
+        let text = vertex_lines(v, !self.fixed);
+        self.fixed = true;
         self.write(&text)
     }
 
@@ -653,6 +678,23 @@ impl G2oWriter {
                 source,
             })
     }
+}
+
+/// The `VERTEX_SE3:QUAT` line of a station, its time, and `FIX` for the first.
+fn vertex_lines(v: &Vertex, fixed: bool) -> String {
+    let mut out = String::new();
+    let [x, y, z, qx, qy, qz, qw] = tum_numbers(&v.world_from_camera);
+    // `{}` writes the shortest text that reads back to the same f64.
+    let _ = writeln!(
+        out,
+        "VERTEX_SE3:QUAT {} {x} {y} {z} {qx} {qy} {qz} {qw}",
+        v.id
+    );
+    let _ = writeln!(out, "# kinectd time {} {}", v.id, v.timestamp);
+    if fixed {
+        let _ = writeln!(out, "FIX {}", v.id);
+    }
+    out
 }
 
 /// The kinectd mark and the `EDGE_SE3:QUAT` line of one edge.

@@ -22,7 +22,9 @@
 //!   the test statistic `T = vᵀ Q_vv⁻¹ v` (χ² with 3 degrees of freedom under
 //!   the a-priori variance factor), `Q_vv = C − A Q_xx Aᵀ` its residual's
 //!   cofactor; the loop edge with the largest T goes while T exceeds
-//!   `snooping_chi2`, and the rest is adjusted again. Odometry edges are not
+//!   `snooping_chi2`, and the rest is adjusted again. T costs three solves
+//!   per edge, so it is computed for the eight edges ranked highest by its
+//!   lower bound `vᵀC⁻¹v` (`Q_vv ≤ C`); the others report the bound. Odometry edges are not
 //!   tested: they span the stations, and without them nothing is determined.
 
 use nalgebra::{Matrix3, SVector, Vector3};
@@ -150,13 +152,17 @@ pub fn adjust_translations(
         redundancy: 0,
     };
     let n = component.unknowns;
+    // The pattern of every edge, once: a removed edge leaves its (zero)
+    // blocks, so the ordering and the symbolic factorisation are reused.
+    let links = observations
+        .iter()
+        .filter_map(|o| Some((unknown[o.from]?, unknown[o.to]?)));
+    let mut system = BlockSystem::<3>::new(n, links)?;
+    let loop_observations: Vec<usize> = (0..observations.len())
+        .filter(|&o| graph.edges[component.active[o]].kind.is_loop())
+        .collect();
     loop {
-        let links = observations
-            .iter()
-            .zip(&used)
-            .filter(|(_, u)| **u)
-            .filter_map(|(o, _)| Some((unknown[o.from]?, unknown[o.to]?)));
-        let mut system = BlockSystem::<3>::new(n, links)?;
+        system.clear();
         for (o, _) in observations.iter().zip(&used).filter(|(_, u)| **u) {
             let w = o.weight;
             match (unknown[o.from], unknown[o.to]) {
@@ -188,20 +194,40 @@ pub fn adjust_translations(
             Some(u) => x[u],
             None => known[k],
         };
-        let mut sum = 0.0;
-        let mut worst: Option<(usize, f64)> = None;
-        for (o_index, (o, _)) in observations
+        let residual = |o: &Observation| position(o.to) - position(o.from) - o.difference;
+        result.weighted_sum_of_squares = observations
             .iter()
             .zip(&used)
-            .enumerate()
-            .filter(|(_, (_, u))| **u)
-        {
-            let v = position(o.to) - position(o.from) - o.difference;
-            sum += (v.transpose() * o.weight * v)[(0, 0)];
+            .filter(|(_, u)| **u)
+            .map(|(o, _)| {
+                let v = residual(o);
+                (v.transpose() * o.weight * v)[(0, 0)]
+            })
+            .sum();
+        let m = used.iter().filter(|u| **u).count();
+        result.redundancy = 3 * m.saturating_sub(n);
+        // T = vᵀ Q_vv⁻¹ v is at least vᵀ C⁻¹ v (Q_vv ≤ C): rank the loop
+        // edges by that bound, and compute T itself (three solves each) for
+        // the `EXACT` highest. The largest T among them is the one tested.
+        const EXACT: usize = 8;
+        let mut ranked: Vec<(usize, f64)> = loop_observations
+            .iter()
+            .filter(|&&o| used[o])
+            .map(|&o| {
+                let v = residual(&observations[o]);
+                (o, (v.transpose() * observations[o].weight * v)[(0, 0)])
+            })
+            .collect();
+        ranked.sort_by(|a, b| b.1.total_cmp(&a.1));
+        let mut worst: Option<(usize, f64)> = None;
+        for (rank, &(o_index, bound)) in ranked.iter().enumerate() {
             let edge = component.active[o_index];
-            if !graph.edges[edge].kind.is_loop() {
+            if rank >= EXACT || !config.snooping {
+                result.loop_statistic[edge] = Some(bound);
                 continue;
             }
+            let o = &observations[o_index];
+            let v = residual(o);
             // A Q_xx Aᵀ = Q_jj + Q_ii − Q_ij − Q_ji, from N Y = Aᵀ.
             let a_q_at = if n > 0 {
                 let columns: Vec<Vec<SVector<f64, 3>>> = (0..3)
@@ -230,32 +256,25 @@ pub fn adjust_translations(
                 .try_inverse()
                 .map(|q| (v.transpose() * q * v)[(0, 0)])
                 .filter(|t| t.is_finite() && *t >= 0.0)
-                .unwrap_or(0.0);
+                .unwrap_or(bound);
             result.loop_statistic[edge] = Some(t);
             if worst.is_none_or(|(_, w)| t > w) {
                 worst = Some((o_index, t));
             }
         }
-        let m = used.iter().filter(|u| **u).count();
-        result.weighted_sum_of_squares = sum;
-        result.redundancy = 3 * m.saturating_sub(n);
         match worst {
             Some((o_index, t)) if config.snooping && t > config.snooping_chi2 => {
                 used[o_index] = false;
                 result.rejected.push(component.active[o_index]);
                 // Removing a loop edge must leave the stations determined.
                 let mut trial = graph.clone();
-                let keep: Vec<bool> = (0..graph.edges.len())
-                    .map(|k| {
-                        component
-                            .active
-                            .iter()
-                            .position(|&a| a == k)
-                            .is_none_or(|o| used[o])
-                    })
-                    .collect();
-                let mut flags = keep.iter();
-                trial.edges.retain(|_| *flags.next().unwrap_or(&true));
+                let dropped: std::collections::HashSet<usize> =
+                    result.rejected.iter().copied().collect();
+                let mut k = 0;
+                trial.edges.retain(|_| {
+                    k += 1;
+                    !dropped.contains(&(k - 1))
+                });
                 if trial.component(fixed)?.unknowns != n {
                     used[o_index] = true;
                     result.rejected.pop();
@@ -282,7 +301,7 @@ fn apply(graph: &mut PoseGraph, unknown: &[Option<usize>], x: &[SVector<f64, 3>]
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::adjust::graph::{Edge, EdgeKind, Vertex};
+    use crate::adjust::graph::{Edge, EdgeKind};
     use crate::geometry::se3::pose_from_params;
     use crate::geometry::Pose;
     use nalgebra::Matrix6;
@@ -314,23 +333,7 @@ mod tests {
             information: info,
             kind: EdgeKind::Loop,
         });
-        let mut chained = vec![Pose::identity()];
-        for e in &edges[..3] {
-            let last = *chained.last().unwrap();
-            chained.push(last * e.from_from_to);
-        }
-        PoseGraph {
-            vertices: chained
-                .iter()
-                .enumerate()
-                .map(|(k, p)| Vertex {
-                    id: k,
-                    timestamp: k as f64,
-                    world_from_camera: *p,
-                })
-                .collect(),
-            edges,
-        }
+        PoseGraph::chained(Pose::identity(), edges, |k| k as f64)
     }
 
     #[test]

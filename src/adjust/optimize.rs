@@ -48,6 +48,9 @@ pub struct PoseGraphConfig {
     pub robust_kernel: RobustKernel,
     /// Φ of the kernel, in units of χ² (squared Mahalanobis distance).
     pub dcs_phi: f64,
+    /// Graduated non-convexity: Φ starts above every loop edge's χ² and is
+    /// divided by this each time the solution settles (≤ 1: start at `dcs_phi`).
+    pub gnc_factor: f64,
     /// A loop edge whose final kernel weight `s` is below this is reported
     /// as rejected (it no longer shapes the solution).
     pub reject_below_scale: f64,
@@ -57,9 +60,10 @@ impl Default for PoseGraphConfig {
     fn default() -> Self {
         Self {
             max_iterations: 100,
-            relative_tolerance: 1e-9,
+            relative_tolerance: 1e-6,
             robust_kernel: RobustKernel::Dcs,
             dcs_phi: 10.0,
+            gnc_factor: 100.0,
             reject_below_scale: 0.5,
         }
     }
@@ -85,6 +89,12 @@ impl PoseGraphConfig {
                 self.dcs_phi
             ));
         }
+        if !(self.gnc_factor.is_finite() && self.gnc_factor >= 0.0) {
+            return Err(format!(
+                "adjust.pose_graph.gnc_factor = {} must be zero or positive",
+                self.gnc_factor
+            ));
+        }
         if !(0.0..=1.0).contains(&self.reject_below_scale) {
             return Err(format!(
                 "adjust.pose_graph.reject_below_scale = {} must be in [0, 1]",
@@ -108,6 +118,9 @@ pub enum OptimizeError {
 #[derive(Debug, Clone, Serialize)]
 pub struct OptimizeResult {
     pub iterations: usize,
+    /// Sparse Cholesky factorisations (an iteration whose first step raises
+    /// the cost factorises again with more damping).
+    pub factorizations: usize,
     pub converged: bool,
     /// Robust cost `Σ ρ(χ²)` before and after.
     pub initial_cost: f64,
@@ -184,6 +197,7 @@ pub fn optimize(
     } = graph.component(fixed)?;
     let mut result = OptimizeResult {
         iterations: 0,
+        factorizations: 0,
         converged: true,
         initial_cost: 0.0,
         final_cost: 0.0,
@@ -212,7 +226,7 @@ pub fn optimize(
     // weighted least-squares problem. (Judging steps by the robust cost
     // itself would stall: it is flat for an edge beyond Φ, and a correct loop
     // edge starts there when the odometry has drifted far.)
-    let weights_of = |poses: &[Pose]| -> Vec<f64> {
+    let weights_of = |poses: &[Pose], phi: f64| -> Vec<f64> {
         active
             .iter()
             .map(|&k| kernel(chi2_of(k, poses), robust[k], phi).0.powi(2))
@@ -234,7 +248,23 @@ pub fn optimize(
         });
         let mut system = BlockSystem::<6>::new(n, links)?;
         let mut lambda = 1e-4;
-        let mut weights = weights_of(&poses);
+        // Graduated non-convexity: start with Φ above every loop edge's χ²
+        // (plain least squares, convex in the loop edges) and lower it by
+        // `gnc_factor` each time the solution settles, down to `dcs_phi`. A
+        // correct loop edge far from a drifted odometry then pulls the graph
+        // closed before the kernel judges it; started at `dcs_phi`, the
+        // kernel would switch it off on sight.
+        let largest = active
+            .iter()
+            .filter(|&&k| robust[k])
+            .map(|&k| chi2_of(k, &poses))
+            .fold(0.0, f64::max);
+        let mut stage_phi = if config.gnc_factor > 1.0 {
+            largest.max(phi)
+        } else {
+            phi
+        };
+        let mut weights = weights_of(&poses, stage_phi);
         result.converged = false;
         for iteration in 1..=config.max_iterations {
             result.iterations = iteration;
@@ -261,6 +291,7 @@ pub fn optimize(
             // Try steps, raising the damping until one lowers the cost.
             let mut step = None;
             for _ in 0..16 {
+                result.factorizations += 1;
                 let delta = match system.solve_damped(lambda, 1e-12) {
                     Ok(d) => d,
                     Err(SolveError::NotPositiveDefinite) => {
@@ -287,21 +318,34 @@ pub fn optimize(
                 lambda *= 4.0;
             }
             // No step lowers the cost: at a minimum to working precision.
-            let Some((trial, decrease, size)) = step else {
-                result.converged = true;
-                break;
+            let (decrease, size) = match step {
+                Some((trial, decrease, size)) => {
+                    poses = trial;
+                    (decrease, size)
+                }
+                None => (0.0, 0.0),
             };
-            poses = trial;
-            let new_weights = weights_of(&poses);
+            let new_weights = weights_of(&poses, stage_phi);
             let settled = weights
                 .iter()
                 .zip(&new_weights)
                 .all(|(a, b)| (a - b).abs() < 1e-4);
             weights = new_weights;
-            let small = decrease <= config.relative_tolerance * cost.max(f64::MIN_POSITIVE);
+            // Stages before the last only need to bring the graph near their
+            // optimum for the next Φ to judge the edges: 1e-3 of the cost.
+            let tolerance = if stage_phi > phi {
+                config.relative_tolerance.max(1e-3)
+            } else {
+                config.relative_tolerance
+            };
+            let small = decrease <= tolerance * cost.max(f64::MIN_POSITIVE);
             if (small && settled) || size < 1e-12 {
-                result.converged = true;
-                break;
+                if stage_phi <= phi {
+                    result.converged = true;
+                    break;
+                }
+                stage_phi = (stage_phi / config.gnc_factor).max(phi);
+                weights = weights_of(&poses, stage_phi);
             }
         }
     }
@@ -396,23 +440,7 @@ mod tests {
         }
         measure(n - 1, 0, EdgeKind::Loop);
         // Odometry chained from the first station.
-        let mut chained = vec![truth[0]];
-        for e in edges.iter().filter(|e| e.kind == EdgeKind::Odometry) {
-            let last = *chained.last().unwrap();
-            chained.push(last * e.from_from_to);
-        }
-        let graph = PoseGraph {
-            vertices: chained
-                .iter()
-                .enumerate()
-                .map(|(k, p)| Vertex {
-                    id: k,
-                    timestamp: k as f64,
-                    world_from_camera: *p,
-                })
-                .collect(),
-            edges,
-        };
+        let graph = PoseGraph::chained(truth[0], edges, |k| k as f64);
         (graph, truth)
     }
 

@@ -6,10 +6,16 @@
 //! Cholesky factorisation are computed once; every solve after that only
 //! refills the values and factorises them numerically.
 
-use faer::linalg::solvers::Solve;
-use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
-use faer::sparse::{Argsort, Pair, SparseColMat, SymbolicSparseColMat};
-use faer::Side;
+use std::sync::Arc;
+
+use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::linalg::cholesky::llt::factor::LltRegularization;
+use faer::sparse::linalg::cholesky::{
+    factorize_symbolic_cholesky, CholeskySymbolicParams, LltRef, SymbolicCholesky,
+    SymmetricOrdering,
+};
+use faer::sparse::{Pair, SparseColMat, SparseColMatRef, SymbolicSparseColMat};
+use faer::{Conj, Par, Side};
 use nalgebra::{SMatrix, SVector};
 use rustc_hash::FxHashMap;
 
@@ -24,15 +30,25 @@ pub enum SolveError {
 
 /// A factorised system: solves `N x = r` for any right-hand side.
 pub struct Factor<const D: usize> {
-    llt: Llt<usize, f64>,
+    symbolic: Arc<SymbolicCholesky<usize>>,
+    l_values: Vec<f64>,
     n: usize,
 }
 
 impl<const D: usize> Factor<D> {
+    fn solve_matrix(&self, x: &mut faer::Mat<f64>) {
+        let llt = LltRef::new(&self.symbolic, &self.l_values);
+        let mut buffer = MemBuffer::new(
+            self.symbolic
+                .solve_in_place_scratch::<f64>(x.ncols(), Par::Seq),
+        );
+        llt.solve_in_place_with_conj(Conj::No, x.as_mut(), Par::Seq, MemStack::new(&mut buffer));
+    }
+
     /// `x` with `N x = rhs`.
     pub fn solve(&self, rhs: &[SVector<f64, D>]) -> Result<Vec<SVector<f64, D>>, SolveError> {
         let mut x = faer::Mat::<f64>::from_fn(self.n * D, 1, |i, _| rhs[i / D][i % D]);
-        self.llt.solve_in_place(x.as_mut());
+        self.solve_matrix(&mut x);
         let solution: Vec<SVector<f64, D>> = (0..self.n)
             .map(|i| SVector::<f64, D>::from_fn(|r, _| x[(i * D + r, 0)]))
             .collect();
@@ -42,7 +58,7 @@ impl<const D: usize> Factor<D> {
         Ok(solution)
     }
 
-    /// `X` with `N X = R` for the `D` columns of `R`, given by blocks
+    /// `X` with `N X = R` for the columns of `R`, given by blocks
     /// (`columns[c][i]` is block `i` of column `c`).
     pub fn solve_columns(
         &self,
@@ -50,7 +66,7 @@ impl<const D: usize> Factor<D> {
     ) -> Result<Vec<Vec<SVector<f64, D>>>, SolveError> {
         let mut x =
             faer::Mat::<f64>::from_fn(self.n * D, columns.len(), |i, c| columns[c][i / D][i % D]);
-        self.llt.solve_in_place(x.as_mut());
+        self.solve_matrix(&mut x);
         let out: Vec<Vec<SVector<f64, D>>> = (0..columns.len())
             .map(|c| {
                 (0..self.n)
@@ -74,12 +90,16 @@ pub struct BlockSystem<const D: usize> {
     n: usize,
     /// Off-diagonal block `(row, col)` with `row > col` → its slot.
     slot: FxHashMap<(usize, usize), usize>,
-    symbolic: SymbolicSparseColMat<usize>,
-    argsort: Argsort<usize>,
-    llt: SymbolicLlt<usize>,
-    /// Values in the order the pattern was given: the lower triangles of the
-    /// `n` diagonal blocks (`D(D+1)/2` each), then the off-diagonal blocks
-    /// (`D²` each, row-major).
+    pattern: SymbolicSparseColMat<usize>,
+    cholesky: Arc<SymbolicCholesky<usize>>,
+    /// Position in `values` of each entry, in the order the pattern was
+    /// given: the lower triangles of the `n` diagonal blocks (`D(D+1)/2`
+    /// each, column by column), then the off-diagonal blocks (`D²` each,
+    /// row-major).
+    position: Vec<u32>,
+    /// Positions of the diagonal entries (damping goes there).
+    diagonal: Vec<u32>,
+    /// `N`'s values in the pattern's column-compressed order.
     values: Vec<f64>,
     rhs: Vec<f64>,
 }
@@ -127,17 +147,43 @@ impl<const D: usize> BlockSystem<D> {
             }
         }
         let dim = n * D;
-        let (symbolic, argsort) = SymbolicSparseColMat::try_new_from_indices(dim, dim, &idx)
-            .map_err(|e| SolveError::Solver(format!("{e:?}")))?;
-        let llt = SymbolicLlt::try_new(symbolic.as_ref(), Side::Lower)
-            .map_err(|e| SolveError::Solver(format!("{e:?}")))?;
+        let solver = |e: String| SolveError::Solver(e);
+        let (pattern, argsort) = SymbolicSparseColMat::try_new_from_indices(dim, dim, &idx)
+            .map_err(|e| solver(format!("{e:?}")))?;
+        // Where each entry lands in the compressed order: fill the matrix
+        // with the entries' own numbers (exact in f64) and read them back.
+        let numbered: Vec<f64> = (0..idx.len()).map(|k| k as f64).collect();
+        let placed =
+            SparseColMat::<usize, f64>::new_from_argsort(pattern.clone(), &argsort, &numbered)
+                .map_err(|e| solver(format!("{e:?}")))?;
+        let mut position = vec![0u32; idx.len()];
+        for (p, &k) in placed.val().iter().enumerate() {
+            position[k as usize] = p as u32;
+        }
+        let diagonal = (0..n)
+            .flat_map(|k| {
+                (0..D).map(move |c| {
+                    let offset: usize = (0..c).map(|cc| D - cc).sum();
+                    k * Self::DIAG + offset
+                })
+            })
+            .map(|e| position[e])
+            .collect();
+        let cholesky = factorize_symbolic_cholesky(
+            pattern.as_ref(),
+            Side::Lower,
+            SymmetricOrdering::Amd,
+            CholeskySymbolicParams::default(),
+        )
+        .map_err(|e| solver(format!("{e:?}")))?;
         Ok(Self {
             n,
             slot,
-            symbolic,
-            argsort,
-            llt,
+            pattern,
+            cholesky: Arc::new(cholesky),
             values: vec![0.0; idx.len()],
+            position,
+            diagonal,
             rhs: vec![0.0; dim],
         })
     }
@@ -162,7 +208,7 @@ impl<const D: usize> BlockSystem<D> {
         let mut k = i * Self::DIAG;
         for c in 0..D {
             for r in c..D {
-                self.values[k] += block[(r, c)];
+                self.values[self.position[k] as usize] += block[(r, c)];
                 k += 1;
             }
         }
@@ -182,7 +228,7 @@ impl<const D: usize> BlockSystem<D> {
                 } else {
                     block[(r, c)]
                 };
-                self.values[base + r * D + c] += v;
+                self.values[self.position[base + r * D + c] as usize] += v;
             }
         }
     }
@@ -196,9 +242,7 @@ impl<const D: usize> BlockSystem<D> {
 
     /// Diagonal entry `r` of block `i`.
     pub fn diagonal(&self, i: usize, r: usize) -> f64 {
-        // Column r of the lower triangle starts after columns 0..r.
-        let offset: usize = (0..r).map(|c| D - c).sum();
-        self.values[i * Self::DIAG + offset]
+        self.values[self.diagonal[i * D + r] as usize]
     }
 
     /// The Cholesky factor of `N + λ·diag(N) + μ·I`: λ is Levenberg–
@@ -207,26 +251,33 @@ impl<const D: usize> BlockSystem<D> {
     pub fn factor(&self, lambda: f64, mu: f64) -> Result<Factor<D>, SolveError> {
         let mut values = self.values.clone();
         if lambda != 0.0 || mu != 0.0 {
-            for i in 0..self.n {
-                let mut k = i * Self::DIAG;
-                for c in 0..D {
-                    values[k] += lambda * values[k] + mu;
-                    k += D - c;
-                }
+            for &p in &self.diagonal {
+                let v = &mut values[p as usize];
+                *v += lambda * *v + mu;
             }
         }
-        let matrix = SparseColMat::<usize, f64>::new_from_argsort(
-            self.symbolic.clone(),
-            &self.argsort,
-            &values,
-        )
-        .map_err(|e| SolveError::Solver(format!("{e:?}")))?;
-        let llt = Llt::try_new_with_symbolic(self.llt.clone(), matrix.as_ref(), Side::Lower)
-            .map_err(|e| match e {
-                faer::sparse::linalg::LltError::Numeric(_) => SolveError::NotPositiveDefinite,
-                other => SolveError::Solver(format!("{other:?}")),
-            })?;
-        Ok(Factor { llt, n: self.n })
+        let matrix = SparseColMatRef::new(self.pattern.as_ref(), &values);
+        let mut l_values = vec![0.0; self.cholesky.len_val()];
+        let mut buffer = MemBuffer::new(
+            self.cholesky
+                .factorize_numeric_llt_scratch::<f64>(Par::Seq, Default::default()),
+        );
+        self.cholesky
+            .factorize_numeric_llt::<f64>(
+                &mut l_values,
+                matrix,
+                Side::Lower,
+                LltRegularization::default(),
+                Par::Seq,
+                MemStack::new(&mut buffer),
+                Default::default(),
+            )
+            .map_err(|_| SolveError::NotPositiveDefinite)?;
+        Ok(Factor {
+            symbolic: Arc::clone(&self.cholesky),
+            l_values,
+            n: self.n,
+        })
     }
 
     /// `x` with `(N + λ·diag(N) + μ·I) x = b` (see [`Self::factor`]).
@@ -253,7 +304,7 @@ impl<const D: usize> BlockSystem<D> {
             let mut k = i * Self::DIAG;
             for c in 0..D {
                 for r in c..D {
-                    let v = self.values[k];
+                    let v = self.values[self.position[k] as usize];
                     out[i][r] += v * x[i][c];
                     if r != c {
                         out[i][c] += v * x[i][r];
@@ -266,7 +317,7 @@ impl<const D: usize> BlockSystem<D> {
             let base = self.n * Self::DIAG + s * D * D;
             for r in 0..D {
                 for c in 0..D {
-                    let v = self.values[base + r * D + c];
+                    let v = self.values[self.position[base + r * D + c] as usize];
                     out[i][r] += v * x[j][c];
                     out[j][c] += v * x[i][r];
                 }

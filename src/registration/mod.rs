@@ -418,17 +418,12 @@ impl Preparer {
     /// Makes one frame ready for [`Registrar::register`].
     pub fn prepare(&mut self, frame: &Frame) -> PreparedFrame {
         let start = Instant::now();
-        let mut timings = StageTimings::default();
-        let (cells, cloud) = self.geometry(frame, &mut timings);
-        let features = self.features(frame, &mut timings).map(std::sync::Arc::new);
-        timings.total_ms = ms_since(start);
-        PreparedFrame {
-            index: frame.index,
-            cells,
-            cloud,
-            features,
-            timings,
-        }
+        let mut prepared = self.prepare_with(frame, None);
+        prepared.features = self
+            .features(frame, &mut prepared.timings)
+            .map(std::sync::Arc::new);
+        prepared.timings.total_ms = ms_since(start);
+        prepared
     }
 }
 

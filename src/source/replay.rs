@@ -72,14 +72,19 @@ pub fn detect(input: &Path) -> Result<SourceKind, SourceError> {
     }
 }
 
-/// Opens any replayable input.
-pub fn open(input: &Path, config: &ReplayConfig) -> Result<Box<dyn FrameSource>, SourceError> {
+/// A recording opened by its layout.
+enum Opened {
+    Fakenect(FakenectSource),
+    Tum(TumSource),
+}
+
+fn open_layout(input: &Path, config: &ReplayConfig) -> Result<Opened, SourceError> {
     let tolerance_s = config.max_pair_gap_ms * 1e-3;
     Ok(match detect(input)? {
         kind @ (SourceKind::Session | SourceKind::Fakenect) => {
-            Box::new(FakenectSource::open(input, kind, tolerance_s)?)
+            Opened::Fakenect(FakenectSource::open(input, kind, tolerance_s)?)
         }
-        SourceKind::Tum => Box::new(TumSource::open(
+        SourceKind::Tum => Opened::Tum(TumSource::open(
             input,
             tolerance_s,
             config.tum_depth_per_metre,
@@ -90,24 +95,22 @@ pub fn open(input: &Path, config: &ReplayConfig) -> Result<Box<dyn FrameSource>,
     })
 }
 
+/// Opens any replayable input, frame after frame.
+pub fn open(input: &Path, config: &ReplayConfig) -> Result<Box<dyn FrameSource>, SourceError> {
+    Ok(match open_layout(input, config)? {
+        Opened::Fakenect(s) => Box::new(s),
+        Opened::Tum(s) => Box::new(s),
+    })
+}
+
 /// Opens any replayable input for reading frames by index.
 pub fn open_reader(
     input: &Path,
     config: &ReplayConfig,
 ) -> Result<Box<dyn super::FrameReader>, SourceError> {
-    let tolerance_s = config.max_pair_gap_ms * 1e-3;
-    Ok(match detect(input)? {
-        kind @ (SourceKind::Session | SourceKind::Fakenect) => {
-            Box::new(FakenectSource::open(input, kind, tolerance_s)?)
-        }
-        SourceKind::Tum => Box::new(TumSource::open(
-            input,
-            tolerance_s,
-            config.tum_depth_per_metre,
-        )?),
-        SourceKind::Synthetic | SourceKind::Device => {
-            unreachable!("detect returns only recorded layouts")
-        }
+    Ok(match open_layout(input, config)? {
+        Opened::Fakenect(s) => Box::new(s),
+        Opened::Tum(s) => Box::new(s),
     })
 }
 

@@ -1,0 +1,33 @@
+//! Frames the benches run on: real ones from `../shared/data` when present,
+//! rendered synthetic ones otherwise (the label says which).
+
+use std::path::Path;
+
+use kinectd::calibration::Calibration;
+use kinectd::frame::Frame;
+use kinectd::source::replay::{self, ReplayConfig};
+use kinectd::source::synthetic::{SyntheticConfig, SyntheticSource};
+use kinectd::source::FrameSource;
+
+/// The first `n` frames of 7-Scenes redkitchen 150–199, or synthetic frames
+/// from 10 on; with a label naming them and the calibration they need.
+pub fn frames(n: usize) -> (String, Calibration, Vec<Frame>) {
+    let real =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/7scenes-redkitchen-150-199");
+    let last = n.saturating_sub(1);
+    if real.is_dir() {
+        let calibration =
+            Calibration::load(&real.join("calibration.toml")).expect("shipped calibration");
+        let mut source = replay::open(&real, &ReplayConfig::default()).expect("readable data");
+        let frames = (0..n)
+            .map(|_| source.next_frame().expect("frame").expect("frame"))
+            .collect();
+        let label = format!("7scenes redkitchen frames 150-{}", 150 + last);
+        (label, calibration, frames)
+    } else {
+        let source = SyntheticSource::new(&SyntheticConfig::default()).expect("default config");
+        let frames = (10..10 + n).map(|k| source.render(k)).collect();
+        let label = format!("synthetic frames 10-{} (real data absent)", 10 + last);
+        (label, source.calibration().clone(), frames)
+    }
+}
