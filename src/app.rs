@@ -462,14 +462,7 @@ fn demo(
             source,
         }
     })?;
-    let truth: Vec<Stamped> = source
-        .groundtruth()
-        .into_iter()
-        .map(|(t, pose)| Stamped {
-            timestamp: t.0,
-            pose,
-        })
-        .collect();
+    let truth = source.groundtruth();
     // Ground truth in the first camera's frame, like the trajectory kinectd writes.
     let world_from_first = truth[0].pose.inverse();
     let truth: Vec<Stamped> = truth
@@ -533,7 +526,13 @@ fn print_post_session(out: &OutputDir, post: &PostSession) {
             "  {} frames the live registration dropped: {} registered from the recording, {} interpolated",
             post.recovery.missing,
             post.recovery.registered,
-            post.recovery.failed.len()
+            post.interpolated_frames
+        );
+    }
+    if post.recovery.retried > 0 {
+        println!(
+            "  {} frames whose live registration failed: {} registered after the session",
+            post.recovery.retried, post.recovery.retried_registered
         );
     }
     if post.keyframes > 0 {

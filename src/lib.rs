@@ -24,15 +24,24 @@
 //!                         └──▶ record queue ──▶ recorder thread: fakenect layout, INDEX.txt
 //!                              (replay waits for it; live counts any overflow as an ERROR)
 //!
-//!  post-session (after the threads end; reads only the input/session directory):
-//!      trajectory.tum (global adjustment §2.3: not built yet, = odometry) → map.ply (voxel fusion, §2.3.1) → report.json
+//!  (the registration thread also appends each station and odometry edge to graph.g2o,
+//!   and keeps the SIFT features of keyframes for the stage below)
+//!
+//!  post-session (after the threads end; reads graph.g2o, odometry.tum and the recording,
+//!  so `kinectd adjust DIR` reruns it; loop checks and the map on every core):
+//!      dropped / failed frames ─register_pair─▶ stations      (adjust::recover)
+//!      keyframes ─vocabulary + pose─▶ candidates ─register_pair─▶ loop edges (adjust::loop_closure)
+//!      pose graph, sparse LM + DCS (adjust::optimize) | translations, eq. 35 (adjust::lum)
+//!          → trajectory.tum, graph.g2o → map.ply (1/Z⁴-weighted voxels, §2.3.1) → report.json
 //! ```
 //!
 //! - [`source`]: the [`source::FrameSource`] trait and its implementations;
 //!   all `unsafe` is in [`source::freenect::ffi`], beside the bindings.
-//! - [`registration`]: pairwise registration: the coarse SIFT + weighted least
-//!   squares step (§2.2.1) and the ICP refinement (§2.2.2).
-//! - [`adjust`]: the post-session stage and the map.
+//! - [`registration`]: pairwise registration ([`registration::register_pair`]):
+//!   the coarse SIFT + weighted least squares step (§2.2.1) and the ICP
+//!   refinement (§2.2.2).
+//! - [`adjust`]: the post-session stage: recovery, loop closure, the global
+//!   adjustment (§2.3) and the map.
 //! - [`session`]: directory layout, recorder, manifest, report.
 //! - [`pipeline`]: the threads and queues above.
 //! - [`eval`]: ATE/RPE as the TUM benchmark defines them.

@@ -74,7 +74,7 @@ pub struct AdjustConfig {
     pub method: AdjustMethod,
     /// Threads for reading frames, loop verification and the map (0: all cores).
     pub threads: usize,
-    /// Register the frames the live registration dropped.
+    /// Register the frames the live registration dropped, and retry those it failed.
     pub recover_dropped: bool,
     pub loop_closure: LoopClosureConfig,
     pub pose_graph: PoseGraphConfig,
@@ -290,10 +290,16 @@ pub fn run(input: &PostSessionInput<'_>) -> Result<PostSession, PostSessionError
     let missing: Vec<usize> = (0..times.len())
         .filter(|k| !odo_pose.contains_key(k))
         .collect();
-    let recovery = if config.recover_dropped && !missing.is_empty() {
+    let retry: Vec<usize> = odo_pose
+        .keys()
+        .filter(|k| !stations.contains_key(k))
+        .copied()
+        .collect();
+    let recovery = if config.recover_dropped && !(missing.is_empty() && retry.is_empty()) {
         let (new, new_edges, stats) = recover::recover(
             reader,
             &missing,
+            &retry,
             &stations,
             input.registration,
             input.calibration,
@@ -477,7 +483,7 @@ pub fn run(input: &PostSessionInput<'_>) -> Result<PostSession, PostSessionError
             })
             .collect()
     };
-    if recovery.registered > 0 || !interpolated.is_empty() {
+    if recovery.registered + recovery.retried_registered > 0 || !interpolated.is_empty() {
         write_tum(
             &out.odometry(),
             "kinectd odometry: chained pairwise registrations, world_from_camera (frames the live queue dropped registered after the session)",

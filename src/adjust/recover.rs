@@ -4,6 +4,11 @@
 //! recording with [`register_pair`], against the nearest earlier station
 //! from a guess interpolated between its neighbours, or against the next
 //! station when that fails, so that every recorded frame gets a pose.
+//!
+//! Frames whose live registration failed get the same second chance: live,
+//! after a run of drops, a frame may have been registered against a
+//! reference far behind it from a constant-velocity guess; here its
+//! neighbours on both sides are known.
 
 use std::collections::BTreeMap;
 
@@ -22,11 +27,16 @@ use crate::source::FrameReader;
 /// What the recovery did.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct RecoveryStats {
-    /// Recorded frames the odometry had no pose for.
+    /// Recorded frames the odometry had no pose for (the live queue dropped them).
     pub missing: usize,
     /// Of those, registered after the session.
     pub registered: usize,
-    /// The others, with why; their pose is interpolated.
+    /// Frames whose live registration failed, registered again after the session.
+    pub retried: usize,
+    /// Of those, registered this time.
+    pub retried_registered: usize,
+    /// The frames of either kind that did not register, with why: a dropped
+    /// one's pose is interpolated, a failed one keeps its odometry pose.
     pub failed: Vec<RecoveryFailure>,
     /// Recovered edges whose covariance had to be replaced (see `graph::fallback_information`).
     pub substituted_information: usize,
@@ -52,20 +62,25 @@ pub fn interpolate(a: &Pose, ta: f64, b: &Pose, tb: f64, t: f64) -> Pose {
     )
 }
 
-/// Registers the `missing` frames (indices into `reader`) against the
-/// `stations` (by frame), adding a station and a recovered edge for each
-/// that registers; returns the new stations and edges.
+/// Registers the `missing` frames and the `retry` frames (indices into
+/// `reader`, neither a station) against the `stations` (by frame), adding a
+/// station and a recovered edge for each that registers; returns the new
+/// stations and edges.
 pub fn recover(
     reader: &dyn FrameReader,
     missing: &[usize],
+    retry: &[usize],
     stations: &BTreeMap<usize, Station>,
     registration: &RegistrationConfig,
     calibration: &Calibration,
 ) -> (Vec<Station>, Vec<Edge>, RecoveryStats) {
     let mut stats = RecoveryStats {
         missing: missing.len(),
+        retried: retry.len(),
         ..RecoveryStats::default()
     };
+    let mut frames: Vec<usize> = missing.iter().chain(retry).copied().collect();
+    frames.sort_unstable();
     let mut all = stations.clone();
     let mut new_stations = Vec::new();
     let mut edges = Vec::new();
@@ -84,7 +99,7 @@ pub fn recover(
             &mut StageTimings::default(),
         ))
     };
-    for &k in missing {
+    for &k in &frames {
         let t = reader.timestamp(k);
         let before = all.range(..k).next_back().map(|(_, s)| *s);
         let after = all.range(k + 1..).next().map(|(_, s)| *s);
@@ -169,12 +184,21 @@ pub fn recover(
                 edges.push(edge);
                 all.insert(k, station);
                 new_stations.push(station);
-                stats.registered += 1;
+                if retry.contains(&k) {
+                    stats.retried_registered += 1;
+                } else {
+                    stats.registered += 1;
+                }
                 cached = Some(current);
             }
             None => {
+                let live = if retry.contains(&k) {
+                    "failed"
+                } else {
+                    "dropped"
+                };
                 warn!(
-                    "frame {k}, dropped live, does not register: {}",
+                    "frame {k}, {live} live, does not register: {}",
                     reasons.join("; ")
                 );
                 stats.failed.push(RecoveryFailure {
@@ -188,6 +212,12 @@ pub fn recover(
         info!(
             "registered {} of the {} frames the live registration dropped",
             stats.registered, stats.missing
+        );
+    }
+    if stats.retried > 0 {
+        info!(
+            "registered {} of the {} frames whose live registration failed",
+            stats.retried_registered, stats.retried
         );
     }
     (new_stations, edges, stats)

@@ -12,7 +12,7 @@ use kinectd::geometry::Pose;
 use kinectd::session::recorder::FakenectWriter;
 use kinectd::source::synthetic::{SyntheticConfig, SyntheticSource};
 use kinectd::source::FrameSource;
-use kinectd::trajectory::{read_tum, write_tum, Stamped};
+use kinectd::trajectory::{read_tum, write_tum};
 
 use super::{kinectd, metric, stderr, stdout};
 
@@ -48,15 +48,7 @@ fn walk() -> &'static Walk {
         )
         .unwrap();
         let truth = dir.path().join("truth.tum");
-        let gt: Vec<Stamped> = source
-            .groundtruth()
-            .into_iter()
-            .map(|(t, pose)| Stamped {
-                timestamp: t.0,
-                pose,
-            })
-            .collect();
-        write_tum(&truth, "synthetic truth", &gt).unwrap();
+        write_tum(&truth, "synthetic truth", &source.groundtruth()).unwrap();
         let replay = dir.path().join("replay");
         let o = kinectd(&[
             "replay",
@@ -106,24 +98,27 @@ fn inject_drift(dir: &Path, bias: &Pose) {
     }
     g.edges.retain(|e| !e.kind.is_loop());
     assert!(g.vertices.iter().enumerate().all(|(k, v)| v.id == k));
-    let mut poses: Vec<Pose> = vec![Pose::identity(); g.vertices.len()];
-    for e in &g.edges {
-        // Odometry edges run from an earlier frame to a later one.
-        poses[e.to] = poses[e.from] * e.from_from_to;
-    }
-    for (v, p) in g.vertices.iter_mut().zip(&poses) {
-        v.world_from_camera = *p;
-    }
+    let times: Vec<f64> = g.vertices.iter().map(|v| v.timestamp).collect();
+    let g = PoseGraph::chained(Pose::identity(), g.edges, |k| times[k]);
     graph::write_g2o(&g, &dir.join("graph.g2o")).unwrap();
-    let odometry: Vec<Stamped> = g
-        .vertices
-        .iter()
-        .map(|v| Stamped {
-            timestamp: v.timestamp,
-            pose: v.world_from_camera,
-        })
-        .collect();
-    write_tum(&dir.join("odometry.tum"), "drifted odometry", &odometry).unwrap();
+    write_tum(
+        &dir.join("odometry.tum"),
+        "drifted odometry",
+        &g.trajectory(),
+    )
+    .unwrap();
+}
+
+/// A copy of the replay's outputs with `bias` on every odometry edge (see
+/// [`inject_drift`]), and the drifted odometry's ATE (at least 3 cm).
+fn drifted(bias: &Pose) -> (tempfile::TempDir, PathBuf, f64) {
+    let work = tempfile::tempdir().unwrap();
+    let dir = work.path().join("drifted");
+    copy_outputs(&dir);
+    inject_drift(&dir, bias);
+    let odometry = ate(&walk().truth, &dir.join("odometry.tum"));
+    assert!(odometry > 0.03, "drifted odometry ATE {odometry}");
+    (work, dir, odometry)
 }
 
 /// Loop edges verified between frames more than 6 s apart.
@@ -156,15 +151,8 @@ fn loops_are_found_untold_and_both_adjustments_cut_a_drifting_odometry_5x() {
     // (the kind a time offset between the colour and depth images leaves):
     // both adjustments must take it out.
     let w = walk();
-    let work = tempfile::tempdir().unwrap();
-    let dir = work.path().join("creep");
-    copy_outputs(&dir);
-    inject_drift(
-        &dir,
-        &pose_from_params(&[0.0, 0.0, 0.0, 0.0015, 0.0015, 0.001]),
-    );
-    let odometry = ate(&w.truth, &dir.join("odometry.tum"));
-    assert!(odometry > 0.03, "drifted odometry ATE {odometry}");
+    let (_work, dir, odometry) =
+        drifted(&pose_from_params(&[0.0, 0.0, 0.0, 0.0015, 0.0015, 0.001]));
     for method in ["pose-graph", "translation-lum"] {
         adjust(&dir, method);
         let adjusted = ate(&w.truth, &dir.join("trajectory.tum"));
@@ -190,15 +178,14 @@ fn the_pose_graph_also_takes_out_a_rotation_drift() {
     // it can only spread the positions' misclosure; the pose graph corrects
     // the rotations themselves.
     let w = walk();
-    let work = tempfile::tempdir().unwrap();
-    let dir = work.path().join("turn");
-    copy_outputs(&dir);
-    inject_drift(
-        &dir,
-        &pose_from_params(&[0.0, 0.1f64.to_radians(), 0.0, 0.0, 0.0, 0.0]),
-    );
-    let odometry = ate(&w.truth, &dir.join("odometry.tum"));
-    assert!(odometry > 0.03, "drifted odometry ATE {odometry}");
+    let (_work, dir, odometry) = drifted(&pose_from_params(&[
+        0.0,
+        0.1f64.to_radians(),
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+    ]));
     adjust(&dir, "pose-graph");
     let graph = ate(&w.truth, &dir.join("trajectory.tum"));
     assert!(long_loops(&dir) >= 3);
@@ -233,15 +220,7 @@ fn one_wrong_loop_edge_raises_the_ate_by_at_most_10_percent() {
     let loops = solved.edges.iter().filter(|e| e.kind.is_loop()).count();
     assert!(loops >= 5, "{loops} loop edges");
     let positions = |g: &PoseGraph, path: &Path| {
-        let poses: Vec<Stamped> = g
-            .vertices
-            .iter()
-            .map(|v| Stamped {
-                timestamp: v.timestamp,
-                pose: v.world_from_camera,
-            })
-            .collect();
-        write_tum(path, "test", &poses).unwrap();
+        write_tum(path, "test", &g.trajectory()).unwrap();
         ate(&walk().truth, path)
     };
     let work = tempfile::tempdir().unwrap();
@@ -274,6 +253,56 @@ fn one_wrong_loop_edge_raises_the_ate_by_at_most_10_percent() {
     assert!(
         with_wrong <= reference * 1.1,
         "ATE {reference} → {with_wrong} with one wrong loop edge"
+    );
+}
+
+#[test]
+fn a_frame_whose_live_registration_failed_is_registered_after_the_session() {
+    // What the session leaves for a frame whose live registration failed: a
+    // pose in odometry.tum (held from the frame before) but no station, and
+    // the next frame registered across it.
+    let work = tempfile::tempdir().unwrap();
+    let dir = work.path().join("failed");
+    copy_outputs(&dir);
+    let failed = 70;
+    let mut g = graph::read_g2o(&dir.join("graph.g2o")).unwrap();
+    g.edges.retain(|e| !e.kind.is_loop());
+    let into = *g.edges.iter().find(|e| e.to == failed).unwrap();
+    let out_of = *g.edges.iter().find(|e| e.from == failed).unwrap();
+    g.edges.retain(|e| e.from != failed && e.to != failed);
+    g.edges.push(Edge {
+        from: into.from,
+        to: out_of.to,
+        from_from_to: into.from_from_to * out_of.from_from_to,
+        ..into
+    });
+    g.vertices.retain(|v| v.id != failed);
+    graph::write_g2o(&g, &dir.join("graph.g2o")).unwrap();
+    let mut odometry = read_tum(&dir.join("odometry.tum")).unwrap();
+    let live = odometry[failed].pose;
+    odometry[failed].pose = odometry[failed - 1].pose;
+    write_tum(
+        &dir.join("odometry.tum"),
+        "odometry with a failed frame",
+        &odometry,
+    )
+    .unwrap();
+    adjust(&dir, "pose-graph");
+    let recovery = &report(&dir)["post_session"]["recovery"];
+    assert_eq!(recovery["missing"], 0, "{recovery}");
+    assert_eq!(recovery["retried"], 1, "{recovery}");
+    assert_eq!(recovery["retried_registered"], 1, "{recovery}");
+    // It is a station again, and its odometry pose is a registration's.
+    let g = graph::read_g2o(&dir.join("graph.g2o")).unwrap();
+    assert_eq!(g.vertices.len(), FRAMES);
+    let odometry = read_tum(&dir.join("odometry.tum")).unwrap();
+    assert_eq!(odometry.len(), FRAMES);
+    let d = live.inverse() * odometry[failed].pose;
+    assert!(
+        d.translation.vector.norm() < 0.005 && d.rotation.angle() < 0.5f64.to_radians(),
+        "frame {failed} registered again {:.4} m / {:.3}° from its live pose",
+        d.translation.vector.norm(),
+        d.rotation.angle().to_degrees()
     );
 }
 

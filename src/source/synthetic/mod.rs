@@ -32,6 +32,7 @@ use crate::calibration::{Calibration, CalibrationOrigin, RAW_DISPARITY_NO_DATA};
 use crate::frame::{DepthImage, DepthUnits, DeviceTicks, Frame, RgbImage, Timestamp};
 use crate::geometry::camera::PixelRays;
 use crate::geometry::{Distortion, Pose};
+use crate::trajectory::Stamped;
 
 /// Settings of the synthetic room walk (`[synthetic]` in the config).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -375,14 +376,12 @@ impl SyntheticSource {
         Timestamp(HOST_TIME_0 + self.seconds(index))
     }
 
-    /// True `world_from_depth` of every frame, `(timestamp, pose)`.
-    pub fn groundtruth(&self) -> Vec<(Timestamp, Pose)> {
+    /// True `world_from_depth` of every frame, at its timestamp.
+    pub fn groundtruth(&self) -> Vec<Stamped> {
         (0..self.renderer.config.frames)
-            .map(|k| {
-                (
-                    self.timestamp(k),
-                    self.walk.world_from_depth(self.seconds(k)),
-                )
+            .map(|k| Stamped {
+                timestamp: self.timestamp(k).0,
+                pose: self.walk.world_from_depth(self.seconds(k)),
             })
             .collect()
     }
