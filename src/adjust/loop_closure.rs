@@ -239,6 +239,32 @@ pub struct LoopTimings {
     pub vocabulary_ms: f64,
     pub candidates_ms: f64,
     pub verification_ms: f64,
+    /// Where the verification's time went, summed over its threads.
+    pub verification_cpu: VerificationCpu,
+}
+
+/// Thread time of the verification's parts, milliseconds.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct VerificationCpu {
+    /// Reading and decoding keyframes.
+    pub read_ms: f64,
+    /// Their clouds, cells and k-d trees.
+    pub prepare_ms: f64,
+    /// The coarse gate on stored features.
+    pub precheck_ms: f64,
+    /// The coarse step of the pairs that passed it.
+    pub coarse_ms: f64,
+    pub icp_ms: f64,
+}
+
+impl VerificationCpu {
+    fn add(&mut self, other: &Self) {
+        self.read_ms += other.read_ms;
+        self.prepare_ms += other.prepare_ms;
+        self.precheck_ms += other.precheck_ms;
+        self.coarse_ms += other.coarse_ms;
+        self.icp_ms += other.icp_ms;
+    }
 }
 
 /// When a station is a new keyframe.
@@ -370,30 +396,37 @@ pub fn find_loops(
         .flat_map(|(k, c)| c.iter().map(move |(j, _)| (*j, k)))
         .collect();
     let cache = FrameCache::new(&pairs);
+    let build_cpu = Mutex::new(VerificationCpu::default());
     let build = |k: usize, preparer: &mut Preparer| -> Option<Arc<RegistrationFrame>> {
         cache.get_or_build(k, || {
             features[k].as_ref()?;
             let station = kf_station[k];
+            let t = Instant::now();
             let frame = reader.read(station.frame).ok()?;
+            let read_ms = ms(t);
             let prepared = preparer.prepare_with(&frame, features[k].clone());
-            Some(RegistrationFrame::from_prepared(
-                prepared,
-                station.timestamp,
-                &mut StageTimings::default(),
-            ))
+            let mut timings = prepared.timings.clone();
+            let frame = RegistrationFrame::from_prepared(prepared, station.timestamp, &mut timings);
+            let mut cpu = build_cpu.lock().unwrap_or_else(|e| e.into_inner());
+            cpu.read_ms += read_ms;
+            cpu.prepare_ms += timings.total_ms + timings.kdtree_ms;
+            Some(frame)
         })
     };
     let check = |a: usize, b: usize, preparer: &mut Preparer| -> Option<Verified> {
         // The coarse gate on the stored features first: most candidates
         // that fail, fail here, before any cloud is built.
         let (fa, fb) = (features[a].as_ref()?, features[b].as_ref()?);
-        if let Err(f) = coarse_precheck(
+        let t = Instant::now();
+        let precheck = coarse_precheck(
             fa,
             fb,
             config.min_correspondences,
             registration,
             calibration,
-        ) {
+        );
+        let precheck_ms = ms(t);
+        if let Err(f) = precheck {
             let correspondences = match &f {
                 RegistrationFailure::CoarseRequired {
                     correspondences, ..
@@ -406,11 +439,15 @@ pub fn find_loops(
                 icp_rmse_m: None,
                 icp_iterations: None,
                 edge: Err(f.to_string()),
+                cpu: VerificationCpu {
+                    precheck_ms,
+                    ..VerificationCpu::default()
+                },
             });
         }
         let reference = build(a, preparer)?;
         let current = build(b, preparer)?;
-        Some(verify(
+        let mut v = verify(
             &reference,
             &current,
             kf_station[a],
@@ -418,7 +455,9 @@ pub fn find_loops(
             registration,
             calibration,
             config,
-        ))
+        );
+        v.cpu.precheck_ms = precheck_ms;
+        Some(v)
     };
     let (verified, _) = map_indexed(
         candidates.len(),
@@ -447,6 +486,12 @@ pub fn find_loops(
         },
     );
     timings.verification_ms = ms(t);
+    timings.verification_cpu = build_cpu.into_inner().unwrap_or_else(|e| e.into_inner());
+    for v in verified.iter().flatten() {
+        if let Tried::Yes(Some(v)) = v {
+            timings.verification_cpu.add(&v.cpu);
+        }
+    }
     let candidates: Vec<(usize, usize, Vec<CandidateSource>)> = candidates
         .into_iter()
         .enumerate()
@@ -618,6 +663,7 @@ struct Verified {
     icp_rmse_m: Option<f64>,
     icp_iterations: Option<usize>,
     edge: Result<Edge, String>,
+    cpu: VerificationCpu,
 }
 
 fn verify(
@@ -634,6 +680,7 @@ fn verify(
         frames_apart: b.frame.saturating_sub(a.frame),
         min_coarse_correspondences: Some(config.min_correspondences),
     };
+    let mut timings = StageTimings::default();
     let pair = register_pair(
         reference,
         current,
@@ -641,7 +688,7 @@ fn verify(
         &options,
         registration,
         calibration,
-        &mut StageTimings::default(),
+        &mut timings,
     );
     let correspondences = pair.coarse_correspondences();
     let icp_rmse_m = pair.icp.as_ref().map(|s| s.rmse_m);
@@ -673,6 +720,11 @@ fn verify(
         icp_rmse_m,
         icp_iterations,
         edge,
+        cpu: VerificationCpu {
+            coarse_ms: timings.match_ms + timings.ransac_ms + timings.wls_ms,
+            icp_ms: timings.icp_ms,
+            ..VerificationCpu::default()
+        },
     }
 }
 

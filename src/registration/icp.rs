@@ -455,7 +455,7 @@ pub fn register_with(
         let threshold_sq = threshold * threshold;
         for cell in reference {
             let q_s = search_from_ref * Point3::from(cell.centroid);
-            let Some(p) = correspondent(search, &to_f32(&q_s), config) else {
+            let Some(p) = correspondent(search, &to_f32(&q_s), config, threshold) else {
                 continue;
             };
             let r = p - q_s.coords;
@@ -740,21 +740,35 @@ fn plane_covariance(
     Ok(a * cov_xi * a.transpose())
 }
 
+/// How far, in distance thresholds, the k nearest search points of a
+/// centroid are looked for. A centroid within the threshold of a surface
+/// has its k nearest within √(threshold² + spread²), the spread of k points
+/// on the surface being under a centimetre at Kinect ranges while the
+/// threshold is at least `min_distance_threshold_m`; beyond this ball the
+/// pair would be rejected anyway. Bounding the search is what keeps a
+/// centroid outside the other view's overlap (most of them, for a loop
+/// pair seen from afar) from visiting much of the tree.
+const NEIGHBOURHOOD_THRESHOLDS: f64 = 3.0;
+
 /// The search point a centroid (already in the search frame) pairs with:
-/// the nearest point, or the mean of the k nearest; `None` when the
-/// neighbourhood touches the border of the search view.
+/// the nearest point, or the mean of the k nearest within
+/// [`NEIGHBOURHOOD_THRESHOLDS`] × `threshold`; `None` when there is none or
+/// the neighbourhood touches the border of the search view.
 #[inline]
 fn correspondent(
     search: &dyn NearestNeighbour,
     q: &[f32; 3],
     config: &IcpConfig,
+    threshold: f64,
 ) -> Option<Vector3<f64>> {
     let as_vec = |p: [f32; 3]| Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
     if config.correspondent_neighbours <= 1 {
         let (i, _) = search.nearest(q)?;
         return (!(config.reject_edges && search.is_edge(i))).then(|| as_vec(search.point(i)));
     }
-    let near = search.nearest_k(q, config.correspondent_neighbours);
+    let radius = NEIGHBOURHOOD_THRESHOLDS * threshold;
+    let near =
+        search.nearest_k_within(q, config.correspondent_neighbours, (radius * radius) as f32);
     if near.is_empty() || (config.reject_edges && near.iter().any(|(i, _)| search.is_edge(*i))) {
         return None;
     }

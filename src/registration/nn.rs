@@ -9,6 +9,15 @@ pub trait NearestNeighbour {
     fn nearest(&self, query: &[f32; 3]) -> Option<(usize, f32)>;
     /// Indices and squared distances of the `k` points nearest `query`, nearest first.
     fn nearest_k(&self, query: &[f32; 3], k: usize) -> Vec<(usize, f32)>;
+    /// The same, among the points within squared distance `max_sq` only
+    /// (fewer than `k` when fewer are that near). A bounded search costs
+    /// little for a query far from every point, where an unbounded one
+    /// visits much of the tree.
+    fn nearest_k_within(&self, query: &[f32; 3], k: usize, max_sq: f32) -> Vec<(usize, f32)> {
+        let mut near = self.nearest_k(query, k);
+        near.retain(|&(_, d)| d <= max_sq);
+        near
+    }
     fn point(&self, index: usize) -> [f32; 3];
     /// True when point `index` lies on the border of what the sensor saw.
     fn is_edge(&self, _index: usize) -> bool {
@@ -70,6 +79,19 @@ impl NearestNeighbour for KdIndex {
         };
         tree.query(query)
             .nearest_n::<SquaredEuclidean<f32>>(k)
+            .execute()
+            .into_iter()
+            .map(|r| (r.item as usize, r.distance))
+            .collect()
+    }
+
+    fn nearest_k_within(&self, query: &[f32; 3], k: usize, max_sq: f32) -> Vec<(usize, f32)> {
+        let (Some(tree), Some(k)) = (self.tree.as_ref(), std::num::NonZeroUsize::new(k)) else {
+            return Vec::new();
+        };
+        tree.query(query)
+            .nearest_n::<SquaredEuclidean<f32>>(k)
+            .within(max_sq)
             .execute()
             .into_iter()
             .map(|r| (r.item as usize, r.distance))
@@ -164,6 +186,14 @@ mod tests {
             assert_eq!(d, e, "query {q:?}: kd {i} at {d}, brute force {j} at {e}");
             let a: Vec<f32> = kd.nearest_k(&q, 8).into_iter().map(|x| x.1).collect();
             let b: Vec<f32> = bf.nearest_k(&q, 8).into_iter().map(|x| x.1).collect();
+            let limit = b[3];
+            let c: Vec<f32> = kd
+                .nearest_k_within(&q, 8, limit)
+                .into_iter()
+                .map(|x| x.1)
+                .collect();
+            assert_eq!(c.len(), b.iter().filter(|&&d| d <= limit).count());
+            assert!(c.iter().zip(&b).all(|(x, y)| (x - y).abs() < 1e-6));
             assert_eq!(a, b);
         }
         assert!(KdIndex::new(Vec::new()).nearest(&[0.0; 3]).is_none());
