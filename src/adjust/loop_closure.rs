@@ -8,7 +8,10 @@
 //!    from the last keyframe.
 //! 2. **Candidates** for each keyframe among earlier ones:
 //!    - *local*: the `local_keyframes` keyframes before it, which ties the
-//!      chain of frame-to-frame edges to frame-to-keyframe ones;
+//!      chain of frame-to-frame edges to frame-to-keyframe ones; only those
+//!      at least `local_min_frames` frames back (nearer, the pair repeats the
+//!      odometry's own edges: a keyframe one frame back *is* an odometry
+//!      pair, and counting it twice would only overweight it);
 //!    - *appearance*: the best `appearance_candidates` of the keyframes at
 //!      least `min_separation_s` older, by the bag-of-words score of
 //!      [`super::vocabulary`] normalised by the score with the keyframe just
@@ -86,6 +89,8 @@ pub struct LoopClosureConfig {
     /// Appearance and proximity candidates are at least this much older.
     pub min_separation_s: f64,
     pub local_keyframes: usize,
+    /// A local candidate is at least this many frames before its keyframe.
+    pub local_min_frames: usize,
     pub appearance_candidates: usize,
     pub min_normalized_score: f64,
     pub proximity_candidates: usize,
@@ -111,6 +116,7 @@ impl Default for LoopClosureConfig {
             keyframe_rotation_deg: 10.0,
             min_separation_s: 2.0,
             local_keyframes: 1,
+            local_min_frames: 3,
             appearance_candidates: 3,
             min_normalized_score: 0.3,
             proximity_candidates: 2,
@@ -595,7 +601,9 @@ fn candidates(
             None => found.push((j, vec![source])),
         };
         for j in k.saturating_sub(config.local_keyframes)..k {
-            add(j, CandidateSource::Local);
+            if keyframes[k].frame >= keyframes[j].frame + config.local_min_frames {
+                add(j, CandidateSource::Local);
+            }
         }
         let t = keyframes[k].timestamp;
         let old_enough = |j: usize| j < k && t - keyframes[j].timestamp >= config.min_separation_s;
