@@ -120,9 +120,6 @@ pub struct PipelineOutcome {
     pub bad_frames: Vec<BadFrame>,
     /// Frames the recorder wrote, when recording.
     pub recorded: Option<usize>,
-    /// Odometry edges whose covariance could not be inverted and that got
-    /// the fallback information in `graph.g2o`.
-    pub substituted_information: usize,
     /// SIFT features of the keyframes, for the post-session loop closure
     /// (the other frames' features are dropped as they go).
     pub keyframe_features: FeatureCache,
@@ -442,7 +439,6 @@ pub fn run(
         totals,
         bad_frames,
         recorded,
-        substituted_information,
         keyframe_features,
         ending,
     })

@@ -38,6 +38,8 @@
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
+use crate::registration::ms_since;
+
 use rustc_hash::FxHashMap;
 use serde::{Deserialize, Serialize};
 use tracing::{debug, warn};
@@ -48,10 +50,9 @@ use super::vocabulary::{Database, Vocabulary};
 use crate::calibration::Calibration;
 use crate::geometry::Pose;
 use crate::registration::coarse::FrameFeatures;
-use crate::registration::pair::coarse_precheck;
 use crate::registration::{
-    register_pair, Method, PairOptions, Preparer, RegistrationConfig, RegistrationFailure,
-    RegistrationFrame, StageTimings,
+    register_pair, CoarseStep, Method, PairOptions, Preparer, RegistrationConfig,
+    RegistrationFailure, RegistrationFrame, StageTimings,
 };
 use crate::source::FrameReader;
 
@@ -256,9 +257,7 @@ pub struct VerificationCpu {
     pub read_ms: f64,
     /// Their clouds, cells and k-d trees.
     pub prepare_ms: f64,
-    /// The coarse gate on stored features.
-    pub precheck_ms: f64,
-    /// The coarse step of the pairs that passed it.
+    /// The coarse step on the stored features (and its gate), every pair.
     pub coarse_ms: f64,
     pub icp_ms: f64,
 }
@@ -267,7 +266,6 @@ impl VerificationCpu {
     fn add(&mut self, other: &Self) {
         self.read_ms += other.read_ms;
         self.prepare_ms += other.prepare_ms;
-        self.precheck_ms += other.precheck_ms;
         self.coarse_ms += other.coarse_ms;
         self.icp_ms += other.icp_ms;
     }
@@ -315,10 +313,6 @@ pub fn select_keyframes(stations: &[Station], rule: &KeyframeRule) -> Vec<usize>
 /// post-session stage computes only the ones missing here.
 pub type FeatureCache = FxHashMap<usize, Arc<FrameFeatures>>;
 
-fn ms(t: Instant) -> f64 {
-    t.elapsed().as_secs_f64() * 1e3
-}
-
 /// Finds and verifies loop closures among the keyframes of `stations` (in
 /// time order), reading frames from `reader` on `threads` threads; features
 /// in `cached` are taken from there.
@@ -361,7 +355,7 @@ pub fn find_loops(
         .filter(|s| cached.contains_key(&s.frame))
         .count();
     let unreadable_keyframes = features.iter().filter(|f| f.is_none()).count();
-    timings.features_ms = ms(t);
+    timings.features_ms = ms_since(t);
     // 2. The vocabulary and the bags of words.
     let t = Instant::now();
     let all: Vec<[u8; 128]> = features
@@ -387,11 +381,11 @@ pub fn find_loops(
         })
         .collect();
     let database = Database::new(&histograms, vocabulary.words());
-    timings.vocabulary_ms = ms(t);
+    timings.vocabulary_ms = ms_since(t);
     // 3. Candidates.
     let t = Instant::now();
     let candidates = candidates(&kf_station, &database, config);
-    timings.candidates_ms = ms(t);
+    timings.candidates_ms = ms_since(t);
     // 4. Verification, keyframe by keyframe in parallel: every local
     // candidate, then the others in rank order until `max_loops_per_keyframe`
     // of them verified (the rest say why they were not tried).
@@ -409,10 +403,9 @@ pub fn find_loops(
             let station = kf_station[k];
             let t = Instant::now();
             let frame = reader.read(station.frame).ok()?;
-            let read_ms = ms(t);
-            let prepared = preparer.prepare_with(&frame, features[k].clone());
-            let mut timings = prepared.timings.clone();
-            let frame = RegistrationFrame::from_prepared(prepared, station.timestamp, &mut timings);
+            let read_ms = ms_since(t);
+            let mut timings = StageTimings::default();
+            let frame = preparer.registration_frame(&frame, features[k].clone(), &mut timings);
             let mut cpu = build_cpu.lock().unwrap_or_else(|e| e.into_inner());
             cpu.read_ms += read_ms;
             cpu.prepare_ms += timings.total_ms + timings.kdtree_ms;
@@ -420,19 +413,19 @@ pub fn find_loops(
         })
     };
     let check = |a: usize, b: usize, preparer: &mut Preparer| -> Option<Verified> {
-        // The coarse gate on the stored features first: most candidates
-        // that fail, fail here, before any cloud is built.
+        // The coarse step on the stored features first, and its gate: most
+        // candidates that fail, fail here, before any cloud is built.
         let (fa, fb) = (features[a].as_ref()?, features[b].as_ref()?);
         let t = Instant::now();
-        let precheck = coarse_precheck(
+        let coarse = CoarseStep::run(
             fa,
             fb,
-            config.min_correspondences,
             registration,
             calibration,
+            &mut StageTimings::default(),
         );
-        let precheck_ms = ms(t);
-        if let Err(f) = precheck {
+        let coarse_ms = ms_since(t);
+        if let Err(f) = coarse.require(config.min_correspondences) {
             let correspondences = match &f {
                 RegistrationFailure::CoarseRequired {
                     correspondences, ..
@@ -446,7 +439,7 @@ pub fn find_loops(
                 icp_iterations: None,
                 edge: Err(f.to_string()),
                 cpu: VerificationCpu {
-                    precheck_ms,
+                    coarse_ms,
                     ..VerificationCpu::default()
                 },
             });
@@ -454,15 +447,14 @@ pub fn find_loops(
         let reference = build(a, preparer)?;
         let current = build(b, preparer)?;
         let mut v = verify(
-            &reference,
-            &current,
-            kf_station[a],
-            kf_station[b],
+            (&reference, &current),
+            (kf_station[a], kf_station[b]),
+            coarse,
             registration,
             calibration,
             config,
         );
-        v.cpu.precheck_ms = precheck_ms;
+        v.cpu.coarse_ms = coarse_ms;
         Some(v)
     };
     let (verified, _) = map_indexed(
@@ -491,7 +483,7 @@ pub fn find_loops(
                 .collect::<Vec<_>>()
         },
     );
-    timings.verification_ms = ms(t);
+    timings.verification_ms = ms_since(t);
     timings.verification_cpu = build_cpu.into_inner().unwrap_or_else(|e| e.into_inner());
     for v in verified.iter().flatten() {
         if let Tried::Yes(Some(v)) = v {
@@ -674,11 +666,12 @@ struct Verified {
     cpu: VerificationCpu,
 }
 
+/// Registers the keyframe pair `(reference, current)` at stations `(a, b)`,
+/// its coarse step already run and passed.
 fn verify(
-    reference: &RegistrationFrame,
-    current: &RegistrationFrame,
-    a: &Station,
-    b: &Station,
+    (reference, current): (&RegistrationFrame, &RegistrationFrame),
+    (a, b): (&Station, &Station),
+    coarse: CoarseStep,
     registration: &RegistrationConfig,
     calibration: &Calibration,
     config: &LoopClosureConfig,
@@ -687,13 +680,14 @@ fn verify(
     let options = PairOptions {
         frames_apart: b.frame.saturating_sub(a.frame),
         min_coarse_correspondences: Some(config.min_correspondences),
+        coarse: Some(coarse),
     };
     let mut timings = StageTimings::default();
     let pair = register_pair(
         reference,
         current,
         &guess,
-        &options,
+        options,
         registration,
         calibration,
         &mut timings,
@@ -729,7 +723,6 @@ fn verify(
         icp_iterations,
         edge,
         cpu: VerificationCpu {
-            coarse_ms: timings.match_ms + timings.ransac_ms + timings.wls_ms,
             icp_ms: timings.icp_ms,
             ..VerificationCpu::default()
         },

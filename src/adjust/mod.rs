@@ -27,6 +27,8 @@ pub mod vocabulary;
 use std::collections::BTreeMap;
 use std::time::Instant;
 
+use crate::registration::ms_since;
+
 use serde::{Deserialize, Serialize};
 use tracing::{info, warn};
 
@@ -210,10 +212,6 @@ fn frame_at(times: &[f64], t: f64) -> Option<usize> {
     (k < times.len() && (times[k] - t).abs() <= SAME_FRAME_S).then_some(k)
 }
 
-fn ms(t: Instant) -> f64 {
-    t.elapsed().as_secs_f64() * 1e3
-}
-
 /// Runs the post-session stage and writes its outputs.
 pub fn run(input: &PostSessionInput<'_>) -> Result<PostSession, PostSessionError> {
     let start = Instant::now();
@@ -316,7 +314,7 @@ pub fn run(input: &PostSessionInput<'_>) -> Result<PostSession, PostSessionError
             ..RecoveryStats::default()
         }
     };
-    let recovery_ms = ms(t);
+    let recovery_ms = ms_since(t);
     let station_list: Vec<Station> = stations.values().copied().collect();
     // The session's features, renumbered by the recording's frames.
     let features: loop_closure::FeatureCache = input
@@ -421,7 +419,7 @@ pub fn run(input: &PostSessionInput<'_>) -> Result<PostSession, PostSessionError
         }
         _ => {}
     }
-    let adjustment_ms = ms(t);
+    let adjustment_ms = ms_since(t);
     // 4. Every frame's pose: stations as adjusted; other frames with an
     // odometry pose follow the station before them (or after, at the start);
     // frames with none are interpolated between their neighbours.
@@ -523,7 +521,7 @@ pub fn run(input: &PostSessionInput<'_>) -> Result<PostSession, PostSessionError
     let map_frames = map::select_frames(&map_frames, input.map);
     let (voxels, fusion) = map::fuse(reader, &map_frames, input.calibration, input.map, threads);
     let map_points = voxels.write_ply(&out.map(), input.map.remove_isolated, threads)?;
-    let map_ms = ms(t);
+    let map_ms = ms_since(t);
     info!(
         "map: {} points from {} frames at {} m voxels → {}",
         map_points,
@@ -560,7 +558,7 @@ pub fn run(input: &PostSessionInput<'_>) -> Result<PostSession, PostSessionError
             loop_closure: loop_timings,
             adjustment_ms,
             map_ms,
-            total_ms: ms(start),
+            total_ms: ms_since(start),
         },
     };
     Ok(post)
@@ -593,12 +591,7 @@ fn close(
     let mut preparer = Preparer::new(input.registration.clone(), input.calibration.clone());
     let ready = |k: usize, preparer: &mut Preparer| -> Result<_, PostSessionError> {
         let frame = input.reader.read(k)?;
-        let prepared = preparer.prepare(&frame);
-        Ok(crate::registration::RegistrationFrame::from_prepared(
-            prepared,
-            frame.timestamp.0,
-            &mut StageTimings::default(),
-        ))
+        Ok(preparer.registration_frame(&frame, None, &mut StageTimings::default()))
     };
     let (ra, rb) = (ready(a, &mut preparer)?, ready(b, &mut preparer)?);
     let guess = sa.world_from_camera.inverse() * sb.world_from_camera;
@@ -606,9 +599,10 @@ fn close(
         &ra,
         &rb,
         &guess,
-        &PairOptions {
+        PairOptions {
             frames_apart: a.abs_diff(b),
             min_coarse_correspondences: None,
+            coarse: None,
         },
         input.registration,
         input.calibration,

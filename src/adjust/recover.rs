@@ -88,16 +88,11 @@ pub fn recover(
     // The last frame made ready, kept for a run of consecutive drops.
     let mut cached: Option<RegistrationFrame> = None;
     let ready = |k: usize, preparer: &mut Preparer, cached: &mut Option<RegistrationFrame>| {
-        if cached.as_ref().is_some_and(|f| f.index == k) {
-            return cached.take().ok_or_else(|| "cache".to_string());
+        if let Some(f) = cached.take_if(|f| f.index == k) {
+            return Ok(f);
         }
         let frame = reader.read(k).map_err(|e| e.to_string())?;
-        let prepared = preparer.prepare(&frame);
-        Ok(RegistrationFrame::from_prepared(
-            prepared,
-            frame.timestamp.0,
-            &mut StageTimings::default(),
-        ))
+        Ok(preparer.registration_frame(&frame, None, &mut StageTimings::default()))
     };
     for &k in &frames {
         let t = reader.timestamp(k);
@@ -142,12 +137,13 @@ pub fn recover(
             let options = PairOptions {
                 frames_apart: k.abs_diff(anchor.frame),
                 min_coarse_correspondences: None,
+                coarse: None,
             };
             let pair = register_pair(
                 &reference,
                 &current,
                 &guess,
-                &options,
+                options,
                 registration,
                 calibration,
                 &mut StageTimings::default(),

@@ -35,8 +35,8 @@ use self::coarse::{CoarseConfig, FrameFeatures};
 use self::icp::IcpConfig;
 pub use self::icp::IcpStats;
 pub use self::pair::{
-    register_pair, CoarseReport, PairOptions, PairResult, RegistrationFailure, RegistrationFrame,
-    RelativePose, WeightingComparison,
+    register_pair, CoarseReport, CoarseStep, PairOptions, PairResult, RegistrationFailure,
+    RegistrationFrame, RelativePose, WeightingComparison,
 };
 use self::sift::scale_space::Plane;
 use self::sift::Sift;
@@ -415,6 +415,23 @@ impl Preparer {
         }
     }
 
+    /// One frame ready to be either side of [`register_pair`]: prepared
+    /// with `features` when they were computed earlier, else with its own;
+    /// the stage times go into `timings`.
+    pub fn registration_frame(
+        &mut self,
+        frame: &Frame,
+        features: Option<std::sync::Arc<FrameFeatures>>,
+        timings: &mut StageTimings,
+    ) -> RegistrationFrame {
+        let prepared = match features {
+            Some(f) => self.prepare_with(frame, Some(f)),
+            None => self.prepare(frame),
+        };
+        *timings = prepared.timings.clone();
+        RegistrationFrame::from_prepared(prepared, frame.timestamp.0, timings)
+    }
+
     /// Makes one frame ready for [`Registrar::register`].
     pub fn prepare(&mut self, frame: &Frame) -> PreparedFrame {
         let start = Instant::now();
@@ -515,12 +532,13 @@ impl Registrar {
         let options = PairOptions {
             frames_apart: current.index.saturating_sub(reference.frame.index),
             min_coarse_correspondences: None,
+            coarse: None,
         };
         let pair = register_pair(
             &reference.frame,
             &current,
             &guess,
-            &options,
+            options,
             &self.config,
             &self.calibration,
             &mut timings,

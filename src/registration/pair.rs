@@ -158,7 +158,7 @@ impl PairResult {
 }
 
 /// What the caller knows about the pair.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct PairOptions {
     /// Frame intervals between the two frames: the motion limits
     /// (`max_translation_per_frame_m`, `max_rotation_per_frame_deg`) scale with it.
@@ -168,6 +168,10 @@ pub struct PairOptions {
     /// guess is only the drifting odometry, and the keypoints are the
     /// evidence that the two views show the same place).
     pub min_coarse_correspondences: Option<usize>,
+    /// The pair's coarse step, when the caller ran it already on the two
+    /// frames' features ([`CoarseStep::run`], e.g. to gate a loop candidate
+    /// before building its clouds): it is used as it is, not run again.
+    pub coarse: Option<CoarseStep>,
 }
 
 /// The weight model of `mode` for this calibration (§2.2.1.6).
@@ -193,7 +197,7 @@ pub fn register_pair(
     reference: &RegistrationFrame,
     current: &RegistrationFrame,
     guess: &Pose,
-    options: &PairOptions,
+    options: PairOptions,
     config: &RegistrationConfig,
     calibration: &Calibration,
     timings: &mut StageTimings,
@@ -209,22 +213,26 @@ pub fn register_pair(
         icp: None,
         weighting: None,
     };
-    // The coarse step (§2.2.1).
-    let coarse = match (&reference.features, &current.features) {
-        (Some(r), Some(c)) => {
-            let (result, report) = coarse_step(r, c, config, calibration, timings);
-            out.coarse = Some(report);
-            Some(result)
-        }
-        _ => None,
-    };
-    let coarse_ok = coarse.as_ref().and_then(|c| c.as_ref().ok());
+    // The coarse step (§2.2.1), unless the caller ran it.
+    let coarse = options
+        .coarse
+        .or_else(|| match (&reference.features, &current.features) {
+            (Some(r), Some(c)) => Some(CoarseStep::run(r, c, config, calibration, timings)),
+            _ => None,
+        });
     if let Some(needed) = options.min_coarse_correspondences {
-        if let Err(failure) = coarse_gate(coarse.as_ref(), needed) {
+        let gate = coarse
+            .as_ref()
+            .map_or_else(|| Err(CoarseStep::missing(needed)), |c| c.require(needed));
+        if let Err(failure) = gate {
+            out.coarse = coarse.map(|c| c.report);
             out.outcome = Err(failure);
             return out;
         }
     }
+    let (coarse, report) = coarse.map(|c| (c.result, c.report)).unzip();
+    out.coarse = report;
+    let coarse_ok = coarse.as_ref().and_then(|c| c.as_ref().ok());
     if let Some(c) = coarse_ok {
         if !c.alternatives.is_empty() {
             out.weighting = Some(WeightingComparison {
@@ -288,72 +296,67 @@ pub fn register_pair(
     out
 }
 
-/// The coarse step of a pair and its report.
-fn coarse_step(
-    reference: &FrameFeatures,
-    current: &FrameFeatures,
-    config: &RegistrationConfig,
-    calibration: &Calibration,
-    timings: &mut StageTimings,
-) -> (Result<CoarseResult, CoarseFailure>, CoarseReport) {
-    let mut stats = CoarseStats::default();
-    let result = coarse::register(
-        reference,
-        current,
-        &config.coarse,
-        &|mode| weight_model(config, calibration, mode),
-        &mut stats,
-        timings,
-    );
-    let report = CoarseReport {
-        stats,
-        failure: result.as_ref().err().cloned(),
-        keypoint_rms_coarse_m: None,
-        keypoint_rms_icp_m: None,
-        icp_mahalanobis2: None,
-        geometric_rms_coarse_m: None,
-        geometric_rms_icp_m: None,
-    };
-    (result, report)
+/// The coarse step of a pair (§2.2.1) on the two frames' features, and its
+/// report.
+#[derive(Debug, Clone)]
+pub struct CoarseStep {
+    result: Result<CoarseResult, CoarseFailure>,
+    report: CoarseReport,
 }
 
-/// [`PairOptions::min_coarse_correspondences`]: the coarse step solved with
-/// at least `needed` correspondences.
-fn coarse_gate(
-    coarse: Option<&Result<CoarseResult, CoarseFailure>>,
-    needed: usize,
-) -> Result<(), RegistrationFailure> {
-    let solved = coarse.and_then(|c| c.as_ref().ok());
-    let correspondences = solved.map_or(0, |c| c.pairs.targets.len());
-    if correspondences >= needed {
-        return Ok(());
+impl CoarseStep {
+    pub fn run(
+        reference: &FrameFeatures,
+        current: &FrameFeatures,
+        config: &RegistrationConfig,
+        calibration: &Calibration,
+        timings: &mut StageTimings,
+    ) -> Self {
+        let mut stats = CoarseStats::default();
+        let result = coarse::register(
+            reference,
+            current,
+            &config.coarse,
+            &|mode| weight_model(config, calibration, mode),
+            &mut stats,
+            timings,
+        );
+        let report = CoarseReport {
+            stats,
+            failure: result.as_ref().err().cloned(),
+            keypoint_rms_coarse_m: None,
+            keypoint_rms_icp_m: None,
+            icp_mahalanobis2: None,
+            geometric_rms_coarse_m: None,
+            geometric_rms_icp_m: None,
+        };
+        Self { result, report }
     }
-    Err(RegistrationFailure::CoarseRequired {
-        correspondences,
-        needed,
-        failure: coarse.and_then(|c| c.as_ref().err().cloned()),
-    })
-}
 
-/// The gate of [`PairOptions::min_coarse_correspondences`] on the two frames'
-/// features alone, before their clouds exist: the same coarse step and the
-/// same test [`register_pair`] applies, so that a pair that would fail it
-/// costs no cloud, cells or k-d tree.
-pub fn coarse_precheck(
-    reference: &FrameFeatures,
-    current: &FrameFeatures,
-    needed: usize,
-    config: &RegistrationConfig,
-    calibration: &Calibration,
-) -> Result<(), RegistrationFailure> {
-    let (result, _) = coarse_step(
-        reference,
-        current,
-        config,
-        calibration,
-        &mut StageTimings::default(),
-    );
-    coarse_gate(Some(&result), needed)
+    /// [`PairOptions::min_coarse_correspondences`]: solved with at least
+    /// `needed` correspondences. The same test [`register_pair`] applies, so
+    /// a caller can run it before the frames' clouds exist.
+    pub fn require(&self, needed: usize) -> Result<(), RegistrationFailure> {
+        let correspondences = self.result.as_ref().map_or(0, |c| c.pairs.targets.len());
+        if correspondences >= needed {
+            return Ok(());
+        }
+        Err(RegistrationFailure::CoarseRequired {
+            correspondences,
+            needed,
+            failure: self.result.as_ref().err().cloned(),
+        })
+    }
+
+    /// The failure of a required coarse step that could not run (a frame
+    /// without features).
+    fn missing(needed: usize) -> RegistrationFailure {
+        RegistrationFailure::CoarseRequired {
+            correspondences: 0,
+            needed,
+            failure: None,
+        }
+    }
 }
 
 /// Which pose the pair keeps: the coarse one, the ICP refinement, or ICP
