@@ -260,7 +260,8 @@ fn process(job: Job<'_>) -> Result<RunSummary, AppError> {
         job.source,
         job.calibration,
         job.register.then_some(&config.registration),
-        &config.adjust.loop_closure.keyframe_rule(),
+        &config.adjust.loop_closure,
+        &config.map,
         &config.pipeline,
         job.recorder,
         job.out,
@@ -278,7 +279,8 @@ fn process(job: Job<'_>) -> Result<RunSummary, AppError> {
             adjust: &config.adjust,
             map: &config.map,
             closures: &[],
-            features: &outcome.keyframe_features,
+            keyframes: &outcome.keyframes,
+            map_samples: &outcome.map_samples,
             out: job.out,
         })?)
     } else {
@@ -618,7 +620,8 @@ fn adjust_dir(
         adjust: &config.adjust,
         map: &config.map,
         closures: &closures,
-        features: &Default::default(),
+        keyframes: &Default::default(),
+        map_samples: &Default::default(),
         out: &out,
     })?;
     if let Ok(text) = std::fs::read_to_string(out.report()) {

@@ -25,10 +25,12 @@
 //!                              (replay waits for it; live counts any overflow as an ERROR)
 //!
 //!  (the registration thread also appends each station and odometry edge to graph.g2o,
-//!   and keeps the SIFT features of keyframes for the stage below)
+//!   and keeps for the stage below, up to a memory budget each, the keyframes made ready
+//!   for registration and the map's samples of the frames the map will fuse)
 //!
 //!  post-session (after the threads end; reads graph.g2o, odometry.tum and the recording,
-//!  so `kinectd adjust DIR` reruns it; loop checks and the map on every core):
+//!  so `kinectd adjust DIR` reruns it, reading again what a session kept; loop checks and
+//!  the map on every core):
 //!      dropped / failed frames ─register_pair─▶ stations      (adjust::recover)
 //!      keyframes ─vocabulary + pose─▶ candidates ─register_pair─▶ loop edges (adjust::loop_closure)
 //!      pose graph, sparse LM + DCS (adjust::optimize) | translations, eq. 35 (adjust::lum)

@@ -20,7 +20,8 @@ use serde::{Deserialize, Serialize};
 use tracing::{error, info, warn};
 
 use crate::adjust::graph::{chain_edge, EdgeKind, G2oWriter, GraphError, Vertex};
-use crate::adjust::loop_closure::{FeatureCache, KeyframeRule};
+use crate::adjust::loop_closure::{KeyframeCache, LoopClosureConfig};
+use crate::adjust::map::{FrameSamples, MapConfig, SessionSamples};
 use crate::calibration::Calibration;
 use crate::frame::SharedFrame;
 use crate::registration::{
@@ -120,9 +121,11 @@ pub struct PipelineOutcome {
     pub bad_frames: Vec<BadFrame>,
     /// Frames the recorder wrote, when recording.
     pub recorded: Option<usize>,
-    /// SIFT features of the keyframes, for the post-session loop closure
-    /// (the other frames' features are dropped as they go).
-    pub keyframe_features: FeatureCache,
+    /// The keyframes made ready for registration, for the post-session loop
+    /// closure (the other frames' are dropped as they go).
+    pub keyframes: KeyframeCache,
+    /// Samples of the map's frames, by frame index, for the post-session map.
+    pub map_samples: rustc_hash::FxHashMap<usize, Arc<FrameSamples>>,
     pub ending: Ending,
 }
 
@@ -138,15 +141,18 @@ struct Counters {
 
 /// Runs `source` through registration (unless `registration` is `None`),
 /// writing `odometry.tum` and `graph.g2o` as poses come, and records every
-/// frame with `recorder` when given; keeps the features of the frames
-/// `keyframes` picks. `stop` ends the run early; the frames already read
+/// frame with `recorder` when given; keeps the keyframes that
+/// `loop_closure`'s rule picks for the post-session stage (see
+/// [`KeyframeCache`]), and the samples of the frames the map will fuse
+/// ([`SessionSamples`]). `stop` ends the run early; the frames already read
 /// are still processed and recorded.
 #[allow(clippy::too_many_arguments)]
 pub fn run(
     mut source: Box<dyn FrameSource>,
     calibration: &Calibration,
     registration: Option<&RegistrationConfig>,
-    keyframes: &KeyframeRule,
+    loop_closure: &LoopClosureConfig,
+    map: &MapConfig,
     config: &PipelineConfig,
     recorder: Option<FakenectWriter>,
     out: &OutputDir,
@@ -279,14 +285,21 @@ pub fn run(
                 })
                 .map_err(|_| PipelineError::Panicked("prepare"))?;
             let mut registrar = Registrar::new(registration.clone(), calibration.clone());
+            // The map's samples are taken here: this stage has the lighter load.
+            let mut samples = SessionSamples::new(map, calibration);
             let register = std::thread::Builder::new()
                 .name("registration".into())
                 .spawn(move || {
                     for (frame, prepared) in prepared_rx {
-                        if pose_tx.send(registrar.register(&frame, prepared)).is_err() {
+                        let r = registrar.register(&frame, prepared);
+                        if r.method != Method::Failed {
+                            samples.offer(&frame, &r.world_from_camera);
+                        }
+                        if pose_tx.send(r).is_err() {
                             break;
                         }
                     }
+                    samples.samples
                 })
                 .map_err(|_| PipelineError::Panicked("registration"))?;
             Some((prepare, register))
@@ -302,16 +315,17 @@ pub fn run(
     let mut reports = Vec::new();
     let mut write_error: Option<PipelineError> = None;
     let mut failed_in_a_row = 0;
-    let mut keyframe_features = FeatureCache::default();
+    let keyframes = loop_closure.keyframe_rule();
+    let mut kept = KeyframeCache::new(loop_closure.session_cache_mb);
     let mut last_keyframe = None;
     for mut r in pose_rx {
-        let features = r.features.take();
+        let frame = r.frame.take();
         if r.method != Method::Failed
             && last_keyframe.is_none_or(|last| keyframes.is_new(&last, &r.world_from_camera))
         {
             last_keyframe = Some(r.world_from_camera);
-            if let Some(f) = features {
-                keyframe_features.insert(r.index, f);
+            if let Some(f) = frame {
+                kept.insert(r.index, f);
             }
         }
         if let (None, Some(w)) = (&write_error, odometry.as_mut()) {
@@ -364,11 +378,12 @@ pub fn run(
     }
     progress.finish();
     let wall_s = started.elapsed().as_secs_f64();
+    let mut map_samples = rustc_hash::FxHashMap::default();
     if let Some((prepare, register)) = worker_threads {
         prepare
             .join()
             .map_err(|_| PipelineError::Panicked("prepare"))?;
-        register
+        map_samples = register
             .join()
             .map_err(|_| PipelineError::Panicked("registration"))?;
     }
@@ -439,7 +454,8 @@ pub fn run(
         totals,
         bad_frames,
         recorded,
-        keyframe_features,
+        keyframes: kept,
+        map_samples,
         ending,
     })
 }

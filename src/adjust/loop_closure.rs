@@ -31,10 +31,16 @@
 //!    finite, positive-definite information of condition below
 //!    `max_information_condition`.
 //!
-//! Frames are read twice: once for the keyframes' SIFT features (all of them
-//! are needed before the vocabulary exists), and again, only for keyframes
-//! that take part in a verification, for their clouds.
+//! After a session, the keyframes come from the session itself: the
+//! pipeline keeps each keyframe it registered, made ready for registration
+//! (SIFT features, cloud, k-d tree, cells), in a [`KeyframeCache`] of at
+//! most `session_cache_mb`; beyond that only their features. Keyframes that
+//! are not kept (all of them under `kinectd adjust`) are read from the
+//! recording: once for their SIFT features (all of them are needed before
+//! the vocabulary exists), and again, only for keyframes that take part in a
+//! verification, for their clouds.
 
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
@@ -106,6 +112,9 @@ pub struct LoopClosureConfig {
     /// Coarse correspondences a loop needs (after data snooping).
     pub min_correspondences: usize,
     pub max_information_condition: f64,
+    /// Memory for the keyframes the session keeps ready for verification;
+    /// past it, only their features are kept and the rest is read again.
+    pub session_cache_mb: usize,
     pub vocabulary: VocabularyConfig,
 }
 
@@ -127,6 +136,7 @@ impl Default for LoopClosureConfig {
             max_loops_per_keyframe: 1,
             min_correspondences: 20,
             max_information_condition: 1e10,
+            session_cache_mb: 512,
             vocabulary: VocabularyConfig::default(),
         }
     }
@@ -236,6 +246,9 @@ pub struct LoopClosures {
     pub unreadable_keyframes: usize,
     /// Keyframes whose features came from the session.
     pub reused_features: usize,
+    /// Keyframes verified from the session's registration frames, without
+    /// reading them again.
+    pub reused_frames: usize,
     pub timings: LoopTimings,
 }
 
@@ -311,15 +324,69 @@ pub fn select_keyframes(stations: &[Station], rule: &KeyframeRule) -> Vec<usize>
 
 /// Features of keyframes kept from the session, by frame index: the
 /// post-session stage computes only the ones missing here.
-pub type FeatureCache = FxHashMap<usize, Arc<FrameFeatures>>;
+/// Keyframes a session has already made ready, by frame index: every one's
+/// features, and as many whole registration frames as fit in the budget.
+#[derive(Debug, Default)]
+pub struct KeyframeCache {
+    pub features: FxHashMap<usize, Arc<FrameFeatures>>,
+    pub frames: FxHashMap<usize, Arc<RegistrationFrame>>,
+    bytes: usize,
+    budget_bytes: usize,
+}
+
+impl KeyframeCache {
+    pub fn new(budget_mb: usize) -> Self {
+        Self {
+            budget_bytes: budget_mb.saturating_mul(1 << 20),
+            ..Self::default()
+        }
+    }
+
+    /// Keeps keyframe `index`: the whole frame while the budget lasts, its
+    /// features in any case.
+    pub fn insert(&mut self, index: usize, frame: Arc<RegistrationFrame>) {
+        if let Some(f) = frame.shared_features() {
+            self.features.insert(index, f);
+        }
+        let bytes = frame.heap_bytes();
+        if self.bytes + bytes <= self.budget_bytes {
+            self.bytes += bytes;
+            self.frames.insert(index, frame);
+        }
+    }
+
+    /// The same keyframes under other numbers (`renumber` gives each
+    /// index's new one, or None to leave it out).
+    pub fn renumbered(&self, renumber: impl Fn(usize) -> Option<usize>) -> Self {
+        Self {
+            features: self
+                .features
+                .iter()
+                .filter_map(|(i, f)| Some((renumber(*i)?, Arc::clone(f))))
+                .collect(),
+            frames: self
+                .frames
+                .iter()
+                .filter_map(|(i, f)| Some((renumber(*i)?, Arc::clone(f))))
+                .collect(),
+            bytes: self.bytes,
+            budget_bytes: self.budget_bytes,
+        }
+    }
+
+    /// Memory held by the whole frames kept, bytes (approximate).
+    pub fn frame_bytes(&self) -> usize {
+        self.bytes
+    }
+}
 
 /// Finds and verifies loop closures among the keyframes of `stations` (in
 /// time order), reading frames from `reader` on `threads` threads; features
-/// in `cached` are taken from there.
+/// and frames in `cached` are taken from there.
 pub fn find_loops(
     reader: &dyn FrameReader,
     stations: &[Station],
-    cached: &FeatureCache,
+    cached: &KeyframeCache,
     registration: &RegistrationConfig,
     calibration: &Calibration,
     config: &LoopClosureConfig,
@@ -336,7 +403,7 @@ pub fn find_loops(
         || Preparer::new(registration.clone(), calibration.clone()),
         |preparer, i| {
             let frame = kf_station[i].frame;
-            if let Some(f) = cached.get(&frame) {
+            if let Some(f) = cached.features.get(&frame) {
                 return Some(Arc::clone(f));
             }
             match reader.read(frame) {
@@ -352,7 +419,7 @@ pub fn find_loops(
     );
     let reused = kf_station
         .iter()
-        .filter(|s| cached.contains_key(&s.frame))
+        .filter(|s| cached.features.contains_key(&s.frame))
         .count();
     let unreadable_keyframes = features.iter().filter(|f| f.is_none()).count();
     timings.features_ms = ms_since(t);
@@ -397,10 +464,17 @@ pub fn find_loops(
         .collect();
     let cache = FrameCache::new(&pairs);
     let build_cpu = Mutex::new(VerificationCpu::default());
+    let reused_frames: Vec<AtomicBool> = (0..kf_station.len())
+        .map(|_| AtomicBool::new(false))
+        .collect();
     let build = |k: usize, preparer: &mut Preparer| -> Option<Arc<RegistrationFrame>> {
         cache.get_or_build(k, || {
             features[k].as_ref()?;
             let station = kf_station[k];
+            if let Some(f) = cached.frames.get(&station.frame) {
+                reused_frames[k].store(true, Ordering::Relaxed);
+                return Some(Arc::clone(f));
+            }
             let t = Instant::now();
             let frame = reader.read(station.frame).ok()?;
             let read_ms = ms_since(t);
@@ -409,7 +483,7 @@ pub fn find_loops(
             let mut cpu = build_cpu.lock().unwrap_or_else(|e| e.into_inner());
             cpu.read_ms += read_ms;
             cpu.prepare_ms += timings.total_ms + timings.kdtree_ms;
-            Some(frame)
+            Some(Arc::new(frame))
         })
     };
     let check = |a: usize, b: usize, preparer: &mut Preparer| -> Option<Verified> {
@@ -565,6 +639,10 @@ pub fn find_loops(
         vocabulary_words: vocabulary.words(),
         unreadable_keyframes,
         reused_features: reused,
+        reused_frames: reused_frames
+            .iter()
+            .filter(|r| r.load(Ordering::Relaxed))
+            .count(),
         timings,
     }
 }
@@ -753,13 +831,13 @@ impl FrameCache {
     fn get_or_build(
         &self,
         k: usize,
-        build: impl FnOnce() -> Option<RegistrationFrame>,
+        build: impl FnOnce() -> Option<Arc<RegistrationFrame>>,
     ) -> Option<Arc<RegistrationFrame>> {
         if let Some(f) = self.frames.lock().ok()?.get(&k) {
             return Some(Arc::clone(f));
         }
         // Built outside the lock; two threads may build the same frame once each.
-        let frame = Arc::new(build()?);
+        let frame = build()?;
         if let Ok(mut frames) = self.frames.lock() {
             frames.entry(k).or_insert_with(|| Arc::clone(&frame));
         }
@@ -777,5 +855,55 @@ impl FrameCache {
                 frames.remove(&k);
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::source::synthetic::{SyntheticConfig, SyntheticSource};
+
+    #[test]
+    fn the_session_cache_keeps_whole_frames_within_its_budget_and_all_features() {
+        let source = SyntheticSource::new(&SyntheticConfig::default()).unwrap();
+        let mut preparer =
+            Preparer::new(RegistrationConfig::default(), source.calibration().clone());
+        let frames: Vec<Arc<RegistrationFrame>> = (0..3)
+            .map(|k| {
+                let f = source.render(k);
+                Arc::new(preparer.registration_frame(&f, None, &mut StageTimings::default()))
+            })
+            .collect();
+        // A frame holds its cloud: hundreds of kilobytes, not a few.
+        let sizes: Vec<usize> = frames.iter().map(|f| f.heap_bytes()).collect();
+        assert!(sizes.iter().all(|&b| b > 200_000), "{sizes:?}");
+        let fill = |budget_mb: usize| {
+            let mut cache = KeyframeCache::new(budget_mb);
+            for (k, f) in frames.iter().enumerate() {
+                cache.insert(k, Arc::clone(f));
+            }
+            cache
+        };
+        let none = fill(0);
+        assert_eq!(
+            (none.features.len(), none.frames.len(), none.frame_bytes()),
+            (3, 0, 0)
+        );
+        let all = fill(1024);
+        assert_eq!((all.features.len(), all.frames.len()), (3, 3));
+        assert_eq!(all.frame_bytes(), sizes.iter().sum::<usize>());
+        // Room for the first frame only: the others keep their features.
+        let mb = (sizes[0] + sizes[1] - 1) >> 20;
+        if mb << 20 >= sizes[0] {
+            let one = fill(mb);
+            assert!(one.frame_bytes() <= mb << 20);
+            assert!(one.frames.contains_key(&0) && !one.frames.contains_key(&1));
+            assert_eq!(one.features.len(), 3);
+        }
+        let renumbered = all.renumbered(|k| (k != 1).then_some(k + 10));
+        let mut keys: Vec<usize> = renumbered.frames.keys().copied().collect();
+        keys.sort_unstable();
+        assert_eq!(keys, [10, 12]);
+        assert_eq!(renumbered.features.len(), 2);
     }
 }

@@ -16,6 +16,7 @@
 
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::Instant;
 
 use nalgebra::Point3;
@@ -51,6 +52,9 @@ pub struct MapConfig {
     /// frames add the same surfaces from the same view again.
     pub min_motion_m: f64,
     pub min_motion_deg: f64,
+    /// Memory for the samples of the map's frames kept while a session runs;
+    /// past it, the post-session map reads the frames again.
+    pub session_cache_mb: usize,
 }
 
 impl Default for MapConfig {
@@ -64,6 +68,7 @@ impl Default for MapConfig {
             remove_isolated: true,
             min_motion_m: 0.02,
             min_motion_deg: 2.0,
+            session_cache_mb: 512,
         }
     }
 }
@@ -138,6 +143,83 @@ fn split(x: i32, y: i32, z: i32) -> (u64, usize) {
         | ((y & BLOCK_MASK) as usize) << BLOCK_SHIFT
         | ((z & BLOCK_MASK) as usize) << (2 * BLOCK_SHIFT);
     (block, local)
+}
+
+/// What the map takes from one frame: every `stride_px`-th depth pixel in
+/// both directions, its depth in metres within `[min_depth_m, max_depth_m]`
+/// (0: none) and its colour. All of fusion that needs the images, so that a
+/// session can keep these instead of reading the frame again (540 KB for a
+/// 640 × 480 frame at stride 2, against 1.5 MB of images).
+#[derive(Debug, Clone)]
+pub struct FrameSamples {
+    /// Of the depth image.
+    width: usize,
+    height: usize,
+    stride: usize,
+    /// Row by row over the sampled pixels.
+    z: Vec<f32>,
+    color: Vec<[u8; 3]>,
+}
+
+impl FrameSamples {
+    /// The samples of `frame`; `projector` is kept between frames.
+    pub fn of(
+        frame: &Frame,
+        calibration: &Calibration,
+        config: &MapConfig,
+        projector: &mut Option<BackProjector>,
+    ) -> Self {
+        let p = match projector.take() {
+            Some(p) if p.fits(&frame.depth) => p,
+            _ => BackProjector::new(calibration, frame.depth.width, frame.depth.height),
+        };
+        let (w, h) = (frame.depth.width, frame.depth.height);
+        let stride = config.stride_px.max(1);
+        let (min_m, max_m) = (config.min_depth_m as f32, config.max_depth_m as f32);
+        let n = w.div_ceil(stride) * h.div_ceil(stride);
+        let mut z = Vec::with_capacity(n);
+        let mut color = Vec::with_capacity(n);
+        for v in (0..h).step_by(stride) {
+            for u in (0..w).step_by(stride) {
+                let i = v * w + u;
+                let d = p.depth_m(&frame.depth, i);
+                let point = p.rays().point(i, d);
+                let c = (d >= min_m && d <= max_m && d > 0.0 && point.x.is_finite())
+                    .then(|| {
+                        color_of(
+                            calibration,
+                            &frame.rgb,
+                            &[point.x, point.y, point.z],
+                            i as u32,
+                            w,
+                        )
+                    })
+                    .flatten();
+                match c {
+                    Some(c) => {
+                        z.push(d);
+                        color.push(c);
+                    }
+                    None => {
+                        z.push(0.0);
+                        color.push([0; 3]);
+                    }
+                }
+            }
+        }
+        *projector = Some(p);
+        Self {
+            width: w,
+            height: h,
+            stride,
+            z,
+            color,
+        }
+    }
+
+    pub fn heap_bytes(&self) -> usize {
+        self.z.len() * (std::mem::size_of::<f32>() + 3)
+    }
 }
 
 /// A voxel grid of coloured points.
@@ -308,48 +390,50 @@ impl VoxelMap {
         calibration: &Calibration,
         config: &MapConfig,
     ) {
+        let samples = FrameSamples::of(frame, calibration, config, &mut self.projector);
+        self.add_samples(&samples, world_from_camera, calibration, config);
+    }
+
+    /// Fuses a frame's samples (see [`FrameSamples`]) at `world_from_camera`.
+    pub fn add_samples(
+        &mut self,
+        samples: &FrameSamples,
+        world_from_camera: &Pose,
+        calibration: &Calibration,
+        config: &MapConfig,
+    ) {
         let projector = match self.projector.take() {
-            Some(p) if p.fits(&frame.depth) => p,
-            _ => BackProjector::new(calibration, frame.depth.width, frame.depth.height),
+            Some(p) if p.rays().width == samples.width && p.rays().height == samples.height => p,
+            _ => BackProjector::new(calibration, samples.width, samples.height),
         };
-        let (w, h) = (frame.depth.width, frame.depth.height);
-        let stride = config.stride_px.max(1);
-        let (min_m, max_m) = (config.min_depth_m as f32, config.max_depth_m as f32);
         let rotation = world_from_camera
             .rotation
             .to_rotation_matrix()
             .into_inner()
             .cast::<f32>();
         let translation = world_from_camera.translation.vector.cast::<f32>();
-        for v in (0..h).step_by(stride) {
-            for u in (0..w).step_by(stride) {
-                let i = v * w + u;
-                let z = projector.depth_m(&frame.depth, i);
-                if !(z >= min_m && z <= max_m && z > 0.0) {
-                    continue;
-                }
-                let p = projector.rays().point(i, z);
-                if !p.x.is_finite() {
-                    continue;
-                }
-                let Some(c) = color_of(calibration, &frame.rgb, &[p.x, p.y, p.z], i as u32, w)
-                else {
-                    continue;
-                };
-                let world = rotation * p + translation;
-                // Inverse variance of eq. 20, relative to 1 m: (1/Z)⁴.
-                let weight = if config.noise_weighting {
-                    let inv = 1.0 / z;
-                    (inv * inv) * (inv * inv)
-                } else {
-                    1.0
-                };
-                self.insert_weighted(
-                    &Point3::new(f64::from(world.x), f64::from(world.y), f64::from(world.z)),
-                    c,
-                    weight,
-                );
+        let stride = samples.stride;
+        let columns = samples.width.div_ceil(stride);
+        for (s, (&z, &c)) in samples.z.iter().zip(&samples.color).enumerate() {
+            if z <= 0.0 {
+                continue;
             }
+            let (row, column) = (s / columns, s % columns);
+            let i = row * stride * samples.width + column * stride;
+            let p = projector.rays().point(i, z);
+            let world = rotation * p + translation;
+            // Inverse variance of eq. 20, relative to 1 m: (1/Z)⁴.
+            let weight = if config.noise_weighting {
+                let inv = 1.0 / z;
+                (inv * inv) * (inv * inv)
+            } else {
+                1.0
+            };
+            self.insert_weighted(
+                &Point3::new(f64::from(world.x), f64::from(world.y), f64::from(world.z)),
+                c,
+                weight,
+            );
         }
         self.projector = Some(projector);
         self.frames += 1;
@@ -462,33 +546,91 @@ impl VoxelMap {
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct FusionStats {
     pub frames: usize,
+    /// Of them, fused from the samples the session kept (not read again).
+    pub frames_from_session: usize,
     pub unreadable_frames: usize,
     pub voxels: usize,
     pub wall_ms: f64,
 }
 
+impl MapConfig {
+    /// True when a frame at `pose` is fused after the last fused one at `last`.
+    fn moved(&self, last: &Pose, pose: &Pose) -> bool {
+        let d = last.inverse() * pose;
+        d.translation.vector.norm() >= self.min_motion_m
+            || d.rotation.angle().to_degrees() >= self.min_motion_deg
+    }
+}
+
 /// The frames of `poses` (in time order) that the map fuses: the first, then
-/// each that moved `min_motion_m` or turned `min_motion_deg` from the last kept.
-pub fn select_frames(poses: &[(usize, Pose)], config: &MapConfig) -> Vec<(usize, Pose)> {
-    let mut out: Vec<(usize, Pose)> = Vec::with_capacity(poses.len());
+/// each that moved `min_motion_m` or turned `min_motion_deg` from the last
+/// kept. Given the odometry, it picks what [`SessionSamples`] picked live.
+pub fn select_frames(poses: &[(usize, Pose)], config: &MapConfig) -> Vec<usize> {
+    let mut out = Vec::with_capacity(poses.len());
+    let mut last: Option<Pose> = None;
     for &(k, p) in poses {
-        let keep = out.last().is_none_or(|(_, last)| {
-            let d = last.inverse() * p;
-            d.translation.vector.norm() >= config.min_motion_m
-                || d.rotation.angle().to_degrees() >= config.min_motion_deg
-        });
-        if keep {
-            out.push((k, p));
+        if last.is_none_or(|last| config.moved(&last, &p)) {
+            last = Some(p);
+            out.push(k);
         }
     }
     out
 }
 
+/// The map's frames picked while a session runs, by the rule of
+/// [`select_frames`] on the odometry, with their [`FrameSamples`] kept up to
+/// `session_cache_mb`: the post-session map then fuses them without
+/// reading the recording again.
+pub struct SessionSamples {
+    config: MapConfig,
+    calibration: Calibration,
+    last: Option<Pose>,
+    projector: Option<BackProjector>,
+    bytes: usize,
+    budget_bytes: usize,
+    /// By the session's frame index.
+    pub samples: FxHashMap<usize, Arc<FrameSamples>>,
+}
+
+impl SessionSamples {
+    pub fn new(config: &MapConfig, calibration: &Calibration) -> Self {
+        Self {
+            config: config.clone(),
+            calibration: calibration.clone(),
+            last: None,
+            projector: None,
+            bytes: 0,
+            budget_bytes: config.session_cache_mb.saturating_mul(1 << 20),
+            samples: FxHashMap::default(),
+        }
+    }
+
+    /// A frame registered at `world_from_camera` (odometry): kept when it is
+    /// one of the map's frames and the budget allows.
+    pub fn offer(&mut self, frame: &Frame, world_from_camera: &Pose) {
+        if self
+            .last
+            .is_some_and(|last| !self.config.moved(&last, world_from_camera))
+        {
+            return;
+        }
+        self.last = Some(*world_from_camera);
+        if self.bytes >= self.budget_bytes {
+            return;
+        }
+        let s = FrameSamples::of(frame, &self.calibration, &self.config, &mut self.projector);
+        self.bytes += s.heap_bytes();
+        self.samples.insert(frame.index, Arc::new(s));
+    }
+}
+
 /// Fuses the frames `poses` lists (frame index in `reader`, `world_from_camera`)
-/// on `threads` threads.
+/// on `threads` threads, taking those in `cached` (by the same index) from
+/// there instead of reading them.
 pub fn fuse(
     reader: &dyn FrameReader,
     poses: &[(usize, Pose)],
+    cached: &FxHashMap<usize, Arc<FrameSamples>>,
     calibration: &Calibration,
     config: &MapConfig,
     threads: usize,
@@ -500,6 +642,10 @@ pub fn fuse(
         || VoxelMap::new(config.voxel_m),
         |map, i| {
             let (index, pose) = poses[i];
+            if let Some(s) = cached.get(&index) {
+                map.add_samples(s, &pose, calibration, config);
+                return true;
+            }
             match reader.read(index) {
                 Ok(frame) => {
                     map.add_frame(&frame, &pose, calibration, config);
@@ -519,6 +665,7 @@ pub fn fuse(
     }
     let stats = FusionStats {
         frames: map.frames,
+        frames_from_session: poses.iter().filter(|(k, _)| cached.contains_key(k)).count(),
         unreadable_frames: read.iter().filter(|ok| !**ok).count(),
         voxels: map.len(),
         wall_ms: t.elapsed().as_secs_f64() * 1e3,

@@ -25,6 +25,8 @@ pub mod sparse;
 pub mod vocabulary;
 
 use std::collections::BTreeMap;
+
+use rustc_hash::FxHashMap;
 use std::time::Instant;
 
 use crate::registration::ms_since;
@@ -167,6 +169,9 @@ pub struct PostSession {
     pub interpolated_frames: usize,
     pub recovery: RecoveryStats,
     pub keyframes: usize,
+    /// Keyframes whose SIFT features, and whose whole registration frames,
+    /// came from the session instead of being read again.
+    pub keyframes_from_session: FromSession,
     pub vocabulary_words: usize,
     pub odometry_edges: usize,
     pub loop_edges: usize,
@@ -185,6 +190,13 @@ pub struct PostSession {
     pub timings_ms: PostTimings,
 }
 
+/// See [`PostSession::keyframes_from_session`].
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct FromSession {
+    pub features: usize,
+    pub frames: usize,
+}
+
 /// What the post-session stage reads.
 pub struct PostSessionInput<'a> {
     /// The recording's frames.
@@ -197,7 +209,9 @@ pub struct PostSessionInput<'a> {
     pub closures: &'a [(usize, usize)],
     /// Keyframe features the session computed already, by the session's
     /// frame index (= vertex id in `graph.g2o`).
-    pub features: &'a loop_closure::FeatureCache,
+    pub keyframes: &'a loop_closure::KeyframeCache,
+    /// Samples of the map's frames the session kept, by the session's frame index.
+    pub map_samples: &'a FxHashMap<usize, std::sync::Arc<map::FrameSamples>>,
     /// Where `graph.g2o` and `odometry.tum` are, and the outputs go.
     pub out: &'a OutputDir,
 }
@@ -317,17 +331,15 @@ pub fn run(input: &PostSessionInput<'_>) -> Result<PostSession, PostSessionError
     let recovery_ms = ms_since(t);
     let station_list: Vec<Station> = stations.values().copied().collect();
     // The session's features, renumbered by the recording's frames.
-    let features: loop_closure::FeatureCache = input
-        .features
-        .iter()
-        .filter_map(|(id, f)| Some((*frame_of_vertex.get(id)?, std::sync::Arc::clone(f))))
-        .collect();
+    let keyframes = input
+        .keyframes
+        .renumbered(|id| frame_of_vertex.get(&id).copied());
     // 2. Loop closures, and the closures the user named.
     let loops = (config.loop_closure.enabled && config.method != AdjustMethod::None).then(|| {
         loop_closure::find_loops(
             reader,
             &station_list,
-            &features,
+            &keyframes,
             input.registration,
             input.calibration,
             &config.loop_closure,
@@ -355,6 +367,13 @@ pub fn run(input: &PostSessionInput<'_>) -> Result<PostSession, PostSessionError
             .collect(),
         edges,
     };
+    let keyframes_from_session =
+        loops
+            .as_ref()
+            .map_or_else(FromSession::default, |l| FromSession {
+                features: l.reused_features,
+                frames: l.reused_frames,
+            });
     let (loop_edges, mut candidates, edge_candidate, keyframes, vocabulary_words, loop_timings) =
         match loops {
             Some(l) => (
@@ -513,13 +532,29 @@ pub fn run(input: &PostSessionInput<'_>) -> Result<PostSession, PostSessionError
     graph::write_g2o(&graph, &graph_path)?;
     let t = Instant::now();
     let failed_stations = odo_pose.len() - stations.len() - interpolated.len();
-    let map_frames: Vec<(usize, Pose)> = trajectory
-        .iter()
-        .filter(|(k, _)| stations.contains_key(k))
-        .map(|(&k, p)| (k, *p))
+    // The map's frames picked on the odometry, as the session picked them
+    // live, then fused at their adjusted poses.
+    let odometry_stations: Vec<(usize, Pose)> = stations
+        .values()
+        .map(|s| (s.frame, s.world_from_camera))
         .collect();
-    let map_frames = map::select_frames(&map_frames, input.map);
-    let (voxels, fusion) = map::fuse(reader, &map_frames, input.calibration, input.map, threads);
+    let map_frames: Vec<(usize, Pose)> = map::select_frames(&odometry_stations, input.map)
+        .into_iter()
+        .filter_map(|k| Some((k, *trajectory.get(&k)?)))
+        .collect();
+    let map_samples: FxHashMap<usize, std::sync::Arc<map::FrameSamples>> = input
+        .map_samples
+        .iter()
+        .filter_map(|(id, s)| Some((*frame_of_vertex.get(id)?, std::sync::Arc::clone(s))))
+        .collect();
+    let (voxels, fusion) = map::fuse(
+        reader,
+        &map_frames,
+        &map_samples,
+        input.calibration,
+        input.map,
+        threads,
+    );
     let map_points = voxels.write_ply(&out.map(), input.map.remove_isolated, threads)?;
     let map_ms = ms_since(t);
     info!(
@@ -541,6 +576,7 @@ pub fn run(input: &PostSessionInput<'_>) -> Result<PostSession, PostSessionError
         interpolated_frames: interpolated.len(),
         recovery,
         keyframes,
+        keyframes_from_session,
         vocabulary_words,
         odometry_edges,
         loop_edges: graph.edges.len() - odometry_edges,

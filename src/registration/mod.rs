@@ -257,9 +257,10 @@ pub struct FrameRegistration {
     pub points: usize,
     pub centroids: usize,
     pub timings: StageTimings,
-    /// The frame's SIFT features and keypoint points (shared, not copied),
-    /// for the post-session stage's loop closure.
-    pub features: Option<std::sync::Arc<FrameFeatures>>,
+    /// The frame made ready for registration (cloud, k-d tree, cells, SIFT
+    /// features; shared with the registrar, not copied), for the
+    /// post-session stage's loop closure.
+    pub frame: Option<std::sync::Arc<RegistrationFrame>>,
 }
 
 /// A frame made ready for registration: its cloud and cells, SIFT features
@@ -276,7 +277,7 @@ pub struct PreparedFrame {
 }
 
 struct Reference {
-    frame: RegistrationFrame,
+    frame: std::sync::Arc<RegistrationFrame>,
     world_from_ref: Pose,
 }
 
@@ -498,7 +499,8 @@ impl Registrar {
         let mut timings = prepared.timings.clone();
         let prepare_ms = timings.total_ms;
         let t = frame.timestamp.0;
-        let current = RegistrationFrame::from_prepared(prepared, t, &mut timings);
+        let current =
+            std::sync::Arc::new(RegistrationFrame::from_prepared(prepared, t, &mut timings));
         let mut out = FrameRegistration {
             index: current.index,
             timestamp: t,
@@ -514,7 +516,7 @@ impl Registrar {
             points: current.points,
             centroids: current.centroids(),
             timings: StageTimings::default(),
-            features: current.features.clone(),
+            frame: Some(std::sync::Arc::clone(&current)),
         };
         let Some(reference) = self.reference.take() else {
             self.last = Some((Pose::identity(), t));

@@ -68,6 +68,36 @@ impl RegistrationFrame {
     pub fn features(&self) -> Option<&FrameFeatures> {
         self.features.as_deref()
     }
+
+    /// The shared features, for a cache that outlives the frame.
+    pub fn shared_features(&self) -> Option<std::sync::Arc<FrameFeatures>> {
+        self.features.clone()
+    }
+
+    /// The memory the frame holds, approximately (the k-d tree's leaves
+    /// counted as a copy of the points with their item numbers).
+    pub fn heap_bytes(&self) -> usize {
+        let per_point = 2 * std::mem::size_of::<[f32; 3]>() + std::mem::size_of::<u32>() + 1;
+        let features = self.features.as_ref().map_or(0, |f| {
+            f.features.len()
+                * (std::mem::size_of::<crate::registration::sift::Keypoint>()
+                    + crate::registration::sift::descriptor::LEN
+                    + std::mem::size_of::<Option<[f32; 3]>>())
+        });
+        self.points * per_point + self.cells.len() * std::mem::size_of::<Cell>() + features
+    }
+}
+
+impl std::fmt::Debug for RegistrationFrame {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RegistrationFrame")
+            .field("index", &self.index)
+            .field("timestamp", &self.timestamp)
+            .field("points", &self.points)
+            .field("cells", &self.cells.len())
+            .field("keypoints", &self.features().map(|f| f.features.len()))
+            .finish()
+    }
 }
 
 /// Why a frame did not register.

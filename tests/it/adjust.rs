@@ -355,3 +355,53 @@ fn the_session_graph_round_trips_and_close_names_a_pair() {
     let o = kinectd(&["adjust", dir.to_str().unwrap(), "--close", "7"]);
     assert_eq!(o.status.code(), Some(64), "{}", stderr(&o));
 }
+
+#[test]
+fn what_the_session_kept_gives_the_same_result_as_reading_the_recording_again() {
+    // The replay's post-session stage verified loops on the keyframes the
+    // session kept ready and fused the map from the samples it kept;
+    // `kinectd adjust` has neither and reads every frame again.
+    let w = walk();
+    let live = report(&w.replay);
+    let post = &live["post_session"];
+    let kept_frames = post["keyframes_from_session"]["frames"].as_u64().unwrap();
+    assert!(
+        kept_frames >= 10,
+        "{kept_frames} keyframes kept by the session"
+    );
+    let fused = post["map"]["frames"].as_u64().unwrap();
+    assert_eq!(post["map"]["frames_from_session"].as_u64().unwrap(), fused);
+    let work = tempfile::tempdir().unwrap();
+    let dir = work.path().join("again");
+    copy_outputs(&dir);
+    adjust(&dir, "pose-graph");
+    let again = report(&dir);
+    let post_again = &again["post_session"];
+    assert_eq!(post_again["keyframes_from_session"]["frames"], 0);
+    assert_eq!(post_again["map"]["frames_from_session"], 0);
+    // The same loops, the same trajectory, the same map.
+    let verified = |r: &serde_json::Value| -> Vec<(u64, u64)> {
+        r["post_session"]["loop_candidates"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|c| c["verified"] == true)
+            .map(|c| (c["from"].as_u64().unwrap(), c["to"].as_u64().unwrap()))
+            .collect()
+    };
+    assert_eq!(verified(&live), verified(&again));
+    let a = read_tum(&w.replay.join("trajectory.tum")).unwrap();
+    let b = read_tum(&dir.join("trajectory.tum")).unwrap();
+    assert_eq!(a.len(), b.len());
+    for (x, y) in a.iter().zip(&b) {
+        let d = x.pose.inverse() * y.pose;
+        assert!(
+            d.translation.vector.norm() < 1e-6 && d.rotation.angle() < 1e-6,
+            "at {}: {:?}",
+            x.timestamp,
+            d
+        );
+    }
+    assert_eq!(post_again["map"]["frames"], post["map"]["frames"]);
+    assert_eq!(post_again["map_points"], post["map_points"]);
+}
