@@ -59,6 +59,18 @@ fn distance2(a: &[f32], b: &[f32]) -> f32 {
     acc.iter().sum()
 }
 
+/// The position of the smallest of `distances` (the first of equals; 0 when empty).
+#[inline]
+fn closest(distances: impl Iterator<Item = f32>) -> usize {
+    let mut best = (0, f32::INFINITY);
+    for (k, d) in distances.enumerate() {
+        if d < best.1 {
+            best = (k, d);
+        }
+    }
+    best.0
+}
+
 impl Vocabulary {
     /// Trains a tree of `branching` children per node and `depth` levels on
     /// `descriptors` (at most `max_training` of them, evenly spread), with
@@ -135,11 +147,8 @@ impl Vocabulary {
                 return n.word;
             }
             let first = n.first_child as usize;
-            node = (first..first + n.children as usize)
-                .min_by(|&a, &b| {
-                    distance2(&d, self.center(a)).total_cmp(&distance2(&d, self.center(b)))
-                })
-                .unwrap_or(first);
+            node = first
+                + closest((0..n.children as usize).map(|c| distance2(&d, self.center(first + c))));
         }
     }
 
@@ -199,9 +208,7 @@ fn kmeans(
         let mut changed = false;
         for (a, &m) in assignment.iter_mut().zip(members) {
             let p = point(m);
-            let best = (0..centers.len())
-                .min_by(|&x, &y| distance2(p, &centers[x]).total_cmp(&distance2(p, &centers[y])))
-                .unwrap_or(0);
+            let best = closest(centers.iter().map(|c| distance2(p, c)));
             changed |= best != *a;
             *a = best;
         }
