@@ -53,6 +53,7 @@ use tracing::{debug, warn};
 use super::graph::{information_from_registration, Edge, EdgeKind};
 use super::parallel::map_indexed;
 use super::vocabulary::{Database, Vocabulary};
+use super::{FromSession, MemoryBudget};
 use crate::calibration::Calibration;
 use crate::geometry::Pose;
 use crate::registration::coarse::FrameFeatures;
@@ -244,11 +245,9 @@ pub struct LoopClosures {
     pub edge_candidate: Vec<usize>,
     pub vocabulary_words: usize,
     pub unreadable_keyframes: usize,
-    /// Keyframes whose features came from the session.
-    pub reused_features: usize,
-    /// Keyframes verified from the session's registration frames, without
-    /// reading them again.
-    pub reused_frames: usize,
+    /// Keyframes whose features, and whose registration frames in a
+    /// verification, came from the session.
+    pub from_session: FromSession,
     pub timings: LoopTimings,
 }
 
@@ -322,22 +321,19 @@ pub fn select_keyframes(stations: &[Station], rule: &KeyframeRule) -> Vec<usize>
     out
 }
 
-/// Features of keyframes kept from the session, by frame index: the
-/// post-session stage computes only the ones missing here.
 /// Keyframes a session has already made ready, by frame index: every one's
 /// features, and as many whole registration frames as fit in the budget.
 #[derive(Debug, Default)]
 pub struct KeyframeCache {
     pub features: FxHashMap<usize, Arc<FrameFeatures>>,
     pub frames: FxHashMap<usize, Arc<RegistrationFrame>>,
-    bytes: usize,
-    budget_bytes: usize,
+    budget: MemoryBudget,
 }
 
 impl KeyframeCache {
     pub fn new(budget_mb: usize) -> Self {
         Self {
-            budget_bytes: budget_mb.saturating_mul(1 << 20),
+            budget: MemoryBudget::megabytes(budget_mb),
             ..Self::default()
         }
     }
@@ -348,9 +344,7 @@ impl KeyframeCache {
         if let Some(f) = frame.shared_features() {
             self.features.insert(index, f);
         }
-        let bytes = frame.heap_bytes();
-        if self.bytes + bytes <= self.budget_bytes {
-            self.bytes += bytes;
+        if self.budget.spend(frame.heap_bytes()) {
             self.frames.insert(index, frame);
         }
     }
@@ -369,14 +363,13 @@ impl KeyframeCache {
                 .iter()
                 .filter_map(|(i, f)| Some((renumber(*i)?, Arc::clone(f))))
                 .collect(),
-            bytes: self.bytes,
-            budget_bytes: self.budget_bytes,
+            budget: self.budget,
         }
     }
 
     /// Memory held by the whole frames kept, bytes (approximate).
     pub fn frame_bytes(&self) -> usize {
-        self.bytes
+        self.budget.used()
     }
 }
 
@@ -638,11 +631,13 @@ pub fn find_loops(
         edge_candidate,
         vocabulary_words: vocabulary.words(),
         unreadable_keyframes,
-        reused_features: reused,
-        reused_frames: reused_frames
-            .iter()
-            .filter(|r| r.load(Ordering::Relaxed))
-            .count(),
+        from_session: FromSession {
+            features: reused,
+            frames: reused_frames
+                .iter()
+                .filter(|r| r.load(Ordering::Relaxed))
+                .count(),
+        },
         timings,
     }
 }

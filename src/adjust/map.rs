@@ -25,6 +25,7 @@ use serde::{Deserialize, Serialize};
 use tracing::warn;
 
 use super::parallel::map_indexed;
+use super::MemoryBudget;
 use crate::calibration::Calibration;
 use crate::cloud::{color_of, BackProjector};
 use crate::frame::Frame;
@@ -183,28 +184,13 @@ impl FrameSamples {
             for u in (0..w).step_by(stride) {
                 let i = v * w + u;
                 let d = p.depth_m(&frame.depth, i);
-                let point = p.rays().point(i, d);
-                let c = (d >= min_m && d <= max_m && d > 0.0 && point.x.is_finite())
-                    .then(|| {
-                        color_of(
-                            calibration,
-                            &frame.rgb,
-                            &[point.x, point.y, point.z],
-                            i as u32,
-                            w,
-                        )
-                    })
-                    .flatten();
-                match c {
-                    Some(c) => {
-                        z.push(d);
-                        color.push(c);
-                    }
-                    None => {
-                        z.push(0.0);
-                        color.push([0; 3]);
-                    }
-                }
+                let sample = (d >= min_m && d <= max_m && d > 0.0)
+                    .then(|| p.rays().point(i, d))
+                    .filter(|q| q.x.is_finite())
+                    .and_then(|q| color_of(calibration, &frame.rgb, &[q.x, q.y, q.z], i as u32, w));
+                let (d, c) = sample.map_or((0.0, [0; 3]), |c| (d, c));
+                z.push(d);
+                color.push(c);
             }
         }
         *projector = Some(p);
@@ -218,7 +204,12 @@ impl FrameSamples {
     }
 
     pub fn heap_bytes(&self) -> usize {
-        self.z.len() * (std::mem::size_of::<f32>() + 3)
+        Self::bytes_for(self.width, self.height, self.stride)
+    }
+
+    /// What the samples of a `width` × `height` depth image at `stride` hold.
+    fn bytes_for(width: usize, height: usize, stride: usize) -> usize {
+        width.div_ceil(stride) * height.div_ceil(stride) * (std::mem::size_of::<f32>() + 3)
     }
 }
 
@@ -586,8 +577,7 @@ pub struct SessionSamples {
     calibration: Calibration,
     last: Option<Pose>,
     projector: Option<BackProjector>,
-    bytes: usize,
-    budget_bytes: usize,
+    budget: MemoryBudget,
     /// By the session's frame index.
     pub samples: FxHashMap<usize, Arc<FrameSamples>>,
 }
@@ -599,8 +589,7 @@ impl SessionSamples {
             calibration: calibration.clone(),
             last: None,
             projector: None,
-            bytes: 0,
-            budget_bytes: config.session_cache_mb.saturating_mul(1 << 20),
+            budget: MemoryBudget::megabytes(config.session_cache_mb),
             samples: FxHashMap::default(),
         }
     }
@@ -615,11 +604,14 @@ impl SessionSamples {
             return;
         }
         self.last = Some(*world_from_camera);
-        if self.bytes >= self.budget_bytes {
+        let (w, h) = (frame.depth.width, frame.depth.height);
+        if !self
+            .budget
+            .spend(FrameSamples::bytes_for(w, h, self.config.stride_px.max(1)))
+        {
             return;
         }
         let s = FrameSamples::of(frame, &self.calibration, &self.config, &mut self.projector);
-        self.bytes += s.heap_bytes();
         self.samples.insert(frame.index, Arc::new(s));
     }
 }

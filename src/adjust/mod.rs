@@ -25,9 +25,9 @@ pub mod sparse;
 pub mod vocabulary;
 
 use std::collections::BTreeMap;
+use std::time::Instant;
 
 use rustc_hash::FxHashMap;
-use std::time::Instant;
 
 use crate::registration::ms_since;
 
@@ -169,8 +169,6 @@ pub struct PostSession {
     pub interpolated_frames: usize,
     pub recovery: RecoveryStats,
     pub keyframes: usize,
-    /// Keyframes whose SIFT features, and whose whole registration frames,
-    /// came from the session instead of being read again.
     pub keyframes_from_session: FromSession,
     pub vocabulary_words: usize,
     pub odometry_edges: usize,
@@ -190,11 +188,41 @@ pub struct PostSession {
     pub timings_ms: PostTimings,
 }
 
-/// See [`PostSession::keyframes_from_session`].
+/// Keyframes whose SIFT features, and whose whole registration frames,
+/// came from the session instead of being read again.
 #[derive(Debug, Clone, Copy, Default, Serialize)]
 pub struct FromSession {
     pub features: usize,
     pub frames: usize,
+}
+
+/// Memory a session may spend on what it keeps for this stage.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct MemoryBudget {
+    used: usize,
+    limit: usize,
+}
+
+impl MemoryBudget {
+    pub fn megabytes(mb: usize) -> Self {
+        Self {
+            used: 0,
+            limit: mb.saturating_mul(1 << 20),
+        }
+    }
+
+    /// Spends `bytes` if they fit; false (nothing spent) if not.
+    pub fn spend(&mut self, bytes: usize) -> bool {
+        let fits = self.used.saturating_add(bytes) <= self.limit;
+        if fits {
+            self.used += bytes;
+        }
+        fits
+    }
+
+    pub fn used(&self) -> usize {
+        self.used
+    }
 }
 
 /// What the post-session stage reads.
@@ -367,13 +395,7 @@ pub fn run(input: &PostSessionInput<'_>) -> Result<PostSession, PostSessionError
             .collect(),
         edges,
     };
-    let keyframes_from_session =
-        loops
-            .as_ref()
-            .map_or_else(FromSession::default, |l| FromSession {
-                features: l.reused_features,
-                frames: l.reused_frames,
-            });
+    let keyframes_from_session = loops.as_ref().map(|l| l.from_session).unwrap_or_default();
     let (loop_edges, mut candidates, edge_candidate, keyframes, vocabulary_words, loop_timings) =
         match loops {
             Some(l) => (
