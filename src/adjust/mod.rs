@@ -15,6 +15,7 @@
 //!    recovered frames), and the map ([`map`], fused on all cores).
 
 pub mod graph;
+pub mod initialize;
 pub mod loop_closure;
 pub mod lum;
 pub mod map;

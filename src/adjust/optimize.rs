@@ -17,6 +17,12 @@
 //!   `s = min(1, 2Φ/(Φ + χ²))`, recomputed at every iteration. Its cost
 //!   `s²χ² + Φ(1 − s)²` equals `χ²` up to `Φ` and stays at `Φ` beyond: an edge
 //!   that the rest of the graph contradicts cannot pull harder than that.
+//! - Start: the chordal initialisation of [`initialize`] (rotations, then
+//!   translations, each a linear solve), so that a drifted odometry does not
+//!   cost a dozen iterations of slow, nonlinear progress.
+//! - Iterations: the kernel weights of a stage of graduated non-convexity
+//!   are held while Levenberg–Marquardt lowers the weighted cost; a stage
+//!   whose weights are those of the stage before is skipped.
 //! - Stations that no edge links to the fixed one (a frame whose registration
 //!   failed) are not unknowns; the caller carries them along.
 
@@ -24,6 +30,7 @@ use nalgebra::{Matrix3, Matrix6, UnitQuaternion, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
 use super::graph::{edge_error, Component, PoseGraph, StructureError};
+use super::initialize;
 use super::sparse::{BlockSystem, SolveError};
 use crate::geometry::se3::{renormalized, skew};
 use crate::geometry::Pose;
@@ -38,10 +45,22 @@ pub enum RobustKernel {
     Dcs,
 }
 
+/// Where the optimisation starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Initialization {
+    /// The stations as they are (the chained odometry).
+    Odometry,
+    /// Rotations, then translations, by linear least squares over every
+    /// edge ([`initialize::chordal`]).
+    Chordal,
+}
+
 /// Pose-graph settings (`[adjust.pose_graph]`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PoseGraphConfig {
+    pub initialization: Initialization,
     pub max_iterations: usize,
     /// Stop when an iteration lowers the cost by less than this fraction.
     pub relative_tolerance: f64,
@@ -59,11 +78,12 @@ pub struct PoseGraphConfig {
 impl Default for PoseGraphConfig {
     fn default() -> Self {
         Self {
+            initialization: Initialization::Chordal,
             max_iterations: 100,
             relative_tolerance: 1e-6,
             robust_kernel: RobustKernel::Dcs,
             dcs_phi: 10.0,
-            gnc_factor: 100.0,
+            gnc_factor: 10.0,
             reject_below_scale: 0.5,
         }
     }
@@ -145,9 +165,9 @@ fn right_jacobian_inverse(phi: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::identity() + k * 0.5 + k * k * c
 }
 
-/// The error and its Jacobians with respect to `(δt, δθ)` of both stations.
-fn linearise(z: &Pose, ti: &Pose, tj: &Pose) -> (Vector6<f64>, Matrix6<f64>, Matrix6<f64>) {
-    let e = edge_error(z, ti, tj);
+/// The Jacobians of the error `e` of edge `z` at `ti`, `tj` with respect to
+/// `(δt, δθ)` of both stations.
+fn jacobians(e: &Vector6<f64>, z: &Pose, ti: &Pose, tj: &Pose) -> (Matrix6<f64>, Matrix6<f64>) {
     let rz_t = z.rotation.to_rotation_matrix().into_inner().transpose();
     let ri = ti.rotation.to_rotation_matrix().into_inner();
     let rj = tj.rotation.to_rotation_matrix().into_inner();
@@ -162,7 +182,7 @@ fn linearise(z: &Pose, ti: &Pose, tj: &Pose) -> (Vector6<f64>, Matrix6<f64>, Mat
         .copy_from(&(-jr_inv * rj.transpose() * ri));
     b.fixed_view_mut::<3, 3>(0, 0).copy_from(&rzri);
     b.fixed_view_mut::<3, 3>(3, 3).copy_from(&jr_inv);
-    (e, a, b)
+    (a, b)
 }
 
 /// Kernel weight `s` and robust cost of an edge with `chi2`.
@@ -188,13 +208,15 @@ pub fn optimize(
     fixed: usize,
     config: &PoseGraphConfig,
 ) -> Result<OptimizeResult, OptimizeError> {
+    let component = graph.component(fixed)?;
     let Component {
         ends,
         unknown,
         unknowns: n,
         active,
         ..
-    } = graph.component(fixed)?;
+    } = &component;
+    let n = *n;
     let mut result = OptimizeResult {
         iterations: 0,
         factorizations: 0,
@@ -206,19 +228,29 @@ pub fn optimize(
         edge_scale: vec![None; graph.edges.len()],
     };
     let phi = config.dcs_phi;
-    let robust_edge =
-        |k: usize| config.robust_kernel == RobustKernel::Dcs && graph.edges[k].kind.is_loop();
-    let robust: Vec<bool> = (0..graph.edges.len()).map(robust_edge).collect();
-    let chi2_of = |k: usize, poses: &[Pose]| -> f64 {
-        let e = &graph.edges[k];
-        let (a, b) = ends[k];
-        let r = edge_error(&e.from_from_to, &poses[a], &poses[b]);
-        (r.transpose() * e.information * r)[(0, 0)]
-    };
-    let robust_cost = |poses: &[Pose]| -> f64 {
+    let robust: Vec<bool> = active
+        .iter()
+        .map(|&k| config.robust_kernel == RobustKernel::Dcs && graph.edges[k].kind.is_loop())
+        .collect();
+    // Each active edge's error and χ² at `poses`: computed once per set of
+    // stations, then shared by the cost, the kernel weights and the
+    // linearisation.
+    let errors_at = |poses: &[Pose]| -> Vec<(Vector6<f64>, f64)> {
         active
             .iter()
-            .map(|&k| kernel(chi2_of(k, poses), robust[k], phi).1)
+            .map(|&k| {
+                let e = &graph.edges[k];
+                let (a, b) = ends[k];
+                let r = edge_error(&e.from_from_to, &poses[a], &poses[b]);
+                (r, (r.transpose() * e.information * r)[(0, 0)])
+            })
+            .collect()
+    };
+    let robust_cost = |errors: &[(Vector6<f64>, f64)]| -> f64 {
+        errors
+            .iter()
+            .zip(&robust)
+            .map(|(&(_, chi2), &r)| kernel(chi2, r, phi).1)
             .sum()
     };
     // Iteratively reweighted: each iteration fixes the kernel weights s² at
@@ -226,54 +258,67 @@ pub fn optimize(
     // weighted least-squares problem. (Judging steps by the robust cost
     // itself would stall: it is flat for an edge beyond Φ, and a correct loop
     // edge starts there when the odometry has drifted far.)
-    let weights_of = |poses: &[Pose], phi: f64| -> Vec<f64> {
-        active
+    let weights_of = |errors: &[(Vector6<f64>, f64)], phi: f64| -> Vec<f64> {
+        errors
             .iter()
-            .map(|&k| kernel(chi2_of(k, poses), robust[k], phi).0.powi(2))
+            .zip(&robust)
+            .map(|(&(_, chi2), &r)| kernel(chi2, r, phi).0.powi(2))
             .collect()
     };
-    let weighted_cost = |poses: &[Pose], weights: &[f64]| -> f64 {
-        active
+    let weighted_cost = |errors: &[(Vector6<f64>, f64)], weights: &[f64]| -> f64 {
+        errors
             .iter()
             .zip(weights)
-            .map(|(&k, w)| w * chi2_of(k, poses))
+            .map(|((_, chi2), w)| w * chi2)
             .sum()
     };
+    let same_weights = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(a, b)| (a - b).abs() < 1e-4);
     let mut poses: Vec<Pose> = graph.vertices.iter().map(|v| v.world_from_camera).collect();
-    result.initial_cost = robust_cost(&poses);
+    let mut errors = errors_at(&poses);
+    result.initial_cost = robust_cost(&errors);
     if n > 0 {
+        if config.initialization == Initialization::Chordal {
+            initialize::chordal(graph, &component, &mut poses)?;
+            errors = errors_at(&poses);
+        }
         let links = active.iter().filter_map(|&k| {
             let (a, b) = ends[k];
             Some((unknown[a]?, unknown[b]?))
         });
         let mut system = BlockSystem::<6>::new(n, links)?;
-        let mut lambda = 1e-4;
+        // Marquardt's damping λ·diag(N), started near Gauss–Newton. On a long
+        // chain the smoothest modes — the drift a loop edge corrects — have
+        // eigenvalues ~1/n² of the diagonal: a λ even of 1e-4 holds them back
+        // for a dozen iterations (10,000 stations: 11 iterations from the
+        // chordal start at λ₀ = 1e-4 and ÷3, 3 at λ₀ = 1e-8 and ÷10).
+        let mut lambda = 1e-8;
         // Graduated non-convexity: start with Φ above every loop edge's χ²
         // (plain least squares, convex in the loop edges) and lower it by
         // `gnc_factor` each time the solution settles, down to `dcs_phi`. A
         // correct loop edge far from a drifted odometry then pulls the graph
         // closed before the kernel judges it; started at `dcs_phi`, the
         // kernel would switch it off on sight.
-        let largest = active
+        let largest = errors
             .iter()
-            .filter(|&&k| robust[k])
-            .map(|&k| chi2_of(k, &poses))
+            .zip(&robust)
+            .filter(|(_, &r)| r)
+            .map(|(&(_, chi2), _)| chi2)
             .fold(0.0, f64::max);
         let mut stage_phi = if config.gnc_factor > 1.0 {
             largest.max(phi)
         } else {
             phi
         };
-        let mut weights = weights_of(&poses, stage_phi);
+        let mut weights = weights_of(&errors, stage_phi);
         result.converged = false;
-        for iteration in 1..=config.max_iterations {
+        'iterations: for iteration in 1..=config.max_iterations {
             result.iterations = iteration;
-            let cost = weighted_cost(&poses, &weights);
+            let cost = weighted_cost(&errors, &weights);
             system.clear();
-            for (&k, &w) in active.iter().zip(&weights) {
+            for ((&k, &w), (r, _)) in active.iter().zip(&weights).zip(&errors) {
                 let e = &graph.edges[k];
                 let (a, b) = ends[k];
-                let (r, ja, jb) = linearise(&e.from_from_to, &poses[a], &poses[b]);
+                let (ja, jb) = jacobians(r, &e.from_from_to, &poses[a], &poses[b]);
                 let info = e.information * w;
                 let (wa, wb) = (ja.transpose() * info, jb.transpose() * info);
                 if let Some(ua) = unknown[a] {
@@ -308,56 +353,60 @@ pub fn optimize(
                         None => *p,
                     })
                     .collect();
-                let trial_cost = weighted_cost(&trial, &weights);
+                let trial_errors = errors_at(&trial);
+                let trial_cost = weighted_cost(&trial_errors, &weights);
                 if trial_cost <= cost {
                     let size = delta.iter().map(|d| d.amax()).fold(0.0, f64::max);
-                    step = Some((trial, cost - trial_cost, size));
-                    lambda = (lambda / 3.0).max(1e-12);
+                    step = Some((trial, trial_errors, cost - trial_cost, size));
+                    lambda = (lambda / 10.0).max(1e-12);
                     break;
                 }
-                lambda *= 4.0;
+                lambda *= 10.0;
             }
             // No step lowers the cost: at a minimum to working precision.
             let (decrease, size) = match step {
-                Some((trial, decrease, size)) => {
+                Some((trial, trial_errors, decrease, size)) => {
                     poses = trial;
+                    errors = trial_errors;
                     (decrease, size)
                 }
                 None => (0.0, 0.0),
             };
-            let new_weights = weights_of(&poses, stage_phi);
-            let settled = weights
-                .iter()
-                .zip(&new_weights)
-                .all(|(a, b)| (a - b).abs() < 1e-4);
+            let new_weights = weights_of(&errors, stage_phi);
+            let settled = same_weights(&weights, &new_weights);
             weights = new_weights;
             // Stages before the last only need to bring the graph near their
             // optimum for the next Φ to judge the edges: 1e-3 of the cost.
-            let tolerance = if stage_phi > phi {
-                config.relative_tolerance.max(1e-3)
-            } else {
-                config.relative_tolerance
-            };
-            let small = decrease <= tolerance * cost.max(f64::MIN_POSITIVE);
-            if (small && settled) || size < 1e-12 {
-                if stage_phi <= phi {
-                    result.converged = true;
-                    break;
+            let strict = decrease <= config.relative_tolerance * cost.max(f64::MIN_POSITIVE);
+            let small =
+                strict || (stage_phi > phi && decrease <= 1e-3 * cost.max(f64::MIN_POSITIVE));
+            let at_minimum = size < 1e-12;
+            if (small && settled) || at_minimum {
+                // Lower Φ; a stage whose weights are those of the one before
+                // is the same problem, already solved: go on to the next.
+                loop {
+                    if stage_phi <= phi {
+                        if (strict && settled) || at_minimum {
+                            result.converged = true;
+                            break 'iterations;
+                        }
+                        break;
+                    }
+                    stage_phi = (stage_phi / config.gnc_factor).max(phi);
+                    let lowered = weights_of(&errors, stage_phi);
+                    let unchanged = same_weights(&weights, &lowered);
+                    weights = lowered;
+                    if !unchanged {
+                        break;
+                    }
                 }
-                stage_phi = (stage_phi / config.gnc_factor).max(phi);
-                weights = weights_of(&poses, stage_phi);
             }
         }
     }
-    let cost = robust_cost(&poses);
-    result.final_cost = cost;
-    for &k in &active {
-        let e = &graph.edges[k];
-        let (a, b) = ends[k];
-        let r = edge_error(&e.from_from_to, &poses[a], &poses[b]);
-        let chi2 = (r.transpose() * e.information * r)[(0, 0)];
+    result.final_cost = robust_cost(&errors);
+    for ((&k, &(_, chi2)), &r) in active.iter().zip(&errors).zip(&robust) {
         result.edge_chi2[k] = Some(chi2);
-        result.edge_scale[k] = Some(kernel(chi2, robust[k], phi).0);
+        result.edge_scale[k] = Some(kernel(chi2, r, phi).0);
     }
     for (v, p) in graph.vertices.iter_mut().zip(poses) {
         v.world_from_camera = p;
@@ -378,7 +427,8 @@ mod tests {
         let z = pose_from_params(&[0.1, -0.2, 0.3, 0.5, -0.1, 0.2]);
         let ti = pose_from_params(&[0.4, 0.1, -0.7, 1.0, 2.0, -0.5]);
         let tj = ti * z * pose_from_params(&[0.02, -0.03, 0.01, 0.01, 0.02, -0.03]);
-        let (e0, a, b) = linearise(&z, &ti, &tj);
+        let e0 = edge_error(&z, &ti, &tj);
+        let (a, b) = jacobians(&e0, &z, &ti, &tj);
         let h = 1e-7;
         for k in 0..6 {
             let mut d = Vector6::zeros();
