@@ -1,107 +1,31 @@
 //! The subcommands: what `main` calls once flags are parsed.
 
 use std::path::{Path, PathBuf};
-use std::sync::atomic::AtomicBool;
-use std::sync::Arc;
 
 use serde_json::json;
 use tracing::{info, warn};
 
-use crate::adjust::{self, PostSession, PostSessionError, PostSessionInput};
-use crate::calibration::{Calibration, CalibrationError};
+pub use crate::error::AppError;
+
+use crate::adjust::{self, PostSessionInput};
+use crate::calibration::Calibration;
 use crate::cli::Command;
-use crate::config::{Config, ConfigError};
-use crate::eval::{self, EvalError};
-use crate::pipeline::{self, Ending, PipelineError};
+use crate::config::Config;
+use crate::eval;
 use crate::registration::weights::Weighting;
 use crate::session::layout::{OutputDir, CALIBRATION_FILE};
-use crate::session::manifest::{Manifest, ManifestError};
+use crate::session::manifest::Manifest;
 use crate::session::recorder::{FakenectWriter, RecorderError};
-use crate::session::report::{Report, Totals, WeightingTable};
+use crate::session::runner::{
+    self, print_post_session, print_summary, shutdown_flag, write_json, Session,
+};
+use crate::session::status::TerminalStatus;
+use crate::session::Ending;
 use crate::source::freenect::driver::{self, DriverError, FreenectSource};
 use crate::source::replay::{self, Pace, Paced};
 use crate::source::synthetic::SyntheticSource;
-use crate::source::{FrameReader, FrameSource, Limited, SourceError, SourceKind};
-use crate::trajectory::{write_tum, Stamped, TrajectoryError};
-
-/// Every way a command can fail, with its exit code (sysexits.h).
-#[derive(Debug, thiserror::Error)]
-pub enum AppError {
-    #[error("{0}")]
-    Usage(String),
-    #[error(transparent)]
-    Config(#[from] ConfigError),
-    #[error(transparent)]
-    Calibration(#[from] CalibrationError),
-    #[error(transparent)]
-    Source(#[from] SourceError),
-    #[error(transparent)]
-    Pipeline(#[from] PipelineError),
-    #[error(transparent)]
-    PostSession(#[from] PostSessionError),
-    #[error(transparent)]
-    Eval(#[from] EvalError),
-    #[error(transparent)]
-    Trajectory(#[from] TrajectoryError),
-    #[error(transparent)]
-    Recorder(#[from] RecorderError),
-    #[error(transparent)]
-    Manifest(#[from] ManifestError),
-    #[error("cannot write {}: {source}", path.display())]
-    Output {
-        path: PathBuf,
-        source: std::io::Error,
-    },
-    #[error("{what} is not built yet ({issue}). {hint}")]
-    NotBuilt {
-        what: &'static str,
-        issue: &'static str,
-        hint: &'static str,
-    },
-    #[error(transparent)]
-    Driver(#[from] DriverError),
-    #[error("the Kinect (serial {serial}) was lost: {reason}. The session in {} is finalized: every frame recorded before the loss is there, with the outputs", out.display())]
-    DeviceLost {
-        serial: String,
-        reason: String,
-        out: PathBuf,
-    },
-}
-
-impl AppError {
-    /// The process exit code: 64 usage/config, 65 bad input data, 66 input
-    /// missing, 69 unavailable (no device, no permission, or a part not
-    /// built yet), 70 internal, 73 cannot create output, 74 I/O, 75 the
-    /// device was lost during a capture (the session is saved; try again).
-    pub fn exit_code(&self) -> i32 {
-        match self {
-            AppError::Usage(_) | AppError::Config(_) => 64,
-            AppError::Calibration(CalibrationError::Read { .. }) => 66,
-            AppError::Calibration(_) => 64,
-            AppError::Source(SourceError::Io { .. })
-            | AppError::Trajectory(TrajectoryError::Read { .. }) => 66,
-            AppError::Source(_)
-            | AppError::Trajectory(_)
-            | AppError::Manifest(ManifestError::Parse { .. }) => 65,
-            AppError::Eval(EvalError::Trajectory(TrajectoryError::Read { .. })) => 66,
-            AppError::Eval(_) => 65,
-            AppError::Pipeline(PipelineError::Source(SourceError::Io { .. })) => 66,
-            AppError::Pipeline(PipelineError::Source(_)) => 65,
-            AppError::Pipeline(PipelineError::Output(_) | PipelineError::Graph(_)) => 74,
-            AppError::Pipeline(PipelineError::Panicked(_)) => 70,
-            AppError::PostSession(PostSessionError::Source(_))
-            | AppError::PostSession(PostSessionError::Graph(adjust::graph::GraphError::Format {
-                ..
-            })) => 65,
-            AppError::PostSession(PostSessionError::Input(_)) => 66,
-            AppError::PostSession(_) => 74,
-            AppError::Recorder(RecorderError::Exists { .. }) => 73,
-            AppError::Recorder(_) | AppError::Manifest(_) | AppError::Output { .. } => 74,
-            AppError::NotBuilt { .. } | AppError::Driver(_) => 69,
-            AppError::DeviceLost { .. } => 75,
-        }
-    }
-}
+use crate::source::{FrameSource, Limited, SourceKind};
+use crate::trajectory::{write_tum, Stamped};
 
 /// Runs one command.
 pub fn run(command: Command) -> Result<(), AppError> {
@@ -201,136 +125,11 @@ pub fn resolve_calibration(
     Ok(c)
 }
 
-fn calibration_json(c: &Calibration) -> serde_json::Value {
-    let values = toml::from_str::<toml::Value>(&c.to_toml())
-        .ok()
-        .and_then(|v| serde_json::to_value(v).ok())
-        .unwrap_or_default();
-    json!({ "origin": c.origin, "values": values })
-}
-
-fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<(), AppError> {
-    let text = serde_json::to_string_pretty(value).map_err(|e| AppError::Output {
-        path: path.to_owned(),
-        source: e.into(),
-    })?;
-    crate::source::pnm::write_atomically(path, text.as_bytes()).map_err(|e| AppError::Output {
-        path: path.to_owned(),
-        source: std::io::Error::other(e.to_string()),
-    })
-}
-
 fn create_dir(dir: &Path) -> Result<(), AppError> {
     std::fs::create_dir_all(dir).map_err(|source| AppError::Output {
         path: dir.to_owned(),
         source,
     })
-}
-
-/// What a processing run did.
-struct RunSummary {
-    totals: Totals,
-    post: Option<PostSession>,
-    ending: Ending,
-}
-
-/// One run of the pipeline and what goes around it.
-struct Job<'a> {
-    source: Box<dyn FrameSource>,
-    /// Opens the recorded frames for the post-session stage.
-    reopen: &'a dyn Fn() -> Result<Box<dyn FrameReader>, SourceError>,
-    calibration: &'a Calibration,
-    config: &'a Config,
-    /// False: record only (no registration, no post-session stage).
-    register: bool,
-    recorder: Option<FakenectWriter>,
-    out: &'a OutputDir,
-    stop: Arc<AtomicBool>,
-    /// Called with the number of frames recorded, when recording.
-    on_recorded: &'a dyn Fn(usize) -> Result<(), AppError>,
-    /// Device and driver figures for the report, read after the run.
-    acquisition: &'a dyn Fn() -> Option<serde_json::Value>,
-}
-
-/// Pipeline, post-session stage and report.
-fn process(job: Job<'_>) -> Result<RunSummary, AppError> {
-    let input = serde_json::to_value(job.source.info()).unwrap_or_default();
-    let config = job.config;
-    let outcome = pipeline::run(
-        job.source,
-        job.calibration,
-        job.register.then_some(&config.registration),
-        &config.adjust.loop_closure,
-        &config.map,
-        &config.pipeline,
-        job.recorder,
-        job.out,
-        job.stop,
-    )?;
-    if let Some(n) = outcome.recorded {
-        (job.on_recorded)(n)?;
-    }
-    let post = if job.register {
-        let reader = (job.reopen)()?;
-        Some(adjust::run(&PostSessionInput {
-            reader: reader.as_ref(),
-            calibration: job.calibration,
-            registration: &config.registration,
-            adjust: &config.adjust,
-            map: &config.map,
-            closures: &[],
-            keyframes: &outcome.keyframes,
-            map_samples: &outcome.map_samples,
-            out: job.out,
-        })?)
-    } else {
-        None
-    };
-    let report = Report {
-        software: format!("kinectd {}", env!("CARGO_PKG_VERSION")),
-        input,
-        calibration: calibration_json(job.calibration),
-        config: serde_json::to_value(config).unwrap_or_default(),
-        ending: outcome.ending.clone(),
-        acquisition: (job.acquisition)(),
-        totals: outcome.totals.clone(),
-        post_session: post.clone(),
-        bad_frames: outcome.bad_frames,
-        weighting_comparison: WeightingTable::build(&outcome.registrations),
-        frames: outcome.reports,
-    };
-    write_json(&job.out.report(), &report)?;
-    Ok(RunSummary {
-        totals: outcome.totals,
-        post,
-        ending: outcome.ending,
-    })
-}
-
-fn print_summary(command: &str, out: &OutputDir, s: &RunSummary) {
-    let Some(post) = &s.post else {
-        println!(
-            "kinectd {command}: {} frames recorded in {} (not registered)",
-            s.totals.frames_in,
-            out.root.display()
-        );
-        return;
-    };
-    let t = &s.totals;
-    println!(
-        "kinectd {command}: {} frames ({} registered, {} failed) at {:.1} fps; {} dropped, {} unreadable",
-        t.frames, t.registered, t.failed, t.fps, t.drops.registration_queue, t.drops.bad_frames
-    );
-    println!("outputs in {}:", out.root.display());
-    println!("  {}", out.odometry().display());
-    print_post_session(out, post);
-    println!(
-        "  {}  ({} points, {} m voxels)",
-        out.map().display(),
-        post.map_points,
-        post.map_voxel_m
-    );
-    println!("  {}", out.report().display());
 }
 
 fn replay(
@@ -374,18 +173,22 @@ fn replay(
         Pace::Recorded => Box::new(Paced::new(source)),
     };
     let reopen = || replay::open_reader(input, &config.replay);
-    let summary = process(Job {
-        source,
-        reopen: &reopen,
-        calibration: &calibration,
-        config: &config,
-        register: true,
-        recorder: None,
-        out: &out,
-        stop: interrupt_flag(),
-        on_recorded: &|_| Ok(()),
-        acquisition: &|| None,
-    })?;
+    let status = TerminalStatus::new(config.pipeline.status_interval_s);
+    let summary = runner::run(
+        Session {
+            source,
+            calibration: &calibration,
+            config: &config,
+            register: true,
+            recorder: None,
+            manifest: None,
+            out: &out,
+            stop: shutdown_flag(),
+            status: &status,
+        },
+        &reopen,
+        &|| None,
+    )?;
     print_summary("replay", &out, &summary);
     if let Some(gt) = groundtruth {
         match eval::evaluate_files(&gt, &out.trajectory(), 0.02) {
@@ -495,20 +298,22 @@ fn demo(
         out_dir.display()
     );
     let reopen = || replay::open_reader(out_dir, &config.replay);
-    let on_recorded =
-        |n: usize| -> Result<(), AppError> { Ok(manifest.save_finished(n, &out.manifest())?) };
-    let summary = process(Job {
-        source: Box::new(source),
-        reopen: &reopen,
-        calibration: &calibration,
-        config: &config,
-        register: true,
-        recorder: Some(recorder),
-        out: &out,
-        stop: interrupt_flag(),
-        on_recorded: &on_recorded,
-        acquisition: &|| None,
-    })?;
+    let status = TerminalStatus::new(config.pipeline.status_interval_s);
+    let summary = runner::run(
+        Session {
+            source: Box::new(source),
+            calibration: &calibration,
+            config: &config,
+            register: true,
+            recorder: Some(recorder),
+            manifest: Some(&manifest),
+            out: &out,
+            stop: shutdown_flag(),
+            status: &status,
+        },
+        &reopen,
+        &|| None,
+    )?;
     print_summary("demo", &out, &summary);
     let ev = eval::evaluate_files(&out.groundtruth(), &out.trajectory(), 0.02)?;
     println!(
@@ -518,38 +323,6 @@ fn demo(
     );
     println!("the recording in {} replays with `kinectd replay {} --out OTHER_DIR` or `fakenect {} PROGRAM`", out_dir.display(), out_dir.display(), out_dir.display());
     Ok(())
-}
-
-/// What the post-session stage did, for the terminal.
-fn print_post_session(out: &OutputDir, post: &PostSession) {
-    println!("  {}  ({})", out.trajectory().display(), post.note);
-    if post.recovery.missing > 0 {
-        println!(
-            "  {} frames the live registration dropped: {} registered from the recording, {} interpolated",
-            post.recovery.missing,
-            post.recovery.registered,
-            post.interpolated_frames
-        );
-    }
-    if post.recovery.retried > 0 {
-        println!(
-            "  {} frames whose live registration failed: {} registered after the session",
-            post.recovery.retried, post.recovery.retried_registered
-        );
-    }
-    if post.keyframes > 0 {
-        let verified = post.loop_candidates.iter().filter(|c| c.verified).count();
-        println!(
-            "  loop closure: {} keyframes, {} candidates, {} verified, {} kept; largest correction {:.3} m / {:.2}°",
-            post.keyframes,
-            post.loop_candidates.len(),
-            verified,
-            post.loop_edges_kept,
-            post.largest_correction_m,
-            post.largest_correction_deg
-        );
-    }
-    println!("  {}", out.graph().display());
 }
 
 /// `A:B` of `--close`.
@@ -651,18 +424,6 @@ fn adjust_dir(
     Ok(())
 }
 
-/// Set by Ctrl-C (SIGINT) or SIGTERM: the run stops, keeps what it has and
-/// writes its outputs.
-fn interrupt_flag() -> Arc<AtomicBool> {
-    let flag = Arc::new(AtomicBool::new(false));
-    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        if let Err(e) = signal_hook::flag::register(signal, Arc::clone(&flag)) {
-            warn!("cannot watch for signal {signal}: {e}; Ctrl-C will kill kinectd without saving outputs");
-        }
-    }
-    flag
-}
-
 fn capture(
     out_dir: &Path,
     calibration: Option<&Path>,
@@ -732,24 +493,26 @@ fn capture(
         seconds.map(std::time::Duration::from_secs_f64),
     );
     let reopen = || replay::open_reader(out_dir, &config.replay);
-    let on_recorded =
-        |n: usize| -> Result<(), AppError> { Ok(manifest.save_finished(n, &out.manifest())?) };
     let acquisition = || {
         let driver = stats.lock().map(|s| s.clone()).unwrap_or_default();
         Some(json!({ "device": device, "driver": driver, "config": config.acquisition }))
     };
-    let summary = process(Job {
-        source: Box::new(limited),
-        reopen: &reopen,
-        calibration: &calibration,
-        config: &config,
-        register: !no_register,
-        recorder: Some(recorder),
-        out: &out,
-        stop: interrupt_flag(),
-        on_recorded: &on_recorded,
-        acquisition: &acquisition,
-    })?;
+    let status = TerminalStatus::new(config.pipeline.status_interval_s);
+    let summary = runner::run(
+        Session {
+            source: Box::new(limited),
+            calibration: &calibration,
+            config: &config,
+            register: !no_register,
+            recorder: Some(recorder),
+            manifest: Some(&manifest),
+            out: &out,
+            stop: shutdown_flag(),
+            status: &status,
+        },
+        &reopen,
+        &acquisition,
+    )?;
     print_summary("capture", &out, &summary);
     if no_register {
         println!(

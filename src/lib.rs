@@ -55,6 +55,7 @@ pub mod calibration;
 pub mod cli;
 pub mod cloud;
 pub mod config;
+pub mod error;
 pub mod eval;
 pub mod frame;
 pub mod geometry;

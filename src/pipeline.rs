@@ -10,14 +10,13 @@
 //!   lose a frame; a frame the recorder cannot write is an ERROR and counted;
 //! - pose queue: lossless; the writer only appends a line per frame.
 
-use std::io::IsTerminal;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use crossbeam_channel::{bounded, Receiver, Sender, TrySendError};
 use serde::{Deserialize, Serialize};
-use tracing::{error, info, warn};
+use tracing::{error, warn};
 
 use crate::adjust::graph::{chain_edge, EdgeKind, G2oWriter, GraphError, Vertex};
 use crate::adjust::loop_closure::{KeyframeCache, LoopClosureConfig};
@@ -31,6 +30,8 @@ use crate::registration::{
 use crate::session::layout::OutputDir;
 use crate::session::recorder::FakenectWriter;
 use crate::session::report::{BadFrame, Drops, FrameReport, Totals};
+use crate::session::status::{Status, StatusSink};
+use crate::session::Ending;
 use crate::source::{FrameSource, SourceError};
 use crate::trajectory::{Stamped, TrajectoryError, TumWriter};
 
@@ -101,18 +102,6 @@ pub enum PipelineError {
     Panicked(&'static str),
 }
 
-/// Why the frames stopped.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-#[serde(tag = "kind", rename_all = "snake_case")]
-pub enum Ending {
-    /// The recording or walk had no more frames.
-    EndOfInput,
-    /// `stop` was set (Ctrl-C, a frame or time limit).
-    Stopped,
-    /// The live device stopped delivering frames.
-    DeviceLost { serial: String, reason: String },
-}
-
 /// Everything the run produced, for the post-session stage and the report.
 pub struct PipelineOutcome {
     pub registrations: Vec<FrameRegistration>,
@@ -157,6 +146,7 @@ pub fn run(
     recorder: Option<FakenectWriter>,
     out: &OutputDir,
     stop: Arc<AtomicBool>,
+    status: &dyn StatusSink,
 ) -> Result<PipelineOutcome, PipelineError> {
     let info = source.info().clone();
     let counters = Arc::new(Counters::default());
@@ -310,7 +300,7 @@ pub fn run(
         }
     };
 
-    let progress = Progress::new(info.frames, config.status_interval_s, info.live);
+    status.begin(info.frames, info.live);
     let mut registrations = Vec::new();
     let mut reports = Vec::new();
     let mut write_error: Option<PipelineError> = None;
@@ -354,7 +344,7 @@ pub fn run(
         }
         reports.push(FrameReport::from_registration(&r));
         registrations.push(r);
-        progress.update(&Status {
+        status.update(&Status {
             frames_in: counters.frames_in.load(Ordering::Relaxed),
             registered: registrations.len(),
             elapsed: started.elapsed(),
@@ -366,7 +356,7 @@ pub fn run(
     if !registering {
         // Only recording: report progress until the source ends.
         while !source_thread.is_finished() {
-            progress.update(&Status {
+            status.update(&Status {
                 frames_in: counters.frames_in.load(Ordering::Relaxed),
                 registered: 0,
                 elapsed: started.elapsed(),
@@ -376,7 +366,7 @@ pub fn run(
             std::thread::park_timeout(Duration::from_millis(200));
         }
     }
-    progress.finish();
+    status.finish();
     let wall_s = started.elapsed().as_secs_f64();
     let mut map_samples = rustc_hash::FxHashMap::default();
     if let Some((prepare, register)) = worker_threads {
@@ -550,93 +540,6 @@ fn enqueue(
                     }
                 }
             }
-        }
-    }
-}
-
-/// What the status line shows.
-struct Status {
-    frames_in: u64,
-    registered: usize,
-    elapsed: Duration,
-    drops: u64,
-    failed_in_a_row: usize,
-}
-
-/// A progress bar on a terminal, plain log lines otherwise.
-struct Progress {
-    bar: Option<indicatif::ProgressBar>,
-    interval: Duration,
-    last_line: Mutex<Instant>,
-    live: bool,
-}
-
-impl Progress {
-    fn new(frames: Option<usize>, interval_s: f64, live: bool) -> Self {
-        let bar = std::io::stderr().is_terminal().then(|| {
-            let bar = match frames {
-                Some(n) => indicatif::ProgressBar::new(n as u64),
-                None => indicatif::ProgressBar::new_spinner(),
-            };
-            let template = if frames.is_some() {
-                "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} frames  {msg}"
-            } else {
-                "{spinner} [{elapsed_precise}] {msg}"
-            };
-            bar.set_style(
-                indicatif::ProgressStyle::with_template(template)
-                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-            );
-            bar
-        });
-        Self {
-            bar,
-            interval: Duration::from_secs_f64(interval_s),
-            last_line: Mutex::new(Instant::now()),
-            live,
-        }
-    }
-
-    fn update(&self, s: &Status) {
-        let secs = s.elapsed.as_secs_f64().max(1e-9);
-        let tracking = match s.failed_in_a_row {
-            0 => "tracking".to_owned(),
-            n => format!("LOST tracking ({n} frames)"),
-        };
-        let msg = if self.live {
-            format!(
-                "{} in ({:.1} fps), {} registered ({:.1} fps), {} dropped, {tracking}",
-                s.frames_in,
-                s.frames_in as f64 / secs,
-                s.registered,
-                s.registered as f64 / secs,
-                s.drops
-            )
-        } else {
-            format!(
-                "{:.1} fps  {} dropped  {tracking}",
-                s.registered as f64 / secs,
-                s.drops
-            )
-        };
-        if let Some(bar) = &self.bar {
-            bar.set_position(if self.live {
-                s.frames_in
-            } else {
-                s.registered as u64
-            });
-            bar.set_message(msg);
-        } else if let Ok(mut last) = self.last_line.lock() {
-            if last.elapsed() >= self.interval {
-                *last = Instant::now();
-                info!("{msg}");
-            }
-        }
-    }
-
-    fn finish(&self) {
-        if let Some(bar) = &self.bar {
-            bar.finish();
         }
     }
 }

@@ -1,8 +1,25 @@
-//! Sessions on disk: the directory layout ([`layout`]), the lossless
+//! Sessions: the directory layout ([`layout`]), the lossless
 //! fakenect-layout recorder ([`recorder`]), the `session.toml` manifest
-//! ([`manifest`]) and the run report ([`report`]).
+//! ([`manifest`]), the run report ([`report`]), where progress goes
+//! ([`status`]) and the lifecycle every command shares ([`runner`]).
+
+use serde::Serialize;
 
 pub mod layout;
 pub mod manifest;
 pub mod recorder;
 pub mod report;
+pub mod runner;
+pub mod status;
+
+/// Why the frames stopped.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Ending {
+    /// The recording or walk had no more frames.
+    EndOfInput,
+    /// `stop` was set (Ctrl-C, a frame or time limit).
+    Stopped,
+    /// The live device stopped delivering frames.
+    DeviceLost { serial: String, reason: String },
+}

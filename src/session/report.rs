@@ -124,7 +124,7 @@ pub struct Report {
     pub calibration: serde_json::Value,
     pub config: serde_json::Value,
     /// Why the frames stopped.
-    pub ending: crate::pipeline::Ending,
+    pub ending: crate::session::Ending,
     /// Live captures: the device and the driver's counters.
     pub acquisition: Option<serde_json::Value>,
     pub totals: Totals,

@@ -1,0 +1,93 @@
+//! Every way a command can fail, and its exit code.
+
+use std::path::PathBuf;
+
+use crate::adjust::{self, PostSessionError};
+use crate::calibration::CalibrationError;
+use crate::config::ConfigError;
+use crate::eval::EvalError;
+use crate::pipeline::PipelineError;
+use crate::session::manifest::ManifestError;
+use crate::session::recorder::RecorderError;
+use crate::source::freenect::driver::DriverError;
+use crate::source::SourceError;
+use crate::trajectory::TrajectoryError;
+
+/// Every way a command can fail, with its exit code (sysexits.h).
+#[derive(Debug, thiserror::Error)]
+pub enum AppError {
+    #[error("{0}")]
+    Usage(String),
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error(transparent)]
+    Calibration(#[from] CalibrationError),
+    #[error(transparent)]
+    Source(#[from] SourceError),
+    #[error(transparent)]
+    Pipeline(#[from] PipelineError),
+    #[error(transparent)]
+    PostSession(#[from] PostSessionError),
+    #[error(transparent)]
+    Eval(#[from] EvalError),
+    #[error(transparent)]
+    Trajectory(#[from] TrajectoryError),
+    #[error(transparent)]
+    Recorder(#[from] RecorderError),
+    #[error(transparent)]
+    Manifest(#[from] ManifestError),
+    #[error("cannot write {}: {source}", path.display())]
+    Output {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{what} is not built yet ({issue}). {hint}")]
+    NotBuilt {
+        what: &'static str,
+        issue: &'static str,
+        hint: &'static str,
+    },
+    #[error(transparent)]
+    Driver(#[from] DriverError),
+    #[error("the Kinect (serial {serial}) was lost: {reason}. The session in {} is finalized: every frame recorded before the loss is there, with the outputs", out.display())]
+    DeviceLost {
+        serial: String,
+        reason: String,
+        out: PathBuf,
+    },
+}
+
+impl AppError {
+    /// The process exit code: 64 usage/config, 65 bad input data, 66 input
+    /// missing, 69 unavailable (no device, no permission, or a part not
+    /// built yet), 70 internal, 73 cannot create output, 74 I/O, 75 the
+    /// device was lost during a capture (the session is saved; try again).
+    pub fn exit_code(&self) -> i32 {
+        match self {
+            AppError::Usage(_) | AppError::Config(_) => 64,
+            AppError::Calibration(CalibrationError::Read { .. }) => 66,
+            AppError::Calibration(_) => 64,
+            AppError::Source(SourceError::Io { .. })
+            | AppError::Trajectory(TrajectoryError::Read { .. }) => 66,
+            AppError::Source(_)
+            | AppError::Trajectory(_)
+            | AppError::Manifest(ManifestError::Parse { .. }) => 65,
+            AppError::Eval(EvalError::Trajectory(TrajectoryError::Read { .. })) => 66,
+            AppError::Eval(_) => 65,
+            AppError::Pipeline(PipelineError::Source(SourceError::Io { .. })) => 66,
+            AppError::Pipeline(PipelineError::Source(_)) => 65,
+            AppError::Pipeline(PipelineError::Output(_) | PipelineError::Graph(_)) => 74,
+            AppError::Pipeline(PipelineError::Panicked(_)) => 70,
+            AppError::PostSession(PostSessionError::Source(_))
+            | AppError::PostSession(PostSessionError::Graph(adjust::graph::GraphError::Format {
+                ..
+            })) => 65,
+            AppError::PostSession(PostSessionError::Input(_)) => 66,
+            AppError::PostSession(_) => 74,
+            AppError::Recorder(RecorderError::Exists { .. }) => 73,
+            AppError::Recorder(_) | AppError::Manifest(_) | AppError::Output { .. } => 74,
+            AppError::NotBuilt { .. } | AppError::Driver(_) => 69,
+            AppError::DeviceLost { .. } => 75,
+        }
+    }
+}

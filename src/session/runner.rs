@@ -1,0 +1,267 @@
+//! The session lifecycle that `capture`, `replay`, `demo` and the service
+//! share: run the frames through the pipeline (recording them when asked),
+//! mark the manifest finished, then the post-session stage and the report.
+//!
+//! The two halves are apart ([`record`], then [`finish`]) so that the
+//! service can hand the second to its own thread and open the next session
+//! while the last one is adjusted; [`run`] does both for a command.
+//!
+//! Stopping: every session has its own stop flag. Commands pass
+//! [`shutdown_flag`], the process's one flag set by SIGINT or SIGTERM; the
+//! service sets a session's flag on `stop`, on unplug or low disk space.
+
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+use std::sync::{Arc, OnceLock};
+
+use serde_json::json;
+use tracing::warn;
+
+use crate::adjust::{self, PostSession, PostSessionInput};
+use crate::calibration::Calibration;
+use crate::config::Config;
+use crate::error::AppError;
+use crate::pipeline::{self, PipelineOutcome};
+use crate::session::layout::OutputDir;
+use crate::session::manifest::Manifest;
+use crate::session::recorder::FakenectWriter;
+use crate::session::report::{Report, Totals, WeightingTable};
+use crate::session::status::StatusSink;
+use crate::session::Ending;
+use crate::source::{FrameReader, FrameSource, SourceError};
+
+/// The process's shutdown flag, set by SIGINT (Ctrl-C) or SIGTERM: a
+/// command's session stops, keeps what it has and writes its outputs.
+/// Registered once per process.
+pub fn shutdown_flag() -> Arc<AtomicBool> {
+    static FLAG: OnceLock<Arc<AtomicBool>> = OnceLock::new();
+    Arc::clone(FLAG.get_or_init(|| {
+        let flag = Arc::new(AtomicBool::new(false));
+        for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+            if let Err(e) = signal_hook::flag::register(signal, Arc::clone(&flag)) {
+                warn!("cannot watch for signal {signal}: {e}; Ctrl-C will kill kinectd without saving outputs");
+            }
+        }
+        flag
+    }))
+}
+
+/// One session's frames: where they come from and where they go.
+pub struct Session<'a> {
+    pub source: Box<dyn FrameSource>,
+    pub calibration: &'a Calibration,
+    pub config: &'a Config,
+    /// False: record only (no registration, no post-session stage).
+    pub register: bool,
+    pub recorder: Option<FakenectWriter>,
+    /// The recording's `session.toml`, marked finished with the frame count
+    /// once the recorder is done.
+    pub manifest: Option<&'a Manifest>,
+    pub out: &'a OutputDir,
+    pub stop: Arc<AtomicBool>,
+    pub status: &'a dyn StatusSink,
+}
+
+/// What the frames gave, before the post-session stage.
+pub struct Recorded {
+    pub outcome: PipelineOutcome,
+    /// The source's description, for the report.
+    pub input: serde_json::Value,
+    pub register: bool,
+}
+
+impl Recorded {
+    pub fn ending(&self) -> &Ending {
+        &self.outcome.ending
+    }
+}
+
+/// Runs the session's frames through the pipeline; the recording is
+/// complete on disk (and its manifest finished) when this returns.
+pub fn record(session: Session<'_>) -> Result<Recorded, AppError> {
+    let input = serde_json::to_value(session.source.info()).unwrap_or_default();
+    let config = session.config;
+    let outcome = pipeline::run(
+        session.source,
+        session.calibration,
+        session.register.then_some(&config.registration),
+        &config.adjust.loop_closure,
+        &config.map,
+        &config.pipeline,
+        session.recorder,
+        session.out,
+        session.stop,
+        session.status,
+    )?;
+    if let (Some(n), Some(manifest)) = (outcome.recorded, session.manifest) {
+        manifest.save_finished(n, &session.out.manifest())?;
+    }
+    Ok(Recorded {
+        outcome,
+        input,
+        register: session.register,
+    })
+}
+
+/// What a whole session did.
+pub struct RunSummary {
+    pub totals: Totals,
+    pub post: Option<PostSession>,
+    pub ending: Ending,
+}
+
+/// What the post-session stage needs besides the frames' outcome.
+pub struct Finish<'a> {
+    /// Opens the recorded frames again.
+    pub reopen: &'a dyn Fn() -> Result<Box<dyn FrameReader>, SourceError>,
+    pub calibration: &'a Calibration,
+    pub config: &'a Config,
+    pub out: &'a OutputDir,
+    /// Device and driver figures for the report.
+    pub acquisition: Option<serde_json::Value>,
+}
+
+/// The post-session stage (when the session registered) and `report.json`.
+pub fn finish(recorded: Recorded, with: &Finish<'_>) -> Result<RunSummary, AppError> {
+    let Recorded {
+        outcome,
+        input,
+        register,
+    } = recorded;
+    let config = with.config;
+    let post = if register {
+        let reader = (with.reopen)()?;
+        Some(adjust::run(&PostSessionInput {
+            reader: reader.as_ref(),
+            calibration: with.calibration,
+            registration: &config.registration,
+            adjust: &config.adjust,
+            map: &config.map,
+            closures: &[],
+            keyframes: &outcome.keyframes,
+            map_samples: &outcome.map_samples,
+            out: with.out,
+        })?)
+    } else {
+        None
+    };
+    let report = Report {
+        software: format!("kinectd {}", env!("CARGO_PKG_VERSION")),
+        input,
+        calibration: calibration_json(with.calibration),
+        config: serde_json::to_value(config).unwrap_or_default(),
+        ending: outcome.ending.clone(),
+        acquisition: with.acquisition.clone(),
+        totals: outcome.totals.clone(),
+        post_session: post.clone(),
+        bad_frames: outcome.bad_frames,
+        weighting_comparison: WeightingTable::build(&outcome.registrations),
+        frames: outcome.reports,
+    };
+    write_json(&with.out.report(), &report)?;
+    Ok(RunSummary {
+        totals: outcome.totals,
+        post,
+        ending: outcome.ending,
+    })
+}
+
+/// [`record`], then [`finish`]: a command's whole session. `acquisition` is
+/// read after the frames have stopped.
+pub fn run(
+    session: Session<'_>,
+    reopen: &dyn Fn() -> Result<Box<dyn FrameReader>, SourceError>,
+    acquisition: &dyn Fn() -> Option<serde_json::Value>,
+) -> Result<RunSummary, AppError> {
+    let (calibration, config, out) = (session.calibration, session.config, session.out);
+    let recorded = record(session)?;
+    finish(
+        recorded,
+        &Finish {
+            reopen,
+            calibration,
+            config,
+            out,
+            acquisition: acquisition(),
+        },
+    )
+}
+
+fn calibration_json(c: &Calibration) -> serde_json::Value {
+    let values = toml::from_str::<toml::Value>(&c.to_toml())
+        .ok()
+        .and_then(|v| serde_json::to_value(v).ok())
+        .unwrap_or_default();
+    json!({ "origin": c.origin, "values": values })
+}
+
+/// Writes `value` as pretty JSON to `path`, atomically.
+pub fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<(), AppError> {
+    let text = serde_json::to_string_pretty(value).map_err(|e| AppError::Output {
+        path: path.to_owned(),
+        source: e.into(),
+    })?;
+    crate::source::pnm::write_atomically(path, text.as_bytes()).map_err(|e| AppError::Output {
+        path: path.to_owned(),
+        source: std::io::Error::other(e.to_string()),
+    })
+}
+
+/// The summary a command prints at the end.
+pub fn print_summary(command: &str, out: &OutputDir, s: &RunSummary) {
+    let Some(post) = &s.post else {
+        println!(
+            "kinectd {command}: {} frames recorded in {} (not registered)",
+            s.totals.frames_in,
+            out.root.display()
+        );
+        return;
+    };
+    let t = &s.totals;
+    println!(
+        "kinectd {command}: {} frames ({} registered, {} failed) at {:.1} fps; {} dropped, {} unreadable",
+        t.frames, t.registered, t.failed, t.fps, t.drops.registration_queue, t.drops.bad_frames
+    );
+    println!("outputs in {}:", out.root.display());
+    println!("  {}", out.odometry().display());
+    print_post_session(out, post);
+    println!(
+        "  {}  ({} points, {} m voxels)",
+        out.map().display(),
+        post.map_points,
+        post.map_voxel_m
+    );
+    println!("  {}", out.report().display());
+}
+
+/// What the post-session stage did, for the terminal.
+pub fn print_post_session(out: &OutputDir, post: &PostSession) {
+    println!("  {}  ({})", out.trajectory().display(), post.note);
+    if post.recovery.missing > 0 {
+        println!(
+            "  {} frames the live registration dropped: {} registered from the recording, {} interpolated",
+            post.recovery.missing,
+            post.recovery.registered,
+            post.interpolated_frames
+        );
+    }
+    if post.recovery.retried > 0 {
+        println!(
+            "  {} frames whose live registration failed: {} registered after the session",
+            post.recovery.retried, post.recovery.retried_registered
+        );
+    }
+    if post.keyframes > 0 {
+        let verified = post.loop_candidates.iter().filter(|c| c.verified).count();
+        println!(
+            "  loop closure: {} keyframes, {} candidates, {} verified, {} kept; largest correction {:.3} m / {:.2}°",
+            post.keyframes,
+            post.loop_candidates.len(),
+            verified,
+            post.loop_edges_kept,
+            post.largest_correction_m,
+            post.largest_correction_deg
+        );
+    }
+    println!("  {}", out.graph().display());
+}

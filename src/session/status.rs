@@ -1,0 +1,184 @@
+//! Where a running session's progress goes: a [`StatusSink`]. The terminal
+//! is one sink ([`TerminalStatus`]: a bar on a terminal, plain periodic log
+//! lines otherwise); the service's control socket and the journal read
+//! another (`daemon`'s live status). The pipeline only calls the trait.
+
+use std::io::IsTerminal;
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use tracing::info;
+
+/// A session's progress at one moment.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Status {
+    /// Frames the source delivered (recorded, when recording).
+    pub frames_in: u64,
+    /// Frames registration has finished with.
+    pub registered: usize,
+    pub elapsed: Duration,
+    /// Frames dropped from the registration queue and the record queue.
+    pub drops: u64,
+    /// Frames whose registration failed since the last one that worked.
+    pub failed_in_a_row: usize,
+}
+
+impl Status {
+    /// Frames delivered per second so far.
+    pub fn fps_in(&self) -> f64 {
+        self.frames_in as f64 / self.elapsed.as_secs_f64().max(1e-9)
+    }
+
+    /// Frames registered per second so far.
+    pub fn fps_registered(&self) -> f64 {
+        self.registered as f64 / self.elapsed.as_secs_f64().max(1e-9)
+    }
+
+    /// One line for a person: rates, drops and tracking.
+    pub fn line(&self, live: bool) -> String {
+        let tracking = match self.failed_in_a_row {
+            0 => "tracking".to_owned(),
+            n => format!("LOST tracking ({n} frames)"),
+        };
+        if live {
+            format!(
+                "{} in ({:.1} fps), {} registered ({:.1} fps), {} dropped, {tracking}",
+                self.frames_in,
+                self.fps_in(),
+                self.registered,
+                self.fps_registered(),
+                self.drops
+            )
+        } else {
+            format!(
+                "{:.1} fps  {} dropped  {tracking}",
+                self.fps_registered(),
+                self.drops
+            )
+        }
+    }
+}
+
+/// Receives a session's progress. Called from the thread that runs the
+/// session, often (once per frame): implementations keep it cheap.
+pub trait StatusSink: Sync {
+    /// The session starts: `frames` when the source knows its length, `live`
+    /// for a sensor.
+    fn begin(&self, frames: Option<usize>, live: bool);
+    fn update(&self, status: &Status);
+    /// The frames have stopped.
+    fn finish(&self);
+}
+
+/// A sink that keeps nothing.
+pub struct NoStatus;
+
+impl StatusSink for NoStatus {
+    fn begin(&self, _: Option<usize>, _: bool) {}
+    fn update(&self, _: &Status) {}
+    fn finish(&self) {}
+}
+
+/// A progress bar on a terminal, plain log lines every `interval` otherwise.
+pub struct TerminalStatus {
+    interval: Duration,
+    state: Mutex<TerminalState>,
+}
+
+struct TerminalState {
+    bar: Option<indicatif::ProgressBar>,
+    last_line: Instant,
+    live: bool,
+}
+
+impl TerminalStatus {
+    pub fn new(interval_s: f64) -> Self {
+        Self {
+            interval: Duration::from_secs_f64(interval_s),
+            state: Mutex::new(TerminalState {
+                bar: None,
+                last_line: Instant::now(),
+                live: false,
+            }),
+        }
+    }
+}
+
+impl StatusSink for TerminalStatus {
+    fn begin(&self, frames: Option<usize>, live: bool) {
+        let bar = std::io::stderr().is_terminal().then(|| {
+            let bar = match frames {
+                Some(n) => indicatif::ProgressBar::new(n as u64),
+                None => indicatif::ProgressBar::new_spinner(),
+            };
+            let template = if frames.is_some() {
+                "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} frames  {msg}"
+            } else {
+                "{spinner} [{elapsed_precise}] {msg}"
+            };
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(template)
+                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            );
+            bar
+        });
+        if let Ok(mut s) = self.state.lock() {
+            *s = TerminalState {
+                bar,
+                last_line: Instant::now(),
+                live,
+            };
+        }
+    }
+
+    fn update(&self, status: &Status) {
+        let Ok(mut s) = self.state.lock() else {
+            return;
+        };
+        let msg = status.line(s.live);
+        let live = s.live;
+        if let Some(bar) = &s.bar {
+            bar.set_position(if live {
+                status.frames_in
+            } else {
+                status.registered as u64
+            });
+            bar.set_message(msg);
+        } else if s.last_line.elapsed() >= self.interval {
+            s.last_line = Instant::now();
+            info!("{msg}");
+        }
+    }
+
+    fn finish(&self) {
+        if let Ok(s) = self.state.lock() {
+            if let Some(bar) = &s.bar {
+                bar.finish();
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_line_gives_rates_and_tracking() {
+        let s = Status {
+            frames_in: 50,
+            registered: 40,
+            elapsed: Duration::from_secs(2),
+            drops: 3,
+            failed_in_a_row: 2,
+        };
+        assert_eq!(
+            s.line(true),
+            "50 in (25.0 fps), 40 registered (20.0 fps), 3 dropped, LOST tracking (2 frames)"
+        );
+        assert_eq!(
+            s.line(false),
+            "20.0 fps  3 dropped  LOST tracking (2 frames)"
+        );
+    }
+}
