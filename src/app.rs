@@ -9,8 +9,9 @@ pub use crate::error::AppError;
 
 use crate::adjust::{self, PostSessionInput};
 use crate::calibration::Calibration;
-use crate::cli::Command;
+use crate::cli::{ClientArgs, Command};
 use crate::config::Config;
+use crate::daemon::protocol::Request;
 use crate::eval;
 use crate::registration::weights::Weighting;
 use crate::session::layout::{OutputDir, CALIBRATION_FILE};
@@ -83,12 +84,23 @@ pub fn run(command: Command) -> Result<(), AppError> {
             config.as_deref(),
         ),
         Command::Devices => devices(),
-        Command::Run { .. } => Err(AppError::NotBuilt {
-            what: "the service (`kinectd run`)",
-            issue: "the service issue, after the live driver",
-            hint: "`kinectd capture`, `kinectd replay` and `kinectd demo` work now.",
-        }),
+        Command::Run { config } => {
+            let loaded = load_config(config.as_deref())?;
+            crate::daemon::control::run(loaded, config)
+        }
+        Command::Status { client } => ask(&client, &Request::Status),
+        Command::Start { label, client } => ask(&client, &Request::Start { label }),
+        Command::Stop { client } => ask(&client, &Request::Stop),
+        Command::Sessions { client } => ask(&client, &Request::Sessions),
     }
+}
+
+/// One request to the service.
+fn ask(client: &ClientArgs, request: &Request) -> Result<(), AppError> {
+    let config = load_config(client.config.as_deref())?;
+    let socket =
+        crate::daemon::client::socket_path(client.socket.as_deref(), &config.service.socket);
+    crate::daemon::client::run(&socket, request, client.json)
 }
 
 fn load_config(path: Option<&Path>) -> Result<Config, AppError> {

@@ -78,6 +78,28 @@ pub enum Command {
         #[arg(long)]
         config: Option<PathBuf>,
     },
+    /// Ask the service for its state: device, session, frames and rates, drops, disk, last error.
+    Status {
+        #[command(flatten)]
+        client: ClientArgs,
+    },
+    /// Tell the service to start a session (its folder: `<UTC time>[-LABEL]` under storage.dir).
+    Start {
+        #[arg(long)]
+        label: Option<String>,
+        #[command(flatten)]
+        client: ClientArgs,
+    },
+    /// Tell the service to stop the running session (it is then adjusted and mapped).
+    Stop {
+        #[command(flatten)]
+        client: ClientArgs,
+    },
+    /// List the service's sessions, each with its state and outputs.
+    Sessions {
+        #[command(flatten)]
+        client: ClientArgs,
+    },
     /// ATE and RPE of a trajectory against ground truth (TUM benchmark definitions).
     Eval {
         #[arg(long)]
@@ -99,4 +121,18 @@ pub enum Command {
         #[arg(long, value_name = "A:B")]
         close: Vec<String>,
     },
+}
+
+/// What every client of the control socket takes.
+#[derive(Debug, clap::Args)]
+pub struct ClientArgs {
+    /// The control socket (default: $KINECTD_SOCKET, else service.socket of --config).
+    #[arg(long)]
+    pub socket: Option<PathBuf>,
+    /// Print the service's reply exactly, as one JSON line.
+    #[arg(long)]
+    pub json: bool,
+    /// The config whose service.socket to use.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
 }

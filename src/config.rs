@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::adjust::map::MapConfig;
 use crate::adjust::AdjustConfig;
+use crate::daemon::{ServiceConfig, StorageConfig};
 use crate::pipeline::PipelineConfig;
 use crate::registration::RegistrationConfig;
 use crate::source::freenect::driver::AcquisitionConfig;
@@ -24,6 +25,8 @@ pub struct Config {
     pub map: MapConfig,
     pub replay: ReplayConfig,
     pub synthetic: SyntheticConfig,
+    pub service: ServiceConfig,
+    pub storage: StorageConfig,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -76,6 +79,8 @@ impl Config {
                 self.replay.tum_depth_per_metre
             ));
         }
+        self.service.validate()?;
+        self.storage.validate()?;
         self.synthetic.validate()
     }
 }

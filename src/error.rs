@@ -49,6 +49,10 @@ pub enum AppError {
     },
     #[error(transparent)]
     Driver(#[from] DriverError),
+    #[error("cannot reach the service at {}: {reason}. Is `kinectd run` running (systemctl status kinectd)? --socket or KINECTD_SOCKET name another socket", socket.display())]
+    ServiceUnavailable { socket: PathBuf, reason: String },
+    #[error("the service refused: {0}")]
+    Refused(String),
     #[error("the Kinect (serial {serial}) was lost: {reason}. The session in {} is finalized: every frame recorded before the loss is there, with the outputs", out.display())]
     DeviceLost {
         serial: String,
@@ -61,7 +65,8 @@ impl AppError {
     /// The process exit code: 64 usage/config, 65 bad input data, 66 input
     /// missing, 69 unavailable (no device, no permission, or a part not
     /// built yet), 70 internal, 73 cannot create output, 74 I/O, 75 the
-    /// device was lost during a capture (the session is saved; try again).
+    /// device was lost during a capture (the session is saved; try again);
+    /// 1 the service refused a client's request (its reason is printed).
     pub fn exit_code(&self) -> i32 {
         match self {
             AppError::Usage(_) | AppError::Config(_) => 64,
@@ -86,7 +91,10 @@ impl AppError {
             AppError::PostSession(_) => 74,
             AppError::Recorder(RecorderError::Exists { .. }) => 73,
             AppError::Recorder(_) | AppError::Manifest(_) | AppError::Output { .. } => 74,
-            AppError::NotBuilt { .. } | AppError::Driver(_) => 69,
+            AppError::NotBuilt { .. }
+            | AppError::Driver(_)
+            | AppError::ServiceUnavailable { .. } => 69,
+            AppError::Refused(_) => 1,
             AppError::DeviceLost { .. } => 75,
         }
     }

@@ -46,6 +46,7 @@
 //!   adjustment (§2.3) and the map.
 //! - [`session`]: directory layout, recorder, manifest, report.
 //! - [`pipeline`]: the threads and queues above.
+//! - [`daemon`]: the service (`kinectd run`): supervisor, control socket, systemd.
 //! - [`eval`]: ATE/RPE as the TUM benchmark defines them.
 //! - [`calibration`], [`geometry`], [`cloud`]: the sensor model (§2.1, §2.2.1.3).
 
@@ -55,6 +56,7 @@ pub mod calibration;
 pub mod cli;
 pub mod cloud;
 pub mod config;
+pub mod daemon;
 pub mod error;
 pub mod eval;
 pub mod frame;

@@ -1,8 +1,56 @@
 //! The `kinectd` binary: parse flags, set up logging, run one command, turn
 //! the outcome into an exit code.
 
+use std::io::IsTerminal;
+
 use clap::Parser;
+use tracing_subscriber::layer::SubscriberExt;
+use tracing_subscriber::util::SubscriberInitExt;
 use tracing_subscriber::EnvFilter;
+
+/// Is stderr the journal? systemd sets `JOURNAL_STREAM=dev:inode` of the
+/// stream it connects; a child whose stderr was redirected does not match.
+fn stderr_is_journal() -> bool {
+    let Some(stream) = std::env::var_os("JOURNAL_STREAM") else {
+        return false;
+    };
+    let Some((dev, ino)) = stream.to_str().and_then(|s| s.split_once(':')) else {
+        return false;
+    };
+    let Ok(stat) = nix::sys::stat::fstat(std::io::stderr()) else {
+        return false;
+    };
+    dev == stat.st_dev.to_string() && ino == stat.st_ino.to_string()
+}
+
+/// Logs to the journal (structured fields, its own timestamps) under
+/// systemd; to stderr otherwise, with colour only on a terminal.
+fn init_logging() {
+    let filter = EnvFilter::try_from_env("KINECTD_LOG").unwrap_or_else(|_| EnvFilter::new("info"));
+    let registry = tracing_subscriber::registry().with(filter);
+    if stderr_is_journal() {
+        match tracing_journald::layer() {
+            Ok(journal) => {
+                registry
+                    .with(journal.with_syslog_identifier("kinectd".into()))
+                    .init();
+                return;
+            }
+            Err(e) => eprintln!("kinectd: cannot log to the journal ({e}); logging to stderr"),
+        }
+    }
+    let terminal = std::io::stderr().is_terminal();
+    let fmt = tracing_subscriber::fmt::layer()
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .with_ansi(terminal);
+    if std::env::var_os("JOURNAL_STREAM").is_some() {
+        // Under systemd but not straight to the journal: it stamps lines itself.
+        registry.with(fmt.without_time()).init();
+    } else {
+        registry.with(fmt).init();
+    }
+}
 
 fn main() {
     let cli = match kinectd::cli::Cli::try_parse() {
@@ -13,12 +61,7 @@ fn main() {
             std::process::exit(code);
         }
     };
-    let filter = EnvFilter::try_from_env("KINECTD_LOG").unwrap_or_else(|_| EnvFilter::new("info"));
-    tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .with_target(false)
-        .init();
+    init_logging();
     if let Err(e) = kinectd::app::run(cli.command) {
         eprintln!("kinectd: error: {e}");
         std::process::exit(e.exit_code());

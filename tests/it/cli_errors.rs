@@ -81,7 +81,7 @@ fn truncated_index_and_corrupt_frame_are_reported() {
 }
 
 #[test]
-fn missing_input_and_unbuilt_parts_say_so() {
+fn missing_input_and_an_absent_service_say_so() {
     let dir = tempfile::tempdir().unwrap();
     let o = kinectd(&[
         "replay",
@@ -102,9 +102,32 @@ fn missing_input_and_unbuilt_parts_say_so() {
         "{}",
         stderr(&o)
     );
-    let o = kinectd(&["run"]);
+    // No service on the socket: the client says where it looked.
+    let socket = dir.path().join("none.sock");
+    let o = kinectd(&["status", "--socket", socket.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(69));
-    assert!(stderr(&o).contains("not built yet"), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("cannot reach the service") && stderr(&o).contains("none.sock"),
+        "{}",
+        stderr(&o)
+    );
+    // A storage folder that cannot be made stops the service before it serves.
+    let blocker = dir.path().join("a-file");
+    std::fs::write(&blocker, "").unwrap();
+    let config = dir.path().join("service.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[service]\nsocket = {:?}\n[storage]\ndir = {:?}\n",
+            socket.display().to_string(),
+            blocker.join("sessions").display().to_string()
+        ),
+    )
+    .unwrap();
+    let o = kinectd(&["run", "--config", config.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(74), "{}", stderr(&o));
+    assert!(stderr(&o).contains("a-file/sessions"), "{}", stderr(&o));
+    assert!(!socket.exists());
     let rec = dir.path().join("rec");
     small_session(&rec);
     let o = kinectd(&[

@@ -4,6 +4,7 @@ pub mod demo;
 pub mod eval_cli;
 pub mod fakenect;
 pub mod real_data;
+pub mod service;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

@@ -610,6 +610,11 @@ pub struct Listing {
     pub subdevices: Result<Subdevices, String>,
 }
 
+/// How many Kinects libfreenect sees, without opening any.
+pub fn device_count() -> Result<usize, DriverError> {
+    Ok(Context::new()?.num_devices())
+}
+
 /// Enumerates the Kinects libfreenect sees, opening each in turn.
 pub fn list_devices() -> Result<Vec<Listing>, DriverError> {
     let ctx = Context::new()?;

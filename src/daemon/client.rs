@@ -1,0 +1,125 @@
+//! `kinectd status|start|stop|sessions`: one request to the service's
+//! control socket and its reply, printed exactly (`--json`) or as a short
+//! summary for a person.
+
+use std::io::{BufRead, BufReader, Write};
+use std::os::unix::net::UnixStream;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use super::protocol::{Request, SessionsReply, StatusReply};
+use crate::error::AppError;
+
+/// The socket a client uses: `--socket`, else `KINECTD_SOCKET`, else the config's.
+pub fn socket_path(explicit: Option<&Path>, configured: &Path) -> PathBuf {
+    explicit
+        .map(Path::to_owned)
+        .or_else(|| {
+            std::env::var_os("KINECTD_SOCKET")
+                .filter(|s| !s.is_empty())
+                .map(PathBuf::from)
+        })
+        .unwrap_or_else(|| configured.to_owned())
+}
+
+/// Sends `request` and returns the reply line, parsed.
+pub fn request(socket: &Path, request: &Request) -> Result<serde_json::Value, AppError> {
+    let unavailable = |e: std::io::Error| AppError::ServiceUnavailable {
+        socket: socket.to_owned(),
+        reason: e.to_string(),
+    };
+    let mut stream = UnixStream::connect(socket).map_err(unavailable)?;
+    // `start` opens the device, which takes a few seconds on real hardware.
+    stream
+        .set_read_timeout(Some(Duration::from_secs(30)))
+        .map_err(unavailable)?;
+    let mut line = serde_json::to_string(request).map_err(|e| AppError::Usage(e.to_string()))?;
+    line.push('\n');
+    stream.write_all(line.as_bytes()).map_err(unavailable)?;
+    let mut reply = String::new();
+    BufReader::new(&stream)
+        .read_line(&mut reply)
+        .map_err(unavailable)?;
+    serde_json::from_str(reply.trim()).map_err(|e| AppError::ServiceUnavailable {
+        socket: socket.to_owned(),
+        reason: format!("the reply is not JSON ({e}): {:?}", reply.trim()),
+    })
+}
+
+/// Runs one client command: prints the reply, and fails when the service
+/// refused the request.
+pub fn run(socket: &Path, req: &Request, json: bool) -> Result<(), AppError> {
+    let reply = request(socket, req)?;
+    let ok = reply["ok"].as_bool().unwrap_or(false);
+    if json {
+        println!("{reply}");
+    } else if ok {
+        println!("{}", summary(req, &reply));
+    }
+    if !ok {
+        return Err(AppError::Refused(
+            reply["error"]
+                .as_str()
+                .unwrap_or("the service refused the request")
+                .to_owned(),
+        ));
+    }
+    Ok(())
+}
+
+fn summary(req: &Request, reply: &serde_json::Value) -> String {
+    match req {
+        Request::Status => match serde_json::from_value::<StatusReply>(reply.clone()) {
+            Ok(s) => {
+                let mut out = format!("state: {}", s.state.name());
+                if let Some(serial) = &s.device_serial {
+                    out += &format!("\ndevice: {serial}");
+                }
+                if let Some(session) = &s.session {
+                    out += &format!(
+                        "\nsession: {session}\n  {} frames recorded ({:.1} fps), {} registered ({:.1} fps), {} dropped",
+                        s.frames_recorded, s.fps_in, s.frames_registered, s.fps_registered, s.drops
+                    );
+                }
+                if let Some(free) = s.disk_free_mb {
+                    out += &format!("\ndisk free: {free} MB");
+                }
+                if let Some(e) = &s.last_error {
+                    out += &format!("\nlast error: {e}");
+                }
+                out
+            }
+            Err(_) => reply.to_string(),
+        },
+        Request::Sessions => match serde_json::from_value::<SessionsReply>(reply.clone()) {
+            Ok(s) if s.sessions.is_empty() => "no sessions".into(),
+            Ok(s) => s
+                .sessions
+                .iter()
+                .map(|e| {
+                    let frames = e.frames.map_or(String::new(), |n| format!(", {n} frames"));
+                    let error = e
+                        .error
+                        .as_ref()
+                        .map_or(String::new(), |m| format!("\n  error: {m}"));
+                    format!(
+                        "{}  {:?}{frames}  [{}]{error}",
+                        e.path,
+                        e.state,
+                        e.outputs.join(" ")
+                    )
+                })
+                .collect::<Vec<_>>()
+                .join("\n"),
+            Err(_) => reply.to_string(),
+        },
+        Request::Start { .. } => format!(
+            "recording into {}",
+            reply["session"].as_str().unwrap_or("?")
+        ),
+        Request::Stop => format!(
+            "stopping {}; it is adjusted next (kinectd sessions shows when it is done)",
+            reply["session"].as_str().unwrap_or("?")
+        ),
+    }
+}

@@ -1,0 +1,680 @@
+//! The supervisor thread: the device's life and the sessions'.
+//!
+//! ```text
+//!   waiting_for_device ──Kinect seen──▶ idle ──start──▶ recording ──stop──▶ finishing ──▶ idle
+//!          ▲   (probe with back-off,      │  (auto_start                │ unplug                 │
+//!          │    1 s doubling to 8 s)      │   starts one)               ▼                        │
+//!          └──────────── gone ────────────┘                        waiting_for_device ◀──────────┘
+//! ```
+//!
+//! While no session runs the device is closed and only probed
+//! (`freenect_num_devices`); `start` opens it. A session's thread records
+//! and registers through [`runner::record`]; once its recording is complete
+//! the supervisor is free for the next session while the same thread runs
+//! the post-session stage ([`runner::finish`]). An unplug ends the session
+//! like `stop` does (every frame before it is kept) and the supervisor goes
+//! back to probing. Free space under `storage.min_free_mb` stops the
+//! recording with an error naming the directory.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant, SystemTime};
+
+use crossbeam_channel::{select, unbounded, Receiver, Sender};
+use serde_json::json;
+use tracing::{error, info, warn};
+
+use super::free_mb;
+use super::protocol::{session_name, utc_stamp, SessionEntry, SessionState, State, StatusReply};
+use crate::calibration::Calibration;
+use crate::config::Config;
+use crate::session::layout::{OutputDir, CALIBRATION_FILE};
+use crate::session::manifest::Manifest;
+use crate::session::recorder::FakenectWriter;
+use crate::session::runner::{self, Finish, Session};
+use crate::session::status::{Status, StatusSink};
+use crate::session::Ending;
+use crate::source::freenect::driver::{self, DriverError, FreenectSource};
+use crate::source::replay;
+
+/// What clients can ask the supervisor; each carries where its answer goes.
+pub enum Command {
+    /// Start a session; the answer is its directory.
+    Start {
+        label: Option<String>,
+        reply: tokio::sync::oneshot::Sender<Result<String, String>>,
+    },
+    /// Stop the running session; the answer is its directory.
+    Stop {
+        reply: tokio::sync::oneshot::Sender<Result<String, String>>,
+    },
+    /// Settings that apply without a restart (`auto_start`, `min_free_mb`,
+    /// `stop_grace_s`, the pipeline and post-session sections for the next
+    /// session).
+    Reload(Box<Config>),
+    /// Stop the running session and finish it (within `stop_grace_s`), then end.
+    Shutdown,
+}
+
+/// A running session's progress, as the pipeline reports it.
+#[derive(Default)]
+pub struct LiveStatus {
+    status: Mutex<Status>,
+}
+
+impl StatusSink for LiveStatus {
+    fn begin(&self, _: Option<usize>, _: bool) {
+        if let Ok(mut s) = self.status.lock() {
+            *s = Status::default();
+        }
+    }
+
+    fn update(&self, status: &Status) {
+        if let Ok(mut s) = self.status.lock() {
+            s.clone_from(status);
+        }
+    }
+
+    fn finish(&self) {}
+}
+
+/// What the control plane reads.
+pub struct Shared {
+    inner: Mutex<Inner>,
+    live: LiveStatus,
+    /// Milliseconds since `started` at the supervisor's last turn (the watchdog's evidence).
+    heartbeat_ms: AtomicU64,
+    started: Instant,
+}
+
+struct Inner {
+    state: State,
+    device_serial: Option<String>,
+    session: Option<PathBuf>,
+    last_error: Option<String>,
+    storage: PathBuf,
+    disk_free_mb: Option<u64>,
+    /// Sessions this process ran, by directory: their state and error.
+    sessions: BTreeMap<PathBuf, (SessionState, Option<String>)>,
+}
+
+impl Shared {
+    pub fn new(storage: &Path) -> Arc<Self> {
+        Arc::new(Self {
+            inner: Mutex::new(Inner {
+                state: State::WaitingForDevice,
+                device_serial: None,
+                session: None,
+                last_error: None,
+                storage: storage.to_owned(),
+                disk_free_mb: free_mb(storage).ok(),
+                sessions: BTreeMap::new(),
+            }),
+            live: LiveStatus::default(),
+            heartbeat_ms: AtomicU64::new(0),
+            started: Instant::now(),
+        })
+    }
+
+    fn lock(&self) -> MutexGuard<'_, Inner> {
+        // A poisoned lock means a panic elsewhere; the data is still the last state.
+        self.inner.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    fn beat(&self) {
+        self.heartbeat_ms
+            .store(self.started.elapsed().as_millis() as u64, Ordering::Relaxed);
+    }
+
+    /// Time since the supervisor last went round its loop.
+    pub fn since_heartbeat(&self) -> Duration {
+        let last = Duration::from_millis(self.heartbeat_ms.load(Ordering::Relaxed));
+        self.started.elapsed().saturating_sub(last)
+    }
+
+    pub fn state(&self) -> State {
+        self.lock().state
+    }
+
+    /// The `status` reply.
+    pub fn status(&self) -> StatusReply {
+        let inner = self.lock();
+        let recording = matches!(inner.state, State::Recording | State::Finishing);
+        let live = if recording {
+            self.live
+                .status
+                .lock()
+                .map(|s| s.clone())
+                .unwrap_or_default()
+        } else {
+            Status::default()
+        };
+        StatusReply {
+            ok: true,
+            state: inner.state,
+            device_serial: inner.device_serial.clone(),
+            session: inner.session.as_ref().map(|p| p.display().to_string()),
+            frames_recorded: live.frames_in,
+            frames_registered: live.registered as u64,
+            fps_in: live.fps_in(),
+            fps_registered: live.fps_registered(),
+            drops: live.drops,
+            disk_free_mb: inner.disk_free_mb,
+            last_error: inner.last_error.clone(),
+        }
+    }
+
+    /// Every session in the storage folder, newest last: this process's
+    /// from memory, earlier ones from their files.
+    pub fn sessions(&self) -> Vec<SessionEntry> {
+        let (storage, known) = {
+            let inner = self.lock();
+            (inner.storage.clone(), inner.sessions.clone())
+        };
+        let mut dirs: Vec<PathBuf> = std::fs::read_dir(&storage)
+            .map(|rd| {
+                rd.flatten()
+                    .map(|e| e.path())
+                    .filter(|p| p.is_dir())
+                    .collect()
+            })
+            .unwrap_or_default();
+        dirs.sort();
+        dirs.into_iter()
+            .map(|path| {
+                let out = OutputDir::new(&path);
+                let manifest = Manifest::load(&out.manifest()).ok();
+                let (state, error) = match known.get(&path) {
+                    Some((s, e)) => (*s, e.clone()),
+                    None => (on_disk_state(&out, manifest.as_ref()), None),
+                };
+                let outputs = [
+                    out.trajectory(),
+                    out.odometry(),
+                    out.map(),
+                    out.graph(),
+                    out.report(),
+                ]
+                .iter()
+                .filter(|p| p.is_file())
+                .filter_map(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()))
+                .collect();
+                SessionEntry {
+                    name: path
+                        .file_name()
+                        .map(|n| n.to_string_lossy().into_owned())
+                        .unwrap_or_default(),
+                    path: path.display().to_string(),
+                    state,
+                    frames: manifest
+                        .as_ref()
+                        .filter(|m| m.complete)
+                        .map(|m| m.frames as u64),
+                    outputs,
+                    error,
+                }
+            })
+            .collect()
+    }
+}
+
+fn on_disk_state(out: &OutputDir, manifest: Option<&Manifest>) -> SessionState {
+    match manifest {
+        Some(m) if m.complete && out.report().is_file() && out.trajectory().is_file() => {
+            SessionState::Done
+        }
+        Some(m) if m.complete => SessionState::Recorded,
+        _ => SessionState::Incomplete,
+    }
+}
+
+/// What a session's thread tells the supervisor.
+enum Event {
+    /// The recording is complete on disk (or could not be made).
+    Recorded {
+        path: PathBuf,
+        result: Result<Ending, String>,
+    },
+    /// The post-session stage ended.
+    Adjusted {
+        path: PathBuf,
+        result: Result<(), String>,
+    },
+}
+
+struct Running {
+    path: PathBuf,
+    stop: Arc<AtomicBool>,
+}
+
+/// Starts the supervisor thread.
+pub fn spawn(
+    config: Config,
+    shared: Arc<Shared>,
+) -> std::io::Result<(Sender<Command>, JoinHandle<()>)> {
+    let (tx, rx) = unbounded();
+    let handle = std::thread::Builder::new()
+        .name("supervisor".into())
+        .spawn(move || Supervisor::new(config, shared).run(&rx))?;
+    Ok((tx, handle))
+}
+
+struct Supervisor {
+    config: Config,
+    shared: Arc<Shared>,
+    events_tx: Sender<Event>,
+    events_rx: Receiver<Event>,
+    running: Option<Running>,
+    /// Sessions whose thread is still running (recording or adjusting).
+    threads: Vec<JoinHandle<()>>,
+    next_probe: Instant,
+    backoff: Duration,
+}
+
+const FIRST_BACKOFF: Duration = Duration::from_secs(1);
+const LONGEST_BACKOFF: Duration = Duration::from_secs(8);
+const IDLE_PROBE: Duration = Duration::from_secs(2);
+
+impl Supervisor {
+    fn new(config: Config, shared: Arc<Shared>) -> Self {
+        let (events_tx, events_rx) = unbounded();
+        Self {
+            config,
+            shared,
+            events_tx,
+            events_rx,
+            running: None,
+            threads: Vec::new(),
+            next_probe: Instant::now(),
+            backoff: FIRST_BACKOFF,
+        }
+    }
+
+    fn set_state(&self, state: State) {
+        let mut inner = self.shared.lock();
+        if inner.state != state {
+            info!(state = state.name(), "service state: {}", state.name());
+            inner.state = state;
+        }
+    }
+
+    fn run(mut self, commands: &Receiver<Command>) {
+        let mut deadline: Option<Instant> = None;
+        loop {
+            self.shared.beat();
+            select! {
+                recv(commands) -> command => match command {
+                    Ok(Command::Start { label, reply }) => {
+                        let r = if deadline.is_some() {
+                            Err("the service is shutting down".to_owned())
+                        } else {
+                            self.start(label.as_deref())
+                        };
+                        let _ = reply.send(r);
+                    }
+                    Ok(Command::Stop { reply }) => {
+                        let _ = reply.send(self.stop());
+                    }
+                    Ok(Command::Reload(config)) => self.reload(*config),
+                    Ok(Command::Shutdown) | Err(_) => {
+                        if deadline.is_none() {
+                            let grace = Duration::from_secs_f64(self.config.service.stop_grace_s);
+                            deadline = Some(Instant::now() + grace);
+                            if let Some(r) = &self.running {
+                                info!(session = %r.path.display(), "shutting down: stopping the session");
+                                r.stop.store(true, Ordering::Relaxed);
+                                self.set_state(State::Finishing);
+                            }
+                        }
+                    }
+                },
+                recv(self.events_rx) -> event => {
+                    if let Ok(e) = event {
+                        self.on_event(e);
+                    }
+                },
+                default(Duration::from_millis(250)) => {}
+            }
+            self.threads.retain(|t| !t.is_finished());
+            if let Some(d) = deadline {
+                if self.threads.is_empty() {
+                    break;
+                }
+                if Instant::now() >= d {
+                    warn!(
+                        "service.stop_grace_s = {} s passed with a session still finishing; \
+                         its recording is kept and `kinectd adjust DIR` completes it",
+                        self.config.service.stop_grace_s
+                    );
+                    break;
+                }
+                continue;
+            }
+            if self.running.is_some() {
+                self.watch_disk();
+            } else if Instant::now() >= self.next_probe {
+                self.probe();
+            }
+        }
+    }
+
+    /// Is a Kinect there? Moves between waiting and idle, and starts a
+    /// session when `auto_start` is set.
+    fn probe(&mut self) {
+        let found = match driver::device_count() {
+            Ok(n) => n > 0,
+            Err(e) => {
+                warn!("cannot look for a Kinect: {e}");
+                false
+            }
+        };
+        let state = self.shared.state();
+        if found {
+            self.backoff = FIRST_BACKOFF;
+            self.next_probe = Instant::now() + IDLE_PROBE;
+            if state == State::WaitingForDevice {
+                info!("a Kinect is there");
+                self.set_state(State::Idle);
+                if self.config.service.auto_start {
+                    if let Err(e) = self.start(None) {
+                        error!("auto_start: {e}");
+                    }
+                }
+            }
+        } else {
+            if state != State::WaitingForDevice {
+                info!("no Kinect: waiting for one");
+                self.set_state(State::WaitingForDevice);
+            }
+            self.next_probe = Instant::now() + self.backoff;
+            self.backoff = (self.backoff * 2).min(LONGEST_BACKOFF);
+        }
+    }
+
+    fn fail(&self, message: String) -> Result<String, String> {
+        error!("{message}");
+        self.shared.lock().last_error = Some(message.clone());
+        Err(message)
+    }
+
+    fn start(&mut self, label: Option<&str>) -> Result<String, String> {
+        if let Some(r) = &self.running {
+            return Err(format!(
+                "a session is already recording: {}",
+                r.path.display()
+            ));
+        }
+        let storage = self.config.storage.dir.clone();
+        if let Err(e) = std::fs::create_dir_all(&storage) {
+            return self.fail(format!(
+                "cannot create the storage folder {}: {e}",
+                storage.display()
+            ));
+        }
+        match free_mb(&storage) {
+            Ok(free) if free < self.config.storage.min_free_mb => {
+                return self.fail(format!(
+                    "only {free} MB free in {}, under storage.min_free_mb = {}: not starting a session",
+                    storage.display(),
+                    self.config.storage.min_free_mb
+                ));
+            }
+            Ok(_) => {}
+            Err(e) => {
+                return self.fail(format!(
+                    "cannot read the free space of {}: {e}",
+                    storage.display()
+                ))
+            }
+        }
+        let name = session_name(&utc_stamp(SystemTime::now()), label)?;
+        let mut path = storage.join(&name);
+        for n in 2.. {
+            if !path.exists() {
+                break;
+            }
+            path = storage.join(format!("{name}-{n}"));
+        }
+        let calibration = match self.config.service.calibration.as_str() {
+            "" => Calibration::kinect_default(),
+            file => match Calibration::load(Path::new(file)) {
+                Ok(c) => c,
+                Err(e) => return self.fail(format!("service.calibration: {e}")),
+            },
+        };
+        let recorder = match FakenectWriter::create(&path) {
+            Ok(r) => r,
+            Err(e) => return self.fail(e.to_string()),
+        };
+        let source = match FreenectSource::open(&self.config.acquisition) {
+            Ok(s) => s,
+            Err(e) => {
+                // Nothing was recorded: leave no empty session behind.
+                drop(recorder);
+                let _ = std::fs::remove_dir_all(&path);
+                if matches!(e, DriverError::NoDevice { .. }) {
+                    self.set_state(State::WaitingForDevice);
+                    self.next_probe = Instant::now() + self.backoff;
+                }
+                return self.fail(format!("cannot open the Kinect: {e}"));
+            }
+        };
+        let out = OutputDir::new(&path);
+        let device = source.device().clone();
+        let serial = device.serial.clone();
+        let manifest = Manifest::started(
+            "device",
+            &device.serial,
+            &String::from(device.video),
+            device.video_width,
+            device.video_height,
+            CALIBRATION_FILE,
+        );
+        let prepared = std::fs::write(out.calibration(), calibration.to_toml())
+            .map_err(|e| format!("cannot write {}: {e}", out.calibration().display()))
+            .and_then(|()| manifest.save(&out.manifest()).map_err(|e| e.to_string()));
+        if let Err(e) = prepared {
+            return self.fail(e);
+        }
+        let stop = Arc::new(AtomicBool::new(false));
+        let thread = {
+            let (config, shared, events, stop, path) = (
+                self.config.clone(),
+                Arc::clone(&self.shared),
+                self.events_tx.clone(),
+                Arc::clone(&stop),
+                path.clone(),
+            );
+            let stats = source.stats_handle();
+            std::thread::Builder::new()
+                .name("session".into())
+                .spawn(move || {
+                    let out = OutputDir::new(&path);
+                    let recorded = runner::record(Session {
+                        source: Box::new(source),
+                        calibration: &calibration,
+                        config: &config,
+                        register: true,
+                        recorder: Some(recorder),
+                        manifest: Some(&manifest),
+                        out: &out,
+                        stop,
+                        status: &shared.live,
+                    });
+                    let recorded = match recorded {
+                        Ok(r) => r,
+                        Err(e) => {
+                            let _ = events.send(Event::Recorded {
+                                path,
+                                result: Err(e.to_string()),
+                            });
+                            return;
+                        }
+                    };
+                    let _ = events.send(Event::Recorded {
+                        path: path.clone(),
+                        result: Ok(recorded.ending().clone()),
+                    });
+                    let driver = stats.lock().map(|s| s.clone()).unwrap_or_default();
+                    let reopen = || replay::open_reader(&path, &config.replay);
+                    let finished = runner::finish(
+                        recorded,
+                        &Finish {
+                            reopen: &reopen,
+                            calibration: &calibration,
+                            config: &config,
+                            out: &out,
+                            acquisition: Some(json!({
+                                "device": device,
+                                "driver": driver,
+                                "config": config.acquisition,
+                            })),
+                        },
+                    );
+                    let _ = events.send(Event::Adjusted {
+                        path,
+                        result: finished.map(|_| ()).map_err(|e| e.to_string()),
+                    });
+                })
+        };
+        let thread = match thread {
+            Ok(t) => t,
+            Err(e) => return self.fail(format!("cannot start the session thread: {e}")),
+        };
+        self.threads.push(thread);
+        info!(session = %path.display(), serial = %serial, "session started");
+        {
+            let mut inner = self.shared.lock();
+            inner.device_serial = Some(serial);
+            inner.session = Some(path.clone());
+            inner
+                .sessions
+                .insert(path.clone(), (SessionState::Recording, None));
+        }
+        self.set_state(State::Recording);
+        self.running = Some(Running {
+            path: path.clone(),
+            stop,
+        });
+        Ok(path.display().to_string())
+    }
+
+    fn stop(&mut self) -> Result<String, String> {
+        match &self.running {
+            Some(r) => {
+                r.stop.store(true, Ordering::Relaxed);
+                info!(session = %r.path.display(), "stopping the session");
+                let path = r.path.display().to_string();
+                self.set_state(State::Finishing);
+                Ok(path)
+            }
+            None => Err("no session is recording".into()),
+        }
+    }
+
+    fn reload(&mut self, config: Config) {
+        let restart_needed = config.service.socket != self.config.service.socket
+            || config.storage.dir != self.config.storage.dir;
+        if restart_needed {
+            warn!("service.socket and storage.dir take effect at the next start of the service");
+        }
+        let (socket, dir) = (
+            self.config.service.socket.clone(),
+            self.config.storage.dir.clone(),
+        );
+        self.config = config;
+        self.config.service.socket = socket;
+        self.config.storage.dir = dir;
+        info!("configuration reloaded: it applies from the next session");
+    }
+
+    fn watch_disk(&mut self) {
+        let storage = &self.config.storage.dir;
+        let free = free_mb(storage).ok();
+        self.shared.lock().disk_free_mb = free;
+        let Some(free) = free else { return };
+        if free >= self.config.storage.min_free_mb {
+            return;
+        }
+        let Some(r) = &self.running else { return };
+        if r.stop.swap(true, Ordering::Relaxed) {
+            return;
+        }
+        let message = format!(
+            "only {free} MB free in {}, under storage.min_free_mb = {}: recording of {} stopped",
+            storage.display(),
+            self.config.storage.min_free_mb,
+            r.path.display()
+        );
+        error!("{message}");
+        self.shared.lock().last_error = Some(message);
+        self.set_state(State::Finishing);
+    }
+
+    fn on_event(&mut self, event: Event) {
+        match event {
+            Event::Recorded { path, result } => {
+                if self.running.as_ref().is_some_and(|r| r.path == path) {
+                    self.running = None;
+                }
+                let mut lost = false;
+                let state = match &result {
+                    Ok(ending) => {
+                        if let Ending::DeviceLost { serial, reason } = ending {
+                            lost = true;
+                            let message = format!(
+                                "the Kinect (serial {serial}) was lost: {reason}; the session {} is finalized with every frame recorded before",
+                                path.display()
+                            );
+                            warn!("{message}");
+                            self.shared.lock().last_error = Some(message);
+                        }
+                        info!(session = %path.display(), "session recorded; adjusting it");
+                        (SessionState::Adjusting, None)
+                    }
+                    Err(e) => {
+                        let message = format!("session {} failed: {e}", path.display());
+                        error!("{message}");
+                        self.shared.lock().last_error = Some(message.clone());
+                        (SessionState::Incomplete, Some(message))
+                    }
+                };
+                {
+                    let mut inner = self.shared.lock();
+                    inner.sessions.insert(path, state);
+                    inner.session = None;
+                }
+                if lost {
+                    self.set_state(State::WaitingForDevice);
+                    self.backoff = FIRST_BACKOFF;
+                    self.next_probe = Instant::now() + self.backoff;
+                } else {
+                    self.set_state(State::Idle);
+                    self.next_probe = Instant::now();
+                }
+            }
+            Event::Adjusted { path, result } => {
+                let entry = match result {
+                    Ok(()) => {
+                        info!(session = %path.display(), "session done: trajectory, map and report written");
+                        (SessionState::Done, None)
+                    }
+                    Err(e) => {
+                        let message = format!(
+                            "post-session stage of {} failed: {e}; the recording is kept (`kinectd adjust {}` reruns it)",
+                            path.display(),
+                            path.display()
+                        );
+                        error!("{message}");
+                        self.shared.lock().last_error = Some(message.clone());
+                        (SessionState::Recorded, Some(message))
+                    }
+                };
+                self.shared.lock().sessions.insert(path, entry);
+            }
+        }
+    }
+}

@@ -1,0 +1,426 @@
+//! `kinectd run` with libfreenect's `fakenect` standing in for the sensor:
+//! the control socket, sessions on command, the end of the recording seen
+//! as an unplug, SIGTERM in the middle of a session, and the systemd notify
+//! protocol. Socket and storage live in a temporary directory.
+
+use std::io::{BufRead, BufReader, Write};
+use std::os::unix::net::{UnixDatagram, UnixStream};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex, OnceLock};
+use std::time::{Duration, Instant};
+
+use kinectd::session::recorder::FakenectWriter;
+use kinectd::source::synthetic::{SyntheticConfig, SyntheticSource};
+use kinectd::source::FrameSource;
+use serde_json::Value;
+
+use super::{kinectd, poses, stderr};
+
+/// Frames of the recording fakenect plays (30 Hz: 6 s).
+const FRAMES: usize = 180;
+
+fn recording() -> &'static Path {
+    static DIR: OnceLock<tempfile::TempDir> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let mut source = SyntheticSource::new(&SyntheticConfig {
+            frames: FRAMES,
+            seed: 5,
+            ..SyntheticConfig::default()
+        })
+        .unwrap();
+        let mut writer = FakenectWriter::create(dir.path()).unwrap();
+        while let Some(f) = source.next_frame().unwrap() {
+            writer.write(&f).unwrap();
+        }
+        writer.finish().unwrap();
+        dir
+    })
+    .path()
+}
+
+/// The directory of fakenect's libfreenect, read from the `fakenect` script
+/// (what it puts on LD_LIBRARY_PATH), so the service's own pid is the one
+/// signalled.
+fn fakenect_library() -> String {
+    let script = ["/usr/bin/fakenect", "/usr/local/bin/fakenect"]
+        .into_iter()
+        .find_map(|p| std::fs::read_to_string(p).ok())
+        .unwrap_or_else(|| {
+            panic!("fakenect is not installed: sudo apt-get install libfreenect-bin (the README's first command does)")
+        });
+    script
+        .lines()
+        .filter(|l| l.contains("LD_LIBRARY_PATH=") && !l.contains("DYLD"))
+        .find_map(|l| {
+            let start = l.find('"')? + 1;
+            let end = l[start..].find(':')? + start;
+            Some(l[start..end].to_owned())
+        })
+        .expect("the fakenect script sets LD_LIBRARY_PATH")
+}
+
+struct Service {
+    child: Child,
+    socket: PathBuf,
+    storage: PathBuf,
+    log: PathBuf,
+    notes: Arc<Mutex<Vec<String>>>,
+    _dir: tempfile::TempDir,
+}
+
+impl Service {
+    fn start() -> Self {
+        let dir = tempfile::tempdir().unwrap();
+        let socket = dir.path().join("control.sock");
+        let storage = dir.path().join("sessions");
+        let config = dir.path().join("kinectd.toml");
+        std::fs::write(
+            &config,
+            format!(
+                "[service]\nsocket = {:?}\nstop_grace_s = 120.0\n[storage]\ndir = {:?}\nmin_free_mb = 1\n",
+                socket.display().to_string(),
+                storage.display().to_string()
+            ),
+        )
+        .unwrap();
+        // The service manager's end of the notify protocol.
+        let notify_path = dir.path().join("notify.sock");
+        let notify = UnixDatagram::bind(&notify_path).unwrap();
+        let notes = Arc::new(Mutex::new(Vec::new()));
+        {
+            let notes = Arc::clone(&notes);
+            std::thread::spawn(move || {
+                let mut buf = vec![0u8; 4096];
+                while let Ok(n) = notify.recv(&mut buf) {
+                    let text = String::from_utf8_lossy(&buf[..n]).into_owned();
+                    notes
+                        .lock()
+                        .unwrap()
+                        .extend(text.lines().map(str::to_owned));
+                }
+            });
+        }
+        let log = dir.path().join("service.log");
+        let child = Command::new(env!("CARGO_BIN_EXE_kinectd"))
+            .args(["run", "--config", config.to_str().unwrap()])
+            .env("FAKENECT_PATH", recording())
+            .env("LD_LIBRARY_PATH", fakenect_library())
+            .env("NOTIFY_SOCKET", &notify_path)
+            .env("KINECTD_LOG", "info")
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(&log).unwrap())
+            .spawn()
+            .expect("kinectd run starts");
+        let service = Self {
+            child,
+            socket,
+            storage,
+            log,
+            notes,
+            _dir: dir,
+        };
+        service.wait_for("the service answers", Duration::from_secs(30), |s| {
+            s.try_request("{\"cmd\":\"status\"}").is_some()
+        });
+        service
+    }
+
+    fn log(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+
+    fn try_request(&self, line: &str) -> Option<Value> {
+        let mut stream = UnixStream::connect(&self.socket).ok()?;
+        stream
+            .set_read_timeout(Some(Duration::from_secs(30)))
+            .unwrap();
+        stream.write_all(line.as_bytes()).ok()?;
+        stream.write_all(b"\n").ok()?;
+        let mut reply = String::new();
+        BufReader::new(&stream).read_line(&mut reply).ok()?;
+        serde_json::from_str(&reply).ok()
+    }
+
+    fn request(&self, line: &str) -> Value {
+        self.try_request(line)
+            .unwrap_or_else(|| panic!("no reply to {line}; log:\n{}", self.log()))
+    }
+
+    fn status(&self) -> Value {
+        self.request("{\"cmd\":\"status\"}")
+    }
+
+    fn wait_for(&self, what: &str, timeout: Duration, mut done: impl FnMut(&Self) -> bool) {
+        let t = Instant::now();
+        while !done(self) {
+            assert!(
+                t.elapsed() < timeout,
+                "timed out waiting for {what}; log:\n{}",
+                self.log()
+            );
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+
+    fn wait_for_state(&self, state: &str, timeout: Duration) {
+        self.wait_for(&format!("state {state}"), timeout, |s| {
+            s.status()["state"] == state
+        });
+    }
+
+    fn sessions(&self) -> Vec<Value> {
+        self.request("{\"cmd\":\"sessions\"}")["sessions"]
+            .as_array()
+            .cloned()
+            .unwrap_or_default()
+    }
+
+    fn signal(&self, signal: nix::sys::signal::Signal) {
+        nix::sys::signal::kill(nix::unistd::Pid::from_raw(self.child.id() as i32), signal).unwrap();
+    }
+
+    fn wait_exit(&mut self, timeout: Duration) -> std::process::ExitStatus {
+        let t = Instant::now();
+        loop {
+            if let Some(status) = self.child.try_wait().unwrap() {
+                return status;
+            }
+            assert!(
+                t.elapsed() < timeout,
+                "the service did not exit; log:\n{}",
+                self.log()
+            );
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+}
+
+impl Drop for Service {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Frames listed in a session's INDEX.txt (each a depth or an RGB image).
+fn listed_frames(session: &Path) -> usize {
+    std::fs::read_to_string(session.join("INDEX.txt"))
+        .unwrap()
+        .lines()
+        .filter(|l| l.starts_with("d-"))
+        .count()
+}
+
+#[test]
+fn sessions_on_command_bad_requests_refused_and_the_unplug_seen() {
+    let service = Service::start();
+    service.wait_for_state("idle", Duration::from_secs(30));
+
+    // Bad requests get an error reply; the service keeps serving.
+    for bad in [
+        "hello",
+        "{\"cmd\":\"reboot\"}",
+        "{\"cmd\":\"start\",\"label\":\"../escape\"}",
+    ] {
+        let reply = service.request(bad);
+        assert_eq!(reply["ok"], false, "{bad}: {reply}");
+        assert!(reply["error"].as_str().is_some_and(|e| !e.is_empty()));
+    }
+    let oversized = "x".repeat(70 * 1024);
+    let reply = service.request(&oversized);
+    assert_eq!(reply["ok"], false);
+    assert!(
+        reply["error"].as_str().unwrap().contains("longer than"),
+        "{reply}"
+    );
+    // Many clients at once.
+    let replies: Vec<Value> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..8).map(|_| scope.spawn(|| service.status())).collect();
+        handles.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    assert!(replies
+        .iter()
+        .all(|r| r["ok"] == true && r["state"] == "idle"));
+    assert!(!service.storage.join("escape").exists());
+
+    // The first session: start, status while recording, stop.
+    let started = service.request("{\"cmd\":\"start\",\"label\":\"first\"}");
+    assert_eq!(started["ok"], true, "{started}");
+    let first = PathBuf::from(started["session"].as_str().unwrap());
+    assert!(first.starts_with(&service.storage), "{first:?}");
+    assert!(first
+        .file_name()
+        .unwrap()
+        .to_str()
+        .unwrap()
+        .ends_with("-first"));
+    let again = service.request("{\"cmd\":\"start\"}");
+    assert_eq!(again["ok"], false, "one session at a time: {again}");
+    service.wait_for("frames recorded", Duration::from_secs(30), |s| {
+        let st = s.status();
+        st["state"] == "recording" && st["frames_recorded"].as_u64().unwrap_or(0) >= 10
+    });
+    let st = service.status();
+    assert_eq!(st["session"], first.display().to_string());
+    assert!(st["fps_in"].as_f64().unwrap() > 0.0, "{st}");
+    assert!(st["disk_free_mb"].as_u64().is_some(), "{st}");
+    let stopped = service.request("{\"cmd\":\"stop\"}");
+    assert_eq!(stopped["ok"], true, "{stopped}");
+    service.wait_for_state("idle", Duration::from_secs(30));
+
+    // The second session runs to the end of the recording: an unplug.
+    let started = service.request("{\"cmd\":\"start\"}");
+    assert_eq!(started["ok"], true, "{started}");
+    let second = PathBuf::from(started["session"].as_str().unwrap());
+    service.wait_for_state("waiting_for_device", Duration::from_secs(60));
+    let st = service.status();
+    assert!(
+        st["last_error"].as_str().unwrap().contains("was lost"),
+        "{st}"
+    );
+
+    // Both sessions are adjusted in the background, and complete.
+    service.wait_for("both sessions done", Duration::from_secs(240), |s| {
+        let list = s.sessions();
+        list.len() == 2 && list.iter().all(|e| e["state"] == "done")
+    });
+    for (session, entry) in [&first, &second].into_iter().zip(service.sessions()) {
+        assert_eq!(entry["path"], session.display().to_string());
+        let frames = entry["frames"].as_u64().unwrap() as usize;
+        assert!(frames > 0);
+        assert_eq!(listed_frames(session), frames, "{session:?}");
+        assert_eq!(
+            poses(&session.join("trajectory.tum")),
+            frames,
+            "{session:?}"
+        );
+        for output in [
+            "trajectory.tum",
+            "odometry.tum",
+            "map.ply",
+            "graph.g2o",
+            "report.json",
+        ] {
+            assert!(
+                entry["outputs"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .any(|o| o == output),
+                "{entry}"
+            );
+        }
+    }
+    // The clients read the same socket.
+    let socket = service.socket.to_str().unwrap();
+    let out = kinectd(&["sessions", "--socket", socket]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.contains(first.to_str().unwrap()) && text.contains("Done"),
+        "{text}"
+    );
+    let out = kinectd(&["status", "--socket", socket, "--json"]);
+    let reply: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(reply["ok"], true);
+    let out = kinectd(&["stop", "--socket", socket]);
+    assert_eq!(out.status.code(), Some(1), "no session to stop");
+    assert!(
+        stderr(&out).contains("no session is recording"),
+        "{}",
+        stderr(&out)
+    );
+    // The log carries no colour codes into a file.
+    assert!(!service.log().contains('\u{1b}'), "ANSI codes in the log");
+}
+
+#[test]
+fn sigterm_finalizes_the_running_session_and_systemd_hears_each_step() {
+    let mut service = Service::start();
+    service.wait_for_state("idle", Duration::from_secs(30));
+    let started = service.request("{\"cmd\":\"start\",\"label\":\"term\"}");
+    assert_eq!(started["ok"], true, "{started}");
+    let session = PathBuf::from(started["session"].as_str().unwrap());
+    service.wait_for("frames recorded", Duration::from_secs(30), |s| {
+        s.status()["frames_recorded"].as_u64().unwrap_or(0) >= 20
+    });
+    service.signal(nix::sys::signal::Signal::SIGTERM);
+    let status = service.wait_exit(Duration::from_secs(180));
+    assert!(status.success(), "{status:?}; log:\n{}", service.log());
+    assert!(!service.socket.exists(), "the socket is removed");
+
+    // The session is complete: manifest, every listed frame, the outputs.
+    let manifest = std::fs::read_to_string(session.join("session.toml")).unwrap();
+    assert!(manifest.contains("complete = true"), "{manifest}");
+    let frames = listed_frames(&session);
+    assert!(frames >= 20, "{frames}");
+    assert_eq!(poses(&session.join("trajectory.tum")), frames);
+    // And it replays.
+    let out_dir = tempfile::tempdir().unwrap();
+    let out = kinectd(&[
+        "replay",
+        session.to_str().unwrap(),
+        "--out",
+        out_dir.path().to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(poses(&out_dir.path().join("odometry.tum")), frames);
+
+    let notes = service.notes.lock().unwrap().clone();
+    let position = |prefix: &str| notes.iter().position(|n| n.starts_with(prefix));
+    let ready = position("READY=1").unwrap_or_else(|| panic!("no READY=1 in {notes:?}"));
+    let stopping = position("STOPPING=1").unwrap_or_else(|| panic!("no STOPPING=1 in {notes:?}"));
+    assert!(ready < stopping, "{notes:?}");
+    assert!(
+        notes.iter().any(|n| n.starts_with("STATUS=recording")),
+        "{notes:?}"
+    );
+}
+
+#[test]
+fn the_systemd_unit_verifies() {
+    let analyze = ["/usr/bin/systemd-analyze", "/bin/systemd-analyze"]
+        .into_iter()
+        .find(|p| Path::new(p).is_file())
+        .unwrap_or_else(|| {
+            panic!("systemd-analyze is not installed: sudo apt-get install systemd (the README's first command does)")
+        });
+    let unit = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("config/kinectd.service"),
+    )
+    .unwrap();
+    for key in [
+        "Type=notify",
+        "WatchdogSec=",
+        "User=kinectd",
+        "SupplementaryGroups=kinect",
+        "StateDirectory=kinectd",
+        "RuntimeDirectory=kinectd",
+        "ProtectSystem=strict",
+        "NoNewPrivileges=yes",
+        "PrivateTmp=yes",
+        "DeviceAllow=char-usb_device rw",
+    ] {
+        assert!(unit.contains(key), "the unit lacks {key}");
+    }
+    // verify checks that ExecStart exists: point it at the binary under test.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("kinectd.service");
+    std::fs::write(
+        &path,
+        unit.replace("/usr/local/bin/kinectd", env!("CARGO_BIN_EXE_kinectd")),
+    )
+    .unwrap();
+    let out = Command::new(analyze)
+        .arg("verify")
+        .arg(&path)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.success() && !text.contains("kinectd.service"),
+        "{text}"
+    );
+}
