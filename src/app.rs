@@ -88,10 +88,10 @@ pub fn run(command: Command) -> Result<(), AppError> {
             let loaded = load_config(config.as_deref())?;
             crate::daemon::control::run(loaded, config)
         }
-        Command::Status { client } => ask(&client, &Request::Status),
+        Command::Status { client } => ask(&client, &Request::Status {}),
         Command::Start { label, client } => ask(&client, &Request::Start { label }),
-        Command::Stop { client } => ask(&client, &Request::Stop),
-        Command::Sessions { client } => ask(&client, &Request::Sessions),
+        Command::Stop { client } => ask(&client, &Request::Stop {}),
+        Command::Sessions { client } => ask(&client, &Request::Sessions {}),
     }
 }
 

@@ -69,7 +69,7 @@ pub fn run(socket: &Path, req: &Request, json: bool) -> Result<(), AppError> {
 
 fn summary(req: &Request, reply: &serde_json::Value) -> String {
     match req {
-        Request::Status => match serde_json::from_value::<StatusReply>(reply.clone()) {
+        Request::Status {} => match serde_json::from_value::<StatusReply>(reply.clone()) {
             Ok(s) => {
                 let mut out = format!("state: {}", s.state.name());
                 if let Some(serial) = &s.device_serial {
@@ -91,7 +91,7 @@ fn summary(req: &Request, reply: &serde_json::Value) -> String {
             }
             Err(_) => reply.to_string(),
         },
-        Request::Sessions => match serde_json::from_value::<SessionsReply>(reply.clone()) {
+        Request::Sessions {} => match serde_json::from_value::<SessionsReply>(reply.clone()) {
             Ok(s) if s.sessions.is_empty() => "no sessions".into(),
             Ok(s) => s
                 .sessions
@@ -117,7 +117,7 @@ fn summary(req: &Request, reply: &serde_json::Value) -> String {
             "recording into {}",
             reply["session"].as_str().unwrap_or("?")
         ),
-        Request::Stop => format!(
+        Request::Stop {} => format!(
             "stopping {}; it is adjusted next (kinectd sessions shows when it is done)",
             reply["session"].as_str().unwrap_or("?")
         ),

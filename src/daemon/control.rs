@@ -229,8 +229,8 @@ async fn answer(line: &[u8], shared: &Shared, commands: &Sender<Command>) -> ser
         }
     };
     match request {
-        Request::Status => value(shared.status()),
-        Request::Sessions => value(SessionsReply {
+        Request::Status {} => value(shared.status()),
+        Request::Sessions {} => value(SessionsReply {
             ok: true,
             sessions: shared.sessions(),
         }),
@@ -238,7 +238,7 @@ async fn answer(line: &[u8], shared: &Shared, commands: &Sender<Command>) -> ser
             let (tx, rx) = tokio::sync::oneshot::channel();
             ask(commands, Command::Start { label, reply: tx }, rx).await
         }
-        Request::Stop => {
+        Request::Stop {} => {
             if shared.state() == State::WaitingForDevice {
                 return value(ErrorReply::new("no session is recording (no Kinect)"));
             }

@@ -14,13 +14,14 @@ pub const MAX_REQUEST_BYTES: usize = 64 * 1024;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "cmd", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Request {
-    Status,
+    // Braced, so that a stray key is refused like an unknown command.
+    Status {},
     Start {
         #[serde(default, skip_serializing_if = "Option::is_none")]
         label: Option<String>,
     },
-    Stop,
-    Sessions,
+    Stop {},
+    Sessions {},
 }
 
 /// The service's state.
@@ -177,7 +178,7 @@ mod tests {
             }
         );
         let r: Request = serde_json::from_str(r#"{"cmd":"status"}"#).unwrap();
-        assert_eq!(r, Request::Status);
+        assert_eq!(r, Request::Status {});
         assert!(serde_json::from_str::<Request>(r#"{"cmd":"reboot"}"#).is_err());
         assert!(serde_json::from_str::<Request>(r#"{"cmd":"stop","x":1}"#).is_err());
         assert!(serde_json::from_str::<Request>("status").is_err());
