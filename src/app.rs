@@ -89,7 +89,11 @@ pub fn run(command: Command) -> Result<(), AppError> {
             crate::daemon::control::run(loaded, config)
         }
         Command::Status { client } => ask(&client, &Request::Status {}),
-        Command::Start { label, client } => ask(&client, &Request::Start { label }),
+        Command::Start {
+            label,
+            video,
+            client,
+        } => ask(&client, &Request::Start { label, video }),
         Command::Stop { client } => ask(&client, &Request::Stop {}),
         Command::Sessions { client } => ask(&client, &Request::Sessions {}),
     }

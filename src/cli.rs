@@ -87,6 +87,9 @@ pub enum Command {
     Start {
         #[arg(long)]
         label: Option<String>,
+        /// Video stream for this session, rgb or ir (default: acquisition.video).
+        #[arg(long, value_parser = parse_video)]
+        video: Option<crate::source::acquisition::VideoMode>,
         #[command(flatten)]
         client: ClientArgs,
     },
@@ -135,4 +138,8 @@ pub struct ClientArgs {
     /// The config whose service.socket to use.
     #[arg(long)]
     pub config: Option<PathBuf>,
+}
+
+fn parse_video(text: &str) -> Result<crate::source::acquisition::VideoMode, String> {
+    crate::source::acquisition::VideoMode::try_from(text.to_owned())
 }

@@ -11,7 +11,7 @@ use crate::adjust::AdjustConfig;
 use crate::daemon::{ServiceConfig, StorageConfig};
 use crate::pipeline::PipelineConfig;
 use crate::registration::RegistrationConfig;
-use crate::source::freenect::driver::AcquisitionConfig;
+use crate::source::acquisition::AcquisitionConfig;
 use crate::source::replay::ReplayConfig;
 use crate::source::synthetic::SyntheticConfig;
 

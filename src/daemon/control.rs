@@ -42,7 +42,10 @@ pub fn run(config: Config, config_path: Option<PathBuf>) -> Result<(), AppError>
 async fn serve(config: Config, config_path: Option<PathBuf>) -> Result<(), AppError> {
     let socket = config.service.socket.clone();
     let listener = bind(&socket).await?;
-    let shared = Shared::new(&config.storage.dir);
+    let shared = Shared::new(
+        &config.storage.dir,
+        Duration::from_secs_f64(config.pipeline.status_interval_s),
+    );
     let grace = Duration::from_secs_f64(config.service.stop_grace_s);
     let (commands, supervisor) = supervisor::spawn(config, Arc::clone(&shared))
         .map_err(|e| AppError::Usage(format!("cannot start the supervisor thread: {e}")))?;
@@ -81,9 +84,10 @@ async fn serve(config: Config, config_path: Option<PathBuf>) -> Result<(), AppEr
                 }
             }
             _ = watchdog_tick.tick(), if watchdog.is_some() => {
-                // Only while the supervisor goes round its loop: a wedged
-                // service is restarted by systemd.
-                if !supervisor.is_finished() && shared.since_heartbeat() < Duration::from_secs(5) {
+                // Only while the supervisor goes round its loop and a
+                // recording session's pipeline reports: a wedged service is
+                // restarted by systemd.
+                if !supervisor.is_finished() && shared.alive() {
                     systemd::watchdog();
                 }
             }
@@ -234,9 +238,14 @@ async fn answer(line: &[u8], shared: &Shared, commands: &Sender<Command>) -> ser
             ok: true,
             sessions: shared.sessions(),
         }),
-        Request::Start { label } => {
+        Request::Start { label, video } => {
             let (tx, rx) = tokio::sync::oneshot::channel();
-            ask(commands, Command::Start { label, reply: tx }, rx).await
+            let command = Command::Start {
+                label,
+                video,
+                reply: tx,
+            };
+            ask(commands, command, rx).await
         }
         Request::Stop {} => {
             if shared.state() == State::WaitingForDevice {

@@ -8,6 +8,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::source::acquisition::VideoMode;
+
 /// The longest request line the service reads.
 pub const MAX_REQUEST_BYTES: usize = 64 * 1024;
 
@@ -19,6 +21,10 @@ pub enum Request {
     Start {
         #[serde(default, skip_serializing_if = "Option::is_none")]
         label: Option<String>,
+        /// The video stream for this session (`"rgb"` or `"ir"`), else
+        /// `acquisition.video`: IR views for calibration need it.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        video: Option<VideoMode>,
     },
     Stop {},
     Sessions {},
@@ -174,9 +180,19 @@ mod tests {
         assert_eq!(
             r,
             Request::Start {
-                label: Some("kitchen".into())
+                label: Some("kitchen".into()),
+                video: None
             }
         );
+        let r: Request = serde_json::from_str(r#"{"cmd":"start","video":"ir"}"#).unwrap();
+        assert_eq!(
+            r,
+            Request::Start {
+                label: None,
+                video: Some(VideoMode::Ir)
+            }
+        );
+        assert!(serde_json::from_str::<Request>(r#"{"cmd":"start","video":"both"}"#).is_err());
         let r: Request = serde_json::from_str(r#"{"cmd":"status"}"#).unwrap();
         assert_eq!(r, Request::Status {});
         assert!(serde_json::from_str::<Request>(r#"{"cmd":"reboot"}"#).is_err());

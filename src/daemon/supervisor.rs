@@ -37,6 +37,7 @@ use crate::session::recorder::FakenectWriter;
 use crate::session::runner::{self, Finish, Session};
 use crate::session::status::{Status, StatusSink};
 use crate::session::Ending;
+use crate::source::acquisition::VideoMode;
 use crate::source::freenect::driver::{self, DriverError, FreenectSource};
 use crate::source::replay;
 
@@ -45,6 +46,7 @@ pub enum Command {
     /// Start a session; the answer is its directory.
     Start {
         label: Option<String>,
+        video: Option<VideoMode>,
         reply: tokio::sync::oneshot::Sender<Result<String, String>>,
     },
     /// Stop the running session; the answer is its directory.
@@ -59,22 +61,71 @@ pub enum Command {
     Shutdown,
 }
 
-/// A running session's progress, as the pipeline reports it.
-#[derive(Default)]
+/// A running session's progress, as the pipeline reports it: read by the
+/// control socket, and logged every `pipeline.status_interval_s` with the
+/// session and frame counts as fields (journald keeps them as such).
 pub struct LiveStatus {
-    status: Mutex<Status>,
+    inner: Mutex<Live>,
+    interval: Duration,
+}
+
+struct Live {
+    status: Status,
+    session: String,
+    /// When the pipeline last reported (the watchdog's evidence that frames flow).
+    updated: Instant,
+    logged: Instant,
+}
+
+impl LiveStatus {
+    fn new(interval: Duration) -> Self {
+        Self {
+            inner: Mutex::new(Live {
+                status: Status::default(),
+                session: String::new(),
+                updated: Instant::now(),
+                logged: Instant::now(),
+            }),
+            interval,
+        }
+    }
+
+    fn lock(&self) -> MutexGuard<'_, Live> {
+        self.inner.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    fn snapshot(&self) -> Status {
+        self.lock().status.clone()
+    }
+
+    /// Time since the pipeline last reported.
+    pub fn since_update(&self) -> Duration {
+        self.lock().updated.elapsed()
+    }
 }
 
 impl StatusSink for LiveStatus {
     fn begin(&self, _: Option<usize>, _: bool) {
-        if let Ok(mut s) = self.status.lock() {
-            *s = Status::default();
-        }
+        let mut live = self.lock();
+        live.status = Status::default();
+        live.updated = Instant::now();
+        live.logged = Instant::now();
     }
 
     fn update(&self, status: &Status) {
-        if let Ok(mut s) = self.status.lock() {
-            s.clone_from(status);
+        let mut live = self.lock();
+        live.status.clone_from(status);
+        live.updated = Instant::now();
+        if live.logged.elapsed() >= self.interval {
+            live.logged = Instant::now();
+            info!(
+                session = %live.session,
+                frames_recorded = status.frames_in,
+                frames_registered = status.registered,
+                drops = status.drops,
+                "{}",
+                status.line(true)
+            );
         }
     }
 
@@ -102,7 +153,7 @@ struct Inner {
 }
 
 impl Shared {
-    pub fn new(storage: &Path) -> Arc<Self> {
+    pub fn new(storage: &Path, status_interval: Duration) -> Arc<Self> {
         Arc::new(Self {
             inner: Mutex::new(Inner {
                 state: State::WaitingForDevice,
@@ -113,7 +164,7 @@ impl Shared {
                 disk_free_mb: free_mb(storage).ok(),
                 sessions: BTreeMap::new(),
             }),
-            live: LiveStatus::default(),
+            live: LiveStatus::new(status_interval),
             heartbeat_ms: AtomicU64::new(0),
             started: Instant::now(),
         })
@@ -139,16 +190,20 @@ impl Shared {
         self.lock().state
     }
 
+    /// Alive for the watchdog: the supervisor turns, and while a session
+    /// records, the pipeline reports.
+    pub fn alive(&self) -> bool {
+        let recording = self.state() == State::Recording;
+        self.since_heartbeat() < Duration::from_secs(5)
+            && (!recording || self.live.since_update() < Duration::from_secs(30))
+    }
+
     /// The `status` reply.
     pub fn status(&self) -> StatusReply {
         let inner = self.lock();
         let recording = matches!(inner.state, State::Recording | State::Finishing);
         let live = if recording {
-            self.live
-                .status
-                .lock()
-                .map(|s| s.clone())
-                .unwrap_or_default()
+            self.live.snapshot()
         } else {
             Status::default()
         };
@@ -307,11 +362,11 @@ impl Supervisor {
             self.shared.beat();
             select! {
                 recv(commands) -> command => match command {
-                    Ok(Command::Start { label, reply }) => {
+                    Ok(Command::Start { label, video, reply }) => {
                         let r = if deadline.is_some() {
                             Err("the service is shutting down".to_owned())
                         } else {
-                            self.start(label.as_deref())
+                            self.start(label.as_deref(), video)
                         };
                         let _ = reply.send(r);
                     }
@@ -379,7 +434,7 @@ impl Supervisor {
                 info!("a Kinect is there");
                 self.set_state(State::Idle);
                 if self.config.service.auto_start {
-                    if let Err(e) = self.start(None) {
+                    if let Err(e) = self.start(None, None) {
                         error!("auto_start: {e}");
                     }
                 }
@@ -400,7 +455,7 @@ impl Supervisor {
         Err(message)
     }
 
-    fn start(&mut self, label: Option<&str>) -> Result<String, String> {
+    fn start(&mut self, label: Option<&str>, video: Option<VideoMode>) -> Result<String, String> {
         if let Some(r) = &self.running {
             return Err(format!(
                 "a session is already recording: {}",
@@ -449,7 +504,11 @@ impl Supervisor {
             Ok(r) => r,
             Err(e) => return self.fail(e.to_string()),
         };
-        let source = match FreenectSource::open(&self.config.acquisition) {
+        let mut acquisition = self.config.acquisition.clone();
+        if let Some(v) = video {
+            acquisition.video = v;
+        }
+        let source = match FreenectSource::open(&acquisition) {
             Ok(s) => s,
             Err(e) => {
                 // Nothing was recorded: leave no empty session behind.
@@ -549,6 +608,7 @@ impl Supervisor {
         {
             let mut inner = self.shared.lock();
             inner.device_serial = Some(serial);
+            self.shared.live.lock().session = path.display().to_string();
             inner.session = Some(path.clone());
             inner
                 .sessions

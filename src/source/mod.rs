@@ -7,6 +7,7 @@
 //!   along a known trajectory: the ground truth for tests and the demo.
 //! - [`freenect`]: the live Kinect through libfreenect (bindgen).
 
+pub mod acquisition;
 pub mod fakenect;
 pub mod freenect;
 pub mod pairing;

@@ -223,6 +223,8 @@ fn sessions_on_command_bad_requests_refused_and_the_unplug_seen() {
         "hello",
         "{\"cmd\":\"reboot\"}",
         "{\"cmd\":\"start\",\"label\":\"../escape\"}",
+        "{\"cmd\":\"start\",\"video\":\"both\"}",
+        "{\"cmd\":\"stop\",\"now\":true}",
     ] {
         let reply = service.request(bad);
         assert_eq!(reply["ok"], false, "{bad}: {reply}");
@@ -331,6 +333,12 @@ fn sessions_on_command_bad_requests_refused_and_the_unplug_seen() {
         stderr(&out).contains("no session is recording"),
         "{}",
         stderr(&out)
+    );
+    // The journal sink: status lines with the session and counts as fields.
+    let log = service.log();
+    assert!(
+        log.contains("frames_recorded=") && log.contains(&format!("session={}", second.display())),
+        "{log}"
     );
     // The log carries no colour codes into a file.
     assert!(!service.log().contains('\u{1b}'), "ANSI codes in the log");
