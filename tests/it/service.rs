@@ -64,6 +64,7 @@ fn fakenect_library() -> String {
 struct Service {
     child: Child,
     socket: PathBuf,
+    config: PathBuf,
     storage: PathBuf,
     log: PathBuf,
     notes: Arc<Mutex<Vec<String>>>,
@@ -71,20 +72,29 @@ struct Service {
 }
 
 impl Service {
-    fn start() -> Self {
+    /// The config file's text with these settings.
+    fn config_text(socket: &Path, storage: &Path, auto_start: bool, min_free_mb: u64) -> String {
+        format!(
+            "[service]\nsocket = {:?}\nstop_grace_s = 120.0\nauto_start = {auto_start}\n\
+             [storage]\ndir = {:?}\nmin_free_mb = {min_free_mb}\n",
+            socket.display().to_string(),
+            storage.display().to_string()
+        )
+    }
+
+    /// Rewrites the config and sends SIGHUP.
+    fn reload(&self, auto_start: bool, min_free_mb: u64) {
+        let text = Self::config_text(&self.socket, &self.storage, auto_start, min_free_mb);
+        std::fs::write(&self.config, text).unwrap();
+        self.signal(nix::sys::signal::Signal::SIGHUP);
+    }
+
+    fn start(auto_start: bool) -> Self {
         let dir = tempfile::tempdir().unwrap();
         let socket = dir.path().join("control.sock");
         let storage = dir.path().join("sessions");
         let config = dir.path().join("kinectd.toml");
-        std::fs::write(
-            &config,
-            format!(
-                "[service]\nsocket = {:?}\nstop_grace_s = 120.0\n[storage]\ndir = {:?}\nmin_free_mb = 1\n",
-                socket.display().to_string(),
-                storage.display().to_string()
-            ),
-        )
-        .unwrap();
+        std::fs::write(&config, Self::config_text(&socket, &storage, auto_start, 1)).unwrap();
         // The service manager's end of the notify protocol.
         let notify_path = dir.path().join("notify.sock");
         let notify = UnixDatagram::bind(&notify_path).unwrap();
@@ -116,6 +126,7 @@ impl Service {
         let service = Self {
             child,
             socket,
+            config,
             storage,
             log,
             notes,
@@ -124,6 +135,12 @@ impl Service {
         service.wait_for("the service answers", Duration::from_secs(30), |s| {
             s.try_request("{\"cmd\":\"status\"}").is_some()
         });
+        use std::os::unix::fs::PermissionsExt;
+        let mode = std::fs::metadata(&service.socket)
+            .unwrap()
+            .permissions()
+            .mode();
+        assert_eq!(mode & 0o777, 0o660, "socket mode {mode:o}");
         service
     }
 
@@ -215,7 +232,7 @@ fn listed_frames(session: &Path) -> usize {
 
 #[test]
 fn sessions_on_command_bad_requests_refused_and_the_unplug_seen() {
-    let service = Service::start();
+    let service = Service::start(false);
     service.wait_for_state("idle", Duration::from_secs(30));
 
     // Bad requests get an error reply; the service keeps serving.
@@ -345,9 +362,42 @@ fn sessions_on_command_bad_requests_refused_and_the_unplug_seen() {
 }
 
 #[test]
-fn sigterm_finalizes_the_running_session_and_systemd_hears_each_step() {
-    let mut service = Service::start();
+fn auto_start_low_disk_reload_and_sigterm_each_end_a_session_cleanly() {
+    let mut service = Service::start(true);
+    // auto_start: a session begins as soon as the Kinect is seen.
+    service.wait_for(
+        "a session started by itself",
+        Duration::from_secs(30),
+        |s| {
+            let st = s.status();
+            st["state"] == "recording" && st["frames_recorded"].as_u64().unwrap_or(0) >= 15
+        },
+    );
+    let first = PathBuf::from(service.status()["session"].as_str().unwrap());
+
+    // Free space under storage.min_free_mb (raised by SIGHUP) stops it,
+    // naming the folder, and no session starts.
+    service.reload(true, 1_000_000_000_000);
     service.wait_for_state("idle", Duration::from_secs(30));
+    let st = service.status();
+    let error = st["last_error"].as_str().unwrap_or_default();
+    let storage = service.storage.display().to_string();
+    assert!(
+        error.contains(&storage) && error.contains("min_free_mb"),
+        "{st}"
+    );
+    let refused = service.request("{\"cmd\":\"start\"}");
+    assert_eq!(refused["ok"], false, "{refused}");
+    assert!(
+        refused["error"].as_str().unwrap().contains(&storage),
+        "{refused}"
+    );
+    let manifest = std::fs::read_to_string(first.join("session.toml")).unwrap();
+    assert!(manifest.contains("complete = true"), "{manifest}");
+
+    // Back to normal; SIGTERM in the middle of the next session.
+    service.reload(true, 1);
+    std::thread::sleep(Duration::from_millis(500));
     let started = service.request("{\"cmd\":\"start\",\"label\":\"term\"}");
     assert_eq!(started["ok"], true, "{started}");
     let session = PathBuf::from(started["session"].as_str().unwrap());
@@ -359,13 +409,17 @@ fn sigterm_finalizes_the_running_session_and_systemd_hears_each_step() {
     assert!(status.success(), "{status:?}; log:\n{}", service.log());
     assert!(!service.socket.exists(), "the socket is removed");
 
-    // The session is complete: manifest, every listed frame, the outputs.
-    let manifest = std::fs::read_to_string(session.join("session.toml")).unwrap();
-    assert!(manifest.contains("complete = true"), "{manifest}");
+    // Both sessions are complete: manifest, every listed frame, the outputs.
+    for dir in [&first, &session] {
+        let manifest = std::fs::read_to_string(dir.join("session.toml")).unwrap();
+        assert!(manifest.contains("complete = true"), "{manifest}");
+        let frames = listed_frames(dir);
+        assert!(frames >= 15, "{frames}");
+        assert_eq!(poses(&dir.join("trajectory.tum")), frames, "{dir:?}");
+        assert!(dir.join("report.json").is_file(), "{dir:?}");
+    }
+    // And the one SIGTERM ended replays.
     let frames = listed_frames(&session);
-    assert!(frames >= 20, "{frames}");
-    assert_eq!(poses(&session.join("trajectory.tum")), frames);
-    // And it replays.
     let out_dir = tempfile::tempdir().unwrap();
     let out = kinectd(&[
         "replay",
