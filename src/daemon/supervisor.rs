@@ -551,52 +551,74 @@ impl Supervisor {
             std::thread::Builder::new()
                 .name("session".into())
                 .spawn(move || {
-                    let out = OutputDir::new(&path);
-                    let recorded = runner::record(Session {
-                        source: Box::new(source),
-                        calibration: &calibration,
-                        config: &config,
-                        register: true,
-                        recorder: Some(recorder),
-                        manifest: Some(&manifest),
-                        out: &out,
-                        stop,
-                        status: &shared.live,
-                    });
-                    let recorded = match recorded {
-                        Ok(r) => r,
-                        Err(e) => {
-                            let _ = events.send(Event::Recorded {
-                                path,
-                                result: Err(e.to_string()),
-                            });
-                            return;
-                        }
-                    };
-                    let _ = events.send(Event::Recorded {
-                        path: path.clone(),
-                        result: Ok(recorded.ending().clone()),
-                    });
-                    let driver = stats.lock().map(|s| s.clone()).unwrap_or_default();
-                    let reopen = || replay::open_reader(&path, &config.replay);
-                    let finished = runner::finish(
-                        recorded,
-                        &Finish {
-                            reopen: &reopen,
+                    // A panic in the session's own code (the pipeline's
+                    // threads report theirs as errors) must not leave the
+                    // supervisor waiting for a session that is gone.
+                    let recorded_sent = AtomicBool::new(false);
+                    let caught = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                        let out = OutputDir::new(&path);
+                        let recorded = runner::record(Session {
+                            source: Box::new(source),
                             calibration: &calibration,
                             config: &config,
+                            register: true,
+                            recorder: Some(recorder),
+                            manifest: Some(&manifest),
                             out: &out,
-                            acquisition: Some(json!({
-                                "device": device,
-                                "driver": driver,
-                                "config": config.acquisition,
-                            })),
-                        },
-                    );
-                    let _ = events.send(Event::Adjusted {
-                        path,
-                        result: finished.map(|_| ()).map_err(|e| e.to_string()),
-                    });
+                            stop,
+                            status: &shared.live,
+                        });
+                        let recorded = match recorded {
+                            Ok(r) => r,
+                            Err(e) => {
+                                let _ = events.send(Event::Recorded {
+                                    path: path.clone(),
+                                    result: Err(e.to_string()),
+                                });
+                                recorded_sent.store(true, Ordering::Relaxed);
+                                return;
+                            }
+                        };
+                        let _ = events.send(Event::Recorded {
+                            path: path.clone(),
+                            result: Ok(recorded.ending().clone()),
+                        });
+                        recorded_sent.store(true, Ordering::Relaxed);
+                        let driver = stats.lock().map(|s| s.clone()).unwrap_or_default();
+                        let reopen = || replay::open_reader(&path, &config.replay);
+                        let finished = runner::finish(
+                            recorded,
+                            &Finish {
+                                reopen: &reopen,
+                                calibration: &calibration,
+                                config: &config,
+                                out: &out,
+                                acquisition: Some(json!({
+                                    "device": device,
+                                    "driver": driver,
+                                    "config": config.acquisition,
+                                })),
+                            },
+                        );
+                        let _ = events.send(Event::Adjusted {
+                            path: path.clone(),
+                            result: finished.map(|_| ()).map_err(|e| e.to_string()),
+                        });
+                    }));
+                    if caught.is_err() {
+                        let why = "the session thread panicked".to_owned();
+                        let _ = events.send(if recorded_sent.load(Ordering::Relaxed) {
+                            Event::Adjusted {
+                                path,
+                                result: Err(why),
+                            }
+                        } else {
+                            Event::Recorded {
+                                path,
+                                result: Err(why),
+                            }
+                        });
+                    }
                 })
         };
         let thread = match thread {
