@@ -760,3 +760,65 @@ impl Supervisor {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Sessions of earlier runs are judged from their files.
+    #[test]
+    fn earlier_sessions_are_read_from_disk() {
+        let storage = tempfile::tempdir().unwrap();
+        let manifest = Manifest::started("device", "A00", "rgb", 640, 480, CALIBRATION_FILE);
+        let make = |name: &str, finished: Option<usize>, outputs: &[&str]| {
+            let dir = storage.path().join(name);
+            std::fs::create_dir_all(&dir).unwrap();
+            let out = OutputDir::new(&dir);
+            match finished {
+                Some(n) => manifest.save_finished(n, &out.manifest()).unwrap(),
+                None => manifest.save(&out.manifest()).unwrap(),
+            }
+            for o in outputs {
+                std::fs::write(dir.join(o), "").unwrap();
+            }
+        };
+        make(
+            "20261216T100000Z-done",
+            Some(12),
+            &["trajectory.tum", "report.json", "map.ply"],
+        );
+        make(
+            "20261216T110000Z-recorded",
+            Some(7),
+            &["odometry.tum", "graph.g2o"],
+        );
+        make("20261216T120000Z-killed", None, &["odometry.tum"]);
+        std::fs::write(storage.path().join("not-a-session.txt"), "").unwrap();
+        let shared = Shared::new(storage.path(), Duration::from_secs(2));
+        let list = shared.sessions();
+        let states: Vec<(&str, SessionState, Option<u64>)> = list
+            .iter()
+            .map(|e| (e.name.as_str(), e.state, e.frames))
+            .collect();
+        assert_eq!(
+            states,
+            [
+                ("20261216T100000Z-done", SessionState::Done, Some(12)),
+                ("20261216T110000Z-recorded", SessionState::Recorded, Some(7)),
+                ("20261216T120000Z-killed", SessionState::Incomplete, None),
+            ]
+        );
+        assert_eq!(
+            list[0].outputs,
+            ["trajectory.tum", "map.ply", "report.json"]
+        );
+        assert_eq!(list[1].outputs, ["odometry.tum", "graph.g2o"]);
+        // What this process knows wins over the files.
+        let killed = storage.path().join("20261216T120000Z-killed");
+        shared
+            .lock()
+            .sessions
+            .insert(killed, (SessionState::Recording, None));
+        assert_eq!(shared.sessions()[2].state, SessionState::Recording);
+    }
+}
