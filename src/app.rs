@@ -2,7 +2,6 @@
 
 use std::path::{Path, PathBuf};
 
-use serde_json::json;
 use tracing::{info, warn};
 
 pub use crate::error::AppError;
@@ -277,12 +276,6 @@ fn demo(
     let source = SyntheticSource::new(&config.synthetic).map_err(AppError::Usage)?;
     let calibration = source.calibration().clone();
     let recorder = FakenectWriter::create(out_dir)?;
-    std::fs::write(out.calibration(), calibration.to_toml()).map_err(|source| {
-        AppError::Output {
-            path: out.calibration(),
-            source,
-        }
-    })?;
     let truth = source.groundtruth();
     // Ground truth in the first camera's frame, like the trajectory kinectd writes.
     let world_from_first = truth[0].pose.inverse();
@@ -306,7 +299,7 @@ fn demo(
         config.synthetic.height,
         CALIBRATION_FILE,
     );
-    manifest.save(&out.manifest())?;
+    runner::begin_recording(&out, &calibration, &manifest)?;
     println!(
         "kinectd demo: rendering a {}-frame walk through a synthetic room (seed {}) into {}",
         config.synthetic.frames,
@@ -477,21 +470,8 @@ fn capture(
     };
     let device = source.device().clone();
     let stats = source.stats_handle();
-    std::fs::write(out.calibration(), calibration.to_toml()).map_err(|source| {
-        AppError::Output {
-            path: out.calibration(),
-            source,
-        }
-    })?;
-    let manifest = Manifest::started(
-        "device",
-        &device.serial,
-        &String::from(device.video),
-        device.video_width,
-        device.video_height,
-        CALIBRATION_FILE,
-    );
-    manifest.save(&out.manifest())?;
+    let manifest = runner::device_manifest(&device);
+    runner::begin_recording(&out, &calibration, &manifest)?;
     println!(
         "kinectd capture: recording Kinect {} into {} at {} fps{}; Ctrl-C to stop",
         device.serial,
@@ -510,8 +490,11 @@ fn capture(
     );
     let reopen = || replay::open_reader(out_dir, &config.replay);
     let acquisition = || {
-        let driver = stats.lock().map(|s| s.clone()).unwrap_or_default();
-        Some(json!({ "device": device, "driver": driver, "config": config.acquisition }))
+        Some(runner::acquisition_json(
+            &device,
+            &stats,
+            &config.acquisition,
+        ))
     };
     let status = TerminalStatus::new(config.pipeline.status_interval_s);
     let summary = runner::run(

@@ -166,7 +166,6 @@ fn reload(config_path: Option<&Path>, commands: &Sender<Command>) {
         Ok(config) => {
             info!("SIGHUP: reloading {}", path.display());
             let _ = commands.send(Command::Reload(Box::new(config)));
-            systemd::reloading_done("reloaded");
         }
         Err(e) => error!("SIGHUP: {e}; keeping the configuration in use"),
     }

@@ -24,14 +24,13 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant, SystemTime};
 
 use crossbeam_channel::{select, unbounded, Receiver, Sender};
-use serde_json::json;
 use tracing::{error, info, warn};
 
 use super::free_mb;
 use super::protocol::{session_name, utc_stamp, SessionEntry, SessionState, State, StatusReply};
 use crate::calibration::Calibration;
 use crate::config::Config;
-use crate::session::layout::{OutputDir, CALIBRATION_FILE};
+use crate::session::layout::OutputDir;
 use crate::session::manifest::Manifest;
 use crate::session::recorder::FakenectWriter;
 use crate::session::runner::{self, Finish, Session};
@@ -524,19 +523,9 @@ impl Supervisor {
         let out = OutputDir::new(&path);
         let device = source.device().clone();
         let serial = device.serial.clone();
-        let manifest = Manifest::started(
-            "device",
-            &device.serial,
-            &String::from(device.video),
-            device.video_width,
-            device.video_height,
-            CALIBRATION_FILE,
-        );
-        let prepared = std::fs::write(out.calibration(), calibration.to_toml())
-            .map_err(|e| format!("cannot write {}: {e}", out.calibration().display()))
-            .and_then(|()| manifest.save(&out.manifest()).map_err(|e| e.to_string()));
-        if let Err(e) = prepared {
-            return self.fail(e);
+        let manifest = runner::device_manifest(&device);
+        if let Err(e) = runner::begin_recording(&out, &calibration, &manifest) {
+            return self.fail(e.to_string());
         }
         let stop = Arc::new(AtomicBool::new(false));
         let thread = {
@@ -584,7 +573,8 @@ impl Supervisor {
                             result: Ok(recorded.ending().clone()),
                         });
                         recorded_sent.store(true, Ordering::Relaxed);
-                        let driver = stats.lock().map(|s| s.clone()).unwrap_or_default();
+                        let acquisition =
+                            runner::acquisition_json(&device, &stats, &config.acquisition);
                         let reopen = || replay::open_reader(&path, &config.replay);
                         let finished = runner::finish(
                             recorded,
@@ -593,11 +583,7 @@ impl Supervisor {
                                 calibration: &calibration,
                                 config: &config,
                                 out: &out,
-                                acquisition: Some(json!({
-                                    "device": device,
-                                    "driver": driver,
-                                    "config": config.acquisition,
-                                })),
+                                acquisition: Some(acquisition),
                             },
                         );
                         let _ = events.send(Event::Adjusted {
@@ -764,6 +750,7 @@ impl Supervisor {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::session::layout::CALIBRATION_FILE;
 
     /// Sessions of earlier runs are judged from their files.
     #[test]

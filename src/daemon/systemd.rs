@@ -28,10 +28,6 @@ pub fn stopping() {
     send(&[NotifyState::Stopping, NotifyState::Status("stopping")]);
 }
 
-pub fn reloading_done(status: &str) {
-    send(&[NotifyState::Ready, NotifyState::Status(status)]);
-}
-
 pub fn watchdog() {
     send(&[NotifyState::Watchdog]);
 }

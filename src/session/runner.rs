@@ -12,7 +12,7 @@
 
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
-use std::sync::{Arc, OnceLock};
+use std::sync::{Arc, Mutex, OnceLock};
 
 use serde_json::json;
 use tracing::warn;
@@ -22,12 +22,14 @@ use crate::calibration::Calibration;
 use crate::config::Config;
 use crate::error::AppError;
 use crate::pipeline::{self, PipelineOutcome};
-use crate::session::layout::OutputDir;
+use crate::session::layout::{OutputDir, CALIBRATION_FILE};
 use crate::session::manifest::Manifest;
 use crate::session::recorder::FakenectWriter;
 use crate::session::report::{Report, Totals, WeightingTable};
 use crate::session::status::StatusSink;
 use crate::session::Ending;
+use crate::source::acquisition::AcquisitionConfig;
+use crate::source::freenect::driver::{DeviceInfo, DriverStats};
 use crate::source::{FrameReader, FrameSource, SourceError};
 
 /// The process's shutdown flag, set by SIGINT (Ctrl-C) or SIGTERM: a
@@ -60,6 +62,44 @@ pub struct Session<'a> {
     pub out: &'a OutputDir,
     pub stop: Arc<AtomicBool>,
     pub status: &'a dyn StatusSink,
+}
+
+/// A recording's first files: the calibration it is recorded with
+/// (`calibration.toml`) and its manifest, not yet finished.
+pub fn begin_recording(
+    out: &OutputDir,
+    calibration: &Calibration,
+    manifest: &Manifest,
+) -> Result<(), AppError> {
+    std::fs::write(out.calibration(), calibration.to_toml()).map_err(|source| {
+        AppError::Output {
+            path: out.calibration(),
+            source,
+        }
+    })?;
+    Ok(manifest.save(&out.manifest())?)
+}
+
+/// The manifest of a recording from the live Kinect `device`.
+pub fn device_manifest(device: &DeviceInfo) -> Manifest {
+    Manifest::started(
+        "device",
+        &device.serial,
+        &String::from(device.video),
+        device.video_width,
+        device.video_height,
+        CALIBRATION_FILE,
+    )
+}
+
+/// The report's `acquisition`: the device, its driver's counters and the settings.
+pub fn acquisition_json(
+    device: &DeviceInfo,
+    driver: &Mutex<DriverStats>,
+    config: &AcquisitionConfig,
+) -> serde_json::Value {
+    let driver = driver.lock().map(|s| s.clone()).unwrap_or_default();
+    json!({ "device": device, "driver": driver, "config": config })
 }
 
 /// What the frames gave, before the post-session stage.

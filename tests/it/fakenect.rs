@@ -6,7 +6,6 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::sync::OnceLock;
 
-use kinectd::session::recorder::FakenectWriter;
 use kinectd::source::synthetic::{SyntheticConfig, SyntheticSource};
 use kinectd::source::FrameSource;
 
@@ -17,27 +16,8 @@ const FRAMES: usize = 45;
 
 fn recording() -> &'static Path {
     static DIR: OnceLock<tempfile::TempDir> = OnceLock::new();
-    DIR.get_or_init(|| {
-        let dir = tempfile::tempdir().unwrap();
-        let mut source = SyntheticSource::new(&SyntheticConfig {
-            frames: FRAMES,
-            seed: 3,
-            ..SyntheticConfig::default()
-        })
-        .unwrap();
-        let mut writer = FakenectWriter::create(dir.path()).unwrap();
-        while let Some(f) = source.next_frame().unwrap() {
-            writer.write(&f).unwrap();
-        }
-        writer.finish().unwrap();
-        std::fs::write(
-            dir.path().join("calibration.toml"),
-            source.calibration().to_toml(),
-        )
-        .unwrap();
-        dir
-    })
-    .path()
+    DIR.get_or_init(|| super::synthetic_recording(FRAMES, 3))
+        .path()
 }
 
 /// `fakenect REC kinectd ARGS`.

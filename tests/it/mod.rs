@@ -43,6 +43,32 @@ pub fn shared_data(name: &str) -> Option<PathBuf> {
     p.is_dir().then_some(p)
 }
 
+/// A fakenect recording of the seeded synthetic walk (`frames` frames) in
+/// a new temporary directory, with its calibration.toml.
+pub fn synthetic_recording(frames: usize, seed: u64) -> tempfile::TempDir {
+    use kinectd::source::FrameSource;
+    let dir = tempfile::tempdir().unwrap();
+    let mut source = kinectd::source::synthetic::SyntheticSource::new(
+        &kinectd::source::synthetic::SyntheticConfig {
+            frames,
+            seed,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let mut writer = kinectd::session::recorder::FakenectWriter::create(dir.path()).unwrap();
+    while let Some(f) = source.next_frame().unwrap() {
+        writer.write(&f).unwrap();
+    }
+    writer.finish().unwrap();
+    std::fs::write(
+        dir.path().join("calibration.toml"),
+        source.calibration().to_toml(),
+    )
+    .unwrap();
+    dir
+}
+
 /// Non-comment lines of a TUM trajectory.
 pub fn poses(path: &Path) -> usize {
     std::fs::read_to_string(path)

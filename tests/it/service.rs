@@ -10,9 +10,6 @@ use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex, OnceLock};
 use std::time::{Duration, Instant};
 
-use kinectd::session::recorder::FakenectWriter;
-use kinectd::source::synthetic::{SyntheticConfig, SyntheticSource};
-use kinectd::source::FrameSource;
 use serde_json::Value;
 
 use super::{kinectd, poses, stderr};
@@ -22,22 +19,8 @@ const FRAMES: usize = 180;
 
 fn recording() -> &'static Path {
     static DIR: OnceLock<tempfile::TempDir> = OnceLock::new();
-    DIR.get_or_init(|| {
-        let dir = tempfile::tempdir().unwrap();
-        let mut source = SyntheticSource::new(&SyntheticConfig {
-            frames: FRAMES,
-            seed: 5,
-            ..SyntheticConfig::default()
-        })
-        .unwrap();
-        let mut writer = FakenectWriter::create(dir.path()).unwrap();
-        while let Some(f) = source.next_frame().unwrap() {
-            writer.write(&f).unwrap();
-        }
-        writer.finish().unwrap();
-        dir
-    })
-    .path()
+    DIR.get_or_init(|| super::synthetic_recording(FRAMES, 5))
+        .path()
 }
 
 /// The directory of fakenect's libfreenect, read from the `fakenect` script
