@@ -527,6 +527,10 @@ impl Supervisor {
         if let Err(e) = runner::begin_recording(&out, &calibration, &manifest) {
             return self.fail(e.to_string());
         }
+        // The counts the status reply shows are this session's from the
+        // moment `start` answers, not the previous session's until the
+        // pipeline first reports.
+        self.shared.live.begin(None, true);
         let stop = Arc::new(AtomicBool::new(false));
         let thread = {
             let (config, shared, events, stop, path) = (

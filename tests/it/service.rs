@@ -385,7 +385,9 @@ fn auto_start_low_disk_reload_and_sigterm_each_end_a_session_cleanly() {
     assert_eq!(started["ok"], true, "{started}");
     let session = PathBuf::from(started["session"].as_str().unwrap());
     service.wait_for("frames recorded", Duration::from_secs(30), |s| {
-        s.status()["frames_recorded"].as_u64().unwrap_or(0) >= 20
+        let st = s.status();
+        st["session"].as_str() == session.to_str()
+            && st["frames_recorded"].as_u64().unwrap_or(0) >= 20
     });
     service.signal(nix::sys::signal::Signal::SIGTERM);
     let status = service.wait_exit(Duration::from_secs(180));
