@@ -18,6 +18,11 @@ pub struct Cloud {
     /// image border, a hole or a depth discontinuity. Their neighbourhoods
     /// are one-sided, and where they are is fixed to the camera, not the scene.
     pub edges: Vec<bool>,
+    /// Width of the depth image and the pixel stride the points were taken
+    /// at (0 when unknown): the grid that [`crate::registration::nn::ImageIndex`]
+    /// builds on.
+    pub width: usize,
+    pub stride: usize,
 }
 
 impl Cloud {
@@ -88,7 +93,9 @@ impl BackProjector {
     /// constant depth (2.8 cm apart at 3 m), and the steps are fixed to the
     /// camera, so that registering two raw clouds pulls the estimate towards
     /// no motion. Averaging across the steps restores the surface (the
-    /// KinectFusion practice of filtering depth before ICP).
+    /// KinectFusion practice of filtering depth before ICP). A depth image
+    /// of another size than this projector's gives an empty cloud (which
+    /// registration reports as too few points).
     pub fn smoothed_cloud(
         &self,
         depth: &DepthImage,
@@ -97,30 +104,64 @@ impl BackProjector {
         max_m: f32,
         radius: usize,
     ) -> Cloud {
-        debug_assert!(self.fits(depth));
         let stride = stride.max(1);
+        let (w, h) = (depth.width, depth.height);
         let n = depth.data.len() / (stride * stride);
         let mut cloud = Cloud {
             points: Vec::with_capacity(n),
             pixels: Vec::with_capacity(n),
             edges: Vec::with_capacity(n),
+            width: w,
+            stride,
         };
-        let (w, h) = (depth.width, depth.height);
-        let valid = |u: usize, v: usize| {
-            let z = self.depth_m(depth, v * w + u);
-            (z >= min_m && z <= max_m && z > 0.0).then_some(z)
-        };
+        if !self.fits(depth) || depth.data.len() != w * h {
+            return cloud;
+        }
+        // Depths in metres once per pixel, 0 where there is none or it is
+        // out of range, in a plane padded by `radius` zeros on every side:
+        // the window below then needs no bounds and no validity test
+        // beyond `z > 0`. Padding zeros are skipped like the invalid
+        // pixels they stand for, and the window sums in the same order as
+        // [`Self::surface_mean`], so the depths are the same to the bit.
+        let pw = w + 2 * radius;
+        let mut z = vec![0.0f32; pw * (h + 2 * radius)];
+        for v in 0..h {
+            let out = &mut z[(v + radius) * pw + radius..][..w];
+            for (u, o) in out.iter_mut().enumerate() {
+                let d = self.depth_m(depth, v * w + u);
+                *o = if d >= min_m && d <= max_m && d > 0.0 {
+                    d
+                } else {
+                    0.0
+                };
+            }
+        }
+        let at = |u: usize, v: usize| z[(v + radius) * pw + u + radius];
+        let side = 2 * radius + 1;
         for v in (0..h).step_by(stride) {
-            let row = v * w;
             for u in (0..w).step_by(stride) {
-                let i = row + u;
-                let Some(z0) = valid(u, v) else { continue };
-                let z = if radius == 0 {
+                let z0 = at(u, v);
+                if z0 <= 0.0 {
+                    continue;
+                }
+                let jump = EDGE_JUMP_RATIO * z0;
+                let zs = if radius == 0 {
                     z0
                 } else {
-                    self.surface_mean(depth, u, v, z0, radius, min_m, max_m)
+                    let (mut sum, mut count) = (0.0f32, 0u32);
+                    for b in 0..side {
+                        let row = &z[(v + b) * pw + u..][..side];
+                        for &zn in row {
+                            let same = zn > 0.0 && (zn - z0).abs() <= jump;
+                            sum += if same { zn } else { 0.0 };
+                            count += u32::from(same);
+                        }
+                    }
+                    // `count` ≥ 1: the centre is on its own surface.
+                    sum / count as f32
                 };
-                let p = self.rays.point(i, z);
+                let i = v * w + u;
+                let p = self.rays.point(i, zs);
                 if !p.x.is_finite() {
                     continue;
                 }
@@ -134,7 +175,8 @@ impl BackProjector {
                     ]
                     .into_iter()
                     .any(|(a, b)| {
-                        valid(a, b).is_none_or(|zn| (zn - z0).abs() > EDGE_JUMP_RATIO * z0)
+                        let zn = at(a, b);
+                        zn <= 0.0 || (zn - z0).abs() > jump
                     });
                 cloud.points.push([p.x, p.y, p.z]);
                 cloud.pixels.push(i as u32);
@@ -280,6 +322,60 @@ mod tests {
         // 0 → 0.30 m (below range), 1050 → 25 m (beyond), 2047 → none.
         assert_eq!(c.pixels, vec![2]);
         assert_eq!(c.edges, vec![true]);
+    }
+
+    /// The one-pass window of `smoothed_cloud` gives, to the bit, the depth
+    /// `surface_mean` (the per-pixel definition, which keypoints use) gives,
+    /// on an image with holes, out-of-range pixels, steps and borders.
+    #[test]
+    fn smoothed_cloud_equals_the_per_pixel_surface_mean() {
+        use rand::{Rng, SeedableRng};
+        let calib = Calibration::kinect_default();
+        let (w, h) = (37, 29);
+        let bp = BackProjector::new(&calib, w, h);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let data: Vec<u16> = (0..w * h)
+            .map(|i| {
+                let (u, v) = (i % w, i / w);
+                match rng.random_range(0..20) {
+                    0 => 2047,
+                    1 => 200,
+                    _ if u > 20 => 900 + (v as u16) + rng.random_range(0..3),
+                    _ => 650 + (u as u16) / 3 + rng.random_range(0..2),
+                }
+            })
+            .collect();
+        let depth = DepthImage {
+            width: w,
+            height: h,
+            data: data.into(),
+            units: DepthUnits::RawDisparity,
+        };
+        let (min_m, max_m) = (0.5, 4.0);
+        for stride in 1..=3 {
+            for radius in 0..=3 {
+                let cloud = bp.smoothed_cloud(&depth, stride, min_m, max_m, radius);
+                let mut expected = 0;
+                for v in (0..h).step_by(stride) {
+                    for u in (0..w).step_by(stride) {
+                        let z = bp.depth_m(&depth, v * w + u);
+                        expected += usize::from(z >= min_m && z <= max_m && z > 0.0);
+                    }
+                }
+                assert_eq!(cloud.len(), expected, "stride {stride} radius {radius}");
+                for (p, &i) in cloud.points.iter().zip(&cloud.pixels) {
+                    let q = bp.point(&depth, i as usize, radius, min_m, max_m).unwrap();
+                    assert_eq!(*p, q, "pixel {i}, stride {stride}, radius {radius}");
+                }
+            }
+        }
+        let small = DepthImage {
+            width: 4,
+            height: 4,
+            data: vec![700; 16].into(),
+            units: DepthUnits::RawDisparity,
+        };
+        assert!(bp.smoothed_cloud(&small, 1, min_m, max_m, 2).is_empty());
     }
 
     #[test]

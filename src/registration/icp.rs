@@ -455,6 +455,7 @@ pub fn register_with(
     let mut iterations = 0;
     let mut pairs = Pairs::default();
     let mut residuals: Vec<Vector3<f64>> = Vec::with_capacity(reference.len());
+    let mut near = Vec::with_capacity(config.correspondent_neighbours + 1);
     let mut rmse = f64::INFINITY;
     let mut angular_rejections = 0;
     let mut accelerations = 0;
@@ -476,7 +477,7 @@ pub fn register_with(
         let threshold_sq = threshold * threshold;
         for cell in reference {
             let q_s = search_from_ref * Point3::from(cell.centroid);
-            let Some(p) = correspondent(search, &to_f32(&q_s), config, threshold) else {
+            let Some(p) = correspondent(search, &to_f32(&q_s), config, threshold, &mut near) else {
                 continue;
             };
             let r = p - q_s.coords;
@@ -784,6 +785,7 @@ fn correspondent(
     q: &[f32; 3],
     config: &IcpConfig,
     threshold: f64,
+    near: &mut Vec<(usize, f32)>,
 ) -> Option<Vector3<f64>> {
     let as_vec = |p: [f32; 3]| Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
     if config.correspondent_neighbours <= 1 {
@@ -791,8 +793,12 @@ fn correspondent(
         return (!(config.reject_edges && search.is_edge(i))).then(|| as_vec(search.point(i)));
     }
     let radius = NEIGHBOURHOOD_THRESHOLDS * threshold;
-    let near =
-        search.nearest_k_within(q, config.correspondent_neighbours, (radius * radius) as f32);
+    search.nearest_k_within_into(
+        q,
+        config.correspondent_neighbours,
+        (radius * radius) as f32,
+        near,
+    );
     if near.is_empty() || (config.reject_edges && near.iter().any(|(i, _)| search.is_edge(*i))) {
         return None;
     }

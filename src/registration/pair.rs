@@ -18,7 +18,7 @@ use serde::Serialize;
 use super::cells::Cell;
 use super::coarse::{self, CoarseFailure, CoarseResult, CoarseStats, FrameFeatures, Refinement};
 use super::icp::{self, IcpFailure, IcpResult, IcpStats};
-use super::nn::KdIndex;
+use super::nn::{ImageIndex, KdIndex, NearestNeighbour};
 use super::weights::{WeightModel, Weighting};
 use super::{ms_since, Method, PreparedFrame, RegistrationConfig, StageTimings};
 use crate::calibration::Calibration;
@@ -26,21 +26,22 @@ use crate::geometry::se3::params_from_pose;
 use crate::geometry::Pose;
 
 /// One frame as pairwise registration uses it: its cells when it is the
-/// reference, its k-d tree when it is the current frame, and its SIFT
+/// reference, its nearest-neighbour index when it is the current frame, and its SIFT
 /// features (when the coarse step runs) either way.
 pub struct RegistrationFrame {
     pub index: usize,
     pub timestamp: f64,
     pub(crate) cells: Vec<Cell>,
-    pub(crate) tree: KdIndex,
+    pub(crate) tree: Box<dyn NearestNeighbour + Send + Sync>,
     /// Points of the registration cloud.
     pub points: usize,
     pub(crate) features: Option<std::sync::Arc<FrameFeatures>>,
 }
 
 impl RegistrationFrame {
-    /// Builds the frame's k-d tree from its prepared cloud; the time goes
-    /// into `timings.kdtree_ms`.
+    /// Builds the frame's nearest-neighbour index from its prepared cloud
+    /// (the image-grid index; a k-d tree for a cloud without its pixel
+    /// grid); the time goes into `timings.kdtree_ms`.
     pub fn from_prepared(
         prepared: PreparedFrame,
         timestamp: f64,
@@ -48,7 +49,10 @@ impl RegistrationFrame {
     ) -> Self {
         let t = Instant::now();
         let points = prepared.cloud.points.len();
-        let tree = KdIndex::with_edges(prepared.cloud.points, prepared.cloud.edges);
+        let tree: Box<dyn NearestNeighbour + Send + Sync> = match ImageIndex::new(prepared.cloud) {
+            Ok(index) => Box::new(index),
+            Err(cloud) => Box::new(KdIndex::with_edges(cloud.points, cloud.edges)),
+        };
         timings.kdtree_ms = ms_since(t);
         Self {
             index: prepared.index,
@@ -285,7 +289,7 @@ pub fn register_pair(
         });
     let icp = icp::register_with(
         &reference.cells,
-        &current.tree,
+        current.tree.as_ref(),
         &initial,
         &config.icp,
         prior.as_ref(),
