@@ -437,6 +437,7 @@ pub fn run(
         unpaired_rgb: info.unpaired_rgb,
         unpaired_depth: info.unpaired_depth,
         fallback_information_edges: substituted_information,
+        phases_s: crate::session::report::Phases::new(wall_s, None),
     };
     Ok(PipelineOutcome {
         registrations,

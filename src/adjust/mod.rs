@@ -131,11 +131,25 @@ pub enum PostSessionError {
 /// Wall time of each step, milliseconds.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct PostTimings {
+    /// Registering the frames the live queue dropped or that failed.
     pub recovery_ms: f64,
     pub loop_closure: loop_closure::LoopTimings,
     pub adjustment_ms: f64,
+    /// Fusing the map's frames into voxels.
     pub map_ms: f64,
+    /// Writing trajectory.tum, graph.g2o (and odometry.tum when frames
+    /// were recovered) and map.ply.
+    pub writing_ms: f64,
     pub total_ms: f64,
+}
+
+impl PostTimings {
+    /// The loop closure's wall time: features, vocabulary, candidates and
+    /// their verification.
+    pub fn loop_closure_ms(&self) -> f64 {
+        let l = &self.loop_closure;
+        l.features_ms + l.vocabulary_ms + l.candidates_ms + l.verification_ms
+    }
 }
 
 /// The adjustment's own figures.
@@ -514,6 +528,7 @@ pub fn run(input: &PostSessionInput<'_>) -> Result<PostSession, PostSessionError
         }
     }
     // 5. Outputs.
+    let t = Instant::now();
     let stamped = |poses: &BTreeMap<usize, Pose>| -> Vec<Stamped> {
         poses
             .iter()
@@ -553,6 +568,7 @@ pub fn run(input: &PostSessionInput<'_>) -> Result<PostSession, PostSessionError
     };
     write_tum(&out.trajectory(), &note, &stamped(&trajectory))?;
     graph::write_g2o(&graph, &graph_path)?;
+    let mut writing_ms = ms_since(t);
     let t = Instant::now();
     let failed_stations = odo_pose.len() - stations.len() - interpolated.len();
     // The map's frames picked on the odometry, as the session picked them
@@ -578,8 +594,10 @@ pub fn run(input: &PostSessionInput<'_>) -> Result<PostSession, PostSessionError
         input.map,
         threads,
     );
-    let map_points = voxels.write_ply(&out.map(), input.map.remove_isolated, threads)?;
     let map_ms = ms_since(t);
+    let t = Instant::now();
+    let map_points = voxels.write_ply(&out.map(), input.map.remove_isolated, threads)?;
+    writing_ms += ms_since(t);
     info!(
         "map: {} points from {} frames at {} m voxels → {}",
         map_points,
@@ -617,6 +635,7 @@ pub fn run(input: &PostSessionInput<'_>) -> Result<PostSession, PostSessionError
             loop_closure: loop_timings,
             adjustment_ms,
             map_ms,
+            writing_ms,
             total_ms: ms_since(start),
         },
     };

@@ -114,6 +114,58 @@ pub struct Totals {
     /// Odometry edges whose covariance could not be inverted; graph.g2o gives
     /// them a weak fallback information (1 cm, 1°).
     pub fallback_information_edges: usize,
+    /// Wall time of each phase of the command, seconds (filled in when the
+    /// post-session stage has run).
+    pub phases_s: Phases,
+}
+
+/// Where a command's wall time went, seconds: the live registration, then
+/// the post-session stage's steps one after another.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Phases {
+    pub registration: f64,
+    pub re_registration: f64,
+    pub loop_closure: f64,
+    pub adjustment: f64,
+    pub map: f64,
+    pub writing: f64,
+    /// Registration plus the whole post-session stage.
+    pub total: f64,
+}
+
+impl Phases {
+    /// The phases of a run that registered for `registration_s` and whose
+    /// post-session stage took `post`.
+    pub fn new(registration_s: f64, post: Option<&crate::adjust::PostTimings>) -> Self {
+        let mut phases = Phases {
+            registration: registration_s,
+            total: registration_s,
+            ..Phases::default()
+        };
+        if let Some(p) = post {
+            phases.re_registration = p.recovery_ms / 1e3;
+            phases.loop_closure = p.loop_closure_ms() / 1e3;
+            phases.adjustment = p.adjustment_ms / 1e3;
+            phases.map = p.map_ms / 1e3;
+            phases.writing = p.writing_ms / 1e3;
+            phases.total += p.total_ms / 1e3;
+        }
+        phases
+    }
+
+    /// One line for the terminal.
+    pub fn line(&self) -> String {
+        format!(
+            "registration {:.1} s, re-registration {:.1} s, loop closure {:.1} s, adjustment {:.2} s, map {:.1} s, writing {:.1} s; total {:.1} s",
+            self.registration,
+            self.re_registration,
+            self.loop_closure,
+            self.adjustment,
+            self.map,
+            self.writing,
+            self.total
+        )
+    }
 }
 
 /// The whole report.

@@ -25,7 +25,7 @@ use crate::pipeline::{self, PipelineOutcome};
 use crate::session::layout::{OutputDir, CALIBRATION_FILE};
 use crate::session::manifest::Manifest;
 use crate::session::recorder::FakenectWriter;
-use crate::session::report::{Report, Totals, WeightingTable};
+use crate::session::report::{Phases, Report, Totals, WeightingTable};
 use crate::session::status::StatusSink;
 use crate::session::Ending;
 use crate::source::acquisition::AcquisitionConfig;
@@ -185,6 +185,8 @@ pub fn finish(recorded: Recorded, with: &Finish<'_>) -> Result<RunSummary, AppEr
     } else {
         None
     };
+    let mut totals = outcome.totals;
+    totals.phases_s = Phases::new(totals.wall_s, post.as_ref().map(|p| &p.timings_ms));
     let report = Report {
         software: format!("kinectd {}", env!("CARGO_PKG_VERSION")),
         input,
@@ -192,7 +194,7 @@ pub fn finish(recorded: Recorded, with: &Finish<'_>) -> Result<RunSummary, AppEr
         config: serde_json::to_value(config).unwrap_or_default(),
         ending: outcome.ending.clone(),
         acquisition: with.acquisition.clone(),
-        totals: outcome.totals.clone(),
+        totals: totals.clone(),
         post_session: post.clone(),
         bad_frames: outcome.bad_frames,
         weighting_comparison: WeightingTable::build(&outcome.registrations),
@@ -200,7 +202,7 @@ pub fn finish(recorded: Recorded, with: &Finish<'_>) -> Result<RunSummary, AppEr
     };
     write_json(&with.out.report(), &report)?;
     Ok(RunSummary {
-        totals: outcome.totals,
+        totals,
         post,
         ending: outcome.ending,
     })
@@ -272,6 +274,13 @@ pub fn print_summary(command: &str, out: &OutputDir, s: &RunSummary) {
         post.map_voxel_m
     );
     println!("  {}", out.report().display());
+    let p = &t.phases_s;
+    let end_to_end = if p.total > 0.0 {
+        t.frames as f64 / p.total
+    } else {
+        0.0
+    };
+    println!("time: {} ({end_to_end:.1} fps end to end)", p.line());
 }
 
 /// What the post-session stage did, for the terminal.

@@ -66,6 +66,39 @@ fn demo_100_frame_walk_is_within_1cm_ate_and_replays_identically() {
     ]);
     assert!(o.status.success(), "replay failed: {}", stderr(&o));
     assert_eq!(poses(&again.join("trajectory.tum")), 100);
+    // Where the time went: every phase, adding up to the total, and the
+    // same line on the terminal.
+    let replayed: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(again.join("report.json")).unwrap()).unwrap();
+    let phases = &replayed["totals"]["phases_s"];
+    let phase = |name: &str| phases[name].as_f64().unwrap_or(-1.0);
+    let parts: f64 = [
+        "registration",
+        "re_registration",
+        "loop_closure",
+        "adjustment",
+        "map",
+        "writing",
+    ]
+    .iter()
+    .map(|n| {
+        assert!(phase(n) >= 0.0, "{n} in {phases}");
+        phase(n)
+    })
+    .sum();
+    assert!(
+        phase("registration") > 0.0 && phase("map") > 0.0,
+        "{phases}"
+    );
+    assert_eq!(
+        phase("registration"),
+        replayed["totals"]["wall_s"].as_f64().unwrap()
+    );
+    assert!(
+        parts <= phase("total") + 1e-6 && parts > 0.9 * phase("total"),
+        "{phases}"
+    );
+    assert!(stdout(&o).contains("time: registration "), "{}", stdout(&o));
     let replay_ate = metric(&stdout(&o), "ate_rmse_m")
         .expect("replay of a session with ground truth prints the ATE");
     // Same frames, same pipeline; the host times went through the 1 µs file names.
