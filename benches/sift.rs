@@ -5,7 +5,8 @@
 //! (`benches/opencv_sift.py`, one thread) when python3 has cv2.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
+
+mod common;
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use kinectd::registration::matching::{match_descriptors, MatchConfig};
@@ -80,18 +81,8 @@ fn sift(c: &mut Criterion) {
             b.iter(|| match_descriptors(&query, &train, &MatchConfig::default()))
         });
     }
-    let Some(file) = file else { return };
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("benches/opencv_sift.py");
-    match Command::new("python3").arg(&script).arg(&file).output() {
-        Ok(o) if o.status.success() => eprint!("{}", String::from_utf8_lossy(&o.stdout)),
-        Ok(o) => eprintln!(
-            "OpenCV comparison not run (pip install opencv-python-headless): {}",
-            String::from_utf8_lossy(&o.stderr)
-                .lines()
-                .last()
-                .unwrap_or("")
-        ),
-        Err(e) => eprintln!("OpenCV comparison not run: python3: {e}"),
+    if let Some(file) = file {
+        common::opencv_reference(&file);
     }
 }
 

@@ -258,7 +258,7 @@ pub fn run(
 
     // Registration in two stages on two threads: the preparer (cloud, cells,
     // SIFT, the keypoints' 3D points) readies frame n + 1 while the
-    // registrar (k-d tree, matching, RANSAC, WLS, ICP) works on frame n.
+    // registrar (nearest-neighbour index, matching, RANSAC, WLS, ICP) works on frame n.
     let worker_threads = match registration {
         Some(registration) => {
             let (prepared_tx, prepared_rx) = bounded::<(SharedFrame, PreparedFrame)>(1);

@@ -11,6 +11,7 @@ use kinectd::source::FrameSource;
 
 /// The first `n` frames of 7-Scenes redkitchen 150–199, or synthetic frames
 /// from 10 on; with a label naming them and the calibration they need.
+#[allow(dead_code)]
 pub fn frames(n: usize) -> (String, Calibration, Vec<Frame>) {
     let real =
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/7scenes-redkitchen-150-199");
@@ -29,5 +30,45 @@ pub fn frames(n: usize) -> (String, Calibration, Vec<Frame>) {
         let frames = (10..10 + n).map(|k| source.render(k)).collect();
         let label = format!("synthetic frames 10-{} (real data absent)", 10 + last);
         (label, source.calibration().clone(), frames)
+    }
+}
+
+/// The colour file of 7-Scenes redkitchen frame `k` (0 = frame 150), when
+/// the data is present.
+#[allow(dead_code)]
+pub fn real_rgb_file(k: usize) -> Option<std::path::PathBuf> {
+    let real =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/7scenes-redkitchen-150-199");
+    let list = std::fs::read_to_string(real.join("rgb.txt")).ok()?;
+    let name = list
+        .lines()
+        .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
+        .nth(k)?
+        .split_whitespace()
+        .nth(1)?
+        .to_owned();
+    Some(real.join(name))
+}
+
+/// OpenCV's SIFT on `file` in this run (`benches/opencv_sift.py`, one
+/// thread), printed as the reference the bench's times are read against:
+/// the machine's speed drifts, the ratio stands.
+#[allow(dead_code)]
+pub fn opencv_reference(file: &Path) {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("benches/opencv_sift.py");
+    match std::process::Command::new("python3")
+        .arg(&script)
+        .arg(file)
+        .output()
+    {
+        Ok(o) if o.status.success() => eprint!("{}", String::from_utf8_lossy(&o.stdout)),
+        Ok(o) => eprintln!(
+            "OpenCV comparison not run (pip install opencv-python-headless): {}",
+            String::from_utf8_lossy(&o.stderr)
+                .lines()
+                .last()
+                .unwrap_or("")
+        ),
+        Err(e) => eprintln!("OpenCV comparison not run: python3: {e}"),
     }
 }

@@ -2,7 +2,7 @@
 //! steps. The coarse step of §2.2.1 ([`coarse`]: [`sift`], [`matching`],
 //! [`ransac`], [`association`], [`weights`], [`wls`]) gives ICP its start;
 //! the ICP refinement of §2.2.2 ([`icp`], over the cells of [`cells`] and
-//! the k-d tree of [`nn`]) refines it. With fewer than 3 keypoint
+//! the nearest-neighbour index of [`nn`]) refines it. With fewer than 3 keypoint
 //! correspondences the frame falls back to ICP alone from the motion
 //! prediction (paper, results). When both succeed, `refinement` decides
 //! which pose the frame keeps (DESIGN.md: ICP is not automatically an
@@ -257,7 +257,7 @@ pub struct FrameRegistration {
     pub points: usize,
     pub centroids: usize,
     pub timings: StageTimings,
-    /// The frame made ready for registration (cloud, k-d tree, cells, SIFT
+    /// The frame made ready for registration (cloud, nearest-neighbour index, cells, SIFT
     /// features; shared with the registrar, not copied), for the
     /// post-session stage's loop closure.
     pub frame: Option<std::sync::Arc<RegistrationFrame>>,
@@ -266,7 +266,7 @@ pub struct FrameRegistration {
 /// A frame made ready for registration: its cloud and cells, SIFT features
 /// and the keypoints' 3D points. Independent of the registration state, so
 /// that a [`Preparer`] can ready frame n + 1 while [`Registrar::register`]
-/// works on frame n (k-d tree, matching, RANSAC, WLS, ICP): the two halves
+/// works on frame n (nearest-neighbour index, matching, RANSAC, WLS, ICP): the two halves
 /// of a frame's work cost about the same.
 pub struct PreparedFrame {
     pub(crate) index: usize,
