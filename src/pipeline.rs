@@ -24,7 +24,7 @@ use crate::adjust::map::{FrameSamples, MapConfig, SessionSamples};
 use crate::calibration::Calibration;
 use crate::frame::SharedFrame;
 use crate::registration::{
-    EdgeUncertainty, FrameRegistration, Method, PreparedFrame, Preparer, Registrar,
+    EdgeUncertainty, FrameRegistration, HalfPrepared, Method, PreparedFrame, Preparer, Registrar,
     RegistrationConfig,
 };
 use crate::session::layout::OutputDir;
@@ -34,6 +34,13 @@ use crate::session::status::{Status, StatusSink};
 use crate::session::Ending;
 use crate::source::{FrameSource, SourceError};
 use crate::trajectory::{Stamped, TrajectoryError, TumWriter};
+
+/// A frame as the preparer hands it on: whole, or with its features only
+/// (the registrar then makes its cloud and cells).
+enum Readied {
+    Whole(PreparedFrame),
+    Half(HalfPrepared),
+}
 
 /// What the source does when the frame queue is full.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -256,31 +263,55 @@ pub fn run(
             .map_err(|_| PipelineError::Panicked("source"))?
     };
 
-    // Registration in two stages on two threads: the preparer (cloud, cells,
-    // SIFT, the keypoints' 3D points) readies frame n + 1 while the
-    // registrar (nearest-neighbour index, matching, RANSAC, WLS, ICP) works on frame n.
+    // Registration in two stages on two threads: the preparer (SIFT, the
+    // keypoints' 3D points) readies frame n + 1 while the registrar
+    // (nearest-neighbour index, matching, RANSAC, WLS, ICP) works on frame
+    // n. The cloud and its cells go to whichever stage would otherwise
+    // wait: the preparer makes them when the registrar is busy, and hands
+    // them over when the registrar is waiting for work. Which stage is the
+    // heavier depends on the scene (keypoints against overlap and ICP
+    // iterations): on textured synthetic frames SIFT was 53 ms against
+    // 25 ms for the registrar's part, on tum-fr1-rpy 47 against 43.
     let worker_threads = match registration {
         Some(registration) => {
-            let (prepared_tx, prepared_rx) = bounded::<(SharedFrame, PreparedFrame)>(1);
+            let (prepared_tx, prepared_rx) = bounded::<(SharedFrame, Readied)>(1);
+            let registrar_waiting = Arc::new(AtomicBool::new(true));
             let mut preparer = Preparer::new(registration.clone(), calibration.clone());
-            let prepare = std::thread::Builder::new()
-                .name("prepare".into())
-                .spawn(move || {
-                    for frame in frame_rx {
-                        let prepared = preparer.prepare(&frame);
-                        if prepared_tx.send((frame, prepared)).is_err() {
-                            break;
+            let prepare = {
+                let registrar_waiting = Arc::clone(&registrar_waiting);
+                std::thread::Builder::new()
+                    .name("prepare".into())
+                    .spawn(move || {
+                        for frame in frame_rx {
+                            let half = preparer.features_of(&frame);
+                            let readied = if registrar_waiting.load(Ordering::Acquire) {
+                                Readied::Half(half)
+                            } else {
+                                Readied::Whole(preparer.complete(&frame, half))
+                            };
+                            if prepared_tx.send((frame, readied)).is_err() {
+                                break;
+                            }
                         }
-                    }
-                })
-                .map_err(|_| PipelineError::Panicked("prepare"))?;
+                    })
+                    .map_err(|_| PipelineError::Panicked("prepare"))?
+            };
             let mut registrar = Registrar::new(registration.clone(), calibration.clone());
             // The map's samples are taken here: this stage has the lighter load.
             let mut samples = SessionSamples::new(map, calibration);
             let register = std::thread::Builder::new()
                 .name("registration".into())
                 .spawn(move || {
-                    for (frame, prepared) in prepared_rx {
+                    loop {
+                        registrar_waiting.store(true, Ordering::Release);
+                        let Ok((frame, readied)) = prepared_rx.recv() else {
+                            break;
+                        };
+                        registrar_waiting.store(false, Ordering::Release);
+                        let prepared = match readied {
+                            Readied::Whole(p) => p,
+                            Readied::Half(half) => registrar.complete(&frame, half),
+                        };
                         let r = registrar.register(&frame, prepared);
                         if r.method != Method::Failed {
                             samples.offer(&frame, &r.world_from_camera);

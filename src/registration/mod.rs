@@ -435,14 +435,42 @@ impl Preparer {
 
     /// Makes one frame ready for [`Registrar::register`].
     pub fn prepare(&mut self, frame: &Frame) -> PreparedFrame {
+        let half = self.features_of(frame);
+        self.complete(frame, half)
+    }
+
+    /// The first half of [`Self::prepare`]: SIFT and the keypoints' 3D
+    /// points, the part that needs the colour image.
+    pub fn features_of(&mut self, frame: &Frame) -> HalfPrepared {
         let start = Instant::now();
-        let mut prepared = self.prepare_with(frame, None);
-        prepared.features = self
-            .features(frame, &mut prepared.timings)
-            .map(std::sync::Arc::new);
-        prepared.timings.total_ms = ms_since(start);
+        let mut timings = StageTimings::default();
+        let features = self.features(frame, &mut timings).map(std::sync::Arc::new);
+        timings.total_ms = ms_since(start);
+        HalfPrepared {
+            index: frame.index,
+            features,
+            timings,
+        }
+    }
+
+    /// The second half: the cloud and its cells. Either half can run on
+    /// either stage of the pipeline (see [`crate::pipeline`]); the result
+    /// does not depend on which.
+    pub fn complete(&mut self, frame: &Frame, half: HalfPrepared) -> PreparedFrame {
+        assert_eq!(half.index, frame.index, "features of another frame");
+        let mut prepared = self.prepare_with(frame, half.features);
+        prepared.timings.sift_ms = half.timings.sift_ms;
+        prepared.timings.association_ms = half.timings.association_ms;
+        prepared.timings.total_ms += half.timings.total_ms;
         prepared
     }
+}
+
+/// A frame with its SIFT features only ([`Preparer::features_of`]).
+pub struct HalfPrepared {
+    index: usize,
+    features: Option<std::sync::Arc<FrameFeatures>>,
+    timings: StageTimings,
 }
 
 /// The back-projector in `slot`, made anew when the depth size changed.
@@ -481,6 +509,12 @@ impl Registrar {
             }
             _ => world_from_last,
         }
+    }
+
+    /// The cloud and cells of a frame whose features were found elsewhere
+    /// ([`Preparer::complete`] with this registrar's own preparer).
+    pub fn complete(&mut self, frame: &Frame, half: HalfPrepared) -> PreparedFrame {
+        self.preparer.complete(frame, half)
     }
 
     /// Prepares and registers one frame.
