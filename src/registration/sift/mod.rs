@@ -39,7 +39,11 @@ pub struct SiftConfig {
     pub upsample: bool,
     /// Keep at most this many keypoints, the strongest (0: all).
     pub max_keypoints: usize,
-    /// Threads for the pyramid and the descriptors.
+    /// Threads for the pyramid and the descriptors. 1 by default: in the
+    /// pipeline SIFT runs on one of two stages that keep both cores busy,
+    /// and its own second thread only took time from the other stage
+    /// (replays of tum-fr1-rpy, 7-Scenes, SUN3D and the synthetic walk,
+    /// interleaved: registration 5–12 % faster with 1).
     pub threads: usize,
 }
 
@@ -52,7 +56,7 @@ impl Default for SiftConfig {
             edge_ratio: 10.0,
             upsample: false,
             max_keypoints: 0,
-            threads: 2,
+            threads: 1,
         }
     }
 }
@@ -345,7 +349,13 @@ mod tests {
     #[test]
     fn deterministic_and_plenty_of_keypoints() {
         let image = textured();
-        let a = detect(&image, &SiftConfig::default());
+        let a = detect(
+            &image,
+            &SiftConfig {
+                threads: 2,
+                ..SiftConfig::default()
+            },
+        );
         let b = detect(
             &image,
             &SiftConfig {
