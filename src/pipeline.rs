@@ -468,7 +468,8 @@ pub fn run(
         unpaired_rgb: info.unpaired_rgb,
         unpaired_depth: info.unpaired_depth,
         fallback_information_edges: substituted_information,
-        phases_s: crate::session::report::Phases::new(wall_s, None),
+        // Filled in by `session::runner::finish`, which knows the post-session stage.
+        phases_s: Default::default(),
     };
     Ok(PipelineOutcome {
         registrations,

@@ -137,8 +137,11 @@ impl NearestNeighbour for KdIndex {
 
 /// Grid points per side of a leaf block.
 const BLOCK: usize = 4;
-/// Deepest the tree can be: two levels per halving of a 2^16-wide grid.
-const MAX_DEPTH: usize = 64;
+/// Widest and highest grid of blocks an index is built for (a depth image
+/// is far smaller). The tree is then at most 30 levels deep, and a search
+/// never holds more than 31 nodes on its stack.
+const MAX_BLOCKS_PER_SIDE: usize = 1 << 15;
+const STACK: usize = 32;
 
 #[derive(Debug, Clone, Copy)]
 struct Node {
@@ -170,6 +173,8 @@ pub struct ImageIndex {
     points: Vec<[f32; 3]>,
     edges: Vec<bool>,
     nodes: Vec<Node>,
+    /// The tree's root, `None` without points.
+    root: Option<u32>,
     /// Block `b`'s points are `block_start[b]..block_start[b + 1]`.
     block_start: Vec<u32>,
     blocks_wide: usize,
@@ -199,65 +204,15 @@ fn fit_line(pairs: impl Iterator<Item = (f64, f64)>) -> (f32, f32) {
     (a as f32, ((sy - a * sx) / n) as f32)
 }
 
-/// The k nearest found so far, nearest first.
-trait Collector {
-    /// Squared distance a candidate must be under (or at, while fewer
-    /// than k are found) to be kept.
-    fn bound(&self) -> f32;
-    /// Takes a candidate that passed [`Self::bound`].
-    fn offer(&mut self, index: u32, d: f32);
-}
-
-/// Most of the k a correspondent asks for: kept in fixed arrays, so that
-/// taking a candidate is a few moves, not a vector insert.
-const SMALL_K: usize = 16;
-
-struct SmallNearest {
-    d: [f32; SMALL_K],
-    i: [u32; SMALL_K],
-    len: usize,
-    k: usize,
-    max_sq: f32,
-}
-
-impl Collector for SmallNearest {
-    #[inline]
-    fn bound(&self) -> f32 {
-        if self.len < self.k {
-            self.max_sq
-        } else {
-            self.d[self.k - 1]
-        }
-    }
-
-    #[inline]
-    fn offer(&mut self, index: u32, d: f32) {
-        if self.len == self.k {
-            if d >= self.d[self.k - 1] {
-                return;
-            }
-        } else {
-            self.len += 1;
-        }
-        let mut j = self.len - 1;
-        while j > 0 && self.d[j - 1] > d {
-            self.d[j] = self.d[j - 1];
-            self.i[j] = self.i[j - 1];
-            j -= 1;
-        }
-        self.d[j] = d;
-        self.i[j] = index;
-    }
-}
-
-/// Any k: a sorted vector.
+/// The k nearest found so far, nearest first, in the caller's buffer.
 struct Nearest<'a> {
     found: &'a mut Vec<(usize, f32)>,
     k: usize,
     max_sq: f32,
 }
 
-impl Collector for Nearest<'_> {
+impl Nearest<'_> {
+    /// Squared distance a candidate must not exceed to be offered.
     #[inline]
     fn bound(&self) -> f32 {
         if self.found.len() < self.k {
@@ -267,17 +222,24 @@ impl Collector for Nearest<'_> {
         }
     }
 
+    /// Takes a candidate within [`Self::bound`]: moved into place by hand
+    /// (k is 8 for a correspondent; a `Vec::insert` per candidate was a
+    /// tenth of ICP's time).
     #[inline]
     fn offer(&mut self, index: u32, d: f32) {
-        let full = self.found.len() >= self.k;
-        if d > self.bound() || (full && d == self.bound()) {
-            return;
+        let found = &mut *self.found;
+        if found.len() == self.k {
+            if d >= found[self.k - 1].1 {
+                return;
+            }
+            found.pop();
         }
-        if full {
-            self.found.pop();
+        found.push((index as usize, d));
+        let mut j = found.len() - 1;
+        while j > 0 && found[j - 1].1 > d {
+            found.swap(j, j - 1);
+            j -= 1;
         }
-        let at = self.found.partition_point(|&(_, e)| e <= d);
-        self.found.insert(at, (index as usize, d));
     }
 }
 
@@ -354,6 +316,9 @@ impl ImageIndex {
             .max()
             .map_or(0, |r| r + 1);
         let (bw, bh) = (grid_w.div_ceil(BLOCK), rows.div_ceil(BLOCK));
+        if bw > MAX_BLOCKS_PER_SIDE || bh > MAX_BLOCKS_PER_SIDE {
+            return Err(cloud);
+        }
         let block_of = |p: u32| {
             let (u, v) = (p as usize % w / stride, p as usize / w / stride);
             (v / BLOCK) * bw + u / BLOCK
@@ -403,27 +368,15 @@ impl ImageIndex {
             },
             points: cloud.points,
             nodes: Vec::with_capacity(2 * bw * bh),
+            root: None,
             block_start: Vec::new(),
             blocks_wide: bw,
             blocks_high: bh,
             column,
             row,
         };
-        index.nodes.push(Node {
-            lo: [0.0; 3],
-            hi: [0.0; 3],
-            sides: [[0.0; 2]; 4],
-            a: 0,
-            b: 0,
-            block: 0,
-            leaf: true,
-        });
-        let built = index.build(&start, bw, (0, 0, bw, bh));
+        index.root = index.build(&start, bw, (0, 0, bw, bh));
         index.block_start = start;
-        match built {
-            Some(root) => index.nodes[0] = index.nodes[root as usize],
-            None => index.nodes.clear(),
-        }
         Ok(index)
     }
 
@@ -514,7 +467,7 @@ impl ImageIndex {
 
     /// Offers the points `a..b` (block order).
     #[inline]
-    fn scan_range(&self, q: &[f32; 3], a: usize, b: usize, nearest: &mut impl Collector) {
+    fn scan_range(&self, q: &[f32; 3], a: usize, b: usize, nearest: &mut Nearest<'_>) {
         let (xs, ys, zs) = (&self.xs[a..b], &self.ys[a..b], &self.zs[a..b]);
         for (j, ((x, y), z)) in xs.iter().zip(ys).zip(zs).enumerate() {
             let (dx, dy, dz) = (x - q[0], y - q[1], z - q[2]);
@@ -525,46 +478,35 @@ impl ImageIndex {
         }
     }
 
-    fn search(&self, q: &[f32; 3], nearest: &mut impl Collector) {
-        if self.nodes.is_empty() {
+    fn search(&self, q: &[f32; 3], nearest: &mut Nearest<'_>) {
+        let Some(root) = self.root else {
             return;
-        }
+        };
         // First the block where the query projects: its points are most
         // likely among the nearest, and the bound they give prunes the rest
         // of the tree. (Seeding with the 3 × 3 blocks around it scanned
         // 123 points a query on tum-fr1-rpy and was slower.)
-        let mut seed = (usize::MAX, usize::MAX, 0, 0);
+        let mut seed = None;
         if q[2] > 0.0 {
             let u = self.column.0 * q[0] / q[2] + self.column.1;
             let v = self.row.0 * q[1] / q[2] + self.row.1;
             if u.is_finite() && v.is_finite() {
                 let bu = (u.max(0.0) as usize / BLOCK).min(self.blocks_wide - 1);
                 let bv = (v.max(0.0) as usize / BLOCK).min(self.blocks_high - 1);
-                seed = (bu, bv, bu, bv);
-                for by in seed.1..=seed.3 {
-                    let b0 = by * self.blocks_wide;
-                    let (a, b) = (
-                        self.block_start[b0 + seed.0] as usize,
-                        self.block_start[b0 + seed.2 + 1] as usize,
-                    );
-                    self.scan_range(q, a, b, nearest);
-                }
+                let block = bv * self.blocks_wide + bu;
+                let (a, b) = (self.block_start[block], self.block_start[block + 1]);
+                self.scan_range(q, a as usize, b as usize, nearest);
+                seed = Some(block as u32);
             }
         }
-        let seeded = |block: u32| {
-            let (bx, by) = (
-                block as usize % self.blocks_wide,
-                block as usize / self.blocks_wide,
-            );
-            (seed.0..=seed.2).contains(&bx) && (seed.1..=seed.3).contains(&by)
-        };
-        let mut stack = [0u32; MAX_DEPTH];
+        let mut stack = [0u32; STACK];
+        stack[0] = root;
         let mut depth = 1;
         while depth > 0 {
             depth -= 1;
             let node = &self.nodes[stack[depth] as usize];
             if node.leaf {
-                if !seeded(node.block) && node_distance_sq(q, node) <= nearest.bound() {
+                if seed != Some(node.block) && node_distance_sq(q, node) <= nearest.bound() {
                     self.scan_range(q, node.a as usize, node.b as usize, nearest);
                 }
                 continue;
@@ -581,12 +523,6 @@ impl ImageIndex {
             } else {
                 ((b, db), (a, da))
             };
-            if depth + 2 > MAX_DEPTH {
-                // Cannot happen for a tree built by halving (its depth is
-                // twice the log of the grid side); searched in full instead.
-                self.scan(q, nearest, seeded);
-                return;
-            }
             let bound = nearest.bound();
             if df <= bound {
                 stack[depth] = far;
@@ -596,18 +532,6 @@ impl ImageIndex {
                 stack[depth] = near;
                 depth += 1;
             }
-        }
-    }
-
-    /// Every point not offered yet (the seed blocks were).
-    fn scan(&self, q: &[f32; 3], nearest: &mut impl Collector, seeded: impl Fn(u32) -> bool) {
-        for node in self
-            .nodes
-            .iter()
-            .skip(1)
-            .filter(|n| n.leaf && !seeded(n.block))
-        {
-            self.scan_range(q, node.a as usize, node.b as usize, nearest);
         }
     }
 }
@@ -640,26 +564,14 @@ impl NearestNeighbour for ImageIndex {
         if k == 0 {
             return;
         }
-        if k <= SMALL_K {
-            let mut near = SmallNearest {
-                d: [0.0; SMALL_K],
-                i: [0; SMALL_K],
-                len: 0,
+        self.search(
+            query,
+            &mut Nearest {
+                found: out,
                 k,
                 max_sq,
-            };
-            self.search(query, &mut near);
-            out.extend((0..near.len).map(|j| (near.i[j] as usize, near.d[j])));
-        } else {
-            self.search(
-                query,
-                &mut Nearest {
-                    found: out,
-                    k,
-                    max_sq,
-                },
-            );
-        }
+            },
+        );
     }
 
     fn point(&self, index: usize) -> [f32; 3] {
