@@ -138,28 +138,34 @@ impl BackProjector {
         }
         let at = |u: usize, v: usize| z[(v + radius) * pw + u + radius];
         let side = 2 * radius + 1;
+        // Per output row, the window sums of every pixel of the row, tap by
+        // tap over the whole row (loops that vectorise; the pixels between
+        // the stride's are computed and not used, which is cheaper than a
+        // strided gather), each pixel's taps in the scalar order.
+        let (mut sum, mut count, mut jump) = (vec![0.0f32; w], vec![0.0f32; w], vec![0.0f32; w]);
         for v in (0..h).step_by(stride) {
+            let centre = &z[(v + radius) * pw + radius..][..w];
+            if radius > 0 {
+                for (j, &z0) in jump.iter_mut().zip(centre) {
+                    *j = EDGE_JUMP_RATIO * z0;
+                }
+                sum.fill(0.0);
+                count.fill(0.0);
+                for b in 0..side {
+                    for c in 0..side {
+                        let row = &z[(v + b) * pw + c..][..w];
+                        same_surface_sums(&mut sum, &mut count, centre, &jump, row);
+                    }
+                }
+            }
             for u in (0..w).step_by(stride) {
-                let z0 = at(u, v);
+                let z0 = centre[u];
                 if z0 <= 0.0 {
                     continue;
                 }
                 let jump = EDGE_JUMP_RATIO * z0;
-                let zs = if radius == 0 {
-                    z0
-                } else {
-                    let (mut sum, mut count) = (0.0f32, 0u32);
-                    for b in 0..side {
-                        let row = &z[(v + b) * pw + u..][..side];
-                        for &zn in row {
-                            let same = zn > 0.0 && (zn - z0).abs() <= jump;
-                            sum += if same { zn } else { 0.0 };
-                            count += u32::from(same);
-                        }
-                    }
-                    // `count` ≥ 1: the centre is on its own surface.
-                    sum / count as f32
-                };
+                // `count` ≥ 1: the centre is on its own surface.
+                let zs = if radius == 0 { z0 } else { sum[u] / count[u] };
                 let i = v * w + u;
                 let p = self.rays.point(i, zs);
                 if !p.x.is_finite() {
@@ -184,6 +190,26 @@ impl BackProjector {
             }
         }
         cloud
+    }
+}
+
+/// One tap of the same-surface window over a row: where `row`'s depth is
+/// valid and within `jump` of `centre`'s, it is added to `sum` and counted.
+#[multiversion::multiversion(targets("x86_64+avx2", "x86_64+avx"))]
+fn same_surface_sums(
+    sum: &mut [f32],
+    count: &mut [f32],
+    centre: &[f32],
+    jump: &[f32],
+    row: &[f32],
+) {
+    let n = sum.len();
+    let (count, centre, jump, row) = (&mut count[..n], &centre[..n], &jump[..n], &row[..n]);
+    for u in 0..n {
+        let zn = row[u];
+        let same = zn > 0.0 && (zn - centre[u]).abs() <= jump[u];
+        sum[u] += if same { zn } else { 0.0 };
+        count[u] += if same { 1.0 } else { 0.0 };
     }
 }
 
