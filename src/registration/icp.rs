@@ -456,6 +456,20 @@ pub fn register_with(
     let mut pairs = Pairs::default();
     let mut residuals: Vec<Vector3<f64>> = Vec::with_capacity(reference.len());
     let mut near = Vec::with_capacity(config.correspondent_neighbours + 1);
+    let mut warm = WarmStart::new(reference.len(), config.correspondent_neighbours);
+    // The centroids in the order of where they fall in the search index
+    // (at the initial pose; they move little): successive searches then
+    // read the same nodes and points, from the cache.
+    let mut visit: Vec<u32> = (0..reference.len() as u32).collect();
+    {
+        let search_from_ref = ref_from_search.inverse();
+        let keys: Vec<u32> = reference
+            .iter()
+            .map(|cell| search.locality(&to_f32(&(search_from_ref * Point3::from(cell.centroid)))))
+            .collect();
+        visit.sort_by_key(|&c| keys[c as usize]);
+    }
+    let mut found: Vec<Option<(Vector3<f64>, Vector3<f64>)>> = vec![None; reference.len()];
     let mut rmse = f64::INFINITY;
     let mut angular_rejections = 0;
     let mut accelerations = 0;
@@ -475,12 +489,23 @@ pub fn register_with(
         pairs.clear();
         residuals.clear();
         let threshold_sq = threshold * threshold;
-        for cell in reference {
-            let q_s = search_from_ref * Point3::from(cell.centroid);
-            let Some(p) = correspondent(search, &to_f32(&q_s), config, threshold, &mut near) else {
+        // Searched in `visit` order, paired in the reference's order.
+        for &c in &visit {
+            let q_s = search_from_ref * Point3::from(reference[c as usize].centroid);
+            found[c as usize] = correspondent(
+                search,
+                &to_f32(&q_s),
+                config,
+                threshold,
+                &mut near,
+                warm.cell(c as usize),
+            )
+            .map(|p| (p, p - q_s.coords));
+        }
+        for (cell, found) in reference.iter().zip(&found) {
+            let Some((p, r)) = *found else {
                 continue;
             };
-            let r = p - q_s.coords;
             if r.norm_squared() <= threshold_sq {
                 pairs.targets.push(cell.centroid);
                 pairs.normals.push(cell.normal);
@@ -775,10 +800,48 @@ fn plane_covariance(
 /// pair seen from afar) from visiting much of the tree.
 const NEIGHBOURHOOD_THRESHOLDS: f64 = 3.0;
 
+/// Each cell's k nearest search points at the last iteration. The pose
+/// moves little from one iteration to the next, so the farthest of them
+/// from the centroid's new position bounds its new k-th nearest distance
+/// (k points lie within it): searching within that bound gives the same
+/// neighbours as a search without it, and prunes the tree from the start.
+struct WarmStart {
+    k: usize,
+    indices: Vec<u32>,
+    counts: Vec<u8>,
+}
+
+impl WarmStart {
+    fn new(cells: usize, k: usize) -> Self {
+        // Only for a k the counts can hold.
+        let k = if (2..=u8::MAX as usize).contains(&k) {
+            k
+        } else {
+            0
+        };
+        Self {
+            k,
+            indices: vec![0; cells * k],
+            counts: vec![0; cells],
+        }
+    }
+
+    fn cell(&mut self, c: usize) -> Option<(&mut [u32], &mut u8)> {
+        (self.k > 0).then(|| {
+            (
+                &mut self.indices[c * self.k..(c + 1) * self.k],
+                &mut self.counts[c],
+            )
+        })
+    }
+}
+
 /// The search point a centroid (already in the search frame) pairs with:
 /// the nearest point, or the mean of the k nearest within
 /// [`NEIGHBOURHOOD_THRESHOLDS`] × `threshold`; `None` when there is none or
-/// the neighbourhood touches the border of the search view.
+/// the neighbourhood touches the border of the search view. `warm` holds
+/// the centroid's k nearest from the last iteration ([`WarmStart`]) and
+/// receives this one's.
 #[inline]
 fn correspondent(
     search: &dyn NearestNeighbour,
@@ -786,19 +849,38 @@ fn correspondent(
     config: &IcpConfig,
     threshold: f64,
     near: &mut Vec<(usize, f32)>,
+    warm: Option<(&mut [u32], &mut u8)>,
 ) -> Option<Vector3<f64>> {
     let as_vec = |p: [f32; 3]| Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
-    if config.correspondent_neighbours <= 1 {
+    let k = config.correspondent_neighbours;
+    if k <= 1 {
         let (i, _) = search.nearest(q)?;
         return (!(config.reject_edges && search.is_edge(i))).then(|| as_vec(search.point(i)));
     }
     let radius = NEIGHBOURHOOD_THRESHOLDS * threshold;
-    search.nearest_k_within_into(
-        q,
-        config.correspondent_neighbours,
-        (radius * radius) as f32,
-        near,
-    );
+    let mut bound = (radius * radius) as f32;
+    if let Some((previous, count)) = &warm {
+        if usize::from(**count) == k {
+            let farthest = previous
+                .iter()
+                .map(|&i| {
+                    let p = search.point(i as usize);
+                    let (dx, dy, dz) = (p[0] - q[0], p[1] - q[1], p[2] - q[2]);
+                    dx * dx + dy * dy + dz * dz
+                })
+                .fold(0.0f32, f32::max);
+            // Widened by a few ulps: a search may compare strictly or round
+            // differently, and a larger bound is as exact.
+            bound = bound.min(farthest * (1.0 + 1e-5) + f32::MIN_POSITIVE);
+        }
+    }
+    search.nearest_k_within_into(q, k, bound, near);
+    if let Some((previous, count)) = warm {
+        *count = near.len().min(k) as u8;
+        for (slot, (i, _)) in previous.iter_mut().zip(near.iter()) {
+            *slot = *i as u32;
+        }
+    }
     if near.is_empty() || (config.reject_edges && near.iter().any(|(i, _)| search.is_edge(*i))) {
         return None;
     }
@@ -1097,6 +1179,47 @@ mod tests {
         // The slide along the wall is known to about σ / √n, not to the plane's precision.
         let sd_tx = joint.covariance[(3, 3)].sqrt();
         assert!(sd_tx > 1e-5 && sd_tx < 1e-3, "σ_tx = {sd_tx}");
+    }
+
+    #[test]
+    fn the_warm_start_finds_the_neighbours_of_a_fresh_search() {
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        let points: Vec<[f32; 3]> = corner_scene(&mut rng, 20_000)
+            .into_iter()
+            .map(|p| [p.x as f32, p.y as f32, p.z as f32])
+            .collect();
+        let index = KdIndex::new(points.clone());
+        let config = IcpConfig::default();
+        let k = config.correspondent_neighbours;
+        let mut warm = WarmStart::new(1, k);
+        let (mut fresh, mut warmed) = (Vec::new(), Vec::new());
+        let mut bounded = 0;
+        for n in 0..2000 {
+            let p = points[rng.random_range(0..points.len())];
+            // A centroid near the surface, then moved as an ICP step moves it.
+            let jitter = |rng: &mut ChaCha8Rng, s: f32| rng.random_range(-s..s);
+            let q0 = [
+                p[0] + jitter(&mut rng, 0.01),
+                p[1] + jitter(&mut rng, 0.01),
+                p[2] + jitter(&mut rng, 0.01),
+            ];
+            let step = [0.0005, 0.002, 0.01][n % 3];
+            let q1 = [
+                q0[0] + jitter(&mut rng, step),
+                q0[1] + jitter(&mut rng, step),
+                q0[2] + jitter(&mut rng, step),
+            ];
+            let threshold = [0.01, 0.05, 0.15][n % 3];
+            correspondent(&index, &q0, &config, threshold, &mut warmed, warm.cell(0));
+            let (_, count) = warm.cell(0).unwrap();
+            bounded += usize::from(*count == k as u8);
+            let a = correspondent(&index, &q1, &config, threshold, &mut warmed, warm.cell(0));
+            let b = correspondent(&index, &q1, &config, threshold, &mut fresh, None);
+            assert_eq!(warmed, fresh, "query {n}");
+            assert_eq!(a, b);
+        }
+        // Most queries had k neighbours to bound the next search with.
+        assert!(bounded > 1500, "{bounded}");
     }
 
     #[test]

@@ -43,6 +43,12 @@ pub trait NearestNeighbour {
         out.extend(self.nearest_k_within(query, k, max_sq));
     }
     fn point(&self, index: usize) -> [f32; 3];
+    /// A key that is close for queries whose searches visit the same part
+    /// of the index: queries made in its order find what they read in the
+    /// cache (0 for all: no preferred order).
+    fn locality(&self, _query: &[f32; 3]) -> u32 {
+        0
+    }
     /// True when point `index` lies on the border of what the sensor saw.
     fn is_edge(&self, _index: usize) -> bool {
         false
@@ -249,18 +255,23 @@ impl Nearest<'_> {
 /// thinner than their box when the region spans depths).
 #[inline]
 fn node_distance_sq(q: &[f32; 3], n: &Node) -> f32 {
+    // Plain comparisons, not f32::max: its NaN rule costs instructions, and
+    // node bounds and queries are finite.
+    let max = |a: f32, b: f32| if a > b { a } else { b };
     let mut d = 0.0;
     for ((lo, hi), c) in n.lo.iter().zip(&n.hi).zip(q) {
-        let e = (lo - c).max(c - hi).max(0.0);
+        let e = max(max(lo - c, c - hi), 0.0);
         d += e * e;
     }
     let side = |k: usize, c: f32| n.sides[k][0] * c + n.sides[k][1] * q[2];
-    let e = side(0, q[0])
-        .max(side(1, q[0]))
-        .max(side(2, q[1]))
-        .max(side(3, q[1]))
-        .max(0.0);
-    d.max(e * e)
+    let e = max(
+        max(
+            max(side(0, q[0]), side(1, q[0])),
+            max(side(2, q[1]), side(3, q[1])),
+        ),
+        0.0,
+    );
+    max(d, e * e)
 }
 
 /// The side planes of the union of two frustums: the wider of each pair
@@ -465,6 +476,23 @@ impl ImageIndex {
         }
     }
 
+    /// The block (column, row) a point projects to by the fitted pinhole,
+    /// clamped to the grid; `None` behind the camera.
+    #[inline]
+    fn block_of(&self, q: &[f32; 3]) -> Option<(usize, usize)> {
+        if q[2] <= 0.0 {
+            return None;
+        }
+        let u = self.column.0 * q[0] / q[2] + self.column.1;
+        let v = self.row.0 * q[1] / q[2] + self.row.1;
+        (u.is_finite() && v.is_finite()).then(|| {
+            (
+                (u.max(0.0) as usize / BLOCK).min(self.blocks_wide - 1),
+                (v.max(0.0) as usize / BLOCK).min(self.blocks_high - 1),
+            )
+        })
+    }
+
     /// Offers the points `a..b` (block order).
     #[inline]
     fn scan_range(&self, q: &[f32; 3], a: usize, b: usize, nearest: &mut Nearest<'_>) {
@@ -486,19 +514,12 @@ impl ImageIndex {
         // likely among the nearest, and the bound they give prunes the rest
         // of the tree. (Seeding with the 3 × 3 blocks around it scanned
         // 123 points a query on tum-fr1-rpy and was slower.)
-        let mut seed = None;
-        if q[2] > 0.0 {
-            let u = self.column.0 * q[0] / q[2] + self.column.1;
-            let v = self.row.0 * q[1] / q[2] + self.row.1;
-            if u.is_finite() && v.is_finite() {
-                let bu = (u.max(0.0) as usize / BLOCK).min(self.blocks_wide - 1);
-                let bv = (v.max(0.0) as usize / BLOCK).min(self.blocks_high - 1);
-                let block = bv * self.blocks_wide + bu;
-                let (a, b) = (self.block_start[block], self.block_start[block + 1]);
-                self.scan_range(q, a as usize, b as usize, nearest);
-                seed = Some(block as u32);
-            }
-        }
+        let seed = self.block_of(q).map(|(bu, bv)| {
+            let block = bv * self.blocks_wide + bu;
+            let (a, b) = (self.block_start[block], self.block_start[block + 1]);
+            self.scan_range(q, a as usize, b as usize, nearest);
+            block as u32
+        });
         let mut stack = [0u32; STACK];
         stack[0] = root;
         let mut depth = 1;
@@ -580,6 +601,22 @@ impl NearestNeighbour for ImageIndex {
 
     fn is_edge(&self, index: usize) -> bool {
         self.edges.get(index).copied().unwrap_or(false)
+    }
+
+    /// The Morton (Z-order) code of the block the query projects to:
+    /// blocks near in the image are near in the code, and so are their
+    /// nodes and points in memory.
+    fn locality(&self, query: &[f32; 3]) -> u32 {
+        self.block_of(query).map_or(u32::MAX, |(u, v)| {
+            let spread = |x: usize| {
+                let mut x = x as u32 & 0xffff;
+                x = (x | (x << 8)) & 0x00ff_00ff;
+                x = (x | (x << 4)) & 0x0f0f_0f0f;
+                x = (x | (x << 2)) & 0x3333_3333;
+                (x | (x << 1)) & 0x5555_5555
+            };
+            spread(u) | (spread(v) << 1)
+        })
     }
 
     fn len(&self) -> usize {
