@@ -356,7 +356,7 @@ fn row_samples(
 
 /// Magnitudes and orientations of gradient samples.
 #[multiversion::multiversion(targets("x86_64+avx2", "x86_64+avx"))]
-fn gradients(dx: &[f32], dy: &[f32], magnitude: &mut [f32], orientation: &mut [f32]) {
+pub(super) fn gradients(dx: &[f32], dy: &[f32], magnitude: &mut [f32], orientation: &mut [f32]) {
     let n = dx
         .len()
         .min(dy.len())

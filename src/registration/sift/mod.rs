@@ -171,6 +171,7 @@ impl Sift {
         let describe_range = |range: &[extrema::Extremum]| {
             let mut out = Features::default();
             let mut scratch = descriptor::Scratch::default();
+            let mut around = orientation::Scratch::default();
             for e in range {
                 let g = &space.octaves[e.octave].gaussians[e.layer];
                 // σ of the keypoint in its level's pixels (OpenCV: size/2 at the octave).
@@ -179,7 +180,7 @@ impl Sift {
                         .powf((e.layer as f64 + f64::from(e.layer_offset)) / config.layers as f64))
                     as f32;
                 let octave_scale = (1usize << e.octave) as f32;
-                for orientation in orientation::orientations(g, e.x, e.y, sigma_level) {
+                for orientation in orientation::orientations_with(g, e.x, e.y, sigma_level, &mut around) {
                     let d =
                         descriptor::describe(g, e.x, e.y, sigma_level, orientation, &mut scratch);
                     let (mut x, mut y) = (e.x * octave_scale, e.y * octave_scale);
