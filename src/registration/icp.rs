@@ -800,48 +800,135 @@ fn plane_covariance(
 /// pair seen from afar) from visiting much of the tree.
 const NEIGHBOURHOOD_THRESHOLDS: f64 = 3.0;
 
-/// Each cell's k nearest search points at the last iteration. The pose
-/// moves little from one iteration to the next, so the farthest of them
-/// from the centroid's new position bounds its new k-th nearest distance
-/// (k points lie within it): searching within that bound gives the same
-/// neighbours as a search without it, and prunes the tree from the start.
+/// What the last iteration found for each cell, so that this one's search
+/// is cheap (Greenspan & Yurick 2003 use the same idea for ICP: the
+/// correspondences of one iteration seed the next).
+///
+/// - **Skipped search.** A centroid's k nearest at q₀ are all nearer than
+///   `margin`, the distance of its (k+1)-th nearest (the nearest point not
+///   among them). Every other point is at least `margin − |q − q₀|` from
+///   the new position q, so when the k are all within less than that of q
+///   they are still its k nearest, and no search is needed (late
+///   iterations move a centroid by tenths of a millimetre).
+/// - **Bounded search.** Otherwise the farthest of the last k + 1 from q
+///   bounds the new (k+1)-th distance: searching within it finds the same
+///   points as a search without it, and prunes the tree from the start.
+///
+/// Either way the neighbours are those of a fresh search (a test checks).
 struct WarmStart {
-    k: usize,
+    /// Neighbours kept per cell: k + 1 (0: not used).
+    kept: usize,
     indices: Vec<u32>,
-    counts: Vec<u8>,
+    cells: Vec<WarmCell>,
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+struct WarmCell {
+    /// How many of the cell's `kept` slots hold its nearest, nearest first.
+    count: u8,
+    /// Where the centroid was when they were found or last confirmed.
+    at: [f32; 3],
+    /// A lower bound on the distance from `at` of every point not among
+    /// the first k (0: unknown).
+    margin: f32,
 }
 
 impl WarmStart {
     fn new(cells: usize, k: usize) -> Self {
         // Only for a k the counts can hold.
-        let k = if (2..=u8::MAX as usize).contains(&k) {
-            k
+        let kept = if (2..u8::MAX as usize).contains(&k) {
+            k + 1
         } else {
             0
         };
         Self {
-            k,
-            indices: vec![0; cells * k],
-            counts: vec![0; cells],
+            kept,
+            indices: vec![0; cells * kept],
+            cells: vec![WarmCell::default(); if kept > 0 { cells } else { 0 }],
         }
     }
 
-    fn cell(&mut self, c: usize) -> Option<(&mut [u32], &mut u8)> {
-        (self.k > 0).then(|| {
+    fn cell(&mut self, c: usize) -> Option<(&mut [u32], &mut WarmCell)> {
+        (self.kept > 0).then(|| {
             (
-                &mut self.indices[c * self.k..(c + 1) * self.k],
-                &mut self.counts[c],
+                &mut self.indices[c * self.kept..(c + 1) * self.kept],
+                &mut self.cells[c],
             )
         })
     }
 }
 
+/// Squared distance, computed as the indexes compute it.
+#[inline]
+fn distance_sq(p: &[f32; 3], q: &[f32; 3]) -> f32 {
+    let (dx, dy, dz) = (p[0] - q[0], p[1] - q[1], p[2] - q[2]);
+    dx * dx + dy * dy + dz * dz
+}
+
+/// Relative slack on the distance comparisons of [`WarmStart`], far above
+/// f32 rounding: a bound that is looser by it is as exact.
+const WARM_SLACK: f32 = 1e-5;
+
+/// The k nearest search points of `q` within `bound` (squared), nearest
+/// first, into `near`, using and updating the cell's [`WarmStart`] state.
+fn warm_nearest(
+    search: &dyn NearestNeighbour,
+    q: &[f32; 3],
+    k: usize,
+    bound: f32,
+    near: &mut Vec<(usize, f32)>,
+    (kept, cell): (&mut [u32], &mut WarmCell),
+) {
+    let count = usize::from(cell.count);
+    if count >= k && cell.margin > 0.0 {
+        let moved = distance_sq(q, &cell.at).sqrt();
+        near.clear();
+        near.extend(
+            kept[..k]
+                .iter()
+                .map(|&i| (i as usize, distance_sq(&search.point(i as usize), q))),
+        );
+        let farthest = near.iter().map(|n| n.1).fold(0.0f32, f32::max);
+        let others = (cell.margin - moved) * (1.0 - WARM_SLACK);
+        if farthest <= bound && farthest.sqrt() * (1.0 + WARM_SLACK) < others {
+            near.sort_by(|a, b| a.1.total_cmp(&b.1));
+            for (slot, (i, _)) in kept.iter_mut().zip(near.iter()) {
+                *slot = *i as u32;
+            }
+            cell.at = *q;
+            cell.margin = others;
+            return;
+        }
+    }
+    let mut bound = bound;
+    if count == k + 1 {
+        let farthest = kept
+            .iter()
+            .map(|&i| distance_sq(&search.point(i as usize), q))
+            .fold(0.0f32, f32::max);
+        bound = bound.min(farthest * (1.0 + WARM_SLACK) + f32::MIN_POSITIVE);
+    }
+    search.nearest_k_within_into(q, k + 1, bound, near);
+    cell.count = near.len() as u8;
+    cell.at = *q;
+    for (slot, (i, _)) in kept.iter_mut().zip(near.iter()) {
+        *slot = *i as u32;
+    }
+    cell.margin = match near.len() {
+        // The (k+1)-th is the nearest of the others.
+        n if n > k => near[k].1.sqrt(),
+        // Nothing else within the bound.
+        n if n == k => bound.sqrt() * (1.0 - WARM_SLACK),
+        _ => 0.0,
+    };
+    near.truncate(k);
+}
+
 /// The search point a centroid (already in the search frame) pairs with:
 /// the nearest point, or the mean of the k nearest within
 /// [`NEIGHBOURHOOD_THRESHOLDS`] × `threshold`; `None` when there is none or
-/// the neighbourhood touches the border of the search view. `warm` holds
-/// the centroid's k nearest from the last iteration ([`WarmStart`]) and
-/// receives this one's.
+/// the neighbourhood touches the border of the search view. `warm` is the
+/// centroid's [`WarmStart`] state.
 #[inline]
 fn correspondent(
     search: &dyn NearestNeighbour,
@@ -849,7 +936,7 @@ fn correspondent(
     config: &IcpConfig,
     threshold: f64,
     near: &mut Vec<(usize, f32)>,
-    warm: Option<(&mut [u32], &mut u8)>,
+    warm: Option<(&mut [u32], &mut WarmCell)>,
 ) -> Option<Vector3<f64>> {
     let as_vec = |p: [f32; 3]| Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
     let k = config.correspondent_neighbours;
@@ -858,28 +945,10 @@ fn correspondent(
         return (!(config.reject_edges && search.is_edge(i))).then(|| as_vec(search.point(i)));
     }
     let radius = NEIGHBOURHOOD_THRESHOLDS * threshold;
-    let mut bound = (radius * radius) as f32;
-    if let Some((previous, count)) = &warm {
-        if usize::from(**count) == k {
-            let farthest = previous
-                .iter()
-                .map(|&i| {
-                    let p = search.point(i as usize);
-                    let (dx, dy, dz) = (p[0] - q[0], p[1] - q[1], p[2] - q[2]);
-                    dx * dx + dy * dy + dz * dz
-                })
-                .fold(0.0f32, f32::max);
-            // Widened by a few ulps: a search may compare strictly or round
-            // differently, and a larger bound is as exact.
-            bound = bound.min(farthest * (1.0 + 1e-5) + f32::MIN_POSITIVE);
-        }
-    }
-    search.nearest_k_within_into(q, k, bound, near);
-    if let Some((previous, count)) = warm {
-        *count = near.len().min(k) as u8;
-        for (slot, (i, _)) in previous.iter_mut().zip(near.iter()) {
-            *slot = *i as u32;
-        }
+    let bound = (radius * radius) as f32;
+    match warm {
+        Some(cell) => warm_nearest(search, q, k, bound, near, cell),
+        None => search.nearest_k_within_into(q, k, bound, near),
     }
     if near.is_empty() || (config.reject_edges && near.iter().any(|(i, _)| search.is_edge(*i))) {
         return None;
@@ -1181,6 +1250,28 @@ mod tests {
         assert!(sd_tx > 1e-5 && sd_tx < 1e-3, "σ_tx = {sd_tx}");
     }
 
+    /// An index that counts its k-nearest searches.
+    struct Counting(KdIndex, std::cell::Cell<usize>);
+
+    impl NearestNeighbour for Counting {
+        fn nearest(&self, q: &[f32; 3]) -> Option<(usize, f32)> {
+            self.0.nearest(q)
+        }
+        fn nearest_k(&self, q: &[f32; 3], k: usize) -> Vec<(usize, f32)> {
+            self.0.nearest_k(q, k)
+        }
+        fn nearest_k_within(&self, q: &[f32; 3], k: usize, max_sq: f32) -> Vec<(usize, f32)> {
+            self.1.set(self.1.get() + 1);
+            self.0.nearest_k_within(q, k, max_sq)
+        }
+        fn point(&self, i: usize) -> [f32; 3] {
+            self.0.point(i)
+        }
+        fn len(&self) -> usize {
+            self.0.len()
+        }
+    }
+
     #[test]
     fn the_warm_start_finds_the_neighbours_of_a_fresh_search() {
         let mut rng = ChaCha8Rng::seed_from_u64(12);
@@ -1188,38 +1279,48 @@ mod tests {
             .into_iter()
             .map(|p| [p.x as f32, p.y as f32, p.z as f32])
             .collect();
-        let index = KdIndex::new(points.clone());
+        let index = Counting(KdIndex::new(points.clone()), std::cell::Cell::new(0));
         let config = IcpConfig::default();
-        let k = config.correspondent_neighbours;
-        let mut warm = WarmStart::new(1, k);
         let (mut fresh, mut warmed) = (Vec::new(), Vec::new());
-        let mut bounded = 0;
-        for n in 0..2000 {
+        let jitter = |rng: &mut ChaCha8Rng, s: f32| rng.random_range(-s..s);
+        let (mut queries, mut searches) = (0, 0);
+        for n in 0..500 {
+            let mut warm = WarmStart::new(1, config.correspondent_neighbours);
+            // A centroid near the surface, moved as ICP's iterations move
+            // it: by centimetres, then millimetres, then tenths.
             let p = points[rng.random_range(0..points.len())];
-            // A centroid near the surface, then moved as an ICP step moves it.
-            let jitter = |rng: &mut ChaCha8Rng, s: f32| rng.random_range(-s..s);
-            let q0 = [
+            let mut q = [
                 p[0] + jitter(&mut rng, 0.01),
                 p[1] + jitter(&mut rng, 0.01),
                 p[2] + jitter(&mut rng, 0.01),
             ];
-            let step = [0.0005, 0.002, 0.01][n % 3];
-            let q1 = [
-                q0[0] + jitter(&mut rng, step),
-                q0[1] + jitter(&mut rng, step),
-                q0[2] + jitter(&mut rng, step),
-            ];
-            let threshold = [0.01, 0.05, 0.15][n % 3];
-            correspondent(&index, &q0, &config, threshold, &mut warmed, warm.cell(0));
-            let (_, count) = warm.cell(0).unwrap();
-            bounded += usize::from(*count == k as u8);
-            let a = correspondent(&index, &q1, &config, threshold, &mut warmed, warm.cell(0));
-            let b = correspondent(&index, &q1, &config, threshold, &mut fresh, None);
-            assert_eq!(warmed, fresh, "query {n}");
-            assert_eq!(a, b);
+            for (step, threshold) in [
+                (0.02, 0.15),
+                (0.005, 0.05),
+                (0.002, 0.02),
+                (0.0005, 0.01),
+                (0.0002, 0.01),
+                (0.0001, 0.01),
+                (0.00005, 0.01),
+            ] {
+                for c in &mut q {
+                    *c += jitter(&mut rng, step);
+                }
+                let before = index.1.get();
+                let a = correspondent(&index, &q, &config, threshold, &mut warmed, warm.cell(0));
+                searches += index.1.get() - before;
+                queries += 1;
+                let b = correspondent(&index, &q, &config, threshold, &mut fresh, None);
+                assert_eq!(warmed, fresh, "centroid {n}, step {step}");
+                assert_eq!(a, b);
+            }
         }
-        // Most queries had k neighbours to bound the next search with.
-        assert!(bounded > 1500, "{bounded}");
+        // The late, small steps often need no search (measured: a fifth of
+        // all queries here, half of them on tum-fr1-rpy).
+        assert!(
+            searches * 10 < queries * 9,
+            "{searches} searches for {queries} queries"
+        );
     }
 
     #[test]

@@ -175,7 +175,10 @@ mod tests {
         };
         let mut scratch = Scratch::default();
         for _ in 0..300 {
-            let (x, y) = (rng.random_range(0.0..w as f32), rng.random_range(0.0..h as f32));
+            let (x, y) = (
+                rng.random_range(0.0..w as f32),
+                rng.random_range(0.0..h as f32),
+            );
             let sigma = rng.random_range(1.0..6.0);
             assert_eq!(
                 orientations_with(&g, x, y, sigma, &mut scratch),
