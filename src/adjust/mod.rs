@@ -358,6 +358,7 @@ pub fn run(input: &PostSessionInput<'_>) -> Result<PostSession, PostSessionError
             &stations,
             input.registration,
             input.calibration,
+            threads,
         );
         for s in new {
             stations.insert(s.frame, s);

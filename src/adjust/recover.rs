@@ -66,6 +66,18 @@ pub fn interpolate(a: &Pose, ta: f64, b: &Pose, tb: f64, t: f64) -> Pose {
 /// `reader`, neither a station) against the `stations` (by frame), adding a
 /// station and a recovered edge for each that registers; returns the new
 /// stations and edges.
+///
+/// Each frame is registered against the station before it, which may be
+/// the frame recovered just before (a run of drops is a chain), so the
+/// registrations run one after another. Reading and preparing the frames
+/// (SIFT, the cloud, its index: most of the work) does not depend on the
+/// chain: `threads` workers prepare them ahead, in the order the
+/// registrations will ask for them, while this thread registers (a
+/// registration takes a fifth of the time of the two preparations a
+/// dropped frame needs, so this thread mostly waits for them).
+/// A frame asked for out of that order (the station after, when the one
+/// before fails) is prepared here. The result is the same as preparing
+/// each when it is needed.
 pub fn recover(
     reader: &dyn FrameReader,
     missing: &[usize],
@@ -73,28 +85,130 @@ pub fn recover(
     stations: &BTreeMap<usize, Station>,
     registration: &RegistrationConfig,
     calibration: &Calibration,
+    threads: usize,
+) -> (Vec<Station>, Vec<Edge>, RecoveryStats) {
+    let mut frames: Vec<usize> = missing.iter().chain(retry).copied().collect();
+    frames.sort_unstable();
+    // The order registrations will ask for frames, if each registers
+    // against the station before it: that station unless it is the frame
+    // just recovered (kept from the last registration), then the frame.
+    let mut plan = Vec::with_capacity(2 * frames.len());
+    for (i, &k) in frames.iter().enumerate() {
+        let previous = i.checked_sub(1).map(|j| frames[j]);
+        let before = stations
+            .range(..k)
+            .next_back()
+            .map(|(&f, _)| f)
+            .max(previous);
+        if let Some(b) = before.filter(|&b| Some(b) != previous && plan.last() != Some(&b)) {
+            plan.push(b);
+        }
+        plan.push(k);
+    }
+    let workers = threads.clamp(1, 4).min(plan.len().max(1));
+    std::thread::scope(|scope| {
+        let receivers: Vec<_> = (0..workers)
+            .map(|w| {
+                // Two prepared frames waiting per worker bound the memory.
+                let (tx, rx) = crossbeam_channel::bounded(2);
+                let plan = &plan;
+                scope.spawn(move || {
+                    let mut preparer = Preparer::new(registration.clone(), calibration.clone());
+                    for &k in plan.iter().skip(w).step_by(workers) {
+                        let prepared = reader.read(k).map_err(|e| e.to_string()).map(|frame| {
+                            preparer.registration_frame(&frame, None, &mut StageTimings::default())
+                        });
+                        if tx.send(prepared).is_err() {
+                            break;
+                        }
+                    }
+                });
+                rx
+            })
+            .collect();
+        let mut ahead = Prefetched {
+            plan: &plan,
+            next: 0,
+            receivers: &receivers,
+        };
+        let result = register_all(
+            reader,
+            &frames,
+            retry,
+            missing.len(),
+            stations,
+            registration,
+            calibration,
+            &mut ahead,
+        );
+        // Workers still preparing see their channel closed and stop.
+        drop(receivers);
+        result
+    })
+}
+
+/// Frames prepared ahead by [`recover`]'s workers: plan item i comes from
+/// worker i mod n, each worker's in plan order.
+struct Prefetched<'a> {
+    plan: &'a [usize],
+    /// The next plan item not yet taken from its worker.
+    next: usize,
+    receivers: &'a [crossbeam_channel::Receiver<Result<RegistrationFrame, String>>],
+}
+
+impl Prefetched<'_> {
+    /// Frame `k` if it is next in the plan (items before it were not asked
+    /// for and are dropped); `None` when the plan does not have it ahead.
+    fn take(&mut self, k: usize) -> Option<Result<RegistrationFrame, String>> {
+        let position = self.plan[self.next..].iter().position(|&f| f == k)?;
+        for _ in 0..position {
+            let _skipped = self.receive()?;
+        }
+        self.receive()
+    }
+
+    fn receive(&mut self) -> Option<Result<RegistrationFrame, String>> {
+        let rx = &self.receivers[self.next % self.receivers.len()];
+        self.next += 1;
+        // A worker that stopped early panicked; its frames are prepared here.
+        rx.recv().ok()
+    }
+}
+
+/// The registrations of [`recover`], one after another.
+#[allow(clippy::too_many_arguments)]
+fn register_all(
+    reader: &dyn FrameReader,
+    frames: &[usize],
+    retry: &[usize],
+    missing: usize,
+    stations: &BTreeMap<usize, Station>,
+    registration: &RegistrationConfig,
+    calibration: &Calibration,
+    ahead: &mut Prefetched<'_>,
 ) -> (Vec<Station>, Vec<Edge>, RecoveryStats) {
     let mut stats = RecoveryStats {
-        missing: missing.len(),
+        missing,
         retried: retry.len(),
         ..RecoveryStats::default()
     };
-    let mut frames: Vec<usize> = missing.iter().chain(retry).copied().collect();
-    frames.sort_unstable();
     let mut all = stations.clone();
     let mut new_stations = Vec::new();
     let mut edges = Vec::new();
     let mut preparer = Preparer::new(registration.clone(), calibration.clone());
     // The last frame made ready, kept for a run of consecutive drops.
     let mut cached: Option<RegistrationFrame> = None;
-    let ready = |k: usize, preparer: &mut Preparer, cached: &mut Option<RegistrationFrame>| {
+    let mut ready = |k: usize, preparer: &mut Preparer, cached: &mut Option<RegistrationFrame>| {
         if let Some(f) = cached.take_if(|f| f.index == k) {
             return Ok(f);
+        }
+        if let Some(prepared) = ahead.take(k) {
+            return prepared;
         }
         let frame = reader.read(k).map_err(|e| e.to_string())?;
         Ok(preparer.registration_frame(&frame, None, &mut StageTimings::default()))
     };
-    for &k in &frames {
+    for &k in frames {
         let t = reader.timestamp(k);
         let before = all.range(..k).next_back().map(|(_, s)| *s);
         let after = all.range(k + 1..).next().map(|(_, s)| *s);

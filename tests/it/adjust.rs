@@ -405,3 +405,59 @@ fn what_the_session_kept_gives_the_same_result_as_reading_the_recording_again() 
     assert_eq!(post_again["map"]["frames"], post["map"]["frames"]);
     assert_eq!(post_again["map_points"], post["map_points"]);
 }
+
+#[test]
+fn dropped_frames_are_registered_the_same_by_one_thread_and_by_several() {
+    // What a session leaves for frames its live queue dropped: no pose in
+    // odometry.tum and no station, the frames around them registered across
+    // the gap. A run of three drops (a chain) and two single ones.
+    let dropped = [20usize, 21, 22, 40, 60];
+    let work = tempfile::tempdir().unwrap();
+    let base = work.path().join("dropped");
+    copy_outputs(&base);
+    let mut g = graph::read_g2o(&base.join("graph.g2o")).unwrap();
+    g.edges.retain(|e| !e.kind.is_loop());
+    for &k in &dropped {
+        let into = *g.edges.iter().find(|e| e.to == k).unwrap();
+        let out_of = *g.edges.iter().find(|e| e.from == k).unwrap();
+        g.edges.retain(|e| e.from != k && e.to != k);
+        g.edges.push(Edge {
+            from: into.from,
+            to: out_of.to,
+            from_from_to: into.from_from_to * out_of.from_from_to,
+            ..into
+        });
+        g.vertices.retain(|v| v.id != k);
+    }
+    graph::write_g2o(&g, &base.join("graph.g2o")).unwrap();
+    let mut odometry = read_tum(&base.join("odometry.tum")).unwrap();
+    let kept: Vec<_> = (0..odometry.len())
+        .filter(|k| !dropped.contains(k))
+        .collect();
+    odometry = kept.iter().map(|&k| odometry[k]).collect();
+    write_tum(&base.join("odometry.tum"), "odometry with drops", &odometry).unwrap();
+    let mut trajectories = Vec::new();
+    for threads in [1, 2] {
+        let dir = work.path().join(format!("threads-{threads}"));
+        std::fs::create_dir_all(&dir).unwrap();
+        for f in ["odometry.tum", "trajectory.tum", "graph.g2o", "report.json"] {
+            std::fs::copy(base.join(f), dir.join(f)).unwrap();
+        }
+        let config = dir.join("threads.toml");
+        std::fs::write(&config, format!("[adjust]\nthreads = {threads}\n")).unwrap();
+        let o = kinectd(&[
+            "adjust",
+            dir.to_str().unwrap(),
+            "--config",
+            config.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
+        let recovery = &report(&dir)["post_session"]["recovery"];
+        assert_eq!(recovery["missing"], dropped.len() as u64, "{recovery}");
+        assert_eq!(recovery["registered"], dropped.len() as u64, "{recovery}");
+        assert_eq!(read_tum(&dir.join("odometry.tum")).unwrap().len(), FRAMES);
+        trajectories.push(std::fs::read(dir.join("trajectory.tum")).unwrap());
+    }
+    // Prepared ahead on workers or one by one, the same registrations.
+    assert!(trajectories[0] == trajectories[1]);
+}
