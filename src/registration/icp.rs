@@ -85,7 +85,7 @@ use nalgebra::{Matrix6, Point3, UnitQuaternion, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
 use super::cells::{Cell, Flatness};
-use super::nn::NearestNeighbour;
+use super::nn::{distance_sq, NearestNeighbour};
 use super::wls::{self, kabsch, RigidConfig, RigidError};
 use crate::geometry::se3::{params_from_pose, renormalized, scale_motion, skew};
 use crate::geometry::Pose;
@@ -457,19 +457,6 @@ pub fn register_with(
     let mut residuals: Vec<Vector3<f64>> = Vec::with_capacity(reference.len());
     let mut near = Vec::with_capacity(config.correspondent_neighbours + 1);
     let mut warm = WarmStart::new(reference.len(), config.correspondent_neighbours);
-    // The centroids in the order of where they fall in the search index
-    // (at the initial pose; they move little): successive searches then
-    // read the same nodes and points, from the cache.
-    let mut visit: Vec<u32> = (0..reference.len() as u32).collect();
-    {
-        let search_from_ref = ref_from_search.inverse();
-        let keys: Vec<u32> = reference
-            .iter()
-            .map(|cell| search.locality(&to_f32(&(search_from_ref * Point3::from(cell.centroid)))))
-            .collect();
-        visit.sort_by_key(|&c| keys[c as usize]);
-    }
-    let mut found: Vec<Option<(Vector3<f64>, Vector3<f64>)>> = vec![None; reference.len()];
     let mut rmse = f64::INFINITY;
     let mut angular_rejections = 0;
     let mut accelerations = 0;
@@ -489,23 +476,19 @@ pub fn register_with(
         pairs.clear();
         residuals.clear();
         let threshold_sq = threshold * threshold;
-        // Searched in `visit` order, paired in the reference's order.
-        for &c in &visit {
-            let q_s = search_from_ref * Point3::from(reference[c as usize].centroid);
-            found[c as usize] = correspondent(
+        for (c, cell) in reference.iter().enumerate() {
+            let q_s = search_from_ref * Point3::from(cell.centroid);
+            let Some(p) = correspondent(
                 search,
                 &to_f32(&q_s),
                 config,
                 threshold,
                 &mut near,
-                warm.cell(c as usize),
-            )
-            .map(|p| (p, p - q_s.coords));
-        }
-        for (cell, found) in reference.iter().zip(&found) {
-            let Some((p, r)) = *found else {
+                warm.cell(c),
+            ) else {
                 continue;
             };
+            let r = p - q_s.coords;
             if r.norm_squared() <= threshold_sq {
                 pairs.targets.push(cell.centroid);
                 pairs.normals.push(cell.normal);
@@ -856,13 +839,6 @@ impl WarmStart {
             )
         })
     }
-}
-
-/// Squared distance, computed as the indexes compute it.
-#[inline]
-fn distance_sq(p: &[f32; 3], q: &[f32; 3]) -> f32 {
-    let (dx, dy, dz) = (p[0] - q[0], p[1] - q[1], p[2] - q[2]);
-    dx * dx + dy * dy + dz * dz
 }
 
 /// Relative slack on the distance comparisons of [`WarmStart`], far above
@@ -1316,7 +1292,7 @@ mod tests {
             }
         }
         // The late, small steps often need no search (measured: a fifth of
-        // all queries here, half of them on tum-fr1-rpy).
+        // all queries here).
         assert!(
             searches * 10 < queries * 9,
             "{searches} searches for {queries} queries"

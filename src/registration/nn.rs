@@ -43,12 +43,6 @@ pub trait NearestNeighbour {
         out.extend(self.nearest_k_within(query, k, max_sq));
     }
     fn point(&self, index: usize) -> [f32; 3];
-    /// A key that is close for queries whose searches visit the same part
-    /// of the index: queries made in its order find what they read in the
-    /// cache (0 for all: no preferred order).
-    fn locality(&self, _query: &[f32; 3]) -> u32 {
-        0
-    }
     /// True when point `index` lies on the border of what the sensor saw.
     fn is_edge(&self, _index: usize) -> bool {
         false
@@ -190,6 +184,15 @@ pub struct ImageIndex {
     /// (it need not be exact: the search is exact anyway).
     column: (f32, f32),
     row: (f32, f32),
+}
+
+/// The squared distance [`ImageIndex`] compares: callers that bound a
+/// search by a distance they computed ([`crate::registration::icp`]'s warm
+/// start) compute it with this, so that the point it came from is inside.
+#[inline]
+pub fn distance_sq(p: &[f32; 3], q: &[f32; 3]) -> f32 {
+    let (dx, dy, dz) = (p[0] - q[0], p[1] - q[1], p[2] - q[2]);
+    dx * dx + dy * dy + dz * dz
 }
 
 /// Least-squares line `y ≈ a·x + b`.
@@ -497,9 +500,8 @@ impl ImageIndex {
     #[inline]
     fn scan_range(&self, q: &[f32; 3], a: usize, b: usize, nearest: &mut Nearest<'_>) {
         let (xs, ys, zs) = (&self.xs[a..b], &self.ys[a..b], &self.zs[a..b]);
-        for (j, ((x, y), z)) in xs.iter().zip(ys).zip(zs).enumerate() {
-            let (dx, dy, dz) = (x - q[0], y - q[1], z - q[2]);
-            let d = dx * dx + dy * dy + dz * dz;
+        for (j, ((&x, &y), &z)) in xs.iter().zip(ys).zip(zs).enumerate() {
+            let d = distance_sq(&[x, y, z], q);
             if d <= nearest.bound() {
                 nearest.offer(self.order[a + j], d);
             }
@@ -601,22 +603,6 @@ impl NearestNeighbour for ImageIndex {
 
     fn is_edge(&self, index: usize) -> bool {
         self.edges.get(index).copied().unwrap_or(false)
-    }
-
-    /// The Morton (Z-order) code of the block the query projects to:
-    /// blocks near in the image are near in the code, and so are their
-    /// nodes and points in memory.
-    fn locality(&self, query: &[f32; 3]) -> u32 {
-        self.block_of(query).map_or(u32::MAX, |(u, v)| {
-            let spread = |x: usize| {
-                let mut x = x as u32 & 0xffff;
-                x = (x | (x << 8)) & 0x00ff_00ff;
-                x = (x | (x << 4)) & 0x0f0f_0f0f;
-                x = (x | (x << 2)) & 0x3333_3333;
-                (x | (x << 1)) & 0x5555_5555
-            };
-            spread(u) | (spread(v) << 1)
-        })
     }
 
     fn len(&self) -> usize {
