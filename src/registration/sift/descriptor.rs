@@ -10,7 +10,7 @@
 //! samples inside the rotated grid, compute their gradients in one
 //! vectorisable loop, then distribute them into the histogram.
 
-use super::gradient::atan2_deg;
+use super::gradient::{magnitudes_and_orientations, row_differences};
 use super::scale_space::Plane;
 
 pub const D: usize = 4;
@@ -100,6 +100,22 @@ impl Window {
     }
 }
 
+impl Scratch {
+    /// Empties the sample arrays and fills the weight table for `win`.
+    fn begin(&mut self, win: &Window) {
+        for v in [
+            &mut self.dx,
+            &mut self.dy,
+            &mut self.rbin,
+            &mut self.cbin,
+            &mut self.weight,
+        ] {
+            v.clear();
+        }
+        win.weight_table(&mut self.weight_table);
+    }
+}
+
 /// Pass 1: the samples of the window inside the grid, with their gradient
 /// components, bin coordinates and weights, into `s`.
 fn gather(g: &Plane, x: f32, y: f32, sigma: f32, orientation_deg: f32, s: &mut Scratch) {
@@ -114,16 +130,7 @@ fn gather(g: &Plane, x: f32, y: f32, sigma: f32, orientation_deg: f32, s: &mut S
     } = win;
     let (w, h) = (g.width as isize, g.height as isize);
     let data = &g.data;
-    for v in [
-        &mut s.dx,
-        &mut s.dy,
-        &mut s.rbin,
-        &mut s.cbin,
-        &mut s.weight,
-    ] {
-        v.clear();
-    }
-    win.weight_table(&mut s.weight_table);
+    s.begin(&win);
     let limit = D as f32 / 2.0 + 0.5;
     // Pass 1: the samples inside the grid, with their bin coordinates. The
     // bin coordinates are monotonic in j along a row, so the columns inside
@@ -198,7 +205,7 @@ fn distribute(orientation_deg: f32, s: &mut Scratch) -> [u8; LEN] {
     let n = s.dx.len();
     s.magnitude.resize(n, 0.0);
     s.orientation.resize(n, 0.0);
-    gradients(&s.dx, &s.dy, &mut s.magnitude, &mut s.orientation);
+    magnitudes_and_orientations(&s.dx, &s.dy, &mut s.magnitude, &mut s.orientation);
     // Pass 3: trilinear distribution, its arithmetic in one vectorisable
     // loop, then the scatter into the histogram.
     s.base.resize(n, 0);
@@ -326,7 +333,6 @@ struct RowSamples<'a> {
 }
 
 /// Gradient components, bin coordinates and weights of a row's samples.
-#[multiversion::multiversion(targets("x86_64+avx2", "x86_64+avx"))]
 fn row_samples(
     row: RowSamples,
     dx: &mut [f32],
@@ -336,41 +342,20 @@ fn row_samples(
     weight: &mut [f32],
 ) {
     let m = row.weights.len();
-    let (here, above, below) = (&row.here[..m + 2], &row.above[..m], &row.below[..m]);
-    let (dx, dy, rbin, cbin, weight) = (
-        &mut dx[..m],
-        &mut dy[..m],
-        &mut rbin[..m],
-        &mut cbin[..m],
-        &mut weight[..m],
-    );
+    row_differences(row.here, row.above, row.below, &mut dx[..m], &mut dy[..m]);
+    row_bins(&row, &mut rbin[..m], &mut cbin[..m], &mut weight[..m]);
+}
+
+/// Bin coordinates and weights of a row's samples.
+#[multiversion::multiversion(targets("x86_64+avx2", "x86_64+avx"))]
+fn row_bins(row: &RowSamples, rbin: &mut [f32], cbin: &mut [f32], weight: &mut [f32]) {
+    let m = row.weights.len();
+    let (rbin, cbin, weight) = (&mut rbin[..m], &mut cbin[..m], &mut weight[..m]);
     for k in 0..m {
-        dx[k] = here[k + 2] - here[k];
-        dy[k] = above[k] - below[k];
         let (r, c) = bins(row.i, (row.j0 + k as isize) as f32, row.cos_t, row.sin_t);
         rbin[k] = r;
         cbin[k] = c;
         weight[k] = row.row_weight * row.weights[k];
-    }
-}
-
-/// Magnitudes and orientations of gradient samples.
-#[multiversion::multiversion(targets("x86_64+avx2", "x86_64+avx"))]
-pub(super) fn gradients(dx: &[f32], dy: &[f32], magnitude: &mut [f32], orientation: &mut [f32]) {
-    let n = dx
-        .len()
-        .min(dy.len())
-        .min(magnitude.len())
-        .min(orientation.len());
-    let (dx, dy, m, o) = (
-        &dx[..n],
-        &dy[..n],
-        &mut magnitude[..n],
-        &mut orientation[..n],
-    );
-    for k in 0..n {
-        m[k] = (dx[k] * dx[k] + dy[k] * dy[k]).sqrt();
-        o[k] = atan2_deg(dy[k], dx[k]);
     }
 }
 
@@ -413,16 +398,7 @@ mod tests {
     /// Pass 1 by its definition: every pixel of the bounding box that is
     /// interior to the level, kept when the exact test says it is inside.
     fn gather_by_definition(g: &Plane, win: &Window, s: &mut Scratch) {
-        for v in [
-            &mut s.dx,
-            &mut s.dy,
-            &mut s.rbin,
-            &mut s.cbin,
-            &mut s.weight,
-        ] {
-            v.clear();
-        }
-        win.weight_table(&mut s.weight_table);
+        s.begin(win);
         let (w, h) = (g.width as isize, g.height as isize);
         for i in -win.radius..=win.radius {
             for j in -win.radius..=win.radius {

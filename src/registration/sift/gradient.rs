@@ -1,8 +1,10 @@
 //! Gradient magnitude and orientation of a Gaussian level at a pixel, as
 //! OpenCV computes them: dx = L(x+1) − L(x−1), dy = L(y−1) − L(y+1) (y up),
-//! orientation in degrees [0, 360). Computed in the keypoints' windows only:
-//! at 640×480 they cover far fewer pixels than the levels do.
+//! orientation in degrees [0, 360). Computed in the keypoints' windows only,
+//! a row of a window at a time: at 640×480 they cover far fewer pixels than
+//! the levels do.
 
+#[cfg(test)]
 use super::scale_space::Plane;
 
 /// atan2(y, x) in degrees in [0, 360), to about 0.3° (the polynomial of
@@ -31,7 +33,48 @@ pub fn atan2_deg(y: f32, x: f32) -> f32 {
     }
 }
 
-/// Gradient magnitude and orientation (degrees) of an interior pixel.
+/// dx = L(x+1) − L(x−1) and dy = L(y−1) − L(y+1) along a row of a level:
+/// `here` from one pixel before the row's first to one after its last,
+/// `above` and `below` the rows over and under it, as long as `dx`.
+#[multiversion::multiversion(targets("x86_64+avx2", "x86_64+avx"))]
+pub fn row_differences(here: &[f32], above: &[f32], below: &[f32], dx: &mut [f32], dy: &mut [f32]) {
+    let m = dx.len().min(dy.len());
+    let (here, above, below) = (&here[..m + 2], &above[..m], &below[..m]);
+    let (dx, dy) = (&mut dx[..m], &mut dy[..m]);
+    for k in 0..m {
+        dx[k] = here[k + 2] - here[k];
+        dy[k] = above[k] - below[k];
+    }
+}
+
+/// Magnitudes and orientations (degrees) of gradient samples.
+#[multiversion::multiversion(targets("x86_64+avx2", "x86_64+avx"))]
+pub fn magnitudes_and_orientations(
+    dx: &[f32],
+    dy: &[f32],
+    magnitude: &mut [f32],
+    orientation: &mut [f32],
+) {
+    let n = dx
+        .len()
+        .min(dy.len())
+        .min(magnitude.len())
+        .min(orientation.len());
+    let (dx, dy, m, o) = (
+        &dx[..n],
+        &dy[..n],
+        &mut magnitude[..n],
+        &mut orientation[..n],
+    );
+    for k in 0..n {
+        m[k] = (dx[k] * dx[k] + dy[k] * dy[k]).sqrt();
+        o[k] = atan2_deg(dy[k], dx[k]);
+    }
+}
+
+/// Gradient magnitude and orientation (degrees) of an interior pixel: the
+/// per-pixel definition the row functions above are tested against.
+#[cfg(test)]
 #[inline]
 pub fn at(level: &Plane, x: usize, y: usize) -> (f32, f32) {
     let w = level.width;

@@ -180,8 +180,7 @@ impl Sift {
                         .powf((e.layer as f64 + f64::from(e.layer_offset)) / config.layers as f64))
                     as f32;
                 let octave_scale = (1usize << e.octave) as f32;
-                for orientation in
-                    orientation::orientations_with(g, e.x, e.y, sigma_level, &mut around)
+                for orientation in orientation::orientations(g, e.x, e.y, sigma_level, &mut around)
                 {
                     let d =
                         descriptor::describe(g, e.x, e.y, sigma_level, orientation, &mut scratch);

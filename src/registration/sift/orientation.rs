@@ -4,6 +4,7 @@
 //! highest gives a keypoint, its angle interpolated by a parabola through
 //! the peak and its neighbours (OpenCV's `calcOrientationHist`).
 
+use super::gradient;
 use super::scale_space::Plane;
 
 pub const BINS: usize = 36;
@@ -11,13 +12,7 @@ const RADIUS_FACTOR: f32 = 3.0 * 1.5;
 const SIGMA_FACTOR: f32 = 1.5;
 const PEAK_RATIO: f32 = 0.8;
 
-/// Orientations (degrees, [0, 360)) of a keypoint at `(x, y)` in a level's
-/// pixels with scale `sigma` in the same pixels.
-pub fn orientations(g: &Plane, x: f32, y: f32, sigma: f32) -> Vec<f32> {
-    orientations_with(g, x, y, sigma, &mut Scratch::default())
-}
-
-/// Reusable per-window buffers of [`orientations_with`].
+/// Reusable per-window buffers of [`orientations`].
 #[derive(Default)]
 pub struct Scratch {
     dx: Vec<f32>,
@@ -26,11 +21,13 @@ pub struct Scratch {
     orientation: Vec<f32>,
 }
 
-/// [`orientations`] with buffers kept between keypoints. Each row of the
-/// window is one slice of the level: its gradients are computed for the
-/// whole row in loops that vectorise, then added to the histogram in the
-/// order of the per-pixel definition (so the histogram is the same to the bit).
-pub fn orientations_with(g: &Plane, x: f32, y: f32, sigma: f32, s: &mut Scratch) -> Vec<f32> {
+/// Orientations (degrees, [0, 360)) of a keypoint at `(x, y)` in a level's
+/// pixels with scale `sigma` in the same pixels, with buffers kept between
+/// keypoints. Each row of the window is one slice of the level: its
+/// gradients are computed for the whole row in loops that vectorise, then
+/// added to the histogram in the order of the per-pixel definition (so the
+/// histogram is the same to the bit).
+pub fn orientations(g: &Plane, x: f32, y: f32, sigma: f32, s: &mut Scratch) -> Vec<f32> {
     let (cx, cy) = (x.round() as isize, y.round() as isize);
     let radius = (RADIUS_FACTOR * sigma).round() as isize;
     let weight_scale = -1.0 / (2.0 * (SIGMA_FACTOR * sigma).powi(2));
@@ -55,14 +52,19 @@ pub fn orientations_with(g: &Plane, x: f32, y: f32, sigma: f32, s: &mut Scratch)
             let wy = table[(dy + radius) as usize];
             let k0 = (yy * w + cx + x0) as usize;
             let gw = g.width;
-            row_gradients(
+            gradient::row_differences(
                 &g.data[k0 - 1..k0 + m + 1],
                 &g.data[k0 - gw..k0 - gw + m],
                 &g.data[k0 + gw..k0 + gw + m],
                 &mut s.dx,
                 &mut s.dy,
             );
-            super::descriptor::gradients(&s.dx, &s.dy, &mut s.magnitude, &mut s.orientation);
+            gradient::magnitudes_and_orientations(
+                &s.dx,
+                &s.dy,
+                &mut s.magnitude,
+                &mut s.orientation,
+            );
             for ((&mag, &ori), &wx) in s.magnitude.iter().zip(&s.orientation).zip(columns) {
                 let weight = wy * wx;
                 // ori ≥ 0: adding ½ and truncating rounds (no libm call).
@@ -105,19 +107,6 @@ fn peaks(hist: &[f32; BINS]) -> Vec<f32> {
     out
 }
 
-/// dx = L(x+1) − L(x−1) and dy = L(y−1) − L(y+1) along a row: `here`
-/// from one pixel before the row to one after, `above` and `below` the rows
-/// over and under it ([`super::gradient::at`]'s differences).
-#[multiversion::multiversion(targets("x86_64+avx2", "x86_64+avx"))]
-fn row_gradients(here: &[f32], above: &[f32], below: &[f32], dx: &mut [f32], dy: &mut [f32]) {
-    let m = dx.len().min(dy.len());
-    let (here, above, below) = (&here[..m + 2], &above[..m], &below[..m]);
-    for k in 0..m {
-        dx[k] = here[k + 2] - here[k];
-        dy[k] = above[k] - below[k];
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -133,14 +122,13 @@ mod tests {
                 img.data[y * w + x] = 0.01 * (c * x as f32 - s * y as f32);
             }
         }
-        let o = orientations(&img, 32.0, 32.0, 3.0);
+        let o = orientations(&img, 32.0, 32.0, 3.0, &mut Scratch::default());
         assert_eq!(o.len(), 1, "{o:?}");
         assert!((o[0] - 30.0).abs() < 2.0, "{o:?}");
     }
 
     /// The histogram peaks by the per-pixel definition ([`gradient::at`]).
     fn by_definition(g: &Plane, x: f32, y: f32, sigma: f32) -> Vec<f32> {
-        use super::super::gradient;
         let (cx, cy) = (x.round() as isize, y.round() as isize);
         let radius = (RADIUS_FACTOR * sigma).round() as isize;
         let weight_scale = -1.0 / (2.0 * (SIGMA_FACTOR * sigma).powi(2));
@@ -181,7 +169,7 @@ mod tests {
             );
             let sigma = rng.random_range(1.0..6.0);
             assert_eq!(
-                orientations_with(&g, x, y, sigma, &mut scratch),
+                orientations(&g, x, y, sigma, &mut scratch),
                 by_definition(&g, x, y, sigma)
             );
         }
