@@ -145,10 +145,10 @@ impl BackProjector {
         let (mut sum, mut count, mut jump) = (vec![0.0f32; w], vec![0.0f32; w], vec![0.0f32; w]);
         for v in (0..h).step_by(stride) {
             let centre = &z[(v + radius) * pw + radius..][..w];
+            for (j, &z0) in jump.iter_mut().zip(centre) {
+                *j = EDGE_JUMP_RATIO * z0;
+            }
             if radius > 0 {
-                for (j, &z0) in jump.iter_mut().zip(centre) {
-                    *j = EDGE_JUMP_RATIO * z0;
-                }
                 sum.fill(0.0);
                 count.fill(0.0);
                 for b in 0..side {
@@ -163,7 +163,7 @@ impl BackProjector {
                 if z0 <= 0.0 {
                     continue;
                 }
-                let jump = EDGE_JUMP_RATIO * z0;
+                let jump = jump[u];
                 // `count` ≥ 1: the centre is on its own surface.
                 let zs = if radius == 0 { z0 } else { sum[u] / count[u] };
                 let i = v * w + u;
