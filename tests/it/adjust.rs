@@ -79,9 +79,14 @@ fn ate(truth: &Path, estimate: &Path) -> f64 {
 
 /// A copy of the replay's outputs to adjust again.
 fn copy_outputs(to: &Path) {
+    copy_outputs_from(&walk().replay, to);
+}
+
+/// The outputs `kinectd adjust` reads, from one output directory to another.
+fn copy_outputs_from(from: &Path, to: &Path) {
     std::fs::create_dir_all(to).unwrap();
     for f in ["odometry.tum", "trajectory.tum", "graph.g2o", "report.json"] {
-        std::fs::copy(walk().replay.join(f), to.join(f)).unwrap();
+        std::fs::copy(from.join(f), to.join(f)).unwrap();
     }
 }
 
@@ -256,6 +261,27 @@ fn one_wrong_loop_edge_raises_the_ate_by_at_most_10_percent() {
     );
 }
 
+/// Takes `frames` out of the session graph in `dir` as the session leaves
+/// a frame it has no station for: its loop edges gone, and the chain edges
+/// into and out of it joined into one edge across it.
+fn remove_stations(dir: &Path, frames: &[usize]) {
+    let mut g = graph::read_g2o(&dir.join("graph.g2o")).unwrap();
+    g.edges.retain(|e| !e.kind.is_loop());
+    for &k in frames {
+        let into = *g.edges.iter().find(|e| e.to == k).unwrap();
+        let out_of = *g.edges.iter().find(|e| e.from == k).unwrap();
+        g.edges.retain(|e| e.from != k && e.to != k);
+        g.edges.push(Edge {
+            from: into.from,
+            to: out_of.to,
+            from_from_to: into.from_from_to * out_of.from_from_to,
+            ..into
+        });
+        g.vertices.retain(|v| v.id != k);
+    }
+    graph::write_g2o(&g, &dir.join("graph.g2o")).unwrap();
+}
+
 #[test]
 fn a_frame_whose_live_registration_failed_is_registered_after_the_session() {
     // What the session leaves for a frame whose live registration failed: a
@@ -265,19 +291,7 @@ fn a_frame_whose_live_registration_failed_is_registered_after_the_session() {
     let dir = work.path().join("failed");
     copy_outputs(&dir);
     let failed = 70;
-    let mut g = graph::read_g2o(&dir.join("graph.g2o")).unwrap();
-    g.edges.retain(|e| !e.kind.is_loop());
-    let into = *g.edges.iter().find(|e| e.to == failed).unwrap();
-    let out_of = *g.edges.iter().find(|e| e.from == failed).unwrap();
-    g.edges.retain(|e| e.from != failed && e.to != failed);
-    g.edges.push(Edge {
-        from: into.from,
-        to: out_of.to,
-        from_from_to: into.from_from_to * out_of.from_from_to,
-        ..into
-    });
-    g.vertices.retain(|v| v.id != failed);
-    graph::write_g2o(&g, &dir.join("graph.g2o")).unwrap();
+    remove_stations(&dir, &[failed]);
     let mut odometry = read_tum(&dir.join("odometry.tum")).unwrap();
     let live = odometry[failed].pose;
     odometry[failed].pose = odometry[failed - 1].pose;
@@ -415,21 +429,7 @@ fn dropped_frames_are_registered_the_same_by_one_thread_and_by_several() {
     let work = tempfile::tempdir().unwrap();
     let base = work.path().join("dropped");
     copy_outputs(&base);
-    let mut g = graph::read_g2o(&base.join("graph.g2o")).unwrap();
-    g.edges.retain(|e| !e.kind.is_loop());
-    for &k in &dropped {
-        let into = *g.edges.iter().find(|e| e.to == k).unwrap();
-        let out_of = *g.edges.iter().find(|e| e.from == k).unwrap();
-        g.edges.retain(|e| e.from != k && e.to != k);
-        g.edges.push(Edge {
-            from: into.from,
-            to: out_of.to,
-            from_from_to: into.from_from_to * out_of.from_from_to,
-            ..into
-        });
-        g.vertices.retain(|v| v.id != k);
-    }
-    graph::write_g2o(&g, &base.join("graph.g2o")).unwrap();
+    remove_stations(&base, &dropped);
     let mut odometry = read_tum(&base.join("odometry.tum")).unwrap();
     let kept: Vec<_> = (0..odometry.len())
         .filter(|k| !dropped.contains(k))
@@ -439,10 +439,7 @@ fn dropped_frames_are_registered_the_same_by_one_thread_and_by_several() {
     let mut trajectories = Vec::new();
     for threads in [1, 2] {
         let dir = work.path().join(format!("threads-{threads}"));
-        std::fs::create_dir_all(&dir).unwrap();
-        for f in ["odometry.tum", "trajectory.tum", "graph.g2o", "report.json"] {
-            std::fs::copy(base.join(f), dir.join(f)).unwrap();
-        }
+        copy_outputs_from(&base, &dir);
         let config = dir.join("threads.toml");
         std::fs::write(&config, format!("[adjust]\nthreads = {threads}\n")).unwrap();
         let o = kinectd(&[
