@@ -787,19 +787,25 @@ const NEIGHBOURHOOD_THRESHOLDS: f64 = 3.0;
 /// is cheap (Greenspan & Yurick 2003 use the same idea for ICP: the
 /// correspondences of one iteration seed the next).
 ///
-/// - **Skipped search.** A centroid's k nearest at q₀ are all nearer than
-///   `margin`, the distance of its (k+1)-th nearest (the nearest point not
-///   among them). Every other point is at least `margin − |q − q₀|` from
-///   the new position q, so when the k are all within less than that of q
-///   they are still its k nearest, and no search is needed (late
-///   iterations move a centroid by tenths of a millimetre).
-/// - **Bounded search.** Otherwise the farthest of the last k + 1 from q
-///   bounds the new (k+1)-th distance: searching within it finds the same
-///   points as a search without it, and prunes the tree from the start.
+/// - **Skipped search.** A cell keeps the K = k + [`WARM_EXTRA`] nearest
+///   search points of its centroid at q₀, and `margin`, the distance of
+///   its (K+1)-th (the nearest point not kept). Every point not kept is at
+///   least `margin − |q − q₀|` from the new position q; so when the k
+///   nearest of the kept, measured from q, are all within less than that,
+///   they are q's k nearest, and no search is needed. Keeping more than k
+///   is what makes this apply: on a surface sampled every 2 mm the
+///   (k+1)-th nearest is a few tenths of a millimetre beyond the k-th, the
+///   (2k+1)-th over a millimetre, and ICP moves most centroids by less
+///   than that after its first iterations.
+/// - **Bounded search.** Otherwise the farthest of the K kept, measured
+///   from q, bounds the new K-th distance: searching within it finds the
+///   same points as a search without it, and prunes the tree from the
+///   start; when it finds only K, nothing else is within the bound, which
+///   is then the margin.
 ///
 /// Either way the neighbours are those of a fresh search (a test checks).
 struct WarmStart {
-    /// Neighbours kept per cell: k + 1 (0: not used).
+    /// Neighbours kept per cell: k + [`WARM_EXTRA`] (0: not used).
     kept: usize,
     indices: Vec<u32>,
     cells: Vec<WarmCell>,
@@ -812,15 +818,18 @@ struct WarmCell {
     /// Where the centroid was when they were found or last confirmed.
     at: [f32; 3],
     /// A lower bound on the distance from `at` of every point not among
-    /// the first k (0: unknown).
+    /// the kept (0: unknown).
     margin: f32,
 }
+
+/// Candidates a cell keeps beyond the k it needs (see [`WarmStart`]).
+const WARM_EXTRA: usize = 8;
 
 impl WarmStart {
     fn new(cells: usize, k: usize) -> Self {
         // Only for a k the counts can hold.
-        let kept = if (2..u8::MAX as usize).contains(&k) {
-            k + 1
+        let kept = if (2..usize::from(u8::MAX) - WARM_EXTRA).contains(&k) {
+            k + WARM_EXTRA
         } else {
             0
         };
@@ -856,46 +865,52 @@ fn warm_nearest(
     (kept, cell): (&mut [u32], &mut WarmCell),
 ) {
     let count = usize::from(cell.count);
-    if count >= k && cell.margin > 0.0 {
-        let moved = distance_sq(q, &cell.at).sqrt();
+    let capacity = kept.len();
+    if count >= k {
+        // The kept, measured from q, nearest first (a stable sort: ties
+        // keep the order a search gave them).
         near.clear();
         near.extend(
-            kept[..k]
+            kept[..count]
                 .iter()
                 .map(|&i| (i as usize, distance_sq(&search.point(i as usize), q))),
         );
-        let farthest = near.iter().map(|n| n.1).fold(0.0f32, f32::max);
-        let others = (cell.margin - moved) * (1.0 - WARM_SLACK);
-        if farthest <= bound && farthest.sqrt() * (1.0 + WARM_SLACK) < others {
-            near.sort_by(|a, b| a.1.total_cmp(&b.1));
-            for (slot, (i, _)) in kept.iter_mut().zip(near.iter()) {
-                *slot = *i as u32;
+        near.sort_by(|a, b| a.1.total_cmp(&b.1));
+        if cell.margin > 0.0 {
+            let moved = distance_sq(q, &cell.at).sqrt();
+            let kth = near[k - 1].1;
+            let others = (cell.margin - moved) * (1.0 - WARM_SLACK);
+            if kth <= bound && kth.sqrt() * (1.0 + WARM_SLACK) < others {
+                for (slot, (i, _)) in kept.iter_mut().zip(near.iter()) {
+                    *slot = *i as u32;
+                }
+                cell.at = *q;
+                cell.margin = others;
+                near.truncate(k);
+                return;
             }
-            cell.at = *q;
-            cell.margin = others;
-            return;
         }
     }
     let mut bound = bound;
-    if count == k + 1 {
-        let farthest = kept
-            .iter()
-            .map(|&i| distance_sq(&search.point(i as usize), q))
-            .fold(0.0f32, f32::max);
+    if count == capacity {
+        let farthest = near[count - 1].1;
         bound = bound.min(farthest * (1.0 + WARM_SLACK) + f32::MIN_POSITIVE);
     }
-    search.nearest_k_within_into(q, k + 1, bound, near);
-    cell.count = near.len() as u8;
+    search.nearest_k_within_into(q, capacity + 1, bound, near);
+    let found = near.len().min(capacity);
+    cell.count = found as u8;
     cell.at = *q;
     for (slot, (i, _)) in kept.iter_mut().zip(near.iter()) {
         *slot = *i as u32;
     }
-    cell.margin = match near.len() {
-        // The (k+1)-th is the nearest of the others.
-        n if n > k => near[k].1.sqrt(),
+    cell.margin = if near.len() > capacity {
+        // The (K+1)-th is the nearest of the others.
+        near[capacity].1.sqrt()
+    } else if found >= k {
         // Nothing else within the bound.
-        n if n == k => bound.sqrt() * (1.0 - WARM_SLACK),
-        _ => 0.0,
+        bound.sqrt() * (1.0 - WARM_SLACK)
+    } else {
+        0.0
     };
     near.truncate(k);
 }
@@ -1291,10 +1306,10 @@ mod tests {
                 assert_eq!(a, b);
             }
         }
-        // The late, small steps often need no search (measured: a fifth of
-        // all queries here).
+        // The late, small steps often need no search (measured: 43 % of
+        // all queries here with 8 extra kept, 20 % with none).
         assert!(
-            searches * 10 < queries * 9,
+            searches * 3 < queries * 2,
             "{searches} searches for {queries} queries"
         );
     }
