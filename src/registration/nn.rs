@@ -323,34 +323,42 @@ impl ImageIndex {
             return Err(cloud);
         }
         let grid_w = w.div_ceil(stride);
+        // Grid row and column are pixel row and column ÷ stride, and a
+        // block's are theirs ÷ BLOCK; ⌊⌊a/s⌋/B⌋ = ⌊a/(sB)⌋. 32-bit
+        // divisions, each point's block computed once (divisions were most
+        // of this function's time).
+        let (w32, span) = (w as u32, (stride * BLOCK) as u32);
         let rows = cloud
             .pixels
             .iter()
-            .map(|&p| p as usize / w / stride)
             .max()
-            .map_or(0, |r| r + 1);
+            .map_or(0, |&p| p as usize / w / stride + 1);
         let (bw, bh) = (grid_w.div_ceil(BLOCK), rows.div_ceil(BLOCK));
         if bw > MAX_BLOCKS_PER_SIDE || bh > MAX_BLOCKS_PER_SIDE {
             return Err(cloud);
         }
-        let block_of = |p: u32| {
-            let (u, v) = (p as usize % w / stride, p as usize / w / stride);
-            (v / BLOCK) * bw + u / BLOCK
-        };
+        let blocks: Vec<u32> = cloud
+            .pixels
+            .iter()
+            .map(|&p| {
+                let row = p / w32;
+                let column = p - row * w32;
+                (row / span) * bw as u32 + column / span
+            })
+            .collect();
         // Counting sort of the points by block.
         let mut start = vec![0u32; bw * bh + 1];
-        for &p in &cloud.pixels {
-            start[block_of(p) + 1] += 1;
+        for &b in &blocks {
+            start[b as usize + 1] += 1;
         }
         for b in 0..bw * bh {
             start[b + 1] += start[b];
         }
         let mut next = start.clone();
         let mut order = vec![0u32; n];
-        for (i, &p) in cloud.pixels.iter().enumerate() {
-            let b = block_of(p);
-            order[next[b] as usize] = i as u32;
-            next[b] += 1;
+        for (i, &b) in blocks.iter().enumerate() {
+            order[next[b as usize] as usize] = i as u32;
+            next[b as usize] += 1;
         }
         let pick =
             |k: usize| -> Vec<f32> { order.iter().map(|&i| cloud.points[i as usize][k]).collect() };
