@@ -10,9 +10,15 @@
 //! - **Isolated voxels** (no occupied voxel among their 26 neighbours) are
 //!   left out of the PLY: a lone sample is a flying pixel at a depth edge or
 //!   a speck of noise, not a surface.
-//! - **Parallel.** Frames are read and fused on `threads` threads, each into
-//!   its own grid; the grids are merged at the end (sums, so the order does
-//!   not change the result beyond rounding).
+//! - **Parallel, and the same map for any number of threads.** The grid's
+//!   blocks are dealt out among the threads by a hash of the block. The
+//!   frames' samples are placed in the grid frame by frame in parallel,
+//!   then every thread goes through every frame in order and adds the
+//!   samples that fall in its blocks. Each voxel then sums its samples in frame order
+//!   and pixel order whatever the thread count, so a session reprocessed
+//!   gives the same map to the bit (merging per-thread grids made the sums'
+//!   order, so the last bits, depend on which thread took which frame), and
+//!   each thread touches only its own share of memory.
 
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
@@ -317,37 +323,27 @@ impl VoxelMap {
         (v.weight > 0.0).then_some(v)
     }
 
-    /// Every occupied voxel with its grid coordinates.
-    fn occupied_voxels(&self) -> impl Iterator<Item = ((i32, i32, i32), &Voxel)> + '_ {
-        self.index.iter().flat_map(move |(&key, &b)| {
-            let (bx, by, bz) = unpack(key);
-            self.blocks[b as usize]
-                .iter()
-                .enumerate()
-                .filter(|(_, v)| v.weight > 0.0)
-                .map(move |(local, v)| {
-                    let l = local as i32;
-                    (
-                        (
-                            (bx << BLOCK_SHIFT) | (l & BLOCK_MASK),
-                            (by << BLOCK_SHIFT) | ((l >> BLOCK_SHIFT) & BLOCK_MASK),
-                            (bz << BLOCK_SHIFT) | (l >> (2 * BLOCK_SHIFT)),
-                        ),
-                        v,
-                    )
-                })
-        })
-    }
-
     /// Adds one point in world coordinates with weight `w`.
     #[inline]
     pub fn insert_weighted(&mut self, p: &Point3<f64>, color: [u8; 3], w: f32) {
+        let cell = self.cell_of(p);
+        self.accumulate(cell, p, color, w);
+    }
+
+    /// Grid coordinates of the voxel holding `p`.
+    #[inline]
+    fn cell_of(&self, p: &Point3<f64>) -> (i32, i32, i32) {
         let inv = 1.0 / self.voxel_m;
-        let (x, y, z) = (
+        (
             (p.x * inv).floor() as i32,
             (p.y * inv).floor() as i32,
             (p.z * inv).floor() as i32,
-        );
+        )
+    }
+
+    /// Adds `p` (in voxel `cell`) with weight `w`.
+    #[inline]
+    fn accumulate(&mut self, (x, y, z): (i32, i32, i32), p: &Point3<f64>, color: [u8; 3], w: f32) {
         let corner = [
             f64::from(x) * self.voxel_m,
             f64::from(y) * self.voxel_m,
@@ -397,89 +393,117 @@ impl VoxelMap {
             Some(p) if p.rays().width == samples.width && p.rays().height == samples.height => p,
             _ => BackProjector::new(calibration, samples.width, samples.height),
         };
-        let rotation = world_from_camera
-            .rotation
-            .to_rotation_matrix()
-            .into_inner()
-            .cast::<f32>();
-        let translation = world_from_camera.translation.vector.cast::<f32>();
-        let stride = samples.stride;
-        let columns = samples.width.div_ceil(stride);
-        for (s, (&z, &c)) in samples.z.iter().zip(&samples.color).enumerate() {
-            if z <= 0.0 {
-                continue;
-            }
-            let (row, column) = (s / columns, s % columns);
-            let i = row * stride * samples.width + column * stride;
-            let p = projector.rays().point(i, z);
-            let world = rotation * p + translation;
-            // Inverse variance of eq. 20, relative to 1 m: (1/Z)⁴.
-            let weight = if config.noise_weighting {
-                let inv = 1.0 / z;
-                (inv * inv) * (inv * inv)
-            } else {
-                1.0
-            };
-            self.insert_weighted(
-                &Point3::new(f64::from(world.x), f64::from(world.y), f64::from(world.z)),
-                c,
-                weight,
-            );
-        }
+        let placed = place_samples(
+            self.voxel_m,
+            &projector,
+            samples,
+            world_from_camera,
+            config,
+            1,
+        );
         self.projector = Some(projector);
+        self.add_placed(&placed[0]);
+    }
+
+    /// Adds one frame's samples, placed by [`place_samples`].
+    fn add_placed(&mut self, placed: &[Placed]) {
+        for p in placed {
+            let (x, y, z) = p.cell;
+            let v = self.voxel_mut(x, y, z);
+            for k in 0..3 {
+                v.offset[k] += p.weight * p.offset[k];
+            }
+            for (sum, c) in v.color.iter_mut().zip(p.color) {
+                *sum += p.weight * f32::from(c);
+            }
+            v.weight += p.weight;
+        }
         self.frames += 1;
     }
 
-    /// Adds the samples of `other` (a grid of the same voxel size).
-    pub fn merge(&mut self, other: VoxelMap) {
-        debug_assert_eq!(self.voxel_m, other.voxel_m);
-        let (mut big, small) = if other.occupied > self.occupied {
-            (other, std::mem::replace(self, VoxelMap::new(self.voxel_m)))
-        } else {
-            (std::mem::replace(self, VoxelMap::new(other.voxel_m)), other)
-        };
-        big.frames += small.frames;
-        big.last = None;
-        for ((x, y, z), v) in small.occupied_voxels() {
-            let t = big.voxel_mut(x, y, z);
-            for i in 0..3 {
-                t.offset[i] += v.offset[i];
-                t.color[i] += v.color[i];
+    /// The union of grids that share no block (the parts of [`fuse`]).
+    fn union(parts: Vec<VoxelMap>) -> Option<VoxelMap> {
+        let mut parts = parts.into_iter();
+        let mut out = parts.next()?;
+        out.last = None;
+        for part in parts {
+            out.blocks.reserve(part.blocks.len());
+            out.index.reserve(part.index.len());
+            for (key, b) in part.index {
+                let at = out.blocks.len() as u32;
+                out.blocks.push(part.blocks[b as usize]);
+                let clash = out.index.insert(key, at);
+                debug_assert!(clash.is_none(), "parts share a block");
             }
-            t.weight += v.weight;
+            out.occupied += part.occupied;
+            // Every part went through every frame.
+            out.frames = out.frames.max(part.frames);
         }
-        big.projector = big.projector.take().or(small.projector);
-        *self = big;
+        Some(out)
     }
 
-    fn has_neighbour(&self, (x, y, z): (i32, i32, i32)) -> bool {
+    /// Whether any of the 26 neighbours of voxel `(x, y, z)`, which lies in
+    /// `block`, is occupied: those in the same block first, read directly,
+    /// then the others through the index.
+    fn has_neighbour(&self, (x, y, z): (i32, i32, i32), block: &[Voxel; BLOCK_VOXELS]) -> bool {
+        let inside = |(dx, dy, dz): &(i32, i32, i32)| {
+            let (nx, ny, nz) = (x + dx, y + dy, z + dz);
+            (nx >> BLOCK_SHIFT == x >> BLOCK_SHIFT
+                && ny >> BLOCK_SHIFT == y >> BLOCK_SHIFT
+                && nz >> BLOCK_SHIFT == z >> BLOCK_SHIFT)
+                .then(|| split(nx, ny, nz).1)
+        };
         NEIGHBOURS
             .iter()
-            .any(|(dx, dy, dz)| self.voxel(x + dx, y + dy, z + dz).is_some())
+            .filter_map(inside)
+            .any(|local| block[local].weight > 0.0)
+            || NEIGHBOURS
+                .iter()
+                .filter(|o| inside(o).is_none())
+                .any(|(dx, dy, dz)| self.voxel(x + dx, y + dy, z + dz).is_some())
     }
 
     /// The fused points: weighted mean position and colour per voxel, in a
-    /// stable order (by voxel); isolated voxels left out when `remove_isolated`.
+    /// stable order (block by block in block coordinate order, then by
+    /// position in the block); isolated voxels left out when `remove_isolated`.
     pub fn points(&self, remove_isolated: bool) -> Vec<([f32; 3], [u8; 3])> {
         self.points_with(remove_isolated, 1)
     }
 
     /// [`Self::points`] on `threads` threads.
     pub fn points_with(&self, remove_isolated: bool, threads: usize) -> Vec<([f32; 3], [u8; 3])> {
-        let mut voxels: Vec<((i32, i32, i32), &Voxel)> = self.occupied_voxels().collect();
-        voxels.sort_unstable_by_key(|(c, _)| *c);
-        const CHUNK: usize = 1 << 16;
-        let chunks = voxels.len().div_ceil(CHUNK);
+        let mut blocks: Vec<((i32, i32, i32), u32)> = self
+            .index
+            .iter()
+            .map(|(&key, &b)| (unpack(key), b))
+            .collect();
+        blocks.sort_unstable_by_key(|(c, _)| *c);
+        const CHUNK: usize = 1 << 12;
+        let chunks = blocks.len().div_ceil(CHUNK);
         let (parts, _) = map_indexed(
             chunks,
             threads,
             || (),
             |_, c| {
-                voxels[c * CHUNK..((c + 1) * CHUNK).min(voxels.len())]
-                    .iter()
-                    .filter(|(k, _)| !remove_isolated || self.has_neighbour(*k))
-                    .map(|(k, v)| self.point_of(*k, v))
-                    .collect::<Vec<_>>()
+                let mut out = Vec::new();
+                for &((bx, by, bz), b) in &blocks[c * CHUNK..((c + 1) * CHUNK).min(blocks.len())] {
+                    let block = &self.blocks[b as usize];
+                    for (local, v) in block.iter().enumerate() {
+                        if v.weight <= 0.0 {
+                            continue;
+                        }
+                        let l = local as i32;
+                        let cell = (
+                            (bx << BLOCK_SHIFT) | (l & BLOCK_MASK),
+                            (by << BLOCK_SHIFT) | ((l >> BLOCK_SHIFT) & BLOCK_MASK),
+                            (bz << BLOCK_SHIFT) | (l >> (2 * BLOCK_SHIFT)),
+                        );
+                        if !remove_isolated || self.has_neighbour(cell, block) {
+                            out.push(self.point_of(cell, v));
+                        }
+                    }
+                }
+                out
             },
         );
         parts.into_iter().flatten().collect()
@@ -616,9 +640,99 @@ impl SessionSamples {
     }
 }
 
+/// Which of `parts` parts of a grid owns block `block`: a multiplicative
+/// hash, so that neighbouring blocks, and the samples of any view, spread
+/// evenly over the parts.
+#[inline]
+fn owner(block: u64, parts: usize) -> usize {
+    if parts <= 1 {
+        0
+    } else {
+        // The hash's top 32 bits scaled to 0..parts (a multiply, not a division).
+        (((block.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 32) * parts as u64) >> 32) as usize
+    }
+}
+
+/// A sample ready to add to its voxel: the voxel, the sample's offset from
+/// the voxel's corner, its weight and colour (what
+/// [`VoxelMap::insert_weighted`] computes, in the same arithmetic).
+#[derive(Debug, Clone, Copy)]
+struct Placed {
+    cell: (i32, i32, i32),
+    offset: [f32; 3],
+    weight: f32,
+    color: [u8; 3],
+}
+
+/// A frame's samples moved to the world by `world_from_camera` and placed
+/// in the grid of `voxel_m`, grouped by the part of `parts` that owns their
+/// block (see [`owner`]), each group in sample order. Compiled for SSE4.1
+/// too where the CPU has it: `floor` is then one instruction, not a libm
+/// call per coordinate.
+#[multiversion::multiversion(targets("x86_64+avx2", "x86_64+sse4.1"))]
+fn place_samples(
+    voxel_m: f64,
+    projector: &BackProjector,
+    samples: &FrameSamples,
+    world_from_camera: &Pose,
+    config: &MapConfig,
+    parts: usize,
+) -> Vec<Vec<Placed>> {
+    let rotation = world_from_camera
+        .rotation
+        .to_rotation_matrix()
+        .into_inner()
+        .cast::<f32>();
+    let translation = world_from_camera.translation.vector.cast::<f32>();
+    let stride = samples.stride;
+    let columns = samples.width.div_ceil(stride);
+    let parts = parts.max(1);
+    let mut out: Vec<Vec<Placed>> = (0..parts)
+        .map(|_| Vec::with_capacity(samples.z.len() / parts + 16))
+        .collect();
+    let inv = 1.0 / voxel_m;
+    // The pixel of each sample, row by row (no division per sample).
+    let pixels = (0..samples.height)
+        .step_by(stride)
+        .flat_map(|v| (0..columns).map(move |c| v * samples.width + c * stride));
+    for ((&z, &color), i) in samples.z.iter().zip(&samples.color).zip(pixels) {
+        if z <= 0.0 {
+            continue;
+        }
+        let p = projector.rays().point(i, z);
+        let world = rotation * p + translation;
+        let world = [f64::from(world.x), f64::from(world.y), f64::from(world.z)];
+        let cell = [0, 1, 2].map(|k| (world[k] * inv).floor() as i32);
+        // Inverse variance of eq. 20, relative to 1 m: (1/Z)⁴.
+        let weight = if config.noise_weighting {
+            let inv = 1.0 / z;
+            (inv * inv) * (inv * inv)
+        } else {
+            1.0
+        };
+        if weight <= 0.0 {
+            continue;
+        }
+        let offset = [0, 1, 2].map(|k| (world[k] - f64::from(cell[k]) * voxel_m) as f32);
+        let part = owner(split(cell[0], cell[1], cell[2]).0, parts);
+        out[part].push(Placed {
+            cell: (cell[0], cell[1], cell[2]),
+            offset,
+            weight,
+            color,
+        });
+    }
+    out
+}
+
+/// Frames [`fuse`] takes at a time: those read from the recording are held
+/// as samples until all parts have fused them (32 × 540 KB).
+const FUSE_CHUNK: usize = 16;
+
 /// Fuses the frames `poses` lists (frame index in `reader`, `world_from_camera`)
 /// on `threads` threads, taking those in `cached` (by the same index) from
-/// there instead of reading them.
+/// there instead of reading them. The map does not depend on `threads`
+/// (see the module docs).
 pub fn fuse(
     reader: &dyn FrameReader,
     poses: &[(usize, Pose)],
@@ -628,37 +742,68 @@ pub fn fuse(
     threads: usize,
 ) -> (VoxelMap, FusionStats) {
     let t = Instant::now();
-    let (read, maps) = map_indexed(
-        poses.len(),
-        threads,
-        || VoxelMap::new(config.voxel_m),
-        |map, i| {
-            let (index, pose) = poses[i];
-            if let Some(s) = cached.get(&index) {
-                map.add_samples(s, &pose, calibration, config);
-                return true;
+    let parts = threads.max(1);
+    let mut maps: Vec<VoxelMap> = (0..parts).map(|_| VoxelMap::new(config.voxel_m)).collect();
+    let mut unreadable_frames = 0;
+    // Back-projectors (a ray per pixel: costly to make) kept from chunk to chunk.
+    let projectors: std::sync::Mutex<Vec<BackProjector>> = std::sync::Mutex::default();
+    for chunk in poses.chunks(FUSE_CHUNK) {
+        // Frame by frame in parallel: the samples (kept by the session, or
+        // read), placed in the grid and dealt out to the parts.
+        let (placed, used) = map_indexed(
+            chunk.len(),
+            threads,
+            || projectors.lock().ok().and_then(|mut p| p.pop()),
+            |projector: &mut Option<BackProjector>, i| {
+                let (index, pose) = &chunk[i];
+                let samples = match cached.get(index) {
+                    Some(s) => Arc::clone(s),
+                    None => match reader.read(*index) {
+                        Ok(frame) => {
+                            Arc::new(FrameSamples::of(&frame, calibration, config, projector))
+                        }
+                        Err(e) => {
+                            warn!("map: {e}");
+                            return None;
+                        }
+                    },
+                };
+                let p = match projector.take() {
+                    Some(p)
+                        if p.rays().width == samples.width && p.rays().height == samples.height =>
+                    {
+                        p
+                    }
+                    _ => BackProjector::new(calibration, samples.width, samples.height),
+                };
+                let placed = place_samples(config.voxel_m, &p, &samples, pose, config, parts);
+                *projector = Some(p);
+                Some(placed)
+            },
+        );
+        if let Ok(mut p) = projectors.lock() {
+            p.extend(used.into_iter().flatten());
+        }
+        unreadable_frames += placed.iter().filter(|s| s.is_none()).count();
+        // Part by part in parallel: each adds its samples, frame by frame.
+        let fuse_part = |part: usize, map: &mut VoxelMap| {
+            for frame in placed.iter().flatten() {
+                map.add_placed(&frame[part]);
             }
-            match reader.read(index) {
-                Ok(frame) => {
-                    map.add_frame(&frame, &pose, calibration, config);
-                    true
-                }
-                Err(e) => {
-                    warn!("map: {e}");
-                    false
-                }
+        };
+        std::thread::scope(|scope| {
+            let (first, others) = maps.split_first_mut().expect("at least one part");
+            for (part, map) in others.iter_mut().enumerate() {
+                scope.spawn(move || fuse_part(part + 1, map));
             }
-        },
-    );
-    let mut maps = maps.into_iter();
-    let mut map = maps.next().unwrap_or_else(|| VoxelMap::new(config.voxel_m));
-    for m in maps {
-        map.merge(m);
+            fuse_part(0, first);
+        });
     }
+    let map = VoxelMap::union(maps).expect("at least one part");
     let stats = FusionStats {
         frames: map.frames,
         frames_from_session: poses.iter().filter(|(k, _)| cached.contains_key(k)).count(),
-        unreadable_frames: read.iter().filter(|ok| !**ok).count(),
+        unreadable_frames,
         voxels: map.len(),
         wall_ms: t.elapsed().as_secs_f64() * 1e3,
     };
@@ -699,16 +844,94 @@ mod tests {
         let expected = (0.001 + 0.009 / 16.0) / (1.0 + 1.0 / 16.0);
         assert!((f64::from(p[0]) - expected).abs() < 1e-6, "{p:?}");
         assert_eq!(c[0], (160.0f64 / (1.0 + 1.0 / 16.0)).round() as u8);
-        // Merging two halves equals inserting everything into one grid.
-        let mut a = VoxelMap::new(0.01);
-        let mut b = VoxelMap::new(0.01);
-        a.insert_weighted(&Point3::new(0.001, 0.0, 0.0), [160, 0, 0], 1.0);
-        b.insert_weighted(&Point3::new(0.009, 0.0, 0.0), [0, 0, 0], 1.0 / 16.0);
-        b.insert(&Point3::new(0.015, 0.0, 0.0), [0, 0, 0]);
-        b.insert(&Point3::new(0.5, 0.5, 0.5), [9, 9, 9]);
-        a.merge(b);
-        assert_eq!(a.points(false), all);
         assert_eq!(unpack(pack(-5, 7, -(1 << 20))), (-5, 7, -(1 << 20)));
+    }
+
+    /// Frames fused by parts of the grid on 2 and 3 threads, joined, give
+    /// the map one thread gives, to the bit and in the same order.
+    #[test]
+    fn the_map_is_the_same_for_any_number_of_parts() {
+        use rand::{Rng, SeedableRng};
+        let calib = Calibration::kinect_default();
+        let config = MapConfig::default();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let (width, height, stride) = (160usize, 120usize, 2usize);
+        let n = width.div_ceil(stride) * height.div_ceil(stride);
+        let frames: Vec<(FrameSamples, Pose)> = (0..6)
+            .map(|f| {
+                let samples = FrameSamples {
+                    width,
+                    height,
+                    stride,
+                    z: (0..n)
+                        .map(|i| match rng.random_range(0..10) {
+                            // One lone sample far behind the surface.
+                            _ if f == 0 && i == n / 2 => 3.9,
+                            0 => 0.0,
+                            _ => 1.0 + (i % 80) as f32 * 0.01 + rng.random_range(0.0..0.004),
+                        })
+                        .collect(),
+                    color: (0..n)
+                        .map(|_| [rng.random(), rng.random(), rng.random()])
+                        .collect(),
+                };
+                let pose = Pose::new(
+                    nalgebra::Vector3::new(0.013 * f as f64, -0.007 * f as f64, 0.002),
+                    nalgebra::Vector3::new(0.0, 0.02 * f as f64, 0.01),
+                );
+                (samples, pose)
+            })
+            .collect();
+        let projector = BackProjector::new(&calib, width, height);
+        let fused = |parts: usize| {
+            let maps = (0..parts)
+                .map(|part| {
+                    let mut m = VoxelMap::new(0.01);
+                    for (s, pose) in &frames {
+                        let placed = place_samples(0.01, &projector, s, pose, &config, parts);
+                        m.add_placed(&placed[part]);
+                    }
+                    m
+                })
+                .collect();
+            VoxelMap::union(maps).unwrap()
+        };
+        let one = fused(1);
+        assert!(one.len() > 1000, "{} voxels", one.len());
+        let bits = |m: &VoxelMap| -> Vec<([u32; 3], [u8; 3])> {
+            m.points_with(true, 2)
+                .into_iter()
+                .map(|(p, c)| (p.map(f32::to_bits), c))
+                .collect()
+        };
+        for parts in [2, 3] {
+            let m = fused(parts);
+            assert_eq!(m.len(), one.len());
+            assert_eq!(m.frames, one.frames);
+            assert_eq!(bits(&m), bits(&one), "{parts} parts");
+        }
+        // And the same as inserting each sample by itself.
+        let mut single = VoxelMap::new(0.01);
+        for (s, pose) in &frames {
+            let rotation = pose
+                .rotation
+                .to_rotation_matrix()
+                .into_inner()
+                .cast::<f32>();
+            let translation = pose.translation.vector.cast::<f32>();
+            for (k, (&z, &c)) in s.z.iter().zip(&s.color).enumerate() {
+                if z > 0.0 {
+                    let (v, u) = (k / (width / stride) * stride, k % (width / stride) * stride);
+                    let w = rotation * projector.rays().point(v * width + u, z) + translation;
+                    let p = Point3::new(f64::from(w.x), f64::from(w.y), f64::from(w.z));
+                    let inv = 1.0 / z;
+                    single.insert_weighted(&p, c, (inv * inv) * (inv * inv));
+                }
+            }
+        }
+        assert_eq!(bits(&single), bits(&one));
+        // Isolated voxels go whichever block their neighbours are in.
+        assert!(one.points(true).len() < one.points(false).len());
     }
 
     #[test]
