@@ -72,23 +72,37 @@ pub fn cells(
 ) -> Vec<Cell> {
     // Bin at half the cell size; a cell's moments are the sum of its eight halves'.
     let inv = 2.0 / cell_size_m;
-    let mut halves: FxHashMap<(i32, i32, i32), Moments> = FxHashMap::default();
-    halves.reserve(points.len() / 8);
-    for p in points {
-        let key = (
-            (f64::from(p[0]) * inv).floor() as i32,
-            (f64::from(p[1]) * inv).floor() as i32,
-            (f64::from(p[2]) * inv).floor() as i32,
-        );
-        halves.entry(key).or_default().add(p);
+    // The half-cells' moments in a Vec, found through the map; points come
+    // in image order, so most fall in the half-cell of the point before and
+    // need no lookup. Each half-cell still adds its points in input order,
+    // and the map is iterated as before: the same sums to the bit.
+    let mut index: FxHashMap<(i32, i32, i32), u32> = FxHashMap::default();
+    index.reserve(points.len() / 8);
+    let mut moments: Vec<Moments> = Vec::with_capacity(points.len() / 8);
+    let mut last: Option<((i32, i32, i32), usize)> = None;
+    for (p, key) in points.iter().zip(half_cell_keys(points, inv)) {
+        let slot = match last {
+            Some((k, slot)) if k == key => slot,
+            _ => {
+                let next = moments.len() as u32;
+                let slot = *index.entry(key).or_insert(next) as usize;
+                if slot == moments.len() {
+                    moments.push(Moments::default());
+                }
+                last = Some((key, slot));
+                slot
+            }
+        };
+        moments[slot].add(p);
     }
+    let halves = |k: &(i32, i32, i32)| index.get(k).map(|&i| &moments[i as usize]);
     let mut parents: FxHashMap<(i32, i32, i32), Moments> = FxHashMap::default();
-    parents.reserve(halves.len() / 4);
-    for (k, m) in &halves {
+    parents.reserve(index.len() / 4);
+    for (k, &i) in &index {
         parents
             .entry((k.0.div_euclid(2), k.1.div_euclid(2), k.2.div_euclid(2)))
             .or_default()
-            .merge(m);
+            .merge(&moments[i as usize]);
     }
     let min_points = min_points.max(3);
     // Sorted by (level, key) for a deterministic order.
@@ -103,8 +117,7 @@ pub fn cells(
         } else if subdivide {
             for (dx, dy, dz) in (0..8).map(|i| (i & 1, (i >> 1) & 1, (i >> 2) & 1)) {
                 let child = (2 * k.0 + dx, 2 * k.1 + dy, 2 * k.2 + dz);
-                if let Some(cell) = halves
-                    .get(&child)
+                if let Some(cell) = halves(&child)
                     .filter(|c| c.n as usize >= min_points)
                     .and_then(|c| c.cell(&flatness))
                 {
@@ -115,6 +128,23 @@ pub fn cells(
     }
     out.sort_unstable_by_key(|(k, _)| *k);
     out.into_iter().map(|(_, c)| c).collect()
+}
+
+/// The half-cell of every point: ⌊p·inv⌋ per axis (a loop that vectorises,
+/// with SSE4.1's rounding where the CPU has it, instead of a libm call per
+/// coordinate).
+#[multiversion::multiversion(targets("x86_64+avx2", "x86_64+sse4.1"))]
+fn half_cell_keys(points: &[[f32; 3]], inv: f64) -> Vec<(i32, i32, i32)> {
+    points
+        .iter()
+        .map(|p| {
+            (
+                (f64::from(p[0]) * inv).floor() as i32,
+                (f64::from(p[1]) * inv).floor() as i32,
+                (f64::from(p[2]) * inv).floor() as i32,
+            )
+        })
+        .collect()
 }
 
 impl Moments {
