@@ -176,10 +176,12 @@ impl FrameSamples {
         config: &MapConfig,
         projector: &mut Option<BackProjector>,
     ) -> Self {
-        let p = match projector.take() {
-            Some(p) if p.fits(&frame.depth) => p,
-            _ => BackProjector::new(calibration, frame.depth.width, frame.depth.height),
-        };
+        let p = projector_for(
+            projector,
+            calibration,
+            frame.depth.width,
+            frame.depth.height,
+        );
         let (w, h) = (frame.depth.width, frame.depth.height);
         let stride = config.stride_px.max(1);
         let (min_m, max_m) = (config.min_depth_m as f32, config.max_depth_m as f32);
@@ -326,40 +328,23 @@ impl VoxelMap {
     /// Adds one point in world coordinates with weight `w`.
     #[inline]
     pub fn insert_weighted(&mut self, p: &Point3<f64>, color: [u8; 3], w: f32) {
-        let cell = self.cell_of(p);
-        self.accumulate(cell, p, color, w);
-    }
-
-    /// Grid coordinates of the voxel holding `p`.
-    #[inline]
-    fn cell_of(&self, p: &Point3<f64>) -> (i32, i32, i32) {
-        let inv = 1.0 / self.voxel_m;
-        (
-            (p.x * inv).floor() as i32,
-            (p.y * inv).floor() as i32,
-            (p.z * inv).floor() as i32,
-        )
-    }
-
-    /// Adds `p` (in voxel `cell`) with weight `w`.
-    #[inline]
-    fn accumulate(&mut self, (x, y, z): (i32, i32, i32), p: &Point3<f64>, color: [u8; 3], w: f32) {
-        let corner = [
-            f64::from(x) * self.voxel_m,
-            f64::from(y) * self.voxel_m,
-            f64::from(z) * self.voxel_m,
-        ];
-        if w <= 0.0 {
-            return;
+        if let Some(placed) = Placed::at(self.voxel_m, [p.x, p.y, p.z], color, w) {
+            self.add(&placed);
         }
+    }
+
+    /// Adds a placed sample to its voxel.
+    #[inline]
+    fn add(&mut self, p: &Placed) {
+        let (x, y, z) = p.cell;
         let v = self.voxel_mut(x, y, z);
-        v.offset[0] += w * (p.x - corner[0]) as f32;
-        v.offset[1] += w * (p.y - corner[1]) as f32;
-        v.offset[2] += w * (p.z - corner[2]) as f32;
-        for (sum, c) in v.color.iter_mut().zip(color) {
-            *sum += w * f32::from(c);
+        for k in 0..3 {
+            v.offset[k] += p.weight * p.offset[k];
         }
-        v.weight += w;
+        for (sum, c) in v.color.iter_mut().zip(p.color) {
+            *sum += p.weight * f32::from(c);
+        }
+        v.weight += p.weight;
     }
 
     /// Adds one point in world coordinates with weight 1.
@@ -389,10 +374,12 @@ impl VoxelMap {
         calibration: &Calibration,
         config: &MapConfig,
     ) {
-        let projector = match self.projector.take() {
-            Some(p) if p.rays().width == samples.width && p.rays().height == samples.height => p,
-            _ => BackProjector::new(calibration, samples.width, samples.height),
-        };
+        let projector = projector_for(
+            &mut self.projector,
+            calibration,
+            samples.width,
+            samples.height,
+        );
         let placed = place_samples(
             self.voxel_m,
             &projector,
@@ -408,15 +395,7 @@ impl VoxelMap {
     /// Adds one frame's samples, placed by [`place_samples`].
     fn add_placed(&mut self, placed: &[Placed]) {
         for p in placed {
-            let (x, y, z) = p.cell;
-            let v = self.voxel_mut(x, y, z);
-            for k in 0..3 {
-                v.offset[k] += p.weight * p.offset[k];
-            }
-            for (sum, c) in v.color.iter_mut().zip(p.color) {
-                *sum += p.weight * f32::from(c);
-            }
-            v.weight += p.weight;
+            self.add(p);
         }
         self.frames += 1;
     }
@@ -654,14 +633,47 @@ fn owner(block: u64, parts: usize) -> usize {
 }
 
 /// A sample ready to add to its voxel: the voxel, the sample's offset from
-/// the voxel's corner, its weight and colour (what
-/// [`VoxelMap::insert_weighted`] computes, in the same arithmetic).
+/// the voxel's corner, its weight and colour.
 #[derive(Debug, Clone, Copy)]
 struct Placed {
     cell: (i32, i32, i32),
     offset: [f32; 3],
     weight: f32,
     color: [u8; 3],
+}
+
+impl Placed {
+    /// The point `world` in the grid of `voxel_m`; `None` for a weight
+    /// that would add nothing.
+    #[inline]
+    fn at(voxel_m: f64, world: [f64; 3], color: [u8; 3], weight: f32) -> Option<Self> {
+        if weight <= 0.0 {
+            return None;
+        }
+        let inv = 1.0 / voxel_m;
+        let cell = world.map(|c| (c * inv).floor() as i32);
+        let offset = [0, 1, 2].map(|k| (world[k] - f64::from(cell[k]) * voxel_m) as f32);
+        Some(Self {
+            cell: (cell[0], cell[1], cell[2]),
+            offset,
+            weight,
+            color,
+        })
+    }
+}
+
+/// `slot`'s back-projector when it is for `width` × `height` images, else
+/// a new one (a ray per pixel: costly to make).
+fn projector_for(
+    slot: &mut Option<BackProjector>,
+    calibration: &Calibration,
+    width: usize,
+    height: usize,
+) -> BackProjector {
+    match slot.take() {
+        Some(p) if p.rays().width == width && p.rays().height == height => p,
+        _ => BackProjector::new(calibration, width, height),
+    }
 }
 
 /// A frame's samples moved to the world by `world_from_camera` and placed
@@ -690,7 +702,6 @@ fn place_samples(
     let mut out: Vec<Vec<Placed>> = (0..parts)
         .map(|_| Vec::with_capacity(samples.z.len() / parts + 16))
         .collect();
-    let inv = 1.0 / voxel_m;
     // The pixel of each sample, row by row (no division per sample).
     let pixels = (0..samples.height)
         .step_by(stride)
@@ -702,7 +713,6 @@ fn place_samples(
         let p = projector.rays().point(i, z);
         let world = rotation * p + translation;
         let world = [f64::from(world.x), f64::from(world.y), f64::from(world.z)];
-        let cell = [0, 1, 2].map(|k| (world[k] * inv).floor() as i32);
         // Inverse variance of eq. 20, relative to 1 m: (1/Z)⁴.
         let weight = if config.noise_weighting {
             let inv = 1.0 / z;
@@ -710,17 +720,10 @@ fn place_samples(
         } else {
             1.0
         };
-        if weight <= 0.0 {
-            continue;
+        if let Some(placed) = Placed::at(voxel_m, world, color, weight) {
+            let (x, y, z) = placed.cell;
+            out[owner(split(x, y, z).0, parts)].push(placed);
         }
-        let offset = [0, 1, 2].map(|k| (world[k] - f64::from(cell[k]) * voxel_m) as f32);
-        let part = owner(split(cell[0], cell[1], cell[2]).0, parts);
-        out[part].push(Placed {
-            cell: (cell[0], cell[1], cell[2]),
-            offset,
-            weight,
-            color,
-        });
     }
     out
 }
@@ -768,14 +771,7 @@ pub fn fuse(
                         }
                     },
                 };
-                let p = match projector.take() {
-                    Some(p)
-                        if p.rays().width == samples.width && p.rays().height == samples.height =>
-                    {
-                        p
-                    }
-                    _ => BackProjector::new(calibration, samples.width, samples.height),
-                };
+                let p = projector_for(projector, calibration, samples.width, samples.height);
                 let placed = place_samples(config.voxel_m, &p, &samples, pose, config, parts);
                 *projector = Some(p);
                 Some(placed)
