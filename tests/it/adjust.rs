@@ -139,8 +139,13 @@ fn long_loops(dir: &Path) -> usize {
 }
 
 fn adjust(dir: &Path, method: &str) {
-    let config = dir.join(format!("{method}.toml"));
-    std::fs::write(&config, format!("[adjust]\nmethod = \"{method}\"\n")).unwrap();
+    adjust_with(dir, method, &format!("[adjust]\nmethod = \"{method}\"\n"));
+}
+
+/// `kinectd adjust DIR` with the config `toml` (written to DIR/NAME.toml); it must succeed.
+fn adjust_with(dir: &Path, name: &str, toml: &str) {
+    let config = dir.join(format!("{name}.toml"));
+    std::fs::write(&config, toml).unwrap();
     let o = kinectd(&[
         "adjust",
         dir.to_str().unwrap(),
@@ -440,15 +445,7 @@ fn dropped_frames_are_registered_the_same_by_one_thread_and_by_several() {
     for threads in [1, 2] {
         let dir = work.path().join(format!("threads-{threads}"));
         copy_outputs_from(&base, &dir);
-        let config = dir.join("threads.toml");
-        std::fs::write(&config, format!("[adjust]\nthreads = {threads}\n")).unwrap();
-        let o = kinectd(&[
-            "adjust",
-            dir.to_str().unwrap(),
-            "--config",
-            config.to_str().unwrap(),
-        ]);
-        assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
+        adjust_with(&dir, "threads", &format!("[adjust]\nthreads = {threads}\n"));
         let recovery = &report(&dir)["post_session"]["recovery"];
         assert_eq!(recovery["missing"], dropped.len() as u64, "{recovery}");
         assert_eq!(recovery["registered"], dropped.len() as u64, "{recovery}");
