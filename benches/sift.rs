@@ -44,9 +44,9 @@ fn image() -> (Plane, Option<PathBuf>) {
 
 fn sift(c: &mut Criterion) {
     let (plane, file) = image();
-    for (upsample, threads) in [(false, 1), (false, 2), (true, 1), (true, 2)] {
+    for (first_octave, threads) in [(0, 1), (0, 2), (-1, 1), (-1, 2), (1, 1)] {
         let config = SiftConfig {
-            upsample,
+            first_octave,
             threads,
             ..SiftConfig::default()
         };
@@ -54,14 +54,18 @@ fn sift(c: &mut Criterion) {
         let n = detector.detect(&plane).len();
         let name = format!(
             "SIFT 640x480, {} first octave, {threads} thread(s), {n} keypoints",
-            if upsample { "doubled" } else { "input-size" }
+            match first_octave {
+                -1 => "doubled",
+                0 => "input-size",
+                _ => "halved",
+            }
         );
         c.bench_function(&name, |b| b.iter(|| detector.detect(&plane)));
     }
     // Matching at the size the issue names: 1000 × 1000 descriptors (the
     // frame's own, repeated with small changes so that the ratio test works).
     let base = Sift::new(SiftConfig {
-        upsample: true,
+        first_octave: -1,
         ..SiftConfig::default()
     })
     .detect(&plane)

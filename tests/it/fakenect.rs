@@ -161,7 +161,7 @@ fn frames_the_live_queue_dropped_get_a_pose_after_the_session() {
     let cfg = config(
         work.path(),
         "[acquisition]\ntarget_fps = 30.0\n[pipeline]\nframe_queue_capacity = 1\n\
-         [registration.coarse.sift]\nupsample = true\n",
+         [registration.coarse.sift]\nfirst_octave = -1\n",
     );
     let a = work.path().join("a");
     let o = capture(recording(), &a, &cfg, &[]);

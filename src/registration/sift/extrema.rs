@@ -283,7 +283,7 @@ mod tests {
                 img.data[y * w + x] = 0.8 - 0.6 * (-r2 / (2.0 * 16.0)).exp();
             }
         }
-        let space = ScaleSpace::build(&img, 3, 1.6, false);
+        let space = ScaleSpace::build(&img, 3, 1.6, 0);
         let found = find(&space, 0.04, 10.0);
         let best = found
             .iter()
@@ -351,7 +351,7 @@ mod tests {
                 img.data[y * w + x] = if x < 48 { 0.2 } else { 0.8 };
             }
         }
-        let space = ScaleSpace::build(&img, 3, 1.6, false);
+        let space = ScaleSpace::build(&img, 3, 1.6, 0);
         assert!(find(&space, 0.04, 10.0).is_empty());
     }
 }

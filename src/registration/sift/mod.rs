@@ -4,8 +4,10 @@
 //! [`gradient`], [`orientation`] (histogram, multiple peaks) and
 //! [`descriptor`] (4×4×8, trilinear, 0.2 clip). Defaults are Lowe's and
 //! OpenCV's: 3 scales per octave, σ = 1.6, contrast 0.04 (0.04/3 per layer),
-//! edge ratio 10; `upsample` doubles the image for the first octave (Lowe,
-//! OpenCV). Deterministic: the same image gives the same features.
+//! edge ratio 10. `first_octave` (VLFeat's name) says where the pyramid
+//! starts: −1 doubles the image (Lowe, OpenCV), 0 (the default) starts at
+//! the image, +1 at the image halved by 2 × 2 means (see [`SiftConfig`]).
+//! Deterministic: the same image gives the same features.
 //!
 //! Keypoint positions are in the input image's pixels, (0, 0) the centre of
 //! the top-left pixel. (OpenCV reports positions from its doubled first
@@ -34,9 +36,15 @@ pub struct SiftConfig {
     pub contrast: f64,
     /// Largest ratio of principal curvatures (edge rejection).
     pub edge_ratio: f64,
-    /// Double the image for the first octave (Lowe; more, finer keypoints,
-    /// about three times the work).
-    pub upsample: bool,
+    /// The first octave in Lowe's numbering: −1 doubles the image (Lowe,
+    /// OpenCV: more and finer keypoints, about 2.5× the work of 0), 0 starts
+    /// at the image, +1 at the image halved (2 × 2 means): about a third of
+    /// the work of 0 and 0.4× the keypoints. On tum-fr1-rpy, 7-Scenes and
+    /// SUN3D (four RANSAC seeds each) +1 made registration about 30 %
+    /// faster and frame-to-frame error up to 12 % larger (7-Scenes: 2.74
+    /// → 3.08 mm), so the default is 0; +1 is for a machine that cannot
+    /// keep up live.
+    pub first_octave: i32,
     /// Keep at most this many keypoints, the strongest (0: all).
     pub max_keypoints: usize,
     /// Threads for the pyramid and the descriptors. 1 by default: in the
@@ -54,7 +62,7 @@ impl Default for SiftConfig {
             sigma: 1.6,
             contrast: 0.04,
             edge_ratio: 10.0,
-            upsample: false,
+            first_octave: 0,
             max_keypoints: 0,
             threads: 1,
         }
@@ -79,6 +87,12 @@ impl SiftConfig {
             return Err(format!(
                 "registration.coarse.sift.contrast = {} must be in (0, 1)",
                 self.contrast
+            ));
+        }
+        if !(-1..=1).contains(&self.first_octave) {
+            return Err(format!(
+                "registration.coarse.sift.first_octave = {} must be -1 (doubled), 0 or 1 (halved)",
+                self.first_octave
             ));
         }
         if self.threads == 0 || self.threads > 16 {
@@ -109,6 +123,8 @@ pub struct Keypoint {
     pub orientation_deg: f32,
     /// |D(x̂)|, contrast of the extremum.
     pub response: f32,
+    /// Index of its octave in the pyramid (0: the first built, whatever
+    /// `first_octave` says it is in Lowe's numbering).
     pub octave: usize,
 }
 
@@ -141,7 +157,7 @@ impl Sift {
     pub fn new(config: SiftConfig) -> Self {
         let space = ScaleSpace {
             octaves: Vec::new(),
-            upsampled: config.upsample,
+            first_octave: config.first_octave,
             layers: config.layers,
             sigma: config.sigma,
             threads: config.threads.max(1),
@@ -167,7 +183,7 @@ impl Sift {
             });
             extrema.truncate(config.max_keypoints);
         }
-        let to_input = if space.upsampled { 0.5 } else { 1.0 };
+        let input_scale = space.input_scale();
         let describe_range = |range: &[extrema::Extremum]| {
             let mut out = Features::default();
             let mut scratch = descriptor::Scratch::default();
@@ -184,16 +200,11 @@ impl Sift {
                 {
                     let d =
                         descriptor::describe(g, e.x, e.y, sigma_level, orientation, &mut scratch);
-                    let (mut x, mut y) = (e.x * octave_scale, e.y * octave_scale);
-                    if space.upsampled {
-                        // Doubled-image pixel centres sit at 2x + 0.5 of the input's.
-                        x = x * to_input - 0.25;
-                        y = y * to_input - 0.25;
-                    }
+                    let (x, y) = space.to_input(e.x * octave_scale, e.y * octave_scale);
                     out.keypoints.push(Keypoint {
                         x,
                         y,
-                        sigma: sigma_level * octave_scale * to_input,
+                        sigma: sigma_level * octave_scale * input_scale,
                         orientation_deg: orientation,
                         response: e.response,
                         octave: e.octave,
@@ -375,19 +386,19 @@ mod tests {
         let image = textured();
         let turned = rotated(&image);
         let h = image.height as f32;
-        for upsample in [false, true] {
+        for first_octave in [-1, 0, 1] {
             let config = SiftConfig {
-                upsample,
+                first_octave,
                 ..SiftConfig::default()
             };
             let a = detect(&image, &config);
             let b = detect(&turned, &config);
             let rate = repeated(&a, &b, |x, y| (h - 1.0 - y, x), 1.0, 0.5);
-            // Measured 0.92 (0.94 upsampled): the octaves above the first
+            // Measured 0.92 (0.94 doubled): the octaves above the first
             // sample the turned image on a grid shifted by half a pixel.
             assert!(
                 rate > 0.85,
-                "rotation, upsample {upsample}: {rate:.3} of {} keypoints",
+                "rotation, first octave {first_octave}: {rate:.3} of {} keypoints",
                 a.len()
             );
         }
@@ -398,22 +409,38 @@ mod tests {
         let blobs = scene(11, 900, 320.0, 240.0);
         let big = render(&blobs, 640, 480, 2.0);
         let small = halved(&big);
-        for upsample in [false, true] {
+        // Small pixel x covers big pixels 2x and 2x + 1: centre 2x + ½.
+        let to_big = |x: f32, y: f32| (2.0 * x + 0.5, 2.0 * y + 0.5);
+        for first_octave in [-1, 0, 1] {
             let config = SiftConfig {
-                upsample,
+                first_octave,
                 ..SiftConfig::default()
             };
             let a = detect(&small, &config);
             let b = detect(&big, &config);
-            // Small pixel x covers big pixels 2x and 2x + 1: centre 2x + ½.
-            let rate = repeated(&a, &b, |x, y| (2.0 * x + 0.5, 2.0 * y + 0.5), 2.0, 0.5);
-            // Measured 0.87 (0.94 upsampled), positions in the small image's pixels.
+            let rate = repeated(&a, &b, to_big, 2.0, 0.5);
+            // Measured 0.87 (0.94 doubled), positions in the small image's pixels.
             assert!(
                 rate > 0.8,
-                "2×, upsample {upsample}: {rate:.3} of {} keypoints ({} in the copy)",
+                "2×, first octave {first_octave}: {rate:.3} of {} keypoints ({} in the copy)",
                 a.len(),
                 b.len()
             );
         }
+        // The big image halved by 2 × 2 means is the small one: starting
+        // its pyramid one octave up finds the small image's keypoints at
+        // the small image's scale, placed in the big image's pixels.
+        let at = |first_octave| SiftConfig {
+            first_octave,
+            ..SiftConfig::default()
+        };
+        let (a, b) = (detect(&small, &at(0)), detect(&big, &at(1)));
+        let rate = repeated(&a, &b, to_big, 2.0, 0.25);
+        assert!(
+            rate > 0.9,
+            "halved first octave: {rate:.3} of {} keypoints ({} found)",
+            a.len(),
+            b.len()
+        );
     }
 }

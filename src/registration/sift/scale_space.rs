@@ -95,6 +95,22 @@ impl Plane {
         }
     }
 
+    /// Half the size, each pixel the mean of a 2 × 2 block (a first octave
+    /// at +1), into an existing plane. Output pixel x covers input pixels
+    /// 2x and 2x + 1: its centre is at 2x + ½ of the input.
+    pub fn box_halve_into(&self, out: &mut Plane) {
+        let (w, h) = (self.width / 2, self.height / 2);
+        out.width = w;
+        out.height = h;
+        out.data.resize(w * h, 0.0);
+        for y in 0..h {
+            let (top, bottom) = (self.row(2 * y), self.row(2 * y + 1));
+            for (x, d) in out.data[y * w..(y + 1) * w].iter_mut().enumerate() {
+                *d = 0.25 * ((top[2 * x] + top[2 * x + 1]) + (bottom[2 * x] + bottom[2 * x + 1]));
+            }
+        }
+    }
+
     /// Every second pixel (the next octave's base), into an existing plane.
     pub fn halve_into(&self, out: &mut Plane) {
         let (w, h) = (self.width / 2, self.height / 2);
@@ -302,8 +318,9 @@ pub struct Octave {
 #[derive(Debug, Clone)]
 pub struct ScaleSpace {
     pub octaves: Vec<Octave>,
-    /// Octave 0 is the input doubled (Lowe's first octave at −1).
-    pub upsampled: bool,
+    /// Where octave 0 sits in Lowe's numbering: −1 the input doubled, 0 the
+    /// input, +1 the input halved (see [`ScaleSpace::to_input`]).
+    pub first_octave: i32,
     pub layers: usize,
     pub sigma: f64,
     /// Threads the blurs may use.
@@ -311,12 +328,25 @@ pub struct ScaleSpace {
 }
 
 impl ScaleSpace {
+    /// Input pixels per pixel of octave 0: 2^first_octave.
+    pub fn input_scale(&self) -> f32 {
+        2f32.powi(self.first_octave)
+    }
+
+    /// Input-image position of octave 0's pixel (x, y): the pixel centres
+    /// of a resampling by s = 2^first_octave sit at s·x + (s − 1)/2.
+    pub fn to_input(&self, x: f32, y: f32) -> (f32, f32) {
+        let s = self.input_scale();
+        let offset = (s - 1.0) / 2.0;
+        (s * x + offset, s * y + offset)
+    }
+
     /// Builds the pyramid of a grey image (values in [0, 1]); the input is
     /// assumed blurred by σ = 0.5 already (the camera), as in Lowe.
-    pub fn build(image: &Plane, layers: usize, sigma: f64, upsample: bool) -> Self {
+    pub fn build(image: &Plane, layers: usize, sigma: f64, first_octave: i32) -> Self {
         let mut space = Self {
             octaves: Vec::new(),
-            upsampled: upsample,
+            first_octave,
             layers,
             sigma,
             threads: 1,
@@ -328,17 +358,30 @@ impl ScaleSpace {
     /// Rebuilds the pyramid for a new image of the same kind, reusing this
     /// pyramid's memory (a frame's pyramid is tens of megabytes: allocating
     /// it afresh costs more page faults than the blurs cost arithmetic).
-    /// `scratch` holds the doubled image between calls.
+    /// `scratch` holds the doubled or halved image between calls.
     pub fn rebuild(&mut self, image: &Plane, scratch: &mut Plane) {
         const INITIAL_SIGMA: f64 = 0.5;
         let (layers, sigma, threads) = (self.layers, self.sigma, self.threads);
-        let initial = if self.upsampled {
-            image.upsample_into(scratch);
-            2.0 * INITIAL_SIGMA
-        } else {
-            INITIAL_SIGMA
+        // The blur already in octave 0's base, in its own pixels.
+        let initial = match self.first_octave {
+            -1 => {
+                image.upsample_into(scratch);
+                2.0 * INITIAL_SIGMA
+            }
+            1 => {
+                // The 2 × 2 mean adds a blur of σ = ½ input pixel (a
+                // two-tap box has variance ¼) to the camera's ½: together
+                // √½ input pixels, half that in the halved image's.
+                image.box_halve_into(scratch);
+                (2.0 * INITIAL_SIGMA * INITIAL_SIGMA).sqrt() / 2.0
+            }
+            _ => INITIAL_SIGMA,
         };
-        let source = if self.upsampled { &*scratch } else { image };
+        let source = if self.first_octave == 0 {
+            image
+        } else {
+            &*scratch
+        };
         let min_side = source.width.min(source.height) as f64;
         let n_octaves = ((min_side.log2().round() as i64) - 2).max(1) as usize;
         // Incremental blurs: level i has total σ·k^i within its octave.
@@ -418,7 +461,7 @@ mod tests {
     #[test]
     fn pyramid_has_the_expected_shape() {
         let img = Plane::new(640, 480);
-        let s = ScaleSpace::build(&img, 3, 1.6, false);
+        let s = ScaleSpace::build(&img, 3, 1.6, 0);
         // round(log2(480)) − 2 = 7 octaves.
         assert_eq!(s.octaves.len(), 7);
         assert_eq!(s.octaves[0].gaussians.len(), 6);
@@ -430,7 +473,10 @@ mod tests {
             ),
             (320, 240)
         );
-        let up = ScaleSpace::build(&img, 3, 1.6, true);
+        let up = ScaleSpace::build(&img, 3, 1.6, -1);
         assert_eq!(up.octaves[0].gaussians[0].width, 1280);
+        let down = ScaleSpace::build(&img, 3, 1.6, 1);
+        assert_eq!(down.octaves.len(), 6);
+        assert_eq!(down.octaves[0].gaussians[0].width, 320);
     }
 }
