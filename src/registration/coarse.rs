@@ -160,6 +160,20 @@ pub enum CoarseFailure {
     TooFewCorrespondences { found: usize, needed: usize },
     #[error("the correspondences do not fix the rigid body (condition {condition:.1e})")]
     Degenerate { condition: f64 },
+    #[error(
+        "the keypoints fit the coarse pose to {rmse_m:.3} m RMS, beyond {limit_m} m: \
+         RANSAC kept matches that do not agree in 3D"
+    )]
+    PoorFit { rmse_m: f64, limit_m: f64 },
+    #[error(
+        "the coarse pose moves {translation_m:.3} m and {rotation_deg:.1}° over {frames} \
+         frame interval(s), beyond the per-frame limits"
+    )]
+    MotionTooLarge {
+        translation_m: f64,
+        rotation_deg: f64,
+        frames: usize,
+    },
 }
 
 /// The pairs the WLS used, kept to judge other poses by.

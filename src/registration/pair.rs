@@ -247,13 +247,15 @@ pub fn register_pair(
         icp: None,
         weighting: None,
     };
+    let frames = options.frames_apart.max(1);
     // The coarse step (§2.2.1), unless the caller ran it.
     let coarse = options
         .coarse
         .or_else(|| match (&reference.features, &current.features) {
             (Some(r), Some(c)) => Some(CoarseStep::run(r, c, config, calibration, timings)),
             _ => None,
-        });
+        })
+        .map(|c| c.checked(config, frames));
     if let Some(needed) = options.min_coarse_correspondences {
         let gate = coarse
             .as_ref()
@@ -299,7 +301,6 @@ pub fn register_pair(
         out.icp = Some(r.stats.clone());
     }
     let choice = choose(config, coarse_ok, icp, &mut out.coarse);
-    let frames = options.frames_apart.max(1);
     let outcome = choice.and_then(|(method, pose, covariance)| {
         let translation_m = pose.translation.vector.norm();
         let rotation_deg = pose.rotation.angle().to_degrees();
@@ -365,6 +366,43 @@ impl CoarseStep {
             geometric_rms_icp_m: None,
         };
         Self { result, report }
+    }
+
+    /// The coarse pose, unless no registration of the pair could be it: the
+    /// keypoints fit it worse than `max_rmse_m` (the limit on ICP's RMSE;
+    /// a right rigid fit leaves residuals of the depth noise, so RANSAC
+    /// kept a wrong set of matches, which happens when few match), or it
+    /// moves beyond the per-frame limits over `frames` intervals. Such a
+    /// pose is a failure of the coarse step: ICP starts from the guess
+    /// instead, and the pose is not offered as the pair's result. (Seen on
+    /// tum-fr1-rpy with another RANSAC seed: 10 correspondences fitted to
+    /// 0.2 m sent ICP 1.8 m away, and the frames after it failed.)
+    fn checked(mut self, config: &RegistrationConfig, frames: usize) -> Self {
+        let Ok(c) = &self.result else {
+            return self;
+        };
+        let rmse_m = self.report.stats.rmse_m.unwrap_or(0.0);
+        let translation_m = c.ref_from_cur.translation.vector.norm();
+        let rotation_deg = c.ref_from_cur.rotation.angle().to_degrees();
+        let failure = if rmse_m > config.max_rmse_m {
+            CoarseFailure::PoorFit {
+                rmse_m,
+                limit_m: config.max_rmse_m,
+            }
+        } else if translation_m > config.max_translation_per_frame_m * frames as f64
+            || rotation_deg > config.max_rotation_per_frame_deg * frames as f64
+        {
+            CoarseFailure::MotionTooLarge {
+                translation_m,
+                rotation_deg,
+                frames,
+            }
+        } else {
+            return self;
+        };
+        self.report.failure = Some(failure.clone());
+        self.result = Err(failure);
+        self
     }
 
     /// [`PairOptions::min_coarse_correspondences`]: solved with at least
@@ -479,6 +517,67 @@ mod tests {
         // Perfect fits do not divide by zero.
         assert!(keep_refined([0.0, 0.0], [0.0, 0.0], 1.0));
         assert!(!keep_refined([0.0, 1e-3], [1e-3, 1e-3], 1.0));
+    }
+
+    /// A coarse step that solved to `pose` with residuals of `rmse_m`.
+    fn solved(pose: Pose, rmse_m: f64) -> CoarseStep {
+        let stats = CoarseStats {
+            rmse_m: Some(rmse_m),
+            ..CoarseStats::default()
+        };
+        CoarseStep {
+            result: Ok(CoarseResult {
+                ref_from_cur: pose,
+                covariance: Matrix6::identity() * 1e-6,
+                variance_factor: 1.0,
+                pairs: coarse::Pairs {
+                    targets: Vec::new(),
+                    sources: Vec::new(),
+                    weights: Vec::new(),
+                },
+                alternatives: Vec::new(),
+            }),
+            report: CoarseReport {
+                stats,
+                failure: None,
+                keypoint_rms_coarse_m: None,
+                keypoint_rms_icp_m: None,
+                icp_mahalanobis2: None,
+                geometric_rms_coarse_m: None,
+                geometric_rms_icp_m: None,
+            },
+        }
+    }
+
+    #[test]
+    fn a_coarse_pose_no_registration_could_be_is_a_coarse_failure() {
+        let config = RegistrationConfig::default();
+        let step = |x: f64, yaw_deg: f64| {
+            crate::geometry::se3::pose_from_params(&[0.0, 0.0, yaw_deg.to_radians(), x, 0.0, 0.0])
+        };
+        // A right fit: residuals of the depth noise, a frame's motion.
+        let good = solved(step(0.03, 3.0), 0.004).checked(&config, 1);
+        assert!(good.result.is_ok() && good.report.failure.is_none());
+        // Keypoints 0.2 m off their partners: RANSAC kept wrong matches.
+        let poor = solved(step(0.03, 3.0), 0.2).checked(&config, 1);
+        assert!(
+            matches!(poor.result, Err(CoarseFailure::PoorFit { rmse_m, .. }) if rmse_m == 0.2),
+            "{:?}",
+            poor.result.err()
+        );
+        assert_eq!(poor.report.failure, poor.result.clone().err());
+        // 1.8 m in one interval is beyond the limit; over ten it is not.
+        let far = solved(step(1.8, 3.0), 0.004);
+        assert!(matches!(
+            far.clone().checked(&config, 1).result,
+            Err(CoarseFailure::MotionTooLarge { frames: 1, .. })
+        ));
+        assert!(far.checked(&config, 10).result.is_ok());
+        let turned = solved(step(0.0, 120.0), 0.004).checked(&config, 2);
+        assert!(matches!(
+            turned.result,
+            Err(CoarseFailure::MotionTooLarge { .. })
+        ));
     }
 
     #[test]
