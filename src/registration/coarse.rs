@@ -133,6 +133,9 @@ pub struct FrameFeatures {
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct CoarseStats {
     pub keypoints: usize,
+    /// The first octave of the frame's SIFT pyramid: the configured one, or
+    /// one up for a live frame that caught up (`[pipeline] catch_up`).
+    pub sift_first_octave: i32,
     pub keypoints_with_depth: usize,
     pub matches: usize,
     pub ransac_inliers: usize,
@@ -240,6 +243,7 @@ pub fn register(
     let ms = |t: std::time::Instant| t.elapsed().as_secs_f64() * 1e3;
     let t = std::time::Instant::now();
     stats.keypoints = current.features.len();
+    stats.sift_first_octave = current.features.first_octave;
     stats.keypoints_with_depth = current.points.iter().filter(|p| p.is_some()).count();
     let matches = matching::match_descriptors(
         &current.features.descriptors,

@@ -290,6 +290,8 @@ pub struct Preparer {
     projector: Option<BackProjector>,
     projection: Option<association::ColorProjection>,
     sift: Sift,
+    /// SIFT one octave up, for frames that must catch up (made when first needed).
+    hurried: Option<Sift>,
 }
 
 /// Frame-to-frame registration state.
@@ -317,6 +319,7 @@ impl Preparer {
             projector: None,
             projection: None,
             sift,
+            hurried: None,
         }
     }
 
@@ -356,6 +359,17 @@ impl Preparer {
     /// SIFT features of the frame and the keypoints' 3D points (§2.2.1.1,
     /// §2.2.1.4); `None` when the coarse step is off.
     pub fn features(&mut self, frame: &Frame, timings: &mut StageTimings) -> Option<FrameFeatures> {
+        self.features_with(frame, timings, false)
+    }
+
+    /// [`Self::features`]; when `hurry`, the SIFT pyramid starts one octave
+    /// up (at most at +1: the image halved), about a third of the work.
+    fn features_with(
+        &mut self,
+        frame: &Frame,
+        timings: &mut StageTimings,
+        hurry: bool,
+    ) -> Option<FrameFeatures> {
         if !self.config.coarse.enabled {
             return None;
         }
@@ -366,7 +380,18 @@ impl Preparer {
         );
         let t = Instant::now();
         let grey = Plane::from_rgb(frame.rgb.width, frame.rgb.height, &frame.rgb.data);
-        let features = self.sift.detect(&grey);
+        let configured = &self.config.coarse.sift;
+        let sift = if hurry && configured.first_octave < 1 {
+            self.hurried.get_or_insert_with(|| {
+                Sift::new(sift::SiftConfig {
+                    first_octave: configured.first_octave + 1,
+                    ..configured.clone()
+                })
+            })
+        } else {
+            &mut self.sift
+        };
+        let features = sift.detect(&grey);
         timings.sift_ms = ms_since(t);
         let t = Instant::now();
         let color_size = (frame.rgb.width, frame.rgb.height);
@@ -442,9 +467,16 @@ impl Preparer {
     /// The first half of [`Self::prepare`]: SIFT and the keypoints' 3D
     /// points, the part that needs the colour image.
     pub fn features_of(&mut self, frame: &Frame) -> HalfPrepared {
+        self.features_of_with(frame, false)
+    }
+
+    /// [`Self::features_of`], in a hurry or not (see [`Self::features_with`]).
+    pub fn features_of_with(&mut self, frame: &Frame, hurry: bool) -> HalfPrepared {
         let start = Instant::now();
         let mut timings = StageTimings::default();
-        let features = self.features(frame, &mut timings).map(std::sync::Arc::new);
+        let features = self
+            .features_with(frame, &mut timings, hurry)
+            .map(std::sync::Arc::new);
         timings.total_ms = ms_since(start);
         HalfPrepared {
             index: frame.index,

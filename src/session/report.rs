@@ -108,6 +108,9 @@ pub struct Totals {
     pub fps: f64,
     pub wall_s: f64,
     pub mean_registration_ms: f64,
+    /// Live frames whose SIFT started one octave up because frames were
+    /// waiting behind them (`[pipeline] catch_up`).
+    pub caught_up: u64,
     pub drops: Drops,
     pub unpaired_rgb: usize,
     pub unpaired_depth: usize,

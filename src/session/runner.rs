@@ -264,6 +264,12 @@ pub fn print_summary(command: &str, out: &OutputDir, s: &RunSummary) {
         "kinectd {command}: {} frames ({} registered, {} failed) at {:.1} fps; {} dropped, {} unreadable",
         t.frames, t.registered, t.failed, t.fps, t.drops.registration_queue, t.drops.bad_frames
     );
+    if t.caught_up > 0 {
+        println!(
+            "  {} frames caught up with SIFT on the image halved ([pipeline] catch_up)",
+            t.caught_up
+        );
+    }
     println!("outputs in {}:", out.root.display());
     println!("  {}", out.odometry().display());
     print_post_session(out, post);

@@ -155,12 +155,13 @@ fn capture_records_every_frame_and_ends_as_a_lost_device() {
 
 #[test]
 fn frames_the_live_queue_dropped_get_a_pose_after_the_session() {
-    // A registration slower than the sensor: a one-frame queue at 30 Hz and
-    // SIFT on a doubled first octave (about 2.5 times the work).
+    // A registration slower than the sensor: a one-frame queue at 30 Hz,
+    // SIFT on a doubled first octave (about 2.5 times the work) and no
+    // catching up.
     let work = tempfile::tempdir().unwrap();
     let cfg = config(
         work.path(),
-        "[acquisition]\ntarget_fps = 30.0\n[pipeline]\nframe_queue_capacity = 1\n\
+        "[acquisition]\ntarget_fps = 30.0\n[pipeline]\nframe_queue_capacity = 1\ncatch_up = false\n\
          [registration.coarse.sift]\nfirst_octave = -1\n",
     );
     let a = work.path().join("a");
@@ -227,6 +228,50 @@ fn frames_the_live_queue_dropped_get_a_pose_after_the_session() {
     ]);
     let ate = super::metric(&stdout(&o), "ate_rmse_m").expect("eval prints the ATE");
     assert!(ate < 0.01, "ATE {ate}: {}", stdout(&o));
+}
+
+#[test]
+fn a_registration_that_falls_behind_catches_up_with_sift_one_octave_up() {
+    // A replay as fast as frames can be read, with the live queue policy
+    // and room for every frame in the queue: frames always wait, so the
+    // preparer hurries, and none is dropped.
+    let work = tempfile::tempdir().unwrap();
+    let cfg = config(
+        work.path(),
+        "[pipeline]\noverflow = \"drop_oldest\"\nframe_queue_capacity = 64\n",
+    );
+    let out = work.path().join("o");
+    let o = super::kinectd(&[
+        "replay",
+        recording().to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--pace",
+        "fast",
+        "--config",
+        cfg.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let caught_up = report["totals"]["caught_up"].as_u64().unwrap();
+    assert!(caught_up > 0, "{}", report["totals"]);
+    assert!(stdout(&o).contains(&format!("{caught_up} frames caught up")));
+    // Each hurried frame says so; the rest (and the frames registered after
+    // the session) used the configured first octave.
+    let octaves: Vec<i64> = report["frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|f| f["coarse"]["sift_first_octave"].as_i64())
+        .collect();
+    let hurried = octaves.iter().filter(|&&o| o == 1).count() as u64;
+    assert!(
+        hurried > 0 && hurried <= caught_up,
+        "{hurried} of {caught_up}"
+    );
+    assert!(octaves.iter().all(|&o| o == 0 || o == 1), "{octaves:?}");
+    assert_eq!(poses(&out.join("trajectory.tum")), FRAMES);
 }
 
 #[test]

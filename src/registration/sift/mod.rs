@@ -133,6 +133,8 @@ pub struct Keypoint {
 pub struct Features {
     pub keypoints: Vec<Keypoint>,
     pub descriptors: Vec<[u8; descriptor::LEN]>,
+    /// The pyramid's first octave (`SiftConfig::first_octave`) they were found from.
+    pub first_octave: i32,
 }
 
 impl Features {
@@ -219,7 +221,9 @@ impl Sift {
             .clamp(1, 16)
             .min(extrema.len().div_ceil(64).max(1));
         if threads == 1 {
-            return describe_range(&extrema);
+            let mut out = describe_range(&extrema);
+            out.first_octave = config.first_octave;
+            return out;
         }
         // Keypoints are independent: describe slices in parallel, keep the order.
         let per = extrema.len().div_ceil(threads);
@@ -233,7 +237,10 @@ impl Sift {
                 .map(|h| h.join().unwrap_or_default())
                 .collect()
         });
-        let mut out = Features::default();
+        let mut out = Features {
+            first_octave: config.first_octave,
+            ..Features::default()
+        };
         for p in parts {
             out.keypoints.extend(p.keypoints);
             out.descriptors.extend(p.descriptors);
