@@ -196,7 +196,30 @@ pub fn depth_pixel_near(
     }
     // (z, depth pixel) of the nearest sample landing in each candidate.
     let mut best = vec![(f32::INFINITY, usize::MAX); cands.len()];
-    let (x0, y0, x1, y1) = search_box(calibration, (depth.width, depth.height), (u, v), range_m)?;
+    let size = (depth.width, depth.height);
+    let (x0, y0, x1, y1) = search_box(calibration, size, (u, v), range_m)?;
+    // Only the depths present in that box can land near (u, v): the part of
+    // the segment between them bounds a smaller box (a scene's depths near
+    // one ray span far less than the whole range). Reading a depth costs
+    // less than projecting it, so the box is read once for its depth span,
+    // and only the smaller box (within the first) is projected.
+    let (mut near, mut far) = (f32::INFINITY, f32::NEG_INFINITY);
+    for dy in y0..=y1 {
+        for i in dy * depth.width + x0..=dy * depth.width + x1 {
+            let z = projector.depth_m(depth, i);
+            if in_range(z) {
+                near = near.min(z);
+                far = far.max(z);
+            }
+        }
+    }
+    if near > far {
+        return None;
+    }
+    let (x0, y0, x1, y1) = match search_box(calibration, size, (u, v), (near, far)) {
+        Some((a, b, c, d)) => (a.max(x0), b.max(y0), c.min(x1), d.min(y1)),
+        None => (x0, y0, x1, y1),
+    };
     for dy in y0..=y1 {
         for dx in x0..=x1 {
             let i = dy * depth.width + dx;
