@@ -302,11 +302,7 @@ pub fn register_pair(
     }
     let choice = choose(config, coarse_ok, icp, &mut out.coarse);
     let outcome = choice.and_then(|(method, pose, covariance)| {
-        let translation_m = pose.translation.vector.norm();
-        let rotation_deg = pose.rotation.angle().to_degrees();
-        if translation_m > config.max_translation_per_frame_m * frames as f64
-            || rotation_deg > config.max_rotation_per_frame_deg * frames as f64
-        {
+        if let Some((translation_m, rotation_deg)) = beyond_motion_limits(config, &pose, frames) {
             return Err(RegistrationFailure::MotionTooLarge {
                 translation_m,
                 rotation_deg,
@@ -329,6 +325,20 @@ pub fn register_pair(
         }
     }
     out
+}
+
+/// The motion of `pose` (metres, degrees) when it exceeds the per-frame
+/// limits over `frames` intervals.
+fn beyond_motion_limits(
+    config: &RegistrationConfig,
+    pose: &Pose,
+    frames: usize,
+) -> Option<(f64, f64)> {
+    let translation_m = pose.translation.vector.norm();
+    let rotation_deg = pose.rotation.angle().to_degrees();
+    (translation_m > config.max_translation_per_frame_m * frames as f64
+        || rotation_deg > config.max_rotation_per_frame_deg * frames as f64)
+        .then_some((translation_m, rotation_deg))
 }
 
 /// The coarse step of a pair (§2.2.1) on the two frames' features, and its
@@ -382,15 +392,13 @@ impl CoarseStep {
             return self;
         };
         let rmse_m = self.report.stats.rmse_m.unwrap_or(0.0);
-        let translation_m = c.ref_from_cur.translation.vector.norm();
-        let rotation_deg = c.ref_from_cur.rotation.angle().to_degrees();
         let failure = if rmse_m > config.max_rmse_m {
             CoarseFailure::PoorFit {
                 rmse_m,
                 limit_m: config.max_rmse_m,
             }
-        } else if translation_m > config.max_translation_per_frame_m * frames as f64
-            || rotation_deg > config.max_rotation_per_frame_deg * frames as f64
+        } else if let Some((translation_m, rotation_deg)) =
+            beyond_motion_limits(config, &c.ref_from_cur, frames)
         {
             CoarseFailure::MotionTooLarge {
                 translation_m,
