@@ -220,31 +220,29 @@ impl Sift {
             .threads
             .clamp(1, 16)
             .min(extrema.len().div_ceil(64).max(1));
-        if threads == 1 {
-            let mut out = describe_range(&extrema);
-            out.first_octave = config.first_octave;
-            return out;
-        }
-        // Keypoints are independent: describe slices in parallel, keep the order.
-        let per = extrema.len().div_ceil(threads);
-        let parts: Vec<Features> = std::thread::scope(|s| {
-            let handles: Vec<_> = extrema
-                .chunks(per)
-                .map(|c| s.spawn(move || describe_range(c)))
-                .collect();
-            handles
-                .into_iter()
-                .map(|h| h.join().unwrap_or_default())
-                .collect()
-        });
-        let mut out = Features {
-            first_octave: config.first_octave,
-            ..Features::default()
+        let mut out = if threads == 1 {
+            describe_range(&extrema)
+        } else {
+            // Keypoints are independent: describe slices in parallel, keep the order.
+            let per = extrema.len().div_ceil(threads);
+            let parts: Vec<Features> = std::thread::scope(|s| {
+                let handles: Vec<_> = extrema
+                    .chunks(per)
+                    .map(|c| s.spawn(move || describe_range(c)))
+                    .collect();
+                handles
+                    .into_iter()
+                    .map(|h| h.join().unwrap_or_default())
+                    .collect()
+            });
+            let mut out = Features::default();
+            for p in parts {
+                out.keypoints.extend(p.keypoints);
+                out.descriptors.extend(p.descriptors);
+            }
+            out
         };
-        for p in parts {
-            out.keypoints.extend(p.keypoints);
-            out.descriptors.extend(p.descriptors);
-        }
+        out.first_octave = config.first_octave;
         out
     }
 }
@@ -418,13 +416,13 @@ mod tests {
         let small = halved(&big);
         // Small pixel x covers big pixels 2x and 2x + 1: centre 2x + ½.
         let to_big = |x: f32, y: f32| (2.0 * x + 0.5, 2.0 * y + 0.5);
+        let at = |first_octave| SiftConfig {
+            first_octave,
+            ..SiftConfig::default()
+        };
         for first_octave in [-1, 0, 1] {
-            let config = SiftConfig {
-                first_octave,
-                ..SiftConfig::default()
-            };
-            let a = detect(&small, &config);
-            let b = detect(&big, &config);
+            let a = detect(&small, &at(first_octave));
+            let b = detect(&big, &at(first_octave));
             let rate = repeated(&a, &b, to_big, 2.0, 0.5);
             // Measured 0.87 (0.94 doubled), positions in the small image's pixels.
             assert!(
@@ -437,10 +435,6 @@ mod tests {
         // The big image halved by 2 × 2 means is the small one: starting
         // its pyramid one octave up finds the small image's keypoints at
         // the small image's scale, placed in the big image's pixels.
-        let at = |first_octave| SiftConfig {
-            first_octave,
-            ..SiftConfig::default()
-        };
         let (a, b) = (detect(&small, &at(0)), detect(&big, &at(1)));
         let rate = repeated(&a, &b, to_big, 2.0, 0.25);
         assert!(

@@ -23,6 +23,14 @@ impl Plane {
         }
     }
 
+    /// Makes this plane `width` × `height`, keeping its memory (the
+    /// contents are then to be overwritten).
+    pub fn reshape(&mut self, width: usize, height: usize) {
+        self.width = width;
+        self.height = height;
+        self.data.resize(width * height, 0.0);
+    }
+
     #[inline]
     pub fn at(&self, x: usize, y: usize) -> f32 {
         self.data[y * self.width + x]
@@ -63,9 +71,7 @@ impl Plane {
     pub fn upsample_into(&self, out: &mut Plane) {
         let (w, h) = (self.width, self.height);
         let (ow, oh) = (w * 2, h * 2);
-        out.width = ow;
-        out.height = oh;
-        out.data.resize(ow * oh, 0.0);
+        out.reshape(ow, oh);
         if w == 0 || h == 0 {
             return;
         }
@@ -100,9 +106,7 @@ impl Plane {
     /// 2x and 2x + 1: its centre is at 2x + ½ of the input.
     pub fn box_halve_into(&self, out: &mut Plane) {
         let (w, h) = (self.width / 2, self.height / 2);
-        out.width = w;
-        out.height = h;
-        out.data.resize(w * h, 0.0);
+        out.reshape(w, h);
         for y in 0..h {
             let (top, bottom) = (self.row(2 * y), self.row(2 * y + 1));
             for (x, d) in out.data[y * w..(y + 1) * w].iter_mut().enumerate() {
@@ -114,9 +118,7 @@ impl Plane {
     /// Every second pixel (the next octave's base), into an existing plane.
     pub fn halve_into(&self, out: &mut Plane) {
         let (w, h) = (self.width / 2, self.height / 2);
-        out.width = w;
-        out.height = h;
-        out.data.resize(w * h, 0.0);
+        out.reshape(w, h);
         for y in 0..h {
             let src = self.row(2 * y);
             for (x, d) in out.data[y * w..(y + 1) * w].iter_mut().enumerate() {
@@ -176,9 +178,7 @@ pub fn blur_and_difference(
     let kernel = gaussian_kernel(sigma);
     let (w, h) = (src.width, src.height);
     for p in std::iter::once(&mut *dst).chain(dog.as_deref_mut()) {
-        p.width = w;
-        p.height = h;
-        p.data.resize(w * h, 0.0);
+        p.reshape(w, h);
     }
     if w == 0 || h == 0 {
         return;
