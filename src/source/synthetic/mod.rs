@@ -268,8 +268,7 @@ impl Renderer {
                     let dist = to_p.norm();
                     if self
                         .scene
-                        .intersect(&projector, &(to_p / dist), 0.01, dist * (1.0 - 1e-3))
-                        .is_some()
+                        .occluded(&projector, &(to_p / dist), 0.01, dist * (1.0 - 1e-3))
                     {
                         continue;
                     }

@@ -77,6 +77,9 @@ pub struct Material {
     pub seed: u32,
 }
 
+/// The deepest node of the bounding volume hierarchy.
+const MAX_DEPTH: usize = 48;
+
 /// The whole scene.
 #[derive(Debug, Clone)]
 pub struct Scene {
@@ -507,16 +510,17 @@ fn bounds(shape: &Shape) -> (Point3<f64>, Point3<f64>) {
     }
 }
 
-/// Slab test of a ray against an axis-aligned box: does it enter before `t_max`?
+/// Slab test of a ray against an axis-aligned box: where it enters the box
+/// (at `t_min` when it starts inside), if before `t_max`.
 #[inline]
-fn hits_box(
+fn box_entry(
     lo: &Point3<f64>,
     hi: &Point3<f64>,
     o: &Point3<f64>,
     inv: &Vector3<f64>,
     t_min: f64,
     t_max: f64,
-) -> bool {
+) -> Option<f64> {
     let mut t0 = t_min;
     let mut t1 = t_max;
     for a in 0..3 {
@@ -527,10 +531,10 @@ fn hits_box(
         t0 = t0.max(ta);
         t1 = t1.min(tb);
         if t0 > t1 {
-            return false;
+            return None;
         }
     }
-    true
+    Some(t0)
 }
 
 impl Scene {
@@ -581,11 +585,13 @@ impl Scene {
         self.nodes.clear();
         if !self.order.is_empty() {
             let n = self.order.len();
-            self.build_node(0, n);
+            self.build_node(0, n, 0);
         }
     }
 
-    fn build_node(&mut self, start: usize, end: usize) -> usize {
+    /// Builds the node over `order[start..end]` at `depth` below the root.
+    /// Nodes at [`MAX_DEPTH`] are leaves, so a walk's stack never overflows.
+    fn build_node(&mut self, start: usize, end: usize, depth: usize) -> usize {
         let mut lo = Point3::from(Vector3::repeat(f64::INFINITY));
         let mut hi = Point3::from(Vector3::repeat(f64::NEG_INFINITY));
         for &i in &self.order[start..end] {
@@ -598,25 +604,67 @@ impl Scene {
             hi,
             kind: NodeKind::Leaf(start, end),
         });
-        if end - start <= 2 {
+        // The surface-area heuristic (MacDonald & Booth 1990): of the splits
+        // of the objects sorted by their centres along each axis, the one
+        // whose children a ray through this box is expected to test the
+        // fewest objects and boxes of; a leaf when no split beats testing
+        // every object here. Costs: a box test 1, an object test 1.5.
+        const BOX_COST: f64 = 1.0;
+        const OBJECT_COST: f64 = 1.5;
+        let n = end - start;
+        let area = |lo: &Point3<f64>, hi: &Point3<f64>| {
+            let e = (hi - lo).map(|x| x.max(0.0));
+            e.x * e.y + e.y * e.z + e.z * e.x
+        };
+        let parent_area = area(&lo, &hi).max(1e-12);
+        let mut best: Option<(f64, usize, usize)> = None; // (cost, axis, split)
+        let objects = &self.objects;
+        for axis in 0..3 {
+            let mut idx = self.order[start..end].to_vec();
+            idx.sort_by(|&a, &b| {
+                (objects[a].lo[axis] + objects[a].hi[axis])
+                    .total_cmp(&(objects[b].lo[axis] + objects[b].hi[axis]))
+            });
+            // Areas of the boxes around the first k objects and the rest.
+            let mut left = vec![0.0; n + 1];
+            let (mut l, mut h) = (
+                Point3::from(Vector3::repeat(f64::INFINITY)),
+                Point3::from(Vector3::repeat(f64::NEG_INFINITY)),
+            );
+            for (k, &i) in idx.iter().enumerate() {
+                l = l.inf(&objects[i].lo);
+                h = h.sup(&objects[i].hi);
+                left[k + 1] = area(&l, &h);
+            }
+            let (mut l, mut h) = (
+                Point3::from(Vector3::repeat(f64::INFINITY)),
+                Point3::from(Vector3::repeat(f64::NEG_INFINITY)),
+            );
+            for k in (1..n).rev() {
+                l = l.inf(&objects[idx[k]].lo);
+                h = h.sup(&objects[idx[k]].hi);
+                let cost = 2.0 * BOX_COST
+                    + OBJECT_COST * (left[k] * k as f64 + area(&l, &h) * (n - k) as f64)
+                        / parent_area;
+                if best.is_none_or(|(c, _, _)| cost < c) {
+                    best = Some((cost, axis, k));
+                }
+            }
+        }
+        let Some((cost, axis, split)) = best else {
+            return id;
+        };
+        if cost >= OBJECT_COST * n as f64 || depth >= MAX_DEPTH {
             return id;
         }
-        let extent = hi - lo;
-        let axis = if extent.x >= extent.y && extent.x >= extent.z {
-            0
-        } else if extent.y >= extent.z {
-            1
-        } else {
-            2
-        };
         let objects = &self.objects;
         self.order[start..end].sort_by(|&a, &b| {
             (objects[a].lo[axis] + objects[a].hi[axis])
                 .total_cmp(&(objects[b].lo[axis] + objects[b].hi[axis]))
         });
-        let mid = (start + end) / 2;
-        let left = self.build_node(start, mid);
-        let right = self.build_node(mid, end);
+        let mid = start + split;
+        let left = self.build_node(start, mid, depth + 1);
+        let right = self.build_node(mid, end, depth + 1);
         self.nodes[id].kind = NodeKind::Inner(left, right);
         id
     }
@@ -633,38 +681,93 @@ impl Scene {
         let room = Shape::Room { size: self.size };
         let mut best = intersect_shape(&room, self.room_material, origin, dir, t_min, t_max);
         let mut limit = best.map_or(t_max, |h| h.t);
-        if self.nodes.is_empty() {
-            return best;
+        self.visit_leaves(origin, dir, t_min, &mut limit, |o, limit| {
+            if let Some(h) = intersect_shape(&o.shape, o.material, origin, dir, t_min, *limit) {
+                *limit = h.t;
+                best = Some(h);
+            }
+            false
+        });
+        best
+    }
+
+    /// Whether anything in the scene (the room's walls aside) lies on the ray
+    /// `origin + t·dir` with `t_min < t < t_max`: the projector's shadow test.
+    /// It stops at the first object found rather than the nearest.
+    pub fn occluded(
+        &self,
+        origin: &Point3<f64>,
+        dir: &Vector3<f64>,
+        t_min: f64,
+        t_max: f64,
+    ) -> bool {
+        let room = Shape::Room { size: self.size };
+        if intersect_shape(&room, self.room_material, origin, dir, t_min, t_max).is_some() {
+            return true;
         }
+        let mut limit = t_max;
+        self.visit_leaves(origin, dir, t_min, &mut limit, |o, limit| {
+            intersect_shape(&o.shape, o.material, origin, dir, t_min, *limit).is_some()
+        })
+    }
+
+    /// Walks the hierarchy front to back: the nearer child first, so that a
+    /// hit shortens `limit` before the farther one is tested, and a node
+    /// entered beyond `limit` is skipped. `visit` is given each object of a
+    /// leaf the ray enters before `limit`, may shorten `limit`, and ends the
+    /// walk by returning true (then so does this).
+    fn visit_leaves(
+        &self,
+        origin: &Point3<f64>,
+        dir: &Vector3<f64>,
+        t_min: f64,
+        limit: &mut f64,
+        mut visit: impl FnMut(&Object, &mut f64) -> bool,
+    ) -> bool {
+        let Some(root) = self.nodes.first() else {
+            return false;
+        };
         let inv = dir.map(|d| if d.abs() < 1e-300 { 1e300 } else { 1.0 / d });
-        let mut stack = [0usize; 64];
+        let Some(t_root) = box_entry(&root.lo, &root.hi, origin, &inv, t_min, *limit) else {
+            return false;
+        };
+        // (node, where the ray enters it). Each step pops one node and pushes
+        // at most its two children, so the stack never holds more than the
+        // tree's depth plus one.
+        let mut stack = [(0usize, 0.0f64); MAX_DEPTH + 2];
+        stack[0] = (0, t_root);
         let mut top = 1;
         while top > 0 {
             top -= 1;
-            let node = &self.nodes[stack[top]];
-            if !hits_box(&node.lo, &node.hi, origin, &inv, t_min, limit) {
+            let (id, entry) = stack[top];
+            if entry >= *limit {
                 continue;
             }
-            match node.kind {
+            match self.nodes[id].kind {
                 NodeKind::Inner(a, b) => {
-                    stack[top] = a;
-                    stack[top + 1] = b;
-                    top += 2;
+                    let enter = |k: usize| {
+                        let n = &self.nodes[k];
+                        box_entry(&n.lo, &n.hi, origin, &inv, t_min, *limit).map(|t| (k, t))
+                    };
+                    let (near, far) = match (enter(a), enter(b)) {
+                        (Some(x), Some(y)) if y.1 < x.1 => (Some(y), Some(x)),
+                        (x, y) => (x.or(y), x.and(y)),
+                    };
+                    for child in [far, near].into_iter().flatten() {
+                        stack[top] = child;
+                        top += 1;
+                    }
                 }
                 NodeKind::Leaf(s, e) => {
                     for &i in &self.order[s..e] {
-                        let o = &self.objects[i];
-                        if let Some(h) =
-                            intersect_shape(&o.shape, o.material, origin, dir, t_min, limit)
-                        {
-                            limit = h.t;
-                            best = Some(h);
+                        if visit(&self.objects[i], limit) {
+                            return true;
                         }
                     }
                 }
             }
         }
-        best
+        false
     }
 }
 
@@ -917,6 +1020,7 @@ mod tests {
         let scene = Scene::furnished(5, (3.0, 2.5, 1.2));
         assert!(scene.objects.len() > 40, "{} objects", scene.objects.len());
         let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let mut occluded = 0;
         for _ in 0..2000 {
             let o = Point3::new(
                 rng.random_range(2.0..4.0),
@@ -941,7 +1045,17 @@ mod tests {
                 }
             }
             assert_eq!(fast, slow);
+            // The shadow test over a segment of the ray: blocked exactly when
+            // the nearest hit lies inside it.
+            let t_max = rng.random_range(0.1..4.0);
+            let blocked = scene.occluded(&o, &d, 0.0, t_max);
+            assert_eq!(blocked, slow.is_some_and(|t| t < t_max), "{o} {d} {t_max}");
+            occluded += usize::from(blocked);
         }
+        assert!(
+            (200..1800).contains(&occluded),
+            "{occluded} of 2000 blocked"
+        );
     }
 
     #[test]
