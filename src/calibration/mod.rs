@@ -10,6 +10,8 @@
 //! Every value is validated once, when the file is loaded; an error names the
 //! file and the key.
 
+mod lm;
+pub mod stereo;
 pub mod zhang;
 
 use std::fmt;

@@ -21,13 +21,12 @@
 //! `m − n`): the corners are taken as equally precise and independent, as
 //! in eq. 1.
 //!
-//! The least-squares solver is a small dense Levenberg–Marquardt (Marquardt's
-//! diagonal scaling, Nielsen's damping update) written here rather than the
-//! `levenberg-marquardt` crate, which is built on an older nalgebra than the
-//! rest of kinectd; the Jacobian is by central differences, per view.
+//! The least-squares solver is [`super::lm`]'s, the Jacobian by central
+//! differences per view.
 
 use nalgebra::{DMatrix, DVector, Matrix3, Point2, Point3, Rotation3, SMatrix, Vector2, Vector3};
 
+use super::lm::{levenberg_marquardt, Blocks};
 use crate::geometry::camera::{Distortion, Intrinsics};
 use crate::geometry::Pose;
 
@@ -137,10 +136,7 @@ pub fn calibrate_camera(board: &Board, views: &[Vec<Vector2<f64>>]) -> Result<Ca
     let mut x = DVector::zeros(INTRINSIC_PARAMS + 6 * views.len());
     x.as_mut_slice()[..4].copy_from_slice(&[fx, fy, cx, cy]);
     for (i, pose) in poses.iter().enumerate() {
-        let r = pose.rotation.scaled_axis();
-        let t = pose.translation.vector;
-        x.as_mut_slice()[INTRINSIC_PARAMS + 6 * i..INTRINSIC_PARAMS + 6 * i + 6]
-            .copy_from_slice(&[r.x, r.y, r.z, t.x, t.y, t.z]);
+        put_pose(&mut x, INTRINSIC_PARAMS + 6 * i, pose);
     }
     let problem = Reprojection {
         object: &object,
@@ -151,27 +147,22 @@ pub fn calibrate_camera(board: &Board, views: &[Vec<Vector2<f64>>]) -> Result<Ca
     if !x.iter().all(|v| v.is_finite()) {
         return Err(FitError::Diverged);
     }
-    let residuals = problem.residuals(x);
-    let corners = views.len() * object.len();
-    let squares: Vec<f64> = residuals
-        .as_slice()
-        .chunks(2 * object.len())
-        .map(|view| view.iter().map(|e| e * e).sum())
-        .collect();
+    let squares = problem.block_squares(x);
     let total: f64 = squares.iter().sum();
-    let redundancy = residuals.len().saturating_sub(x.len()).max(1);
-    let variance = total / redundancy as f64;
+    let covariance = solution.covariance(total);
     let mut sigma = [f64::NAN; INTRINSIC_PARAMS];
-    if let Some(inv) = solution.normal.clone().try_inverse() {
+    if let Some(c) = &covariance {
         for (j, s) in sigma.iter_mut().enumerate() {
-            *s = (variance * inv[(j, j)]).max(0.0).sqrt();
+            *s = c[(j, j)].max(0.0).sqrt();
         }
     }
     Ok(CameraFit {
-        intrinsics: intrinsics_of(x),
+        intrinsics: intrinsics_of(x, 0),
         sigma,
-        board_poses: (0..views.len()).map(|i| pose_of(x, i)).collect(),
-        rms_px: (total / corners as f64).sqrt(),
+        board_poses: (0..views.len())
+            .map(|i| pose_of(x, INTRINSIC_PARAMS + 6 * i))
+            .collect(),
+        rms_px: (total / (views.len() * object.len()) as f64).sqrt(),
         view_rms_px: squares
             .iter()
             .map(|s| (s / object.len() as f64).sqrt())
@@ -180,167 +171,87 @@ pub fn calibrate_camera(board: &Board, views: &[Vec<Vector2<f64>>]) -> Result<Ca
     })
 }
 
-fn intrinsics_of(x: &DVector<f64>) -> Intrinsics {
+/// The intrinsics in `x[at..at + 9]`: fx fy cx cy k1 k2 p1 p2 k3.
+pub(crate) fn intrinsics_of(x: &DVector<f64>, at: usize) -> Intrinsics {
+    let p = &x.as_slice()[at..at + INTRINSIC_PARAMS];
     Intrinsics {
-        fx: x[0],
-        fy: x[1],
-        cx: x[2],
-        cy: x[3],
-        distortion: Distortion::from_opencv([x[4], x[5], x[6], x[7], x[8]]),
+        fx: p[0],
+        fy: p[1],
+        cx: p[2],
+        cy: p[3],
+        distortion: Distortion::from_opencv([p[4], p[5], p[6], p[7], p[8]]),
     }
 }
 
-fn pose_of(x: &DVector<f64>, view: usize) -> Pose {
-    let p = &x.as_slice()[INTRINSIC_PARAMS + 6 * view..INTRINSIC_PARAMS + 6 * view + 6];
+/// Writes `camera` into `x[at..at + 9]` ([`intrinsics_of`]'s order).
+pub(crate) fn put_intrinsics(x: &mut DVector<f64>, at: usize, camera: &Intrinsics) {
+    let d = camera.distortion.to_opencv();
+    x.as_mut_slice()[at..at + INTRINSIC_PARAMS].copy_from_slice(&[
+        camera.fx, camera.fy, camera.cx, camera.cy, d[0], d[1], d[2], d[3], d[4],
+    ]);
+}
+
+/// The pose in `x[at..at + 6]`: rotation vector, then translation.
+pub(crate) fn pose_of(x: &DVector<f64>, at: usize) -> Pose {
+    let p = &x.as_slice()[at..at + 6];
     Pose::new(
         Vector3::new(p[3], p[4], p[5]),
         Vector3::new(p[0], p[1], p[2]),
     )
 }
 
-/// The reprojection error of eq. 2 over all views.
+/// Writes `pose` into `x[at..at + 6]` ([`pose_of`]'s order).
+pub(crate) fn put_pose(x: &mut DVector<f64>, at: usize, pose: &Pose) {
+    let r = pose.rotation.scaled_axis();
+    let t = pose.translation.vector;
+    x.as_mut_slice()[at..at + 6].copy_from_slice(&[r.x, r.y, r.z, t.x, t.y, t.z]);
+}
+
+/// The reprojection error of eq. 2 over all views, a block per view.
 struct Reprojection<'a> {
     object: &'a [Point2<f64>],
     views: &'a [Vec<Vector2<f64>>],
 }
 
-impl Reprojection<'_> {
-    /// Residuals (projected − measured, u then v per corner) of one view.
-    fn view_residuals(&self, intrinsics: &Intrinsics, pose: &Pose, view: usize, out: &mut [f64]) {
-        for (k, (p, m)) in self.object.iter().zip(&self.views[view]).enumerate() {
-            let c = pose * Point3::new(p.x, p.y, 0.0);
-            // A corner behind the camera costs as much as one far off the image.
-            let (u, v) = intrinsics.project(&c).unwrap_or((1e6, 1e6));
-            out[2 * k] = u - m.x;
-            out[2 * k + 1] = v - m.y;
-        }
+impl Blocks for Reprojection<'_> {
+    fn blocks(&self) -> usize {
+        self.views.len()
+    }
+
+    fn block_len(&self, _: usize) -> usize {
+        2 * self.object.len()
+    }
+
+    fn affects(&self, param: usize, view: usize) -> bool {
+        param < INTRINSIC_PARAMS || (param - INTRINSIC_PARAMS) / 6 == view
+    }
+
+    fn block_residuals(&self, x: &DVector<f64>, view: usize, out: &mut [f64]) {
+        reproject(
+            &intrinsics_of(x, 0),
+            &pose_of(x, INTRINSIC_PARAMS + 6 * view),
+            self.object,
+            &self.views[view],
+            out,
+        );
     }
 }
 
-impl LeastSquares for Reprojection<'_> {
-    fn residuals(&self, x: &DVector<f64>) -> DVector<f64> {
-        let intrinsics = intrinsics_of(x);
-        let per_view = 2 * self.object.len();
-        let mut r = DVector::zeros(per_view * self.views.len());
-        for (view, out) in r.as_mut_slice().chunks_mut(per_view).enumerate() {
-            self.view_residuals(&intrinsics, &pose_of(x, view), view, out);
-        }
-        r
-    }
-
-    fn jacobian(&self, x: &DVector<f64>) -> DMatrix<f64> {
-        // Central differences; a view's pose moves only that view's rows.
-        let per_view = 2 * self.object.len();
-        let mut j = DMatrix::zeros(per_view * self.views.len(), x.len());
-        let mut plus = vec![0.0; per_view];
-        let mut minus = vec![0.0; per_view];
-        let mut column = |j: &mut DMatrix<f64>, col: usize, views: std::ops::Range<usize>| {
-            let h = step(x[col]);
-            let mut xp = x.clone();
-            xp[col] += h;
-            let mut xm = x.clone();
-            xm[col] -= h;
-            let (ip, im) = (intrinsics_of(&xp), intrinsics_of(&xm));
-            for view in views {
-                self.view_residuals(&ip, &pose_of(&xp, view), view, &mut plus);
-                self.view_residuals(&im, &pose_of(&xm, view), view, &mut minus);
-                for row in 0..per_view {
-                    j[(view * per_view + row, col)] = (plus[row] - minus[row]) / (2.0 * h);
-                }
-            }
-        };
-        for col in 0..INTRINSIC_PARAMS {
-            column(&mut j, col, 0..self.views.len());
-        }
-        for view in 0..self.views.len() {
-            for p in 0..6 {
-                column(&mut j, INTRINSIC_PARAMS + 6 * view + p, view..view + 1);
-            }
-        }
-        j
-    }
-}
-
-/// A central-difference step for a parameter of size `x`.
-fn step(x: f64) -> f64 {
-    1e-6 * x.abs().max(1e-2)
-}
-
-/// A least-squares problem for [`levenberg_marquardt`].
-trait LeastSquares {
-    fn residuals(&self, x: &DVector<f64>) -> DVector<f64>;
-    fn jacobian(&self, x: &DVector<f64>) -> DMatrix<f64>;
-}
-
-struct Solution {
-    x: DVector<f64>,
-    /// `JᵀJ` at `x`.
-    normal: DMatrix<f64>,
-    iterations: usize,
-}
-
-/// Minimises `|r(x)|²` from `x`: Levenberg–Marquardt with Marquardt's
-/// scaling `(JᵀJ + μ·diag(JᵀJ))·δ = −Jᵀr` and Nielsen's update of μ (halved
-/// by up to a third on a good step, doubled and doubled again on a bad one).
-/// Stops when the cost falls by less than 1e-12 of itself or the step is
-/// below 1e-12 of the parameters.
-fn levenberg_marquardt(
-    problem: &impl LeastSquares,
-    mut x: DVector<f64>,
-    max_iterations: usize,
-) -> Solution {
-    let mut r = problem.residuals(&x);
-    let mut cost = r.norm_squared();
-    let mut jac = problem.jacobian(&x);
-    let mut normal = jac.transpose() * &jac;
-    let mut gradient = jac.transpose() * &r;
-    let mut mu = 1e-3;
-    let mut nu = 2.0;
-    let mut iterations = 0;
-    while iterations < max_iterations {
-        iterations += 1;
-        let mut damped = normal.clone();
-        for i in 0..x.len() {
-            damped[(i, i)] += mu * normal[(i, i)].max(1e-12);
-        }
-        let Some(chol) = damped.cholesky() else {
-            mu *= nu;
-            nu *= 2.0;
-            continue;
-        };
-        let delta = -chol.solve(&gradient);
-        let candidate = &x + &delta;
-        let r_new = problem.residuals(&candidate);
-        let cost_new = r_new.norm_squared();
-        // Gain ratio: actual against predicted decrease.
-        let predicted = -(delta.dot(&gradient) * 2.0 + (&jac * &delta).norm_squared());
-        if cost_new.is_finite() && cost_new < cost {
-            let rho = (cost - cost_new) / predicted.max(1e-300);
-            let small_step = delta.norm() <= 1e-12 * (x.norm() + 1e-12);
-            let small_gain = cost - cost_new <= 1e-12 * cost;
-            x = candidate;
-            r = r_new;
-            cost = cost_new;
-            jac = problem.jacobian(&x);
-            normal = jac.transpose() * &jac;
-            gradient = jac.transpose() * &r;
-            mu *= (1.0 - (2.0 * rho - 1.0).powi(3)).max(1.0 / 3.0);
-            nu = 2.0;
-            if small_step || small_gain {
-                break;
-            }
-        } else {
-            if delta.norm() <= 1e-12 * (x.norm() + 1e-12) {
-                break;
-            }
-            mu *= nu;
-            nu *= 2.0;
-        }
-    }
-    Solution {
-        x,
-        normal,
-        iterations,
+/// Residuals (projected − measured, u then v per corner) of the board
+/// corners `object` seen at `camera_from_board` as `measured`.
+pub(crate) fn reproject(
+    camera: &Intrinsics,
+    camera_from_board: &Pose,
+    object: &[Point2<f64>],
+    measured: &[Vector2<f64>],
+    out: &mut [f64],
+) {
+    for (k, (p, m)) in object.iter().zip(measured).enumerate() {
+        let c = camera_from_board * Point3::new(p.x, p.y, 0.0);
+        // A corner behind the camera costs as much as one far off the image.
+        let (u, v) = camera.project(&c).unwrap_or((1e6, 1e6));
+        out[2 * k] = u - m.x;
+        out[2 * k + 1] = v - m.y;
     }
 }
 
@@ -441,30 +352,26 @@ impl HomographyError<'_> {
     }
 }
 
-impl LeastSquares for HomographyError<'_> {
-    fn residuals(&self, x: &DVector<f64>) -> DVector<f64> {
-        let h = Self::matrix(x);
-        let mut r = DVector::zeros(2 * self.object.len());
-        for (k, (p, q)) in self.object.iter().zip(self.image).enumerate() {
-            let w = h * p.push(1.0);
-            r[2 * k] = w.x / w.z - q.x;
-            r[2 * k + 1] = w.y / w.z - q.y;
-        }
-        r
+impl Blocks for HomographyError<'_> {
+    fn blocks(&self) -> usize {
+        1
     }
 
-    fn jacobian(&self, x: &DVector<f64>) -> DMatrix<f64> {
-        let mut j = DMatrix::zeros(2 * self.object.len(), 8);
-        for col in 0..8 {
-            let h = step(x[col]);
-            let mut xp = x.clone();
-            xp[col] += h;
-            let mut xm = x.clone();
-            xm[col] -= h;
-            let d = (self.residuals(&xp) - self.residuals(&xm)) / (2.0 * h);
-            j.set_column(col, &d);
+    fn block_len(&self, _: usize) -> usize {
+        2 * self.object.len()
+    }
+
+    fn affects(&self, _: usize, _: usize) -> bool {
+        true
+    }
+
+    fn block_residuals(&self, x: &DVector<f64>, _: usize, out: &mut [f64]) {
+        let h = Self::matrix(x);
+        for (k, (p, q)) in self.object.iter().zip(self.image).enumerate() {
+            let w = h * p.push(1.0);
+            out[2 * k] = w.x / w.z - q.x;
+            out[2 * k + 1] = w.y / w.z - q.y;
         }
-        j
     }
 }
 
