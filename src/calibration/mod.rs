@@ -10,6 +10,7 @@
 //! Every value is validated once, when the file is loaded; an error names the
 //! file and the key.
 
+pub mod disparity;
 mod lm;
 pub mod stereo;
 pub mod zhang;
