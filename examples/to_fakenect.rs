@@ -25,10 +25,12 @@ use kinectd::source::replay::{open, ReplayConfig};
 
 /// How long after its depth image an RGB image is stamped, as by the
 /// sensor, whose two streams run on one clock: kinectd's live pairing takes
-/// images within `acquisition.pair_tolerance_ms` (2 ms) of each other, and
-/// fakenect (libfreenect-bin 0.7) ends the playback after a few frames when
-/// an RGB image comes before its depth image in INDEX.txt. The input's own
-/// RGB-to-depth offset (up to 20 ms in TUM's association) is not kept.
+/// images within `acquisition.pair_tolerance_ms` (2 ms) of each other, so
+/// the input's own RGB-to-depth offset (up to 20 ms in TUM's association)
+/// is not kept. After its depth image, the first RGB image's device time is
+/// never before the first depth image's, where it would wrap the 32-bit
+/// clock (a conversion that did that was played by fakenect for 8 frames
+/// only).
 const RGB_AFTER_S: f64 = 0.001;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
