@@ -442,28 +442,12 @@ fn fit_line(samples: &[Sample]) -> Option<Line> {
 
 #[cfg(test)]
 mod tests {
+    use super::super::testkit::{ir_camera, BOARD};
     use super::*;
-    use crate::geometry::camera::Distortion;
     use nalgebra::UnitQuaternion;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
     use rand_distr::{Distribution, Normal};
-
-    const BOARD: Board = Board {
-        cols: 9,
-        rows: 6,
-        square_m: 0.04,
-    };
-
-    fn ir() -> Intrinsics {
-        Intrinsics {
-            fx: 583.1,
-            fy: 580.6,
-            cx: 321.4,
-            cy: 248.2,
-            distortion: Distortion::from_opencv([-0.11, 0.32, 0.0008, 0.0011, -0.25]),
-        }
-    }
 
     /// Not the built-in default, so that a fit that returned it would fail.
     fn truth() -> DisparityModel {
@@ -483,7 +467,7 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let model = truth();
         let noise = Normal::new(0.0, model.sigma).unwrap();
-        let camera = ir();
+        let camera = ir_camera();
         // A board printed with a square's margin around the inner corners.
         let margin = BOARD.square_m;
         let extent = [8.0 * BOARD.square_m, 5.0 * BOARD.square_m];
@@ -539,7 +523,7 @@ mod tests {
                 disparity: image,
             })
             .collect();
-        fit_disparity(&BOARD, &ir(), &views)
+        fit_disparity(&BOARD, &ir_camera(), &views)
     }
 
     #[test]
@@ -608,7 +592,7 @@ mod tests {
             height: 480,
             disparity: &data[0].1[..1000],
         };
-        let e = fit_disparity(&BOARD, &ir(), &[short]).unwrap_err();
+        let e = fit_disparity(&BOARD, &ir_camera(), &[short]).unwrap_err();
         assert!(e.to_string().contains("640×480"), "{e}");
     }
 }

@@ -13,6 +13,8 @@
 pub mod disparity;
 mod lm;
 pub mod stereo;
+#[cfg(test)]
+mod testkit;
 pub mod zhang;
 
 use std::fmt;

@@ -293,39 +293,12 @@ impl Blocks for Joint<'_> {
 
 #[cfg(test)]
 mod tests {
+    use super::super::testkit::{board_pose, color_camera, ir_camera, seen, BOARD};
     use super::*;
-    use crate::geometry::camera::Distortion;
     use crate::geometry::se3::rotation_from_opk;
-    use nalgebra::Point3;
-    use rand::{Rng, SeedableRng};
+    use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
-    use rand_distr::{Distribution, Normal};
-
-    const BOARD: Board = Board {
-        cols: 9,
-        rows: 6,
-        square_m: 0.04,
-    };
-
-    fn color() -> Intrinsics {
-        Intrinsics {
-            fx: 524.3,
-            fy: 521.9,
-            cx: 316.2,
-            cy: 243.7,
-            distortion: Distortion::from_opencv([0.21, -0.55, 0.0012, -0.0021, 0.45]),
-        }
-    }
-
-    fn ir() -> Intrinsics {
-        Intrinsics {
-            fx: 583.1,
-            fy: 580.6,
-            cx: 321.4,
-            cy: 248.2,
-            distortion: Distortion::from_opencv([-0.11, 0.32, 0.0008, 0.0011, -0.25]),
-        }
-    }
+    use rand_distr::Normal;
 
     /// The Kinect's colour camera about 2.5 cm beside the IR camera.
     fn color_from_depth() -> Pose {
@@ -341,37 +314,12 @@ mod tests {
     fn views(n: usize, noise_px: f64, seed: u64) -> Vec<StereoView> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let noise = Normal::new(0.0, noise_px).unwrap();
-        let centre = Vector3::new(0.16, 0.10, 0.0);
-        let (color, ir, c_d) = (color(), ir(), color_from_depth());
+        let (color, ir, c_d) = (color_camera(), ir_camera(), color_from_depth());
         let mut out = Vec::new();
         while out.len() < n {
-            let tilt = Vector3::new(
-                rng.random_range(-0.7..0.7),
-                rng.random_range(-0.7..0.7),
-                rng.random_range(-0.4..0.4),
-            );
-            let z = rng.random_range(0.5..1.2);
-            let at = Vector3::new(
-                rng.random_range(-0.3..0.3) * z,
-                rng.random_range(-0.2..0.2) * z,
-                z,
-            );
-            let r = UnitQuaternion::from_scaled_axis(tilt);
-            let ir_from_board = Pose::from_parts((at - r * centre).into(), r);
-            let mut seen = |camera: &Intrinsics, pose: &Pose, height: f64| {
-                BOARD
-                    .corners()
-                    .iter()
-                    .map(|p| {
-                        let (u, v) = camera.project(&(pose * Point3::new(p.x, p.y, 0.0)))?;
-                        ((0.0..640.0).contains(&u) && (0.0..height).contains(&v)).then(|| {
-                            Vector2::new(u + noise.sample(&mut rng), v + noise.sample(&mut rng))
-                        })
-                    })
-                    .collect::<Option<Vec<_>>>()
-            };
-            let i = seen(&ir, &ir_from_board, 488.0);
-            let c = seen(&color, &(c_d * ir_from_board), 480.0);
+            let ir_from_board = board_pose(&mut rng, (0.3, 0.2));
+            let i = seen(&ir, &ir_from_board, 488.0, &noise, &mut rng);
+            let c = seen(&color, &(c_d * ir_from_board), 480.0, &noise, &mut rng);
             let (Some(i), Some(c)) = (i, c) else {
                 continue;
             };
@@ -410,11 +358,15 @@ mod tests {
             }
             // Both cameras' focal lengths within 0.3 %.
             assert!(
-                (fit.color.fx / color().fx - 1.0).abs() < 0.003,
+                (fit.color.fx / color_camera().fx - 1.0).abs() < 0.003,
                 "{:?}",
                 fit.color
             );
-            assert!((fit.ir.fx / ir().fx - 1.0).abs() < 0.003, "{:?}", fit.ir);
+            assert!(
+                (fit.ir.fx / ir_camera().fx - 1.0).abs() < 0.003,
+                "{:?}",
+                fit.ir
+            );
             // The joint fit is at the noise (2D RMS √2·σ).
             assert!((fit.rms_px / (0.1 * std::f64::consts::SQRT_2) - 1.0).abs() < 0.15);
             assert!(fit.view_rms_px[4][0].is_none() && fit.view_rms_px[4][1].is_some());

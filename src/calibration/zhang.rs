@@ -466,28 +466,11 @@ pub fn pose_from_homography(k: &Matrix3<f64>, h: &Matrix3<f64>) -> Option<Pose> 
 
 #[cfg(test)]
 mod tests {
+    use super::super::testkit::{board_pose, color_camera, seen, BOARD};
     use super::*;
-    use rand::{Rng, SeedableRng};
+    use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
-    use rand_distr::{Distribution, Normal};
-
-    /// A Kinect-like colour camera with visible distortion.
-    fn truth() -> Intrinsics {
-        Intrinsics {
-            fx: 524.3,
-            fy: 521.9,
-            cx: 316.2,
-            cy: 243.7,
-            distortion: Distortion::from_opencv([0.21, -0.55, 0.0012, -0.0021, 0.45]),
-        }
-    }
-
-    /// 9 × 6 inner corners 4 cm apart: a board of about 40 × 28 cm.
-    const BOARD: Board = Board {
-        cols: 9,
-        rows: 6,
-        square_m: 0.04,
-    };
+    use rand_distr::Normal;
 
     /// `n` board poses 0.5–1.2 m away, tilted up to 40°, the whole board in
     /// the image; and its corners seen from each with `noise_px` Gaussian
@@ -500,38 +483,11 @@ mod tests {
     ) -> (Vec<Pose>, Vec<Vec<Vector2<f64>>>) {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let noise = Normal::new(0.0, noise_px).unwrap();
-        let centre = Vector3::new(
-            (BOARD.cols - 1) as f64 * BOARD.square_m / 2.0,
-            (BOARD.rows - 1) as f64 * BOARD.square_m / 2.0,
-            0.0,
-        );
         let mut poses = Vec::new();
         let mut all = Vec::new();
         while poses.len() < n {
-            let tilt = Vector3::new(
-                rng.random_range(-0.7..0.7),
-                rng.random_range(-0.7..0.7),
-                rng.random_range(-0.4..0.4),
-            );
-            let z = rng.random_range(0.5..1.2);
-            let at = Vector3::new(
-                rng.random_range(-0.35..0.35) * z,
-                rng.random_range(-0.25..0.25) * z,
-                z,
-            );
-            // The board's centre at `at`, turned by `tilt` about its centre.
-            let r = nalgebra::UnitQuaternion::from_scaled_axis(tilt);
-            let pose = Pose::from_parts((at - r * centre).into(), r);
-            let corners: Option<Vec<Vector2<f64>>> = BOARD
-                .corners()
-                .iter()
-                .map(|p| {
-                    let (u, v) = camera.project(&(pose * Point3::new(p.x, p.y, 0.0)))?;
-                    ((0.0..640.0).contains(&u) && (0.0..480.0).contains(&v)).then(|| {
-                        Vector2::new(u + noise.sample(&mut rng), v + noise.sample(&mut rng))
-                    })
-                })
-                .collect();
+            let pose = board_pose(&mut rng, (0.35, 0.25));
+            let corners = seen(camera, &pose, 480.0, &noise, &mut rng);
             if let Some(c) = corners {
                 poses.push(pose);
                 all.push(c);
@@ -544,7 +500,7 @@ mod tests {
     fn homography_maps_the_board_exactly_without_noise() {
         let camera = Intrinsics {
             distortion: Distortion::default(),
-            ..truth()
+            ..color_camera()
         };
         let (_, views) = views(&camera, 1, 0.0, 3);
         let object = BOARD.corners();
@@ -557,7 +513,7 @@ mod tests {
 
     #[test]
     fn noise_free_views_give_back_the_camera() {
-        let camera = truth();
+        let camera = color_camera();
         let (poses, views) = views(&camera, 8, 0.0, 1);
         let fit = calibrate_camera(&BOARD, &views).unwrap();
         let k = fit.intrinsics;
@@ -589,7 +545,7 @@ mod tests {
         // 20 seeds of 25 views with 0.1 px corner noise: fx, fy within 0.3 %,
         // cx, cy within 1.5 px; the errors over seeds scaled by the reported σ
         // have a mean square near 1 and nearly all lie within 3σ.
-        let camera = truth();
+        let camera = color_camera();
         let noise = 0.1;
         let truth_values = [camera.fx, camera.fy, camera.cx, camera.cy];
         let seeds = 20;
@@ -635,7 +591,7 @@ mod tests {
 
     #[test]
     fn too_few_views_or_a_wrong_corner_count_is_refused() {
-        let (_, mut views) = views(&truth(), 3, 0.1, 7);
+        let (_, mut views) = views(&color_camera(), 3, 0.1, 7);
         assert_eq!(
             calibrate_camera(&BOARD, &views[..2]).unwrap_err(),
             FitError::TooFewViews { views: 2 }
@@ -659,7 +615,7 @@ mod tests {
 
     #[test]
     fn one_pose_seen_three_times_is_degenerate_not_a_guess() {
-        let (_, views) = views(&truth(), 1, 0.0, 11);
+        let (_, views) = views(&color_camera(), 1, 0.0, 11);
         let same = vec![views[0].clone(), views[0].clone(), views[0].clone()];
         assert_eq!(
             calibrate_camera(&BOARD, &same).unwrap_err(),
