@@ -12,8 +12,12 @@
 //! OpenCV's `stereoCalibrate` without `CALIB_FIX_INTRINSIC`, with the views
 //! of one camera added.
 //!
-//! The covariance is `s²·(JᵀJ)⁻¹` with one `s²` for both cameras' corners;
-//! the uncertainty of ω, φ, κ is carried from the rotation vector's through
+//! The two cameras' corners are not equally precise (a dim, speckled IR
+//! image gives corners several times noisier than the colour image's), so
+//! each camera's residuals are weighted by the inverse of the noise its own
+//! calibration left, `σ̂ = sqrt(Σe² / redundancy)`: the covariance
+//! `s²·(JᵀJ)⁻¹` of the weighted problem (s² near 1) is then honest for both
+//! cameras, as one common `s²` would not be. The uncertainty of ω, φ, κ is carried from the rotation vector's through
 //! the Jacobian of the angles.
 
 use nalgebra::{DVector, Point2, Rotation3, UnitQuaternion, Vector2, Vector3};
@@ -82,6 +86,10 @@ pub struct StereoFit {
     pub pairs: usize,
     /// Reprojection RMS of every corner of the joint adjustment, pixels.
     pub rms_px: f64,
+    /// The same per camera: colour, IR.
+    pub camera_rms_px: [f64; 2],
+    /// The board's pose in the IR camera in each view (`ir_from_board`).
+    pub ir_from_board: Vec<Pose>,
     /// The same per view and camera, `None` where a camera did not see it.
     pub view_rms_px: Vec<[Option<f64>; 2]>,
     pub iterations: usize,
@@ -162,9 +170,16 @@ pub fn calibrate_stereo(board: &Board, views: &[StereoView]) -> Result<StereoFit
             c.into_iter().chain(i)
         })
         .collect();
+    let noise = |fit: &CameraFit| {
+        let corners = fit.view_rms_px.len() * object.len();
+        let redundancy = (2 * corners).saturating_sub(INTRINSIC_PARAMS + 6 * fit.view_rms_px.len());
+        let sum = fit.rms_px * fit.rms_px * corners as f64;
+        (sum / redundancy.max(1) as f64).sqrt().max(1e-6)
+    };
     let problem = Joint {
         object: &object,
         observations: &observations,
+        weight: [1.0 / noise(&color_alone), 1.0 / noise(&ir_alone)],
     };
     let solution = levenberg_marquardt(&problem, x, 200);
     let x = &solution.x;
@@ -206,11 +221,21 @@ pub fn calibrate_stereo(board: &Board, views: &[StereoView]) -> Result<StereoFit
             extrinsic_sigma[3 + k] = c[(t, t)].max(0.0).sqrt();
         }
     }
+    // Reprojection errors in pixels: the weights taken back out.
     let mut view_rms_px = vec![[None, None]; views.len()];
+    let mut camera_sum = [0.0; 2];
+    let mut camera_count = [0usize; 2];
     for (o, s) in observations.iter().zip(&squares) {
         let slot = usize::from(o.camera == Camera::Ir);
-        view_rms_px[o.view][slot] = Some((s / object.len() as f64).sqrt());
+        let pixels = s / (problem.weight[slot] * problem.weight[slot]);
+        view_rms_px[o.view][slot] = Some((pixels / object.len() as f64).sqrt());
+        camera_sum[slot] += pixels;
+        camera_count[slot] += object.len();
     }
+    let camera_rms_px = [0, 1].map(|k| (camera_sum[k] / camera_count[k].max(1) as f64).sqrt());
+    let ir_from_board = (0..views.len())
+        .map(|k| pose_of(x, POSES_AT + 6 * k))
+        .collect();
     Ok(StereoFit {
         color: intrinsics_of(x, COLOR_AT),
         color_sigma: sigma_at(COLOR_AT),
@@ -219,7 +244,10 @@ pub fn calibrate_stereo(board: &Board, views: &[StereoView]) -> Result<StereoFit
         color_from_depth,
         color_from_depth_sigma: extrinsic_sigma,
         pairs: estimates.len(),
-        rms_px: (total / (observations.len() * object.len()) as f64).sqrt(),
+        rms_px: ((camera_sum[0] + camera_sum[1]) / (observations.len() * object.len()) as f64)
+            .sqrt(),
+        camera_rms_px,
+        ir_from_board,
         view_rms_px,
         iterations: solution.iterations,
         color_alone,
@@ -256,6 +284,8 @@ struct Observation<'a> {
 struct Joint<'a> {
     object: &'a [Point2<f64>],
     observations: &'a [Observation<'a>],
+    /// Residual weights, colour and IR: 1 / each camera's corner noise.
+    weight: [f64; 2],
 }
 
 impl Blocks for Joint<'_> {
@@ -288,6 +318,10 @@ impl Blocks for Joint<'_> {
             Camera::Ir => (intrinsics_of(x, IR_AT), ir_from_board),
         };
         reproject(&camera, &camera_from_board, self.object, o.corners, out);
+        let w = self.weight[usize::from(o.camera == Camera::Ir)];
+        for r in out.iter_mut() {
+            *r *= w;
+        }
     }
 }
 
