@@ -531,10 +531,6 @@ mod tests {
         let fit = fit(&views(8, 5)).unwrap();
         let m = fit.model;
         let t = truth();
-        eprintln!(
-            "TMP {m:?} ± {} {} offset {:?} samples {} rejected {}",
-            fit.c2_sigma, fit.c3_sigma, fit.depth_offset_px, fit.samples, fit.rejected
-        );
         // Depth from the fitted model within 1 cm at 2 m (and 2 mm at 1 m).
         for (z, tolerance) in [(2.0, 0.01), (1.0, 0.002)] {
             let raw = t.disparity_of_depth(z);
