@@ -10,8 +10,10 @@
 //! Every value is validated once, when the file is loaded; an error names the
 //! file and the key.
 
+pub mod board;
 pub mod disparity;
 mod lm;
+pub mod render;
 pub mod stereo;
 #[cfg(test)]
 mod testkit;
@@ -33,8 +35,16 @@ pub const RAW_DISPARITY_NO_DATA: u16 = 2047;
 #[derive(Debug, Clone, PartialEq, Serialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum CalibrationOrigin {
-    File { path: PathBuf },
-    BuiltIn { name: String },
+    File {
+        path: PathBuf,
+    },
+    BuiltIn {
+        name: String,
+    },
+    /// Made by `kinectd calibrate` from a calibration-views directory.
+    Calibrated {
+        views: PathBuf,
+    },
 }
 
 impl fmt::Display for CalibrationOrigin {
@@ -42,6 +52,9 @@ impl fmt::Display for CalibrationOrigin {
         match self {
             CalibrationOrigin::File { path } => write!(f, "{}", path.display()),
             CalibrationOrigin::BuiltIn { name } => write!(f, "built-in {name} defaults"),
+            CalibrationOrigin::Calibrated { views } => {
+                write!(f, "kinectd calibrate of {}", views.display())
+            }
         }
     }
 }
