@@ -83,6 +83,21 @@ pub fn run(command: Command) -> Result<(), AppError> {
             config.as_deref(),
         ),
         Command::Devices => devices(),
+        Command::Calibrate {
+            dir,
+            board,
+            square_mm,
+            out,
+        } => {
+            let board = crate::calibration::zhang::Board {
+                cols: board.0,
+                rows: board.1,
+                square_m: square_mm / 1000.0,
+            };
+            let report = crate::calibration::calibrate::calibrate(&dir, &board, &out)?;
+            print!("{}", crate::calibration::calibrate::summary(&report));
+            Ok(())
+        }
         Command::Run { config } => {
             let loaded = load_config(config.as_deref())?;
             crate::daemon::control::run(loaded, config)

@@ -73,6 +73,21 @@ pub enum Command {
     },
     /// List the connected Kinects: index, serial, which subdevices open.
     Devices,
+    /// Checkerboard calibration from a calibration-views directory
+    /// (DIR/color, DIR/ir, DIR/depth, views paired by file stem): writes
+    /// FILE (calibration.toml) and FILE's stem + .json beside it.
+    Calibrate {
+        dir: PathBuf,
+        /// Inner corners of the board, COLSxROWS (e.g. 9x6); COLS and ROWS must differ.
+        #[arg(long, value_parser = parse_board)]
+        board: (usize, usize),
+        /// Side of one square, millimetres.
+        #[arg(long, value_parser = parse_square)]
+        square_mm: f64,
+        /// The calibration file to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// The service: wait for a Kinect, run sessions on command, survive unplugging.
     Run {
         #[arg(long)]
@@ -142,4 +157,36 @@ pub struct ClientArgs {
 
 fn parse_video(text: &str) -> Result<crate::source::acquisition::VideoMode, String> {
     crate::source::acquisition::VideoMode::try_from(text.to_owned())
+}
+
+/// `COLSxROWS` inner corners.
+fn parse_board(text: &str) -> Result<(usize, usize), String> {
+    let bad = || format!("`{text}` is not COLSxROWS inner corners, e.g. 9x6");
+    let (c, r) = text.split_once(['x', 'X', '×']).ok_or_else(bad)?;
+    let (c, r): (usize, usize) = (
+        c.trim().parse().map_err(|_| bad())?,
+        r.trim().parse().map_err(|_| bad())?,
+    );
+    if c < 3 || r < 3 {
+        return Err(format!(
+            "a {c}×{r} board is too small: at least 3×3 inner corners"
+        ));
+    }
+    if c == r {
+        return Err(format!(
+            "a {c}×{r} board looks the same turned by 90°, so its corners cannot be ordered: use a board whose sides differ (e.g. {c}x{})",
+            r - 1
+        ));
+    }
+    Ok((c, r))
+}
+
+/// A square's side in millimetres.
+fn parse_square(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 && v <= 1000.0 => Ok(v),
+        _ => Err(format!(
+            "`{text}` is not a square side in millimetres (0 < S ≤ 1000)"
+        )),
+    }
 }

@@ -3,6 +3,8 @@
 use std::path::PathBuf;
 
 use crate::adjust::{self, PostSessionError};
+use crate::calibration::calibrate::CalibrateError;
+use crate::calibration::views::ViewsError;
 use crate::calibration::CalibrationError;
 use crate::config::ConfigError;
 use crate::eval::EvalError;
@@ -22,6 +24,8 @@ pub enum AppError {
     Config(#[from] ConfigError),
     #[error(transparent)]
     Calibration(#[from] CalibrationError),
+    #[error(transparent)]
+    Calibrate(#[from] CalibrateError),
     #[error(transparent)]
     Source(#[from] SourceError),
     #[error(transparent)]
@@ -72,6 +76,9 @@ impl AppError {
             AppError::Usage(_) | AppError::Config(_) => 64,
             AppError::Calibration(CalibrationError::Read { .. }) => 66,
             AppError::Calibration(_) => 64,
+            AppError::Calibrate(CalibrateError::Views(ViewsError::Read { .. })) => 66,
+            AppError::Calibrate(CalibrateError::Write(_)) => 73,
+            AppError::Calibrate(_) => 65,
             AppError::Source(SourceError::Io { .. })
             | AppError::Trajectory(TrajectoryError::Read { .. }) => 66,
             AppError::Source(_)

@@ -11,12 +11,14 @@
 //! file and the key.
 
 pub mod board;
+pub mod calibrate;
 pub mod disparity;
 mod lm;
 pub mod render;
 pub mod stereo;
 #[cfg(test)]
 mod testkit;
+pub mod views;
 pub mod zhang;
 
 use std::fmt;

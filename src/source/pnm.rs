@@ -275,6 +275,62 @@ pub fn read_disparity_pgm(path: &Path) -> Result<(DepthImage, ByteOrder), PnmErr
     decode_disparity_pgm(&read_file(path)?, path)
 }
 
+/// A grey image from a PGM: its size and samples, and the largest value
+/// the header allows.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GreyPgm {
+    pub width: usize,
+    pub height: usize,
+    pub maxval: u32,
+    pub data: Vec<u16>,
+}
+
+/// Decodes a grey PGM (`P5`) with 8- or 16-bit samples, such as an IR view.
+/// 16-bit samples are read in the byte order that gives the smaller largest
+/// value: an IR image holds 10 bits, which the other order spreads over all
+/// 16 (fakenect writes little-endian, the PGM specification big-endian).
+pub fn decode_grey_pgm(bytes: &[u8], path: &Path) -> Result<GreyPgm, PnmError> {
+    let h = parse_header(bytes, path)?;
+    if &h.magic != b"P5" {
+        return Err(format_err(
+            path,
+            0,
+            "expected a grey PGM (`P5`), found a PPM (`P6`)",
+        ));
+    }
+    let wide = h.maxval > 255;
+    check_length(bytes, &h, if wide { 2 } else { 1 }, path)?;
+    let n = h.width * h.height;
+    let raw = &bytes[h.data_offset..];
+    let data = if wide {
+        let pairs = raw[..2 * n].chunks_exact(2);
+        let little: Vec<u16> = pairs
+            .clone()
+            .map(|c| u16::from_le_bytes([c[0], c[1]]))
+            .collect();
+        let big: Vec<u16> = pairs.map(|c| u16::from_be_bytes([c[0], c[1]])).collect();
+        let max = |v: &[u16]| v.iter().copied().max().unwrap_or(0);
+        if max(&little) <= max(&big) {
+            little
+        } else {
+            big
+        }
+    } else {
+        raw[..n].iter().map(|b| u16::from(*b)).collect()
+    };
+    Ok(GreyPgm {
+        width: h.width,
+        height: h.height,
+        maxval: h.maxval,
+        data,
+    })
+}
+
+/// Reads a grey PGM file ([`decode_grey_pgm`]).
+pub fn read_grey_pgm(path: &Path) -> Result<GreyPgm, PnmError> {
+    decode_grey_pgm(&read_file(path)?, path)
+}
+
 /// Encodes an RGB PPM exactly as fakenect-record does.
 pub fn encode_ppm(image: &RgbImage) -> Vec<u8> {
     let mut out = format!("P6 {} {} 255\n", image.width, image.height).into_bytes();

@@ -151,6 +151,25 @@ pub fn read_rgb_image(path: &Path) -> Result<RgbImage, String> {
     })
 }
 
+/// Reads a grey image (PNG, 8- or 16-bit) as 16-bit samples, with the
+/// largest value its depth allows.
+pub fn read_grey_image(path: &Path) -> Result<(usize, usize, u32, Vec<u16>), String> {
+    let img = decode(path)?;
+    let maxval = match img.color().bits_per_pixel() / u16::from(img.color().channel_count()) {
+        16 => 65535,
+        _ => 255,
+    };
+    let img = if maxval == 255 {
+        let g = img.to_luma8();
+        let (w, h) = g.dimensions();
+        image::ImageBuffer::from_fn(w, h, |x, y| image::Luma([u16::from(g.get_pixel(x, y)[0])]))
+    } else {
+        img.to_luma16()
+    };
+    let (w, h) = img.dimensions();
+    Ok((w as usize, h as usize, maxval, img.into_raw()))
+}
+
 /// Reads a 16-bit depth PNG in units of `1/per_metre` m.
 pub fn read_depth_png(path: &Path, per_metre: f64) -> Result<DepthImage, String> {
     match decode(path)? {

@@ -1,0 +1,758 @@
+//! `kinectd calibrate`: a calibration-views directory ([`super::views`]) to
+//! a `calibration.toml`, a `.json` beside it with every parameter's
+//! standard deviation and every view's fate, and a summary like the paper's
+//! Table 1.
+//!
+//! The board is found in each colour and IR view ([`super::board`]); views
+//! where it is not found completely are reported and left out. Both cameras
+//! and the pair are adjusted together when both folders exist
+//! ([`super::stereo`]), a camera alone otherwise ([`super::zhang`]); the
+//! disparity normalisation and the depth image's offset come from the depth
+//! views with the IR poses ([`super::disparity`]), the offset folded into the
+//! depth camera's principal point. What was not calibrated keeps the Kinect
+//! defaults, and the summary and the `.json` say so.
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::Vector2;
+use serde::Serialize;
+
+use super::board::{find_corners, Grey};
+use super::disparity::{fit_disparity, DisparityFit, DisparityView};
+use super::stereo::{calibrate_stereo, StereoFit, StereoView};
+use super::views::{read_color, read_depth, read_ir, Stream, ViewsDir, ViewsError};
+use super::zhang::{calibrate_camera, Board, CameraFit, INTRINSIC_NAMES, INTRINSIC_PARAMS};
+use super::{Calibration, CalibrationOrigin};
+use crate::frame::DepthImage;
+use crate::geometry::camera::Intrinsics;
+use crate::geometry::se3::opk_from_rotation;
+use crate::geometry::Pose;
+use crate::source::pnm;
+
+/// Why no calibration was written.
+#[derive(Debug, thiserror::Error)]
+pub enum CalibrateError {
+    #[error(transparent)]
+    Views(#[from] ViewsError),
+    #[error("{} views: {reason}", dir.display())]
+    Fit { dir: PathBuf, reason: String },
+    #[error(
+        "the calibration from {} came out implausible: {reason} (is --square-mm right, and the board flat?)",
+        dir.display()
+    )]
+    Implausible { dir: PathBuf, reason: String },
+    #[error(transparent)]
+    Write(#[from] pnm::PnmError),
+}
+
+/// A parameter and its standard deviation (`null` where the adjustment
+/// could not give one).
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Param {
+    pub value: f64,
+    pub sigma: Option<f64>,
+}
+
+impl Param {
+    fn new(value: f64, sigma: f64) -> Self {
+        Self {
+            value,
+            sigma: sigma.is_finite().then_some(sigma),
+        }
+    }
+}
+
+/// Named parameters, kept in their order (a JSON object).
+#[derive(Debug, Clone, Default)]
+pub struct Parameters(pub Vec<(String, Param)>);
+
+impl Serialize for Parameters {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeMap;
+        let mut map = serializer.serialize_map(Some(self.0.len()))?;
+        for (name, p) in &self.0 {
+            map.serialize_entry(name, p)?;
+        }
+        map.end()
+    }
+}
+
+/// One camera's part of the report.
+#[derive(Debug, Clone, Serialize)]
+pub struct CameraReport {
+    pub calibrated: bool,
+    /// Why not, when not (the defaults were kept).
+    pub not_calibrated: Option<String>,
+    pub views_used: usize,
+    pub views_rejected: usize,
+    /// fx, fy, cx, cy (pixels), k1, k2, p1, p2, k3, in that order.
+    pub parameters: Parameters,
+    /// Reprojection RMS of this camera's corners, pixels.
+    pub rms_px: Option<f64>,
+}
+
+/// The pair: `X_color = R·X_depth + t`, `R = Rz(κ)·Ry(φ)·Rx(ω)`.
+#[derive(Debug, Clone, Serialize)]
+pub struct StereoReport {
+    pub pairs: usize,
+    pub omega_rad: Param,
+    pub phi_rad: Param,
+    pub kappa_rad: Param,
+    pub tx_m: Param,
+    pub ty_m: Param,
+    pub tz_m: Param,
+    /// Reprojection RMS of both cameras' corners in the joint adjustment.
+    pub rms_px: f64,
+}
+
+/// Eq. 14 and the depth image's offset from the IR image.
+#[derive(Debug, Clone, Serialize)]
+pub struct DisparityReport {
+    pub fitted: bool,
+    pub not_fitted: Option<String>,
+    pub c2: Option<Param>,
+    pub c3: Option<Param>,
+    /// σ of d' (the fit's residual standard deviation), disparity units.
+    pub sigma_d: Option<f64>,
+    /// Depth pixel (u, v) sees IR pixel (u + du, v + dv).
+    pub depth_offset_px: Option<[Param; 2]>,
+    pub views_used: usize,
+    pub samples: usize,
+    pub samples_rejected: usize,
+    pub depth_range_m: Option<[f64; 2]>,
+}
+
+/// What became of one stream of one view.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "status", rename_all = "snake_case")]
+pub enum StreamStatus {
+    Absent,
+    /// Used; `rms` is the view's residual RMS, pixels for the cameras and
+    /// disparity units for depth.
+    Used {
+        rms: Option<f64>,
+    },
+    Rejected {
+        reason: String,
+    },
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ViewReport {
+    pub stem: String,
+    pub color: StreamStatus,
+    pub ir: StreamStatus,
+    pub depth: StreamStatus,
+}
+
+/// Everything `kinectd calibrate` found; the `.json` beside the calibration.
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    pub views_dir: PathBuf,
+    pub calibration_file: PathBuf,
+    pub board_cols: usize,
+    pub board_rows: usize,
+    pub square_mm: f64,
+    pub color: CameraReport,
+    pub ir: CameraReport,
+    pub stereo: Option<StereoReport>,
+    pub disparity: DisparityReport,
+    pub views: Vec<ViewReport>,
+}
+
+/// One view's board corners per camera, or what stopped them.
+#[derive(Debug, Clone)]
+enum Corners {
+    Absent,
+    Found(Vec<Vector2<f64>>),
+    Rejected(String),
+}
+
+impl Corners {
+    fn found(&self) -> Option<&Vec<Vector2<f64>>> {
+        match self {
+            Corners::Found(c) => Some(c),
+            _ => None,
+        }
+    }
+}
+
+/// Reads `path` with `read` and finds the board in it, checking the image
+/// has the stream's `size`.
+fn detect(
+    path: Option<&Path>,
+    read: fn(&Path) -> Result<Grey, String>,
+    size: (usize, usize),
+    board: &Board,
+) -> Corners {
+    let Some(path) = path else {
+        return Corners::Absent;
+    };
+    let image = match read(path) {
+        Ok(i) => i,
+        Err(e) => return Corners::Rejected(e),
+    };
+    if (image.width, image.height) != size {
+        return Corners::Rejected(format!(
+            "{} is {}×{}; the stream's views are {}×{}",
+            path.display(),
+            image.width,
+            image.height,
+            size.0,
+            size.1
+        ));
+    }
+    match find_corners(&image, board) {
+        Ok(c) => Corners::Found(c),
+        Err(e) => Corners::Rejected(e.to_string()),
+    }
+}
+
+/// The colour and IR corners of every view, found on all cores.
+fn detect_all(listing: &ViewsDir, board: &Board) -> Vec<[Corners; 2]> {
+    // Each stream's size: its first view's (the contract's 640×480 and
+    // 640×488 for the Kinect; other sensors differ).
+    let size_of = |stream: Stream, read: fn(&Path) -> Result<Grey, String>| {
+        listing
+            .views
+            .iter()
+            .filter_map(|v| v.file(stream))
+            .find_map(|p| read(p).ok())
+            .map_or((0, 0), |g| (g.width, g.height))
+    };
+    let sizes = [
+        size_of(Stream::Color, read_color),
+        size_of(Stream::Ir, read_ir),
+    ];
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(4);
+    let mut results: Vec<(usize, [Corners; 2])> = std::thread::scope(|scope| {
+        let workers: Vec<_> = (0..threads)
+            .map(|_| {
+                scope.spawn(|| {
+                    let mut out = Vec::new();
+                    loop {
+                        let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        let Some(view) = listing.views.get(k) else {
+                            break;
+                        };
+                        out.push((
+                            k,
+                            [
+                                detect(view.color.as_deref(), read_color, sizes[0], board),
+                                detect(view.ir.as_deref(), read_ir, sizes[1], board),
+                            ],
+                        ));
+                    }
+                    out
+                })
+            })
+            .collect();
+        workers
+            .into_iter()
+            .flat_map(|w| w.join().unwrap_or_default())
+            .collect()
+    });
+    results.sort_by_key(|(k, _)| *k);
+    results.into_iter().map(|(_, c)| c).collect()
+}
+
+fn parameters(camera: &Intrinsics, sigma: &[f64; INTRINSIC_PARAMS]) -> Parameters {
+    let d = camera.distortion.to_opencv();
+    let values = [
+        camera.fx, camera.fy, camera.cx, camera.cy, d[0], d[1], d[2], d[3], d[4],
+    ];
+    Parameters(
+        INTRINSIC_NAMES
+            .iter()
+            .zip(values)
+            .zip(sigma)
+            .map(|((n, v), s)| ((*n).to_owned(), Param::new(v, *s)))
+            .collect(),
+    )
+}
+
+fn not_calibrated(reason: impl Into<String>, used: usize, rejected: usize) -> CameraReport {
+    CameraReport {
+        calibrated: false,
+        not_calibrated: Some(reason.into()),
+        views_used: used,
+        views_rejected: rejected,
+        parameters: Parameters::default(),
+        rms_px: None,
+    }
+}
+
+/// The fitted cameras: intrinsics and σ of each, the pair, and the IR
+/// board pose and per-camera RMS of each view.
+struct Fitted {
+    color: Option<(Intrinsics, [f64; INTRINSIC_PARAMS], f64)>,
+    ir: Option<(Intrinsics, [f64; INTRINSIC_PARAMS], f64)>,
+    stereo: Option<StereoFit>,
+    ir_from_board: Vec<Option<Pose>>,
+    view_rms: Vec<[Option<f64>; 2]>,
+}
+
+fn fit_cameras(
+    listing: &ViewsDir,
+    corners: &[[Corners; 2]],
+    board: &Board,
+) -> Result<Fitted, String> {
+    let n = corners.len();
+    let mut fitted = Fitted {
+        color: None,
+        ir: None,
+        stereo: None,
+        ir_from_board: vec![None; n],
+        view_rms: vec![[None, None]; n],
+    };
+    let alone = |slot: usize| -> Result<(Vec<usize>, CameraFit), String> {
+        let used: Vec<usize> = (0..n)
+            .filter(|k| corners[*k][slot].found().is_some())
+            .collect();
+        let views: Vec<Vec<Vector2<f64>>> = used
+            .iter()
+            .filter_map(|k| corners[*k][slot].found().cloned())
+            .collect();
+        let camera = if slot == 0 { "colour" } else { "IR" };
+        calibrate_camera(board, &views)
+            .map(|fit| (used, fit))
+            .map_err(|e| format!("the {camera} camera: {e}"))
+    };
+    match (listing.has(Stream::Color), listing.has(Stream::Ir)) {
+        (true, true) => {
+            let used: Vec<usize> = (0..n)
+                .filter(|k| corners[*k].iter().any(|c| c.found().is_some()))
+                .collect();
+            let views: Vec<StereoView> = used
+                .iter()
+                .map(|k| StereoView {
+                    color: corners[*k][0].found().cloned(),
+                    ir: corners[*k][1].found().cloned(),
+                })
+                .collect();
+            let fit = calibrate_stereo(board, &views).map_err(|e| e.to_string())?;
+            for (j, k) in used.iter().enumerate() {
+                fitted.view_rms[*k] = fit.view_rms_px[j];
+                if views[j].ir.is_some() {
+                    fitted.ir_from_board[*k] = Some(fit.ir_from_board[j]);
+                }
+            }
+            fitted.color = Some((fit.color, fit.color_sigma, fit.camera_rms_px[0]));
+            fitted.ir = Some((fit.ir, fit.ir_sigma, fit.camera_rms_px[1]));
+            fitted.stereo = Some(fit);
+        }
+        (color, _) => {
+            let slot = usize::from(!color);
+            let (used, fit) = alone(slot)?;
+            for (j, k) in used.iter().enumerate() {
+                fitted.view_rms[*k][slot] = Some(fit.view_rms_px[j]);
+                if slot == 1 {
+                    fitted.ir_from_board[*k] = Some(fit.board_poses[j]);
+                }
+            }
+            let result = Some((fit.intrinsics, fit.sigma, fit.rms_px));
+            if slot == 0 {
+                fitted.color = result;
+            } else {
+                fitted.ir = result;
+            }
+        }
+    }
+    Ok(fitted)
+}
+
+/// Calibrates from the views in `dir`, writes `out` and its `.json`, and
+/// returns the report.
+pub fn calibrate(dir: &Path, board: &Board, out: &Path) -> Result<Report, CalibrateError> {
+    let listing = ViewsDir::scan(dir)?;
+    let corners = detect_all(&listing, board);
+    let fitted = fit_cameras(&listing, &corners, board).map_err(|reason| CalibrateError::Fit {
+        dir: dir.to_owned(),
+        reason,
+    })?;
+
+    // The disparity views: those with an IR pose and a depth image.
+    let mut depth_status: Vec<StreamStatus> = listing
+        .views
+        .iter()
+        .map(|v| match v.depth {
+            None => StreamStatus::Absent,
+            Some(_) => StreamStatus::Rejected {
+                reason: "the board was not found in this view's IR image".into(),
+            },
+        })
+        .collect();
+    let mut images: Vec<(usize, Pose, DepthImage)> = Vec::new();
+    if fitted.ir.is_some() {
+        for (k, view) in listing.views.iter().enumerate() {
+            let (Some(path), Some(pose)) = (view.depth.as_deref(), fitted.ir_from_board[k]) else {
+                continue;
+            };
+            match read_depth(path) {
+                Ok(image) => images.push((k, pose, image)),
+                Err(reason) => depth_status[k] = StreamStatus::Rejected { reason },
+            }
+        }
+    }
+    let ir = fitted.ir.map(|(i, _, _)| i);
+    let disparity_fit: Result<DisparityFit, String> = match (&ir, listing.has(Stream::Depth)) {
+        (None, _) => Err("the IR camera was not calibrated".into()),
+        (Some(_), false) => Err("no depth/ folder".into()),
+        (Some(ir), true) => {
+            let views: Vec<DisparityView> = images
+                .iter()
+                .map(|(_, pose, image)| DisparityView {
+                    ir_from_board: *pose,
+                    width: image.width,
+                    height: image.height,
+                    disparity: &image.data,
+                })
+                .collect();
+            fit_disparity(board, ir, &views).map_err(|e| e.to_string())
+        }
+    };
+    if let Ok(fit) = &disparity_fit {
+        for ((k, _, _), rms) in images.iter().zip(&fit.view_rms) {
+            depth_status[*k] = StreamStatus::Used { rms: *rms };
+        }
+    } else if let Err(reason) = &disparity_fit {
+        for (k, _, _) in &images {
+            depth_status[*k] = StreamStatus::Rejected {
+                reason: format!("the fit failed: {reason}"),
+            };
+        }
+    }
+
+    // The calibration: what was fitted, the defaults elsewhere.
+    let mut calibration = Calibration::kinect_default();
+    if let Some((color, _, _)) = fitted.color {
+        calibration.color = color;
+    }
+    if let Some(ir) = ir {
+        let offset = disparity_fit
+            .as_ref()
+            .map_or([0.0; 2], |f| f.depth_offset_px);
+        calibration.depth = Intrinsics {
+            cx: ir.cx - offset[0],
+            cy: ir.cy - offset[1],
+            ..ir
+        };
+    }
+    if let Some(stereo) = &fitted.stereo {
+        calibration.color_from_depth = stereo.color_from_depth;
+    }
+    if let Ok(fit) = &disparity_fit {
+        calibration.disparity = fit.model;
+    }
+    calibration.origin = CalibrationOrigin::Calibrated {
+        views: dir.to_owned(),
+    };
+    let text = calibration.to_toml();
+    Calibration::from_toml_str(&text, out).map_err(|e| CalibrateError::Implausible {
+        dir: dir.to_owned(),
+        reason: e.to_string(),
+    })?;
+
+    let report = report(
+        &listing,
+        board,
+        out,
+        &corners,
+        &fitted,
+        &disparity_fit,
+        depth_status,
+    );
+    pnm::write_atomically(out, text.as_bytes())?;
+    let json = serde_json::to_string_pretty(&report).map_err(|e| pnm::PnmError::Write {
+        path: json_path(out),
+        source: std::io::Error::other(e),
+    })?;
+    pnm::write_atomically(&json_path(out), json.as_bytes())?;
+    Ok(report)
+}
+
+/// The `.json` beside calibration file `out`.
+pub fn json_path(out: &Path) -> PathBuf {
+    out.with_extension("json")
+}
+
+fn report(
+    listing: &ViewsDir,
+    board: &Board,
+    out: &Path,
+    corners: &[[Corners; 2]],
+    fitted: &Fitted,
+    disparity: &Result<DisparityFit, String>,
+    depth_status: Vec<StreamStatus>,
+) -> Report {
+    let status = |k: usize, slot: usize, calibrated: bool| match &corners[k][slot] {
+        Corners::Absent => StreamStatus::Absent,
+        Corners::Rejected(reason) => StreamStatus::Rejected {
+            reason: reason.clone(),
+        },
+        Corners::Found(_) if calibrated => StreamStatus::Used {
+            rms: fitted.view_rms[k][slot],
+        },
+        Corners::Found(_) => StreamStatus::Rejected {
+            reason: "the camera was not calibrated".into(),
+        },
+    };
+    let camera = |slot: usize, stream: Stream| {
+        let used = corners.iter().filter(|c| c[slot].found().is_some()).count();
+        let rejected = corners
+            .iter()
+            .filter(|c| matches!(c[slot], Corners::Rejected(_)))
+            .count();
+        let fit = if slot == 0 { &fitted.color } else { &fitted.ir };
+        match fit {
+            Some((i, sigma, rms)) => CameraReport {
+                calibrated: true,
+                not_calibrated: None,
+                views_used: used,
+                views_rejected: rejected,
+                parameters: parameters(i, sigma),
+                rms_px: Some(*rms),
+            },
+            None if !listing.has(stream) => not_calibrated(
+                format!(
+                    "no {}/ folder: the Kinect defaults are kept",
+                    stream.folder()
+                ),
+                0,
+                0,
+            ),
+            None => not_calibrated("the fit failed", used, rejected),
+        }
+    };
+    let stereo = fitted.stereo.as_ref().map(|s| {
+        let opk = opk_from_rotation(&s.color_from_depth.rotation.to_rotation_matrix());
+        let t = s.color_from_depth.translation.vector;
+        let sg = s.color_from_depth_sigma;
+        StereoReport {
+            pairs: s.pairs,
+            omega_rad: Param::new(opk[0], sg[0]),
+            phi_rad: Param::new(opk[1], sg[1]),
+            kappa_rad: Param::new(opk[2], sg[2]),
+            tx_m: Param::new(t.x, sg[3]),
+            ty_m: Param::new(t.y, sg[4]),
+            tz_m: Param::new(t.z, sg[5]),
+            rms_px: s.rms_px,
+        }
+    });
+    let disparity = match disparity {
+        Ok(f) => DisparityReport {
+            fitted: true,
+            not_fitted: None,
+            c2: Some(Param::new(f.model.c2, f.c2_sigma)),
+            c3: Some(Param::new(f.model.c3, f.c3_sigma)),
+            sigma_d: Some(f.model.sigma),
+            depth_offset_px: Some([
+                Param::new(f.depth_offset_px[0], f.depth_offset_sigma_px[0]),
+                Param::new(f.depth_offset_px[1], f.depth_offset_sigma_px[1]),
+            ]),
+            views_used: f.view_rms.len(),
+            samples: f.samples,
+            samples_rejected: f.rejected,
+            depth_range_m: Some(f.depth_range_m),
+        },
+        Err(reason) => DisparityReport {
+            fitted: false,
+            not_fitted: Some(format!(
+                "{reason}: the Kinect defaults of c2, c3 and σ are kept, and the depth camera is the IR camera unshifted"
+            )),
+            c2: None,
+            c3: None,
+            sigma_d: None,
+            depth_offset_px: None,
+            views_used: 0,
+            samples: 0,
+            samples_rejected: 0,
+            depth_range_m: None,
+        },
+    };
+    let views = listing
+        .views
+        .iter()
+        .enumerate()
+        .zip(depth_status)
+        .map(|((k, v), depth)| ViewReport {
+            stem: v.stem.clone(),
+            color: status(k, 0, fitted.color.is_some()),
+            ir: status(k, 1, fitted.ir.is_some()),
+            depth,
+        })
+        .collect();
+    Report {
+        views_dir: listing.dir.clone(),
+        calibration_file: out.to_owned(),
+        board_cols: board.cols,
+        board_rows: board.rows,
+        square_mm: board.square_m * 1000.0,
+        color: camera(0, Stream::Color),
+        ir: camera(1, Stream::Ir),
+        stereo,
+        disparity,
+        views,
+    }
+}
+
+fn param(p: &Param, scale: f64, digits: usize) -> String {
+    match p.sigma {
+        Some(s) => format!("{:.*} ± {:.*}", digits, p.value * scale, digits, s * scale),
+        None => format!("{:.*} ± ?", digits, p.value * scale),
+    }
+}
+
+/// The report as a table like the paper's Table 1.
+pub fn summary(r: &Report) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let count = |f: fn(&ViewReport) -> &StreamStatus, used: bool| {
+        r.views
+            .iter()
+            .filter(|v| {
+                matches!(f(v), StreamStatus::Used { .. }) == used
+                    && !matches!(f(v), StreamStatus::Absent)
+            })
+            .count()
+    };
+    let _ = writeln!(
+        s,
+        "{} views in {} ({}×{} board, {} mm squares): colour {} used, {} rejected; IR {} used, {} rejected; depth {} used, {} rejected",
+        r.views.len(),
+        r.views_dir.display(),
+        r.board_cols,
+        r.board_rows,
+        r.square_mm,
+        count(|v| &v.color, true),
+        count(|v| &v.color, false),
+        count(|v| &v.ir, true),
+        count(|v| &v.ir, false),
+        count(|v| &v.depth, true),
+        count(|v| &v.depth, false),
+    );
+    let _ = writeln!(s);
+    let _ = writeln!(
+        s,
+        "{:<18}{:>26}{:>26}",
+        "parameter", "colour (RGB)", "IR (depth)"
+    );
+    let cell = |c: &CameraReport, k: usize| {
+        c.parameters.0.get(k).map_or_else(
+            || "not calibrated".to_owned(),
+            |(_, p)| param(p, 1.0, if k < 4 { 3 } else { 5 }),
+        )
+    };
+    let units = ["px", "px", "px", "px", "", "", "", "", ""];
+    for (k, name) in INTRINSIC_NAMES.iter().enumerate() {
+        let label = if units[k].is_empty() {
+            (*name).to_owned()
+        } else {
+            format!("{name} ({})", units[k])
+        };
+        let _ = writeln!(
+            s,
+            "{label:<18}{:>26}{:>26}",
+            cell(&r.color, k),
+            cell(&r.ir, k)
+        );
+    }
+    let rms = |c: &CameraReport| c.rms_px.map_or("-".to_owned(), |v| format!("{v:.3}"));
+    let _ = writeln!(
+        s,
+        "{:<18}{:>26}{:>26}",
+        "RMS (px)",
+        rms(&r.color),
+        rms(&r.ir)
+    );
+    for c in [&r.color, &r.ir] {
+        if let Some(why) = &c.not_calibrated {
+            let name = if std::ptr::eq(c, &r.color) {
+                "colour"
+            } else {
+                "IR"
+            };
+            let _ = writeln!(s, "  the {name} camera is not calibrated: {why}");
+        }
+    }
+    let _ = writeln!(s);
+    match &r.stereo {
+        Some(st) => {
+            let deg = 180.0 / std::f64::consts::PI;
+            let _ = writeln!(
+                s,
+                "colour from depth ({} pairs, RMS {:.3} px):\n  Δω {}°  Δφ {}°  Δκ {}°\n  ΔTx {} mm  ΔTy {} mm  ΔTz {} mm",
+                st.pairs,
+                st.rms_px,
+                param(&st.omega_rad, deg, 4),
+                param(&st.phi_rad, deg, 4),
+                param(&st.kappa_rad, deg, 4),
+                param(&st.tx_m, 1000.0, 2),
+                param(&st.ty_m, 1000.0, 2),
+                param(&st.tz_m, 1000.0, 2),
+            );
+        }
+        None => {
+            let _ = writeln!(
+                s,
+                "colour from depth: not calibrated (needs both color/ and ir/): the default is kept"
+            );
+        }
+    }
+    let d = &r.disparity;
+    match (&d.c2, &d.c3, &d.depth_offset_px) {
+        (Some(c2), Some(c3), Some(off)) => {
+            let _ = writeln!(
+                s,
+                "disparity (eq. 14, {} views, {} samples, {} rejected, {:.2}–{:.2} m):\n  c2 {} m⁻¹  c3 {} m⁻¹  σ of d' {:.3}\n  depth image offset from IR: du {} px  dv {} px (folded into the depth camera's cx, cy)",
+                d.views_used,
+                d.samples,
+                d.samples_rejected,
+                d.depth_range_m.map_or(0.0, |r| r[0]),
+                d.depth_range_m.map_or(0.0, |r| r[1]),
+                param(c2, 1.0, 8),
+                param(c3, 1.0, 6),
+                d.sigma_d.unwrap_or(f64::NAN),
+                param(&off[0], 1.0, 2),
+                param(&off[1], 1.0, 2),
+            );
+        }
+        _ => {
+            let _ = writeln!(
+                s,
+                "disparity: not fitted ({})",
+                d.not_fitted.as_deref().unwrap_or("unknown")
+            );
+        }
+    }
+    let rejected: Vec<String> = r
+        .views
+        .iter()
+        .flat_map(|v| {
+            [("colour", &v.color), ("IR", &v.ir), ("depth", &v.depth)]
+                .into_iter()
+                .filter_map(move |(name, st)| match st {
+                    StreamStatus::Rejected { reason } => {
+                        Some(format!("  {} {name}: {reason}", v.stem))
+                    }
+                    _ => None,
+                })
+        })
+        .collect();
+    if !rejected.is_empty() {
+        let _ = writeln!(s, "\nviews left out:");
+        for line in rejected {
+            let _ = writeln!(s, "{line}");
+        }
+    }
+    let _ = writeln!(
+        s,
+        "\nwrote {} and {}",
+        r.calibration_file.display(),
+        json_path(&r.calibration_file).display()
+    );
+    s
+}
