@@ -89,6 +89,19 @@ pub struct CameraReport {
     pub parameters: Parameters,
     /// Reprojection RMS of this camera's corners, pixels.
     pub rms_px: Option<f64>,
+    /// When both cameras were adjusted together: this camera calibrated
+    /// alone first (Zhang's method on its own views; the start of the joint
+    /// adjustment and what a one-camera tool such as OpenCV's
+    /// `calibrateCamera` gives). The pair's views tie the two cameras'
+    /// board poses together, so the joint σ are smaller.
+    pub alone: Option<AloneReport>,
+}
+
+/// A camera calibrated alone.
+#[derive(Debug, Clone, Serialize)]
+pub struct AloneReport {
+    pub parameters: Parameters,
+    pub rms_px: f64,
 }
 
 /// The pair: `X_color = R·X_depth + t`, `R = Rz(κ)·Ry(φ)·Rx(ω)`.
@@ -282,6 +295,7 @@ fn not_calibrated(reason: impl Into<String>, used: usize, rejected: usize) -> Ca
         views_rejected: rejected,
         parameters: Parameters::default(),
         rms_px: None,
+        alone: None,
     }
 }
 
@@ -515,6 +529,17 @@ fn report(
                 views_rejected: rejected,
                 parameters: parameters(i, sigma),
                 rms_px: Some(*rms),
+                alone: fitted.stereo.as_ref().map(|s| {
+                    let fit = if slot == 0 {
+                        &s.color_alone
+                    } else {
+                        &s.ir_alone
+                    };
+                    AloneReport {
+                        parameters: parameters(&fit.intrinsics, &fit.sigma),
+                        rms_px: fit.rms_px,
+                    }
+                }),
             },
             None if !listing.has(stream) => not_calibrated(
                 format!(

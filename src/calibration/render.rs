@@ -85,6 +85,35 @@ impl Truth {
         }
     }
 
+    /// The truth in the terms of `kinectd calibrate`'s `.json`: each
+    /// camera's intrinsics, the pair's ω φ κ and t, c2, c3 and the offset.
+    pub fn to_json(&self) -> String {
+        let camera = |c: &Intrinsics| {
+            let d = c.distortion.to_opencv();
+            serde_json::json!({
+                "fx": c.fx, "fy": c.fy, "cx": c.cx, "cy": c.cy,
+                "k1": d[0], "k2": d[1], "p1": d[2], "p2": d[3], "k3": d[4],
+            })
+        };
+        let opk = crate::geometry::se3::opk_from_rotation(
+            &self.color_from_ir.rotation.to_rotation_matrix(),
+        );
+        let t = self.color_from_ir.translation.vector;
+        let value = serde_json::json!({
+            "color": camera(&self.color),
+            "ir": camera(&self.ir),
+            "stereo": {
+                "omega_rad": opk[0], "phi_rad": opk[1], "kappa_rad": opk[2],
+                "tx_m": t.x, "ty_m": t.y, "tz_m": t.z,
+            },
+            "disparity": {
+                "c2": self.disparity.c2, "c3": self.disparity.c3, "sigma_d": self.disparity.sigma,
+                "depth_offset_px": self.depth_offset_px,
+            },
+        });
+        serde_json::to_string_pretty(&value).unwrap_or_default()
+    }
+
     /// The calibration a perfect `kinectd calibrate` would write.
     pub fn calibration(&self) -> Calibration {
         Calibration {
@@ -405,7 +434,10 @@ pub fn write_views(
         )
         .map_err(|e| e.to_string())?;
     }
-    let truth = dir.join("truth.toml");
-    std::fs::write(&truth, renderer.truth.calibration().to_toml())
-        .map_err(|e| format!("cannot write {}: {e}", truth.display()))
+    let write = |name: &str, text: String| {
+        let path = dir.join(name);
+        std::fs::write(&path, text).map_err(|e| format!("cannot write {}: {e}", path.display()))
+    };
+    write("truth.toml", renderer.truth.calibration().to_toml())?;
+    write("truth.json", renderer.truth.to_json())
 }
