@@ -24,8 +24,15 @@ fn main() {
         .find(|p| p.is_file())
         .unwrap_or_else(|| PathBuf::from("/usr/include/libfreenect.h"));
     println!("cargo:rerun-if-changed={}", header.display());
-    let bindings = bindgen::Builder::default()
-        .header(header.to_string_lossy())
+    // The registration block's layout (factory calibration data) is in its
+    // own header, next to libfreenect.h.
+    let registration = header.with_file_name("libfreenect_registration.h");
+    println!("cargo:rerun-if-changed={}", registration.display());
+    let mut builder = bindgen::Builder::default().header(header.to_string_lossy());
+    if registration.is_file() {
+        builder = builder.header(registration.to_string_lossy());
+    }
+    let bindings = builder
         .clang_args(
             library
                 .include_paths

@@ -82,7 +82,7 @@ pub fn run(command: Command) -> Result<(), AppError> {
             no_register,
             config.as_deref(),
         ),
-        Command::Devices => devices(),
+        Command::Devices { calibration } => devices(calibration.as_deref()),
         Command::Calibrate {
             dir,
             board,
@@ -545,7 +545,7 @@ fn capture(
     }
 }
 
-fn devices() -> Result<(), AppError> {
+fn devices(calibration: Option<&Path>) -> Result<(), AppError> {
     let list = driver::list_devices()?;
     if list.is_empty() {
         return Err(DriverError::NoDevice { index: 0, found: 0 }.into());
@@ -580,6 +580,24 @@ fn devices() -> Result<(), AppError> {
             ),
         };
         println!("#{}  serial {serial}  {opened}", d.index);
+    }
+    if let Some(out) = calibration {
+        let (serial, data) = driver::factory_data(0)?;
+        let c = crate::calibration::factory::calibration(&data, &serial)
+            .map_err(|e| AppError::Usage(e.to_string()))?;
+        crate::source::pnm::write_atomically(out, c.to_toml().as_bytes()).map_err(|e| {
+            AppError::Output {
+                path: out.to_owned(),
+                source: std::io::Error::other(e.to_string()),
+            }
+        })?;
+        println!(
+            "wrote {} from the factory data of Kinect #0 (serial {serial}): depth camera f = {:.1} px, c2 = {:.8}, c3 = {:.6}; the colour camera keeps the Kinect defaults",
+            out.display(),
+            c.depth.fx,
+            c.disparity.c2,
+            c.disparity.c3
+        );
     }
     Ok(())
 }

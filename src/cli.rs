@@ -72,7 +72,12 @@ pub enum Command {
         config: Option<PathBuf>,
     },
     /// List the connected Kinects: index, serial, which subdevices open.
-    Devices,
+    Devices {
+        /// Also write the first Kinect's factory calibration (its depth
+        /// camera, disparity normalisation and baseline) to this calibration.toml.
+        #[arg(long)]
+        calibration: Option<PathBuf>,
+    },
     /// Checkerboard calibration from a calibration-views directory
     /// (DIR/color, DIR/ir, DIR/depth, views paired by file stem): writes
     /// FILE (calibration.toml) and FILE's stem + .json beside it.

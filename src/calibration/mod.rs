@@ -13,6 +13,7 @@
 pub mod board;
 pub mod calibrate;
 pub mod disparity;
+pub mod factory;
 mod lm;
 pub mod render;
 pub mod stereo;
@@ -47,6 +48,10 @@ pub enum CalibrationOrigin {
     Calibrated {
         views: PathBuf,
     },
+    /// From the factory data the Kinect with this serial reports.
+    Factory {
+        serial: String,
+    },
 }
 
 impl fmt::Display for CalibrationOrigin {
@@ -56,6 +61,9 @@ impl fmt::Display for CalibrationOrigin {
             CalibrationOrigin::BuiltIn { name } => write!(f, "built-in {name} defaults"),
             CalibrationOrigin::Calibrated { views } => {
                 write!(f, "kinectd calibrate of {}", views.display())
+            }
+            CalibrationOrigin::Factory { serial } => {
+                write!(f, "the factory data of Kinect {serial}")
             }
         }
     }

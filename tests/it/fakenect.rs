@@ -317,6 +317,24 @@ fn devices_lists_one_device_under_fakenect() {
 }
 
 #[test]
+fn factory_calibration_under_fakenect_says_there_is_none() {
+    // fakenect's library has no registration block: say so, write nothing.
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("factory.toml");
+    let o = under_fakenect(
+        recording(),
+        &["devices", "--calibration", out.to_str().unwrap()],
+    );
+    assert_eq!(o.status.code(), Some(69), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("freenect_copy_registration"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!out.exists());
+}
+
+#[test]
 fn without_a_kinect_devices_and_capture_say_so() {
     // No fakenect: the real libfreenect, and no sensor on this machine.
     let o = kinectd(&["devices"]);

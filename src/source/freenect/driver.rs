@@ -556,6 +556,26 @@ pub fn list_devices() -> Result<Vec<Listing>, DriverError> {
     Ok(out)
 }
 
+/// The serial and factory data of Kinect `index`.
+pub fn factory_data(index: usize) -> Result<(String, super::ffi::FactoryData), DriverError> {
+    let ctx = Context::new()?;
+    let serial = ctx
+        .serials()
+        .ok()
+        .and_then(|s| s.get(index).cloned())
+        .filter(|s| !s.is_empty())
+        .unwrap_or_else(|| format!("#{index}"));
+    ctx.select_subdevices(Subdevices {
+        motor: false,
+        camera: true,
+        audio: false,
+    });
+    let dev = ctx.open(index)?;
+    let data = ctx.factory_data(&dev)?;
+    drop(dev);
+    Ok((serial, data))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -180,6 +180,25 @@ type ListAttributes = unsafe extern "C" fn(
 type FreeAttributes = unsafe extern "C" fn(*mut sys::freenect_device_attributes);
 type EnabledSubdevices =
     unsafe extern "C" fn(*mut sys::freenect_context) -> sys::freenect_device_flags;
+type CopyRegistration =
+    unsafe extern "C" fn(*mut sys::freenect_device) -> sys::freenect_registration;
+type DestroyRegistration = unsafe extern "C" fn(*mut sys::freenect_registration) -> c_int;
+
+/// The factory calibration a Kinect reports (libfreenect_registration.h's
+/// zero-plane block and constant shift), in libfreenect's units.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FactoryData {
+    /// Distance between the IR camera and the IR emitter, cm.
+    pub dcmos_emitter_dist_cm: f64,
+    /// Distance between the IR camera and the RGB camera, cm.
+    pub dcmos_rcmos_dist_cm: f64,
+    /// Distance of the reference (zero) plane, mm.
+    pub reference_distance_mm: f64,
+    /// Size of one pixel on the zero plane at 1280×1024, mm.
+    pub reference_pixel_size_mm: f64,
+    /// The raw disparity's constant shift.
+    pub const_shift: f64,
+}
 
 impl Optional {
     fn load() -> Self {
@@ -250,6 +269,28 @@ impl Context {
             optional: Optional::load(),
             _not_send: PhantomData,
         })
+    }
+
+    /// The factory calibration of an open device (`freenect_copy_registration`,
+    /// which fakenect's library lacks).
+    pub fn factory_data(&self, device: &Device<'_>) -> Result<FactoryData, FreenectError> {
+        let copy: CopyRegistration = self.optional.get("freenect_copy_registration")?;
+        let destroy: DestroyRegistration = self.optional.get("freenect_destroy_registration")?;
+        // SAFETY: the device is live; copy returns the registration by value
+        // with three tables libfreenect allocated, which destroy frees once.
+        unsafe {
+            let mut reg = copy(device.ptr.as_ptr());
+            let z = reg.zero_plane_info;
+            let data = FactoryData {
+                dcmos_emitter_dist_cm: f64::from(z.dcmos_emitter_dist),
+                dcmos_rcmos_dist_cm: f64::from(z.dcmos_rcmos_dist),
+                reference_distance_mm: f64::from(z.reference_distance),
+                reference_pixel_size_mm: f64::from(z.reference_pixel_size),
+                const_shift: reg.const_shift,
+            };
+            destroy(&mut reg);
+            Ok(data)
+        }
     }
 
     /// Number of Kinects libfreenect sees.
