@@ -411,6 +411,12 @@ fn run_driver(
         VideoMode::Rgb => VideoFormat::Rgb,
         VideoMode::Ir => VideoFormat::Ir8,
     };
+    if format == VideoFormat::Ir8 && ctx.is_fakenect() {
+        // fakenect asserts (and so aborts the process) on any video mode
+        // but RGB.
+        let _ = ready.send(Err(FreenectError::FakenectRgbOnly.into()));
+        return;
+    }
     let modes = FrameMode::depth_11bit()
         .ok_or(FreenectError::NoMode("11-bit depth"))
         .and_then(|d| {

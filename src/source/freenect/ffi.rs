@@ -41,6 +41,10 @@ pub enum FreenectError {
     NoMode(&'static str),
     #[error("this libfreenect build has no {0} (fakenect's library lacks it)")]
     Missing(&'static str),
+    #[error(
+        "this libfreenect is fakenect's, which replays RGB video only: IR needs a real Kinect"
+    )]
+    FakenectRgbOnly,
 }
 
 /// A depth or video stream, for callbacks.
@@ -291,6 +295,14 @@ impl Context {
             destroy(&mut reg);
             Ok(data)
         }
+    }
+
+    /// Whether this is fakenect's library (it lacks the device-attribute
+    /// functions every libfreenect since 0.2 has).
+    pub fn is_fakenect(&self) -> bool {
+        self.optional
+            .get::<ListAttributes>("freenect_list_device_attributes")
+            .is_err()
     }
 
     /// Number of Kinects libfreenect sees.
