@@ -68,14 +68,22 @@ pub fn run(command: Command) -> Result<(), AppError> {
             close,
         } => adjust_dir(&dir, calibration.as_deref(), config.as_deref(), &close),
         Command::Capture {
+            calibration_views: Some(dir),
+            board,
+            views,
+            config,
+            ..
+        } => capture_calibration_views(&dir, board, views, config.as_deref()),
+        Command::Capture {
             out,
             calibration,
             frames,
             seconds,
             no_register,
             config,
+            ..
         } => capture(
-            &out,
+            &out.ok_or_else(|| AppError::Usage("capture needs --out DIR".into()))?,
             calibration.as_deref(),
             frames,
             seconds,
@@ -448,6 +456,63 @@ fn adjust_dir(
     Ok(())
 }
 
+fn capture_calibration_views(
+    dir: &Path,
+    board: Option<(usize, usize)>,
+    views: usize,
+    config: Option<&Path>,
+) -> Result<(), AppError> {
+    use crate::calibration::capture::{capture_views, CaptureOptions};
+    let config = load_config(config)?;
+    let (cols, rows) = board
+        .ok_or_else(|| AppError::Usage("--calibration-views needs --board COLSxROWS".into()))?;
+    if views == 0 {
+        return Err(AppError::Usage("--views must be at least 1".into()));
+    }
+    let board = crate::calibration::zhang::Board {
+        cols,
+        rows,
+        // Detection does not need the square's size; `kinectd calibrate` does.
+        square_m: 1.0,
+    };
+    let mut open = |mode| -> Result<Box<dyn FrameSource>, String> {
+        let acquisition = crate::source::acquisition::AcquisitionConfig {
+            video: mode,
+            ..config.acquisition.clone()
+        };
+        FreenectSource::open(&acquisition)
+            .map(|s| Box::new(s) as Box<dyn FrameSource>)
+            .map_err(|e| e.to_string())
+    };
+    println!(
+        "kinectd capture: {views} calibration views of a {cols}×{rows} board into {}; Ctrl-C to stop",
+        dir.display()
+    );
+    let stop = shutdown_flag();
+    let summary = capture_views(
+        &mut open,
+        dir,
+        &CaptureOptions::new(board, views),
+        &stop,
+        &mut |line| println!("{line}"),
+    )?;
+    println!(
+        "{} views in {} ({} not kept); next: kinectd calibrate {} --board {cols}x{rows} --square-mm S --out calibration.toml",
+        summary.views,
+        dir.display(),
+        summary.discarded.len(),
+        dir.display()
+    );
+    match summary.ended {
+        Some(reason) => Err(AppError::ViewsEnded {
+            views: summary.views,
+            reason,
+            dir: dir.to_owned(),
+        }),
+        None => Ok(()),
+    }
+}
+
 fn capture(
     out_dir: &Path,
     calibration: Option<&Path>,
@@ -468,7 +533,7 @@ fn capture(
     let calibration = match calibration {
         Some(p) => Calibration::load(p)?,
         None => {
-            warn!("no --calibration given: using the Kinect v1 defaults (the device's factory calibration is not read yet)");
+            warn!("no --calibration given: using the Kinect v1 defaults (`kinectd devices --calibration FILE` writes this Kinect's factory calibration, `kinectd calibrate` a measured one)");
             Calibration::kinect_default()
         }
     };

@@ -54,8 +54,20 @@ pub enum Command {
     /// Live: open the Kinect, record and register until Ctrl-C or a limit.
     Capture {
         /// Session directory (must not hold a recording yet).
-        #[arg(long)]
-        out: PathBuf,
+        #[arg(long, required_unless_present = "calibration_views")]
+        out: Option<PathBuf>,
+        /// Instead of a session: capture checkerboard views for `kinectd
+        /// calibrate` into this calibration-views directory (colour, IR and
+        /// depth of each still board pose; the video mode switches between
+        /// RGB and IR). Needs --board.
+        #[arg(long, conflicts_with_all = ["out", "frames", "seconds", "no_register"], requires = "board")]
+        calibration_views: Option<PathBuf>,
+        /// The board's inner corners, COLSxROWS, for --calibration-views.
+        #[arg(long, value_parser = parse_board)]
+        board: Option<(usize, usize)>,
+        /// Views to capture with --calibration-views.
+        #[arg(long, default_value_t = 20)]
+        views: usize,
         /// calibration.toml of this sensor (copied into the session).
         #[arg(long)]
         calibration: Option<PathBuf>,

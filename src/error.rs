@@ -27,6 +27,14 @@ pub enum AppError {
     #[error(transparent)]
     Calibrate(#[from] CalibrateError),
     #[error(transparent)]
+    CaptureViews(#[from] crate::calibration::capture::CaptureError),
+    #[error("the sensor ended after {views} calibration views: {reason}. The views in {} are kept", dir.display())]
+    ViewsEnded {
+        views: usize,
+        reason: String,
+        dir: PathBuf,
+    },
+    #[error(transparent)]
     Source(#[from] SourceError),
     #[error(transparent)]
     Pipeline(#[from] PipelineError),
@@ -79,6 +87,8 @@ impl AppError {
             AppError::Calibrate(CalibrateError::Views(ViewsError::Read { .. })) => 66,
             AppError::Calibrate(CalibrateError::Write(_)) => 73,
             AppError::Calibrate(_) => 65,
+            AppError::CaptureViews(crate::calibration::capture::CaptureError::Open { .. }) => 69,
+            AppError::CaptureViews(_) => 73,
             AppError::Source(SourceError::Io { .. })
             | AppError::Trajectory(TrajectoryError::Read { .. }) => 66,
             AppError::Source(_)
@@ -102,7 +112,7 @@ impl AppError {
             | AppError::Driver(_)
             | AppError::ServiceUnavailable { .. } => 69,
             AppError::Refused(_) => 1,
-            AppError::DeviceLost { .. } => 75,
+            AppError::DeviceLost { .. } | AppError::ViewsEnded { .. } => 75,
         }
     }
 }

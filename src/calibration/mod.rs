@@ -12,6 +12,7 @@
 
 pub mod board;
 pub mod calibrate;
+pub mod capture;
 pub mod disparity;
 pub mod factory;
 mod lm;

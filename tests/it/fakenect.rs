@@ -335,6 +335,33 @@ fn factory_calibration_under_fakenect_says_there_is_none() {
 }
 
 #[test]
+fn ir_under_fakenect_is_refused_not_an_abort() {
+    // fakenect asserts on any video mode but RGB; kinectd says so first.
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path(), "[acquisition]\nvideo = \"ir\"\n");
+    let out = dir.path().join("s");
+    let o = capture(recording(), &out, &cfg, &["--no-register"]);
+    assert_eq!(o.status.code(), Some(69), "{}", stderr(&o));
+    assert!(stderr(&o).contains("RGB video only"), "{}", stderr(&o));
+    // Calibration views: the recording has no board, so none is kept
+    // before it ends, and the command says the sensor ended.
+    let views = dir.path().join("views");
+    let o = under_fakenect(
+        recording(),
+        &[
+            "capture",
+            "--calibration-views",
+            views.to_str().unwrap(),
+            "--board",
+            "9x6",
+        ],
+    );
+    assert_eq!(o.status.code(), Some(75), "{}", stderr(&o));
+    assert!(stdout(&o).contains("0 views in"), "{}", stdout(&o));
+    assert!(views.join("color").is_dir() && views.join("ir").is_dir());
+}
+
+#[test]
 fn without_a_kinect_devices_and_capture_say_so() {
     // No fakenect: the real libfreenect, and no sensor on this machine.
     let o = kinectd(&["devices"]);
