@@ -18,10 +18,12 @@ use nalgebra::Vector2;
 use serde::Serialize;
 
 use super::board::{find_corners, Grey};
-use super::disparity::{fit_disparity, DisparityFit, DisparityView};
+use super::disparity::{carried_sigma, fit_disparity, DisparityFit, DisparityView};
 use super::stereo::{calibrate_stereo, StereoFit, StereoView};
 use super::views::{read_color, read_depth, read_ir, Stream, ViewsDir, ViewsError};
-use super::zhang::{calibrate_camera, Board, CameraFit, INTRINSIC_NAMES, INTRINSIC_PARAMS};
+use super::zhang::{
+    calibrate_camera, Board, CameraFit, Uncertainty, INTRINSIC_NAMES, INTRINSIC_PARAMS,
+};
 use super::{Calibration, CalibrationOrigin};
 use crate::frame::DepthImage;
 use crate::geometry::camera::Intrinsics;
@@ -129,6 +131,13 @@ pub struct DisparityReport {
     pub sigma_d: Option<f64>,
     /// Depth pixel (u, v) sees IR pixel (u + du, v + dv).
     pub depth_offset_px: Option<[Param; 2]>,
+    /// The depth camera's principal point, `(cx − du, cy − dv)` of the IR
+    /// camera, as written to the calibration (σ from both, as independent).
+    pub depth_principal_point: Option<[Param; 2]>,
+    /// The part of c2's and c3's σ that the IR calibration's own
+    /// uncertainty (intrinsics and board poses) carries in; the σ above
+    /// include it.
+    pub sigma_from_ir_calibration: Option<[f64; 2]>,
     pub views_used: usize,
     pub samples: usize,
     pub samples_rejected: usize,
@@ -306,6 +315,10 @@ struct Fitted {
     ir: Option<(Intrinsics, [f64; INTRINSIC_PARAMS], f64)>,
     stereo: Option<StereoFit>,
     ir_from_board: Vec<Option<Pose>>,
+    /// The IR camera's parameters with their covariance, and where each
+    /// view's pose is in them.
+    ir_uncertainty: Option<Uncertainty>,
+    ir_pose_index: Vec<Option<usize>>,
     view_rms: Vec<[Option<f64>; 2]>,
 }
 
@@ -320,6 +333,8 @@ fn fit_cameras(
         ir: None,
         stereo: None,
         ir_from_board: vec![None; n],
+        ir_uncertainty: None,
+        ir_pose_index: vec![None; n],
         view_rms: vec![[None, None]; n],
     };
     let alone = |slot: usize| -> Result<(Vec<usize>, CameraFit), String> {
@@ -352,8 +367,10 @@ fn fit_cameras(
                 fitted.view_rms[*k] = fit.view_rms_px[j];
                 if views[j].ir.is_some() {
                     fitted.ir_from_board[*k] = Some(fit.ir_from_board[j]);
+                    fitted.ir_pose_index[*k] = Some(j);
                 }
             }
+            fitted.ir_uncertainty = fit.ir_uncertainty.clone();
             fitted.color = Some((fit.color, fit.color_sigma, fit.camera_rms_px[0]));
             fitted.ir = Some((fit.ir, fit.ir_sigma, fit.camera_rms_px[1]));
             fitted.stereo = Some(fit);
@@ -365,7 +382,11 @@ fn fit_cameras(
                 fitted.view_rms[*k][slot] = Some(fit.view_rms_px[j]);
                 if slot == 1 {
                     fitted.ir_from_board[*k] = Some(fit.board_poses[j]);
+                    fitted.ir_pose_index[*k] = Some(j);
                 }
+            }
+            if slot == 1 {
+                fitted.ir_uncertainty = fit.uncertainty.clone();
             }
             let result = Some((fit.intrinsics, fit.sigma, fit.rms_px));
             if slot == 0 {
@@ -412,6 +433,7 @@ pub fn calibrate(dir: &Path, board: &Board, out: &Path) -> Result<Report, Calibr
         }
     }
     let ir = fitted.ir.map(|(i, _, _)| i);
+    let mut carried_from_ir = None;
     let disparity_fit: Result<DisparityFit, String> = match (&ir, listing.has(Stream::Depth)) {
         (None, _) => Err("the IR camera was not calibrated".into()),
         (Some(_), false) => Err("no depth/ folder".into()),
@@ -425,7 +447,23 @@ pub fn calibrate(dir: &Path, board: &Board, out: &Path) -> Result<Report, Calibr
                     disparity: &image.data,
                 })
                 .collect();
-            fit_disparity(board, ir, &views).map_err(|e| e.to_string())
+            fit_disparity(board, ir, &views)
+                .map(|mut fit| {
+                    // The IR calibration's own uncertainty, carried in.
+                    let index: Option<Vec<usize>> = images
+                        .iter()
+                        .map(|(k, _, _)| fitted.ir_pose_index[*k])
+                        .collect();
+                    if let (Some(u), Some(index)) = (&fitted.ir_uncertainty, index) {
+                        if let Some(carried) = carried_sigma(&views, &fit, u, &index) {
+                            fit.c2_sigma = fit.c2_sigma.hypot(carried[0]);
+                            fit.c3_sigma = fit.c3_sigma.hypot(carried[1]);
+                            carried_from_ir = Some(carried);
+                        }
+                    }
+                    fit
+                })
+                .map_err(|e| e.to_string())
         }
     };
     if let Ok(fit) = &disparity_fit {
@@ -476,7 +514,7 @@ pub fn calibrate(dir: &Path, board: &Board, out: &Path) -> Result<Report, Calibr
         out,
         &corners,
         &fitted,
-        &disparity_fit,
+        (&disparity_fit, carried_from_ir),
         depth_status,
     );
     pnm::write_atomically(out, text.as_bytes())?;
@@ -499,7 +537,8 @@ fn report(
     out: &Path,
     corners: &[[Corners; 2]],
     fitted: &Fitted,
-    disparity: &Result<DisparityFit, String>,
+    // The fit, and the part of its σ the IR calibration carried in.
+    (disparity, carried): (&Result<DisparityFit, String>, Option<[f64; 2]>),
     depth_status: Vec<StreamStatus>,
 ) -> Report {
     let status = |k: usize, slot: usize, calibrated: bool| match &corners[k][slot] {
@@ -578,6 +617,13 @@ fn report(
                 Param::new(f.depth_offset_px[0], f.depth_offset_sigma_px[0]),
                 Param::new(f.depth_offset_px[1], f.depth_offset_sigma_px[1]),
             ]),
+            sigma_from_ir_calibration: carried,
+            depth_principal_point: fitted.ir.map(|(ir, sigma, _)| {
+                [
+                    Param::new(ir.cx - f.depth_offset_px[0], sigma[2].hypot(f.depth_offset_sigma_px[0])),
+                    Param::new(ir.cy - f.depth_offset_px[1], sigma[3].hypot(f.depth_offset_sigma_px[1])),
+                ]
+            }),
             views_used: f.view_rms.len(),
             samples: f.samples,
             samples_rejected: f.rejected,
@@ -592,6 +638,8 @@ fn report(
             c3: None,
             sigma_d: None,
             depth_offset_px: None,
+            sigma_from_ir_calibration: None,
+            depth_principal_point: None,
             views_used: 0,
             samples: 0,
             samples_rejected: 0,
@@ -732,7 +780,7 @@ pub fn summary(r: &Report) -> String {
         (Some(c2), Some(c3), Some(off)) => {
             let _ = writeln!(
                 s,
-                "disparity (eq. 14, {} views, {} samples, {} rejected, {:.2}–{:.2} m):\n  c2 {} m⁻¹  c3 {} m⁻¹  σ of d' {:.3}\n  depth image offset from IR: du {} px  dv {} px (folded into the depth camera's cx, cy)",
+                "disparity (eq. 14, {} views, {} samples, {} rejected, {:.2}–{:.2} m):\n  c2 {} m⁻¹  c3 {} m⁻¹  σ of d' {:.3}\n  depth image offset from IR: du {} px  dv {} px, so the depth camera's cx {} px  cy {} px",
                 d.views_used,
                 d.samples,
                 d.samples_rejected,
@@ -743,6 +791,8 @@ pub fn summary(r: &Report) -> String {
                 d.sigma_d.unwrap_or(f64::NAN),
                 param(&off[0], 1.0, 2),
                 param(&off[1], 1.0, 2),
+                d.depth_principal_point.map_or("?".into(), |p| param(&p[0], 1.0, 2)),
+                d.depth_principal_point.map_or("?".into(), |p| param(&p[1], 1.0, 2)),
             );
         }
         _ => {

@@ -8,7 +8,9 @@
 //! IR, where the board must be found again and held still. Depth streams in
 //! both modes, so the depth on the board's IR outline before and after the
 //! switch tells whether the board moved in between: then the view is
-//! discarded. A view whose colour corners are close to an earlier view's is
+//! discarded. With the projector covered (for a clean IR image) there is no
+//! depth to compare: the view is kept on the two halves' own stillness, and
+//! the progress line says so. A view whose colour corners are close to an earlier view's is
 //! not kept either (the calibration needs different poses). What is kept:
 //! `color/NNN.png`, `ir/NNN.png` (8-bit, 640×488) and `depth/NNN.pgm` (the
 //! raw disparity taken with the IR view).
@@ -317,17 +319,19 @@ pub fn capture_views(
         };
         match depth_change(&color_frame.depth, &ir_frame.depth, &ir_corners) {
             Some(change) if change <= options.depth_change => {}
-            change => {
+            Some(change) => {
                 discard(
                     &mut summary,
-                    match change {
-                        Some(c) => format!("the board moved during the switch (disparity changed by {c:.1} on it)"),
-                        None => "no depth on the board to check it stayed still (too close, or the projector covered for depth too?)".into(),
-                    },
+                    format!("the board moved during the switch (disparity changed by {change:.1} on it)"),
                     progress,
                 );
                 continue;
             }
+            // The projector covered for the IR view: the view still serves
+            // the cameras and the pair, and gives no depth samples.
+            None => progress(
+                "  no depth on the board (projector covered?): kept for the cameras, without the check that it stayed still across the switch",
+            ),
         }
         let stem = format!("{:03}", summary.views);
         save_png(&folders[0].join(format!("{stem}.png")), &color_frame, false)?;

@@ -22,7 +22,12 @@
 //! leaves the smallest residuals: searched over whole pixels within ±8, then
 //! adjusted with the line by least squares (Levenberg–Marquardt over a, b
 //! and the offset), whose covariance carries the offset's uncertainty into
-//! c2 and c3. The offset folds into the depth
+//! c2 and c3. The IR calibration's own error (its intrinsics and the board
+//! poses) moves every sample of a view, or of all views, at once, which the
+//! fit's σ cannot see: [`carried_sigma`] propagates it from the calibration's
+//! covariance, and `kinectd calibrate` adds it in quadrature (on rendered
+//! views the σ of c2, c3 then cover the errors; without it they were 5–18×
+//! too small). The offset folds into the depth
 //! camera's intrinsics: the depth image is the IR camera with its principal
 //! point at `(cx − du, cy − dv)`.
 
@@ -94,6 +99,8 @@ pub struct DisparityFit {
     pub view_rms: Vec<Option<f64>>,
     /// Nearest and farthest board distance sampled, metres.
     pub depth_range_m: [f64; 2],
+    /// The pixels of the final fit, for [`carried_sigma`].
+    inliers: Vec<Pixel>,
 }
 
 /// One sample: the raw disparity and the inverse depth of the plane there.
@@ -217,7 +224,144 @@ pub fn fit_disparity(
             .map(|&(s, n)| (n > 0).then(|| (s / n as f64).sqrt()))
             .collect(),
         depth_range_m: [near, far],
+        inliers,
     })
+}
+
+/// The least-squares sums of `d' = a·w + b` (w = 1/Z).
+#[derive(Debug, Clone, Copy, Default)]
+struct Sums {
+    n: f64,
+    w: f64,
+    d: f64,
+    ww: f64,
+    wd: f64,
+}
+
+impl Sums {
+    fn add(&mut self, w: f64, d: f64) {
+        self.n += 1.0;
+        self.w += w;
+        self.d += d;
+        self.ww += w * w;
+        self.wd += w * d;
+    }
+
+    fn plus(self, o: Sums) -> Sums {
+        Sums {
+            n: self.n + o.n,
+            w: self.w + o.w,
+            d: self.d + o.d,
+            ww: self.ww + o.ww,
+            wd: self.wd + o.wd,
+        }
+    }
+
+    fn minus(self, o: Sums) -> Sums {
+        self.plus(Sums {
+            n: -o.n,
+            w: -o.w,
+            d: -o.d,
+            ww: -o.ww,
+            wd: -o.wd,
+        })
+    }
+
+    /// c2 and c3 of the line.
+    fn c2_c3(&self) -> Option<[f64; 2]> {
+        let det = self.n * self.ww - self.w * self.w;
+        if det.abs() < 1e-300 {
+            return None;
+        }
+        let a = (self.n * self.wd - self.w * self.d) / det;
+        let b = (self.d - a * self.w) / self.n;
+        Some([1.0 / a, -b / a])
+    }
+}
+
+/// σ of c2 and c3 that the IR camera's own uncertainty carries into the
+/// fit: `u` holds the IR intrinsics and board poses the views were taken
+/// with and their covariance, `pose_of_view[j]` the pose of `views[j]` in
+/// it. The fit's σ count the disparity noise and, by the jackknife, what
+/// each view shares; an error of the intrinsics (or of a pose) moves every
+/// sample of the views at once and is not in them. First-order
+/// propagation: the line refitted on the fit's pixels (every third, at its
+/// offset) with each parameter moved by a hundredth of its σ, central
+/// differences, then `J·C·Jᵀ`.
+pub fn carried_sigma(
+    views: &[DisparityView],
+    fit: &DisparityFit,
+    u: &super::zhang::Uncertainty,
+    pose_of_view: &[usize],
+) -> Option<[f64; 2]> {
+    let pixels: Vec<&Pixel> = fit.inliers.iter().step_by(3).collect();
+    let offset = fit.depth_offset_px;
+    let base_values = &u.values;
+    let (base_ir, base_poses) = u.model(base_values);
+    let with_poses = |poses: &[Pose]| -> Vec<DisparityView> {
+        views
+            .iter()
+            .zip(pose_of_view)
+            .map(|(v, k)| DisparityView {
+                ir_from_board: poses[*k],
+                ..*v
+            })
+            .collect()
+    };
+    let per_view = |ir: &Intrinsics, views: &[DisparityView], only: Option<usize>| {
+        let mut sums = vec![Sums::default(); views.len()];
+        for p in pixels.iter().filter(|p| only.is_none_or(|o| o == p.view)) {
+            if let Some((z, _, _)) = plane_hit(ir, &views[p.view], p, offset) {
+                sums[p.view].add(1.0 / z, f64::from(p.disparity));
+            }
+        }
+        sums
+    };
+    let base_views = with_poses(&base_poses);
+    let base = per_view(&base_ir, &base_views, None);
+    let total = base.iter().fold(Sums::default(), |a, s| a.plus(*s));
+    // The parameters that reach the fit: the intrinsics and the views' poses.
+    let mut params: Vec<usize> = (0..super::zhang::INTRINSIC_PARAMS).collect();
+    let mut used: Vec<usize> = pose_of_view.to_vec();
+    used.sort_unstable();
+    used.dedup();
+    for k in used {
+        params.extend((0..6).map(|i| super::zhang::INTRINSIC_PARAMS + 6 * k + i));
+    }
+    let mut jacobian = DMatrix::zeros(2, params.len());
+    for (col, &p) in params.iter().enumerate() {
+        let h = 0.01 * u.covariance[(p, p)].max(0.0).sqrt();
+        if h <= 0.0 || !h.is_finite() {
+            continue;
+        }
+        let at = |sign: f64| -> Option<[f64; 2]> {
+            let mut values = base_values.clone();
+            values[p] += sign * h;
+            let (ir, poses) = u.model(&values);
+            if p < super::zhang::INTRINSIC_PARAMS {
+                let sums = per_view(&ir, &with_poses(&poses), None);
+                sums.iter().fold(Sums::default(), |a, s| a.plus(*s)).c2_c3()
+            } else {
+                // A pose reaches only its own views' samples.
+                let k = (p - super::zhang::INTRINSIC_PARAMS) / 6;
+                let moved = with_poses(&poses);
+                let mut sums = total;
+                for (j, _) in pose_of_view.iter().enumerate().filter(|(_, v)| **v == k) {
+                    sums = sums.minus(base[j]).plus(per_view(&ir, &moved, Some(j))[j]);
+                }
+                sums.c2_c3()
+            }
+        };
+        let (plus, minus) = (at(1.0)?, at(-1.0)?);
+        for r in 0..2 {
+            jacobian[(r, col)] = (plus[r] - minus[r]) / (2.0 * h);
+        }
+    }
+    let sub = DMatrix::from_fn(params.len(), params.len(), |i, j| {
+        u.covariance[(params[i], params[j])]
+    });
+    let cov = &jacobian * sub * jacobian.transpose();
+    Some([cov[(0, 0)].max(0.0).sqrt(), cov[(1, 1)].max(0.0).sqrt()])
 }
 
 /// A depth pixel with a disparity.

@@ -20,12 +20,12 @@
 //! cameras, as one common `s²` would not be. The uncertainty of ω, φ, κ is carried from the rotation vector's through
 //! the Jacobian of the angles.
 
-use nalgebra::{DVector, Point2, Rotation3, UnitQuaternion, Vector2, Vector3};
+use nalgebra::{DMatrix, DVector, Point2, Rotation3, UnitQuaternion, Vector2, Vector3};
 
 use super::lm::{levenberg_marquardt, Blocks};
 use super::zhang::{
     calibrate_camera, intrinsics_of, pose_of, put_intrinsics, put_pose, reproject, Board,
-    CameraFit, FitError, INTRINSIC_PARAMS,
+    CameraFit, FitError, Uncertainty, INTRINSIC_PARAMS,
 };
 use crate::geometry::camera::Intrinsics;
 use crate::geometry::se3::opk_from_rotation;
@@ -90,6 +90,8 @@ pub struct StereoFit {
     pub camera_rms_px: [f64; 2],
     /// The board's pose in the IR camera in each view (`ir_from_board`).
     pub ir_from_board: Vec<Pose>,
+    /// The IR intrinsics and those poses with their joint covariance.
+    pub ir_uncertainty: Option<Uncertainty>,
     /// The same per view and camera, `None` where a camera did not see it.
     pub view_rms_px: Vec<[Option<f64>; 2]>,
     pub iterations: usize,
@@ -236,6 +238,15 @@ pub fn calibrate_stereo(board: &Board, views: &[StereoView]) -> Result<StereoFit
     let ir_from_board = (0..views.len())
         .map(|k| pose_of(x, POSES_AT + 6 * k))
         .collect();
+    let ir_uncertainty = covariance.as_ref().map(|c| {
+        let index: Vec<usize> = (IR_AT..IR_AT + INTRINSIC_PARAMS)
+            .chain(POSES_AT..POSES_AT + 6 * views.len())
+            .collect();
+        Uncertainty {
+            values: DVector::from_iterator(index.len(), index.iter().map(|i| x[*i])),
+            covariance: DMatrix::from_fn(index.len(), index.len(), |i, j| c[(index[i], index[j])]),
+        }
+    });
     Ok(StereoFit {
         color: intrinsics_of(x, COLOR_AT),
         color_sigma: sigma_at(COLOR_AT),
@@ -248,6 +259,7 @@ pub fn calibrate_stereo(board: &Board, views: &[StereoView]) -> Result<StereoFit
             .sqrt(),
         camera_rms_px,
         ir_from_board,
+        ir_uncertainty,
         view_rms_px,
         iterations: solution.iterations,
         color_alone,

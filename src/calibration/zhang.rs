@@ -101,6 +101,32 @@ pub struct CameraFit {
     pub view_rms_px: Vec<f64>,
     /// Levenberg–Marquardt iterations of the final adjustment.
     pub iterations: usize,
+    /// The adjusted parameters with their covariance, `None` when the
+    /// adjustment left them undetermined.
+    pub uncertainty: Option<Uncertainty>,
+}
+
+/// A camera's adjusted parameters with their covariance: its intrinsics
+/// (fx fy cx cy k1 k2 p1 p2 k3), then one `camera_from_board` pose per view
+/// (rotation vector, translation), as the adjustment held them; for carrying
+/// their uncertainty into fits that use them (eq. 14's c2, c3).
+#[derive(Debug, Clone)]
+pub struct Uncertainty {
+    pub values: DVector<f64>,
+    pub covariance: DMatrix<f64>,
+}
+
+impl Uncertainty {
+    /// The intrinsics and poses that parameter vector `values` holds.
+    pub fn model(&self, values: &DVector<f64>) -> (Intrinsics, Vec<Pose>) {
+        let views = (values.len() - INTRINSIC_PARAMS) / 6;
+        (
+            intrinsics_of(values, 0),
+            (0..views)
+                .map(|k| pose_of(values, INTRINSIC_PARAMS + 6 * k))
+                .collect(),
+        )
+    }
 }
 
 /// Calibrates one camera from `views`, each the board's corners in pixels
@@ -168,6 +194,10 @@ pub fn calibrate_camera(board: &Board, views: &[Vec<Vector2<f64>>]) -> Result<Ca
             .map(|s| (s / object.len() as f64).sqrt())
             .collect(),
         iterations: solution.iterations,
+        uncertainty: covariance.map(|covariance| Uncertainty {
+            values: x.clone(),
+            covariance,
+        }),
     })
 }
 

@@ -122,6 +122,15 @@ fn calibrate_recovers_the_rendered_sensor_and_names_the_views_it_left_out() {
         assert!((back - z).abs() < tolerance, "{z} m comes back as {back} m");
     }
 
+    // c2 and c3 within 4σ: their σ carry the IR calibration's uncertainty.
+    for (key, truth_value) in [("c2", expected.disparity.c2), ("c3", expected.disparity.c3)] {
+        let p = &json["disparity"][key];
+        let (value, sigma) = (p["value"].as_f64().unwrap(), p["sigma"].as_f64().unwrap());
+        assert!(
+            (value - truth_value).abs() < 4.0 * sigma,
+            "{key} {value} ± {sigma} against {truth_value}"
+        );
+    }
     let fx = &json["ir"]["parameters"]["fx"];
     let (value, sigma) = (fx["value"].as_f64().unwrap(), fx["sigma"].as_f64().unwrap());
     assert!(
