@@ -23,7 +23,9 @@
 //!    each corner predicted from the two before it (perspective leaves that
 //!    within a third of a step) and taken when a candidate lies near the
 //!    prediction. A row with any corner missing ends the growth on that side.
-//! 5. **Accepting.** The grid must have exactly the board's size. Its order:
+//! 5. **Accepting.** The grid must have exactly the board's size, and no
+//!    refined corner may lie more than a quarter of a square off the grid its
+//!    neighbours make. Its order:
 //!    corner 0 to corner 1 runs along the board's `cols`; rows follow so that
 //!    the board is seen from its printed side; and of the two orders left
 //!    (180° apart), the one where the squares diagonal to corner 0 are dark
@@ -157,6 +159,11 @@ pub enum NotFound {
         rows: usize,
     },
     #[error(
+        "corner {corner} lies {off_px:.1} px off the grid its neighbours make (blur, glare or \
+         something over the board, or the board seen too obliquely?)"
+    )]
+    OffGrid { corner: usize, off_px: f64 },
+    #[error(
         "found a {found_cols}×{found_rows} grid of corners, more than the board's {cols}×{rows}: \
          is --board right?"
     )]
@@ -193,25 +200,29 @@ pub fn find_corners(image: &Grey, board: &Board) -> Result<Vec<Vector2<f64>>, No
     let mut best: Option<NotFound> = None;
     for sigma in SCALES {
         let scale = Scale::new(&normalised, sigma, &gx, &gy);
-        match scale.grid(board) {
+        let error = match scale.grid(board) {
             Ok((mut rows, candidates)) => {
                 orient(&mut rows, board, &candidates, &fine);
-                return Ok(refined(&rows, &candidates, &gx, &gy));
-            }
-            Err(e) => {
-                let size = |e: &NotFound| match e {
-                    NotFound::Partial {
-                        found_cols,
-                        found_rows,
-                        ..
-                    } => found_cols * found_rows,
-                    NotFound::Larger { .. } => usize::MAX,
-                    _ => 0,
-                };
-                if best.as_ref().is_none_or(|b| size(&e) > size(b)) {
-                    best = Some(e);
+                let corners = refined(&rows, &candidates, &gx, &gy);
+                match off_grid(&corners, board.cols, board.rows) {
+                    None => return Ok(corners),
+                    Some((corner, off_px)) => NotFound::OffGrid { corner, off_px },
                 }
             }
+            Err(e) => e,
+        };
+        let rank = |e: &NotFound| match e {
+            NotFound::Partial {
+                found_cols,
+                found_rows,
+                ..
+            } => found_cols * found_rows,
+            NotFound::OffGrid { .. } => usize::MAX - 1,
+            NotFound::Larger { .. } => usize::MAX,
+            _ => 0,
+        };
+        if best.as_ref().is_none_or(|b| rank(&error) > rank(b)) {
+            best = Some(error);
         }
     }
     Err(best.unwrap_or(NotFound::NoCorners))
@@ -248,6 +259,58 @@ fn refined(
         }
     }
     corners
+}
+
+/// The corner farthest off the grid its neighbours make, when it is more
+/// than a quarter of the local spacing off: each corner against the
+/// midpoint of its two neighbours along its row and its column, or (at an
+/// edge) the line through the next two. A corner the refinement pulled
+/// onto something else (glare, the board's outer edge) is caught here.
+fn off_grid(corners: &[Vector2<f64>], cols: usize, rows: usize) -> Option<(usize, f64)> {
+    let at = |r: usize, c: usize| corners[r * cols + c];
+    let predict = |prev: Option<Vector2<f64>>,
+                   next: Option<Vector2<f64>>,
+                   next2: Option<Vector2<f64>>,
+                   prev2: Option<Vector2<f64>>| match (prev, next) {
+        (Some(a), Some(b)) => Some(((a + b) / 2.0, (b - a).norm() / 2.0)),
+        (None, Some(b)) => next2.map(|b2| (2.0 * b - b2, (b2 - b).norm())),
+        (Some(a), None) => prev2.map(|a2| (2.0 * a - a2, (a - a2).norm())),
+        (None, None) => None,
+    };
+    let mut worst: Option<(usize, f64)> = None;
+    for r in 0..rows {
+        for c in 0..cols {
+            let p = at(r, c);
+            let get = |rr: isize, cc: isize| {
+                (rr >= 0 && cc >= 0 && (rr as usize) < rows && (cc as usize) < cols)
+                    .then(|| at(rr as usize, cc as usize))
+            };
+            let (ri, ci) = (r as isize, c as isize);
+            for (prev, next, next2, prev2) in [
+                (
+                    get(ri, ci - 1),
+                    get(ri, ci + 1),
+                    get(ri, ci + 2),
+                    get(ri, ci - 2),
+                ),
+                (
+                    get(ri - 1, ci),
+                    get(ri + 1, ci),
+                    get(ri + 2, ci),
+                    get(ri - 2, ci),
+                ),
+            ] {
+                let Some((expected, spacing)) = predict(prev, next, next2, prev2) else {
+                    continue;
+                };
+                let off = (p - expected).norm();
+                if off > 0.25 * spacing && worst.is_none_or(|w| off > w.1) {
+                    worst = Some((r * cols + c, off));
+                }
+            }
+        }
+    }
+    worst
 }
 
 /// Half-size of the sub-pixel window for a grid spacing.
