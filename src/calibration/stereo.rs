@@ -358,14 +358,26 @@ mod tests {
     /// `n` board poses seen by both cameras (every `only_ir`-th by the IR
     /// camera alone), corners with Gaussian noise of `noise_px`.
     fn views(n: usize, noise_px: f64, seed: u64) -> Vec<StereoView> {
+        views_with(n, [noise_px, noise_px], seed)
+    }
+
+    /// [`views`] with the colour and the IR corners' noise apart.
+    fn views_with(n: usize, noise_px: [f64; 2], seed: u64) -> Vec<StereoView> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let noise = Normal::new(0.0, noise_px).unwrap();
+        let color_noise = Normal::new(0.0, noise_px[0]).unwrap();
+        let noise = Normal::new(0.0, noise_px[1]).unwrap();
         let (color, ir, c_d) = (color_camera(), ir_camera(), color_from_depth());
         let mut out = Vec::new();
         while out.len() < n {
             let ir_from_board = board_pose(&mut rng, (0.3, 0.2));
             let i = seen(&ir, &ir_from_board, 488.0, &noise, &mut rng);
-            let c = seen(&color, &(c_d * ir_from_board), 480.0, &noise, &mut rng);
+            let c = seen(
+                &color,
+                &(c_d * ir_from_board),
+                480.0,
+                &color_noise,
+                &mut rng,
+            );
             let (Some(i), Some(c)) = (i, c) else {
                 continue;
             };
@@ -421,6 +433,50 @@ mod tests {
             within >= 6 * seeds as usize * 95 / 100,
             "{within} within 3σ"
         );
+        assert!(
+            z2.iter().all(|z| (0.2..4.0).contains(z)),
+            "mean (error/σ)²: {z2:.2?}"
+        );
+    }
+
+    #[test]
+    fn unequal_corner_noise_keeps_both_cameras_sigma_honest() {
+        // Colour corners 0.05 px, IR 0.3 px, as the rendered views give.
+        let truth = (color_camera(), ir_camera());
+        let seeds = 8;
+        let mut z2 = [0.0; 4];
+        for seed in 0..seeds {
+            let fit = calibrate_stereo(&BOARD, &views_with(20, [0.05, 0.3], 70 + seed)).unwrap();
+            let errors = [
+                (fit.color.fx - truth.0.fx) / fit.color_sigma[0],
+                (fit.color.cx - truth.0.cx) / fit.color_sigma[2],
+                (fit.ir.fx - truth.1.fx) / fit.ir_sigma[0],
+                (fit.ir.cx - truth.1.cx) / fit.ir_sigma[2],
+            ];
+            for (z, e) in z2.iter_mut().zip(errors) {
+                *z += e * e / seeds as f64;
+            }
+            // Each camera's reprojection RMS is its own noise (2D: √2·σ).
+            let sqrt2 = std::f64::consts::SQRT_2;
+            assert!(
+                (fit.camera_rms_px[0] / (0.05 * sqrt2) - 1.0).abs() < 0.2,
+                "{:?}",
+                fit.camera_rms_px
+            );
+            assert!(
+                (fit.camera_rms_px[1] / (0.3 * sqrt2) - 1.0).abs() < 0.2,
+                "{:?}",
+                fit.camera_rms_px
+            );
+            assert!(fit.ir_uncertainty.is_some());
+            // The pair adds to what each camera knew alone; the noisy IR
+            // corners, weighted as such, do not blur the colour camera.
+            // (With one common s² for both, the colour camera's σ of fx
+            // came out 2.5–3.1× its σ alone.)
+            let ratio = fit.color_sigma[0] / fit.color_alone.sigma[0];
+            assert!(ratio < 1.05, "colour σ of fx {ratio:.2}× its σ alone");
+        }
+        // And the σ are honest for both cameras.
         assert!(
             z2.iter().all(|z| (0.2..4.0).contains(z)),
             "mean (error/σ)²: {z2:.2?}"
