@@ -288,8 +288,14 @@ fn sessions_on_command_bad_requests_refused_and_the_unplug_seen() {
         let list = s.sessions();
         list.len() == 2 && list.iter().all(|e| e["state"] == "done")
     });
-    for (session, entry) in [&first, &second].into_iter().zip(service.sessions()) {
-        assert_eq!(entry["path"], session.display().to_string());
+    // Listed by folder name, which for two sessions started within the same
+    // second is not their order: find each by its path.
+    let listed = service.sessions();
+    for session in [&first, &second] {
+        let entry = listed
+            .iter()
+            .find(|e| e["path"] == session.display().to_string())
+            .unwrap_or_else(|| panic!("{session:?} not in {listed:?}"));
         let frames = entry["frames"].as_u64().unwrap() as usize;
         assert!(frames > 0);
         assert_eq!(listed_frames(session), frames, "{session:?}");
