@@ -42,5 +42,5 @@ fn main() {
         eprintln!("calibration_views: {e}");
         std::process::exit(73);
     }
-    println!("wrote {views} views and truth.toml to {out}");
+    println!("wrote {views} views, truth.toml and truth.json to {out}");
 }
