@@ -136,8 +136,13 @@ impl Service {
         stream
             .set_read_timeout(Some(Duration::from_secs(30)))
             .unwrap();
-        stream.write_all(line.as_bytes()).ok()?;
-        stream.write_all(b"\n").ok()?;
+        // A write may fail after the service has answered: it refuses an
+        // oversized request after reading its first 64 KiB and closes, and
+        // the rest of the request then meets a closed socket (EPIPE). Its
+        // reply is still there to read.
+        let _ = stream
+            .write_all(line.as_bytes())
+            .and_then(|()| stream.write_all(b"\n"));
         let mut reply = String::new();
         BufReader::new(&stream).read_line(&mut reply).ok()?;
         serde_json::from_str(&reply).ok()
