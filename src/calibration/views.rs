@@ -253,6 +253,26 @@ mod tests {
     }
 
     #[test]
+    fn ir_views_read_as_8_and_16_bit_png() {
+        let dir = tempfile::tempdir().unwrap();
+        let wide = dir.path().join("w.png");
+        image::ImageBuffer::<image::Luma<u16>, _>::from_fn(4, 2, |x, _| {
+            image::Luma([x as u16 * 300])
+        })
+        .save(&wide)
+        .unwrap();
+        assert_eq!(
+            read_ir(&wide).unwrap().data,
+            [0.0, 300.0, 600.0, 900.0, 0.0, 300.0, 600.0, 900.0]
+        );
+        let narrow = dir.path().join("n.png");
+        image::GrayImage::from_fn(2, 1, |x, _| image::Luma([x as u8 * 200]))
+            .save(&narrow)
+            .unwrap();
+        assert_eq!(read_ir(&narrow).unwrap().data, [0.0, 200.0]);
+    }
+
+    #[test]
     fn a_corrupt_view_is_named() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("x.pgm");

@@ -414,6 +414,34 @@ mod tests {
     }
 
     #[test]
+    fn grey_pgm_reads_8_bit_and_16_bit_in_either_byte_order() {
+        let eight = [b"P5 3 1 255\n".as_slice(), &[0, 128, 255]].concat();
+        let g = decode_grey_pgm(&eight, p()).unwrap();
+        assert_eq!((g.width, g.height, g.maxval), (3, 1, 255));
+        assert_eq!(g.data, [0, 128, 255]);
+        // A 10-bit IR image: little-endian as fakenect writes, big-endian
+        // as the PGM specification asks; both read back the same.
+        let values = [3u16, 512, 1023];
+        for big in [false, true] {
+            let mut bytes = b"P5 3 1 1023\n".to_vec();
+            for v in values {
+                bytes.extend_from_slice(&if big {
+                    v.to_be_bytes()
+                } else {
+                    v.to_le_bytes()
+                });
+            }
+            assert_eq!(
+                decode_grey_pgm(&bytes, p()).unwrap().data,
+                values,
+                "big-endian {big}"
+            );
+        }
+        let e = decode_grey_pgm(b"P6 3 1 255\n\0\0\0\0\0\0\0\0\0", p()).unwrap_err();
+        assert!(e.to_string().contains("grey PGM"), "{e}");
+    }
+
+    #[test]
     fn depth_round_trip_little_endian() {
         let d = depth(7, 5);
         let bytes = encode_disparity_pgm(&d);
