@@ -843,14 +843,9 @@ fn orient(rows: &mut Vec<Vec<usize>>, board: &Board, candidates: &[Candidate], i
 #[cfg(test)]
 mod tests {
     use super::super::render::{Renderer, Truth, IR_SIZE};
+    use super::super::testkit::BOARD;
     use super::*;
     use crate::geometry::Pose;
-
-    const BOARD: Board = Board {
-        cols: 9,
-        rows: 6,
-        square_m: 0.04,
-    };
 
     fn errors(found: &[Vector2<f64>], truth: &[[f64; 2]]) -> (f64, f64) {
         assert_eq!(found.len(), truth.len());

@@ -388,16 +388,11 @@ mod tests {
     use std::sync::{Arc, Mutex};
 
     use super::super::render::{Renderer, Truth, View};
+    use super::super::testkit::BOARD;
     use super::super::views::{read_color, read_ir};
     use super::*;
     use crate::frame::{RgbImage, Timestamp};
     use crate::source::{SourceInfo, SourceKind};
-
-    const BOARD: Board = Board {
-        cols: 9,
-        rows: 6,
-        square_m: 0.04,
-    };
 
     /// A sensor in front of a board that moves through `views`, holding
     /// each for `hold` frames; the clock runs on across mode switches, and

@@ -586,6 +586,7 @@ fn fit_line(samples: &[Sample]) -> Option<Line> {
 
 #[cfg(test)]
 mod tests {
+    use super::super::render::Truth;
     use super::super::testkit::{ir_camera, BOARD};
     use super::*;
     use nalgebra::UnitQuaternion;
@@ -593,23 +594,23 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
     use rand_distr::{Distribution, Normal};
 
-    /// Not the built-in default, so that a fit that returned it would fail.
+    /// The rendered sensor's eq. 14 (not the built-in default, so that a
+    /// fit that returned it would fail).
     fn truth() -> DisparityModel {
-        DisparityModel {
-            c2: -0.0030711016 * 1.012,
-            c3: 3.3309495161 * 0.994,
-            sigma: 0.5,
-        }
+        Truth::kinect_like().disparity
     }
 
     /// The offset the sensor has between its depth and IR images.
-    const OFFSET: [f64; 2] = [-4.75, -3.5];
+    fn offset() -> [f64; 2] {
+        Truth::kinect_like().depth_offset_px
+    }
 
     /// The raw disparity of `n` board poses 0.6–2.6 m away with a wall
     /// behind at 3.5 m, d' noise σ and rounded as the sensor does.
     fn views(n: usize, seed: u64) -> Vec<(Pose, Vec<u16>)> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let model = truth();
+        let offset = offset();
         let noise = Normal::new(0.0, model.sigma).unwrap();
         let camera = ir_camera();
         // A board printed with a square's margin around the inner corners.
@@ -637,7 +638,7 @@ mod tests {
                 let mut image = vec![RAW_DISPARITY_NO_DATA; 640 * 480];
                 for row in 0..480 {
                     for col in 0..640 {
-                        let (u, v) = (col as f64 + OFFSET[0], row as f64 + OFFSET[1]);
+                        let (u, v) = (col as f64 + offset[0], row as f64 + offset[1]);
                         let Some((x, y)) = camera.unproject_normalized(u, v) else {
                             continue;
                         };
@@ -701,10 +702,11 @@ mod tests {
             "σ {} against {expected}",
             m.sigma
         );
-        for (got, truth) in fit.depth_offset_px.iter().zip(OFFSET) {
+        let offset = offset();
+        for (got, truth) in fit.depth_offset_px.iter().zip(offset) {
             assert!(
                 (got - truth).abs() <= 0.1,
-                "offset {:?} against {OFFSET:?}",
+                "offset {:?} against {offset:?}",
                 fit.depth_offset_px
             );
         }

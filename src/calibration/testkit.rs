@@ -5,8 +5,9 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
+use super::render::Truth;
 use super::zhang::Board;
-use crate::geometry::camera::{Distortion, Intrinsics};
+use crate::geometry::camera::Intrinsics;
 use crate::geometry::Pose;
 
 /// 9 × 6 inner corners 4 cm apart: a board of about 40 × 28 cm.
@@ -16,26 +17,15 @@ pub const BOARD: Board = Board {
     square_m: 0.04,
 };
 
-/// A Kinect-like colour camera with visible distortion.
+/// A Kinect-like colour camera with visible distortion (the rendered
+/// sensor's, [`Truth::kinect_like`]).
 pub fn color_camera() -> Intrinsics {
-    Intrinsics {
-        fx: 524.3,
-        fy: 521.9,
-        cx: 316.2,
-        cy: 243.7,
-        distortion: Distortion::from_opencv([0.21, -0.55, 0.0012, -0.0021, 0.45]),
-    }
+    Truth::kinect_like().color
 }
 
-/// A Kinect-like IR camera.
+/// A Kinect-like IR camera (the rendered sensor's).
 pub fn ir_camera() -> Intrinsics {
-    Intrinsics {
-        fx: 583.1,
-        fy: 580.6,
-        cx: 321.4,
-        cy: 248.2,
-        distortion: Distortion::from_opencv([-0.11, 0.32, 0.0008, 0.0011, -0.25]),
-    }
+    Truth::kinect_like().ir
 }
 
 /// A `camera_from_board` 0.5–1.2 m away, tilted up to 40°, the board's
