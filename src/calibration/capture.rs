@@ -22,10 +22,10 @@
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use image::ImageEncoder;
 use nalgebra::Vector2;
 
 use super::board::{find_corners, Grey};
+use super::views::write_png;
 use super::zhang::Board;
 use crate::calibration::RAW_DISPARITY_NO_DATA;
 use crate::frame::{DepthImage, Frame};
@@ -362,25 +362,13 @@ pub fn capture_views(
 /// Writes a frame's video image as PNG: RGB, or (IR, kept as grey RGB by
 /// the driver) its first channel as 8-bit grey.
 fn save_png(path: &Path, frame: &Frame, grey: bool) -> Result<(), pnm::PnmError> {
-    let (w, h) = (frame.rgb.width as u32, frame.rgb.height as u32);
-    let data: Vec<u8> = if grey {
-        frame.rgb.data.chunks_exact(3).map(|p| p[0]).collect()
+    let size = (frame.rgb.width, frame.rgb.height);
+    if grey {
+        let first: Vec<u8> = frame.rgb.data.chunks_exact(3).map(|p| p[0]).collect();
+        write_png(path, &first, size, true)
     } else {
-        frame.rgb.data.to_vec()
-    };
-    let kind = if grey {
-        image::ExtendedColorType::L8
-    } else {
-        image::ExtendedColorType::Rgb8
-    };
-    let mut bytes = Vec::new();
-    image::codecs::png::PngEncoder::new(&mut bytes)
-        .write_image(&data, w, h, kind)
-        .map_err(|e| pnm::PnmError::Write {
-            path: path.to_owned(),
-            source: std::io::Error::other(e),
-        })?;
-    pnm::write_atomically(path, &bytes)
+        write_png(path, &frame.rgb.data, size, false)
+    }
 }
 
 #[cfg(test)]

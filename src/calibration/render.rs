@@ -405,9 +405,8 @@ pub fn write_views(
         Ok(f)
     };
     let (color, ir, depth) = (folder("color")?, folder("ir")?, folder("depth")?);
-    let save = |path: std::path::PathBuf, data: &[u8], (w, h): (usize, usize), kind| {
-        image::save_buffer(&path, data, w as u32, h as u32, kind)
-            .map_err(|e| format!("cannot write {}: {e}", path.display()))
+    let save = |path: std::path::PathBuf, data: &[u8], size, grey| {
+        super::views::write_png(&path, data, size, grey).map_err(|e| e.to_string())
     };
     for (k, pose) in renderer
         .random_poses(n, distance_m, seed)
@@ -420,14 +419,9 @@ pub fn write_views(
             color.join(format!("{stem}.png")),
             &view.color.data,
             COLOR_SIZE,
-            image::ExtendedColorType::Rgb8,
+            false,
         )?;
-        save(
-            ir.join(format!("{stem}.png")),
-            &view.ir,
-            IR_SIZE,
-            image::ExtendedColorType::L8,
-        )?;
+        save(ir.join(format!("{stem}.png")), &view.ir, IR_SIZE, true)?;
         crate::source::pnm::write_disparity_pgm(
             &depth.join(format!("{stem}.pgm")),
             &view.disparity,

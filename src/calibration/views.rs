@@ -182,25 +182,44 @@ fn file_name(p: &Path) -> String {
         .unwrap_or_default()
 }
 
-fn is_pnm(path: &Path) -> bool {
+fn is_pgm(path: &Path) -> bool {
     path.extension()
         .and_then(|e| e.to_str())
-        .is_some_and(|e| e.eq_ignore_ascii_case("pgm") || e.eq_ignore_ascii_case("ppm"))
+        .is_some_and(|e| e.eq_ignore_ascii_case("pgm"))
 }
 
 /// A colour view as grey (PNG or PPM).
 pub fn read_color(path: &Path) -> Result<Grey, String> {
-    let rgb = if is_pnm(path) {
-        pnm::read_ppm(path).map_err(|e| e.to_string())?
-    } else {
-        read_rgb_image(path)?
-    };
+    let rgb = read_rgb_image(path)?;
     Ok(Grey::from_rgb(rgb.width, rgb.height, &rgb.data))
+}
+
+/// Writes a colour (8-bit RGB) or IR (8-bit grey) view as PNG, atomically.
+pub fn write_png(
+    path: &Path,
+    data: &[u8],
+    (width, height): (usize, usize),
+    grey: bool,
+) -> Result<(), pnm::PnmError> {
+    use image::ImageEncoder;
+    let kind = if grey {
+        image::ExtendedColorType::L8
+    } else {
+        image::ExtendedColorType::Rgb8
+    };
+    let mut bytes = Vec::new();
+    image::codecs::png::PngEncoder::new(&mut bytes)
+        .write_image(data, width as u32, height as u32, kind)
+        .map_err(|e| pnm::PnmError::Write {
+            path: path.to_owned(),
+            source: std::io::Error::other(e),
+        })?;
+    pnm::write_atomically(path, &bytes)
 }
 
 /// An IR view (PNG or PGM, 8- or 16-bit).
 pub fn read_ir(path: &Path) -> Result<Grey, String> {
-    let (width, height, data) = if is_pnm(path) {
+    let (width, height, data) = if is_pgm(path) {
         let pgm = pnm::read_grey_pgm(path).map_err(|e| e.to_string())?;
         (pgm.width, pgm.height, pgm.data)
     } else {
