@@ -91,6 +91,30 @@ pub fn run(command: Command) -> Result<(), AppError> {
             config.as_deref(),
         ),
         Command::Devices { calibration } => devices(calibration.as_deref()),
+        Command::Report { dir } => {
+            if !dir.is_dir() {
+                return Err(AppError::Usage(format!(
+                    "{} is not a directory: `kinectd report` takes an output or session directory",
+                    dir.display()
+                )));
+            }
+            let written = crate::report::write(
+                &dir,
+                crate::session::status::ProgressMode::Terminal {
+                    interval_s: Config::default().pipeline.status_interval_s,
+                },
+            )?;
+            for note in &written.notes {
+                println!("  note: {note}");
+            }
+            println!(
+                "kinectd report: {} ({} figures, {} kB)",
+                written.path.display(),
+                written.figures.len(),
+                written.bytes / 1024
+            );
+            Ok(())
+        }
         Command::Calibrate {
             dir,
             board,
@@ -269,6 +293,7 @@ fn clear_earlier_demo(out: &OutputDir) -> Result<(), AppError> {
         out.trajectory(),
         out.map(),
         out.report(),
+        out.report_html(),
     ]);
     for f in files {
         match std::fs::remove_file(&f) {
@@ -428,6 +453,9 @@ fn adjust_dir(
         keyframes: &Default::default(),
         map_samples: &Default::default(),
         out: &out,
+        progress: crate::session::status::ProgressMode::Terminal {
+            interval_s: config.pipeline.status_interval_s,
+        },
     })?;
     if let Ok(text) = std::fs::read_to_string(out.report()) {
         let mut r: serde_json::Value =
@@ -440,6 +468,12 @@ fn adjust_dir(
             source: std::io::Error::other(e.to_string()),
         })?;
         write_json(&out.report(), &r)?;
+        crate::report::write(
+            dir,
+            crate::session::status::ProgressMode::Terminal {
+                interval_s: config.pipeline.status_interval_s,
+            },
+        )?;
     }
     println!(
         "kinectd adjust: {} frames of {}",
@@ -453,6 +487,9 @@ fn adjust_dir(
         post.map_points,
         post.map.frames
     );
+    if out.report_html().is_file() {
+        println!("  {}", out.report_html().display());
+    }
     Ok(())
 }
 

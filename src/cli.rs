@@ -145,6 +145,9 @@ pub enum Command {
         #[arg(long, default_value_t = 20.0)]
         max_dt_ms: f64,
     },
+    /// Write DIR/report.html again from what an output or session directory holds
+    /// (report.json, the trajectories, the ground truth, map.ply).
+    Report { dir: PathBuf },
     /// Rerun the post-session stage on a session or output directory.
     Adjust {
         dir: PathBuf,

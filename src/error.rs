@@ -48,6 +48,8 @@ pub enum AppError {
     Recorder(#[from] RecorderError),
     #[error(transparent)]
     Manifest(#[from] ManifestError),
+    #[error(transparent)]
+    Report(#[from] crate::report::ReportError),
     #[error("cannot write {}: {source}", path.display())]
     Output {
         path: PathBuf,
@@ -106,6 +108,11 @@ impl AppError {
             })) => 65,
             AppError::PostSession(PostSessionError::Input(_)) => 66,
             AppError::PostSession(_) => 74,
+            AppError::Report(crate::report::ReportError::NoReport { .. }) => 66,
+            AppError::Report(
+                crate::report::ReportError::Json { .. } | crate::report::ReportError::Map { .. },
+            ) => 65,
+            AppError::Report(_) => 74,
             AppError::Recorder(RecorderError::Exists { .. }) => 73,
             AppError::Recorder(_) | AppError::Manifest(_) | AppError::Output { .. } => 74,
             AppError::NotBuilt { .. }

@@ -63,6 +63,7 @@ pub mod frame;
 pub mod geometry;
 pub mod pipeline;
 pub mod registration;
+pub mod report;
 pub mod session;
 pub mod source;
 pub mod trajectory;

@@ -383,18 +383,25 @@ pub fn find_loops(
     registration: &RegistrationConfig,
     calibration: &Calibration,
     config: &LoopClosureConfig,
-    threads: usize,
+    workers: super::parallel::Workers,
 ) -> LoopClosures {
+    let super::parallel::Workers { threads, progress } = workers;
     let mut timings = LoopTimings::default();
     let keyframes = select_keyframes(stations, &config.keyframe_rule());
     let kf_station: Vec<&Station> = keyframes.iter().map(|&k| &stations[k]).collect();
     // 1. SIFT features of every keyframe.
     let t = Instant::now();
+    let bar = progress.start(
+        "loop closure: keyframe features",
+        kf_station.len(),
+        "keyframes",
+    );
     let (features, _) = map_indexed(
         kf_station.len(),
         threads,
         || Preparer::new(registration.clone(), calibration.clone()),
         |preparer, i| {
+            bar.inc(1);
             let frame = kf_station[i].frame;
             if let Some(f) = cached.features.get(&frame) {
                 return Some(Arc::clone(f));
@@ -414,6 +421,7 @@ pub fn find_loops(
         .iter()
         .filter(|s| cached.features.contains_key(&s.frame))
         .count();
+    bar.finish();
     let unreadable_keyframes = features.iter().filter(|f| f.is_none()).count();
     timings.features_ms = ms_since(t);
     // 2. The vocabulary and the bags of words.
@@ -524,11 +532,13 @@ pub fn find_loops(
         v.cpu.coarse_ms = coarse_ms;
         Some(v)
     };
+    let bar = progress.start("loop closure: verification", candidates.len(), "keyframes");
     let (verified, _) = map_indexed(
         candidates.len(),
         threads,
         || Preparer::new(registration.clone(), calibration.clone()),
         |preparer, k| {
+            bar.inc(1);
             let mut loops = 0;
             candidates[k]
                 .iter()
@@ -562,6 +572,7 @@ pub fn find_loops(
         .enumerate()
         .flat_map(|(k, c)| c.into_iter().map(move |(j, s)| (j, k, s)))
         .collect();
+    bar.finish();
     let verified: Vec<Tried> = verified.into_iter().flatten().collect();
     let mut report = Vec::with_capacity(candidates.len());
     let mut edges = Vec::new();

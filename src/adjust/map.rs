@@ -742,15 +742,18 @@ pub fn fuse(
     cached: &FxHashMap<usize, Arc<FrameSamples>>,
     calibration: &Calibration,
     config: &MapConfig,
-    threads: usize,
+    workers: super::parallel::Workers,
 ) -> (VoxelMap, FusionStats) {
+    let super::parallel::Workers { threads, progress } = workers;
     let t = Instant::now();
     let parts = threads.max(1);
     let mut maps: Vec<VoxelMap> = (0..parts).map(|_| VoxelMap::new(config.voxel_m)).collect();
     let mut unreadable_frames = 0;
     // Back-projectors (a ray per pixel: costly to make) kept from chunk to chunk.
     let projectors: std::sync::Mutex<Vec<BackProjector>> = std::sync::Mutex::default();
+    let bar = progress.start("map", poses.len(), "frames");
     for chunk in poses.chunks(FUSE_CHUNK) {
+        bar.inc(chunk.len() as u64);
         // Frame by frame in parallel: the samples (kept by the session, or
         // read), placed in the grid and dealt out to the parts.
         let (placed, used) = map_indexed(
@@ -795,6 +798,7 @@ pub fn fuse(
             fuse_part(0, first);
         });
     }
+    bar.finish();
     let map = VoxelMap::union(maps).expect("at least one part");
     let stats = FusionStats {
         frames: map.frames,

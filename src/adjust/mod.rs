@@ -257,6 +257,8 @@ pub struct PostSessionInput<'a> {
     pub map_samples: &'a FxHashMap<usize, std::sync::Arc<map::FrameSamples>>,
     /// Where `graph.g2o` and `odometry.tum` are, and the outputs go.
     pub out: &'a OutputDir,
+    /// How the long steps (re-registration, loop closure, the map) show progress.
+    pub progress: crate::session::status::ProgressMode,
 }
 
 /// Frames whose times are within this of each other are the same frame
@@ -274,6 +276,10 @@ pub fn run(input: &PostSessionInput<'_>) -> Result<PostSession, PostSessionError
     let start = Instant::now();
     let config = input.adjust;
     let threads = parallel::threads(config.threads);
+    let workers = parallel::Workers {
+        threads,
+        progress: input.progress,
+    };
     let reader = input.reader;
     let out = input.out;
     let times: Vec<f64> = (0..reader.len()).map(|i| reader.timestamp(i)).collect();
@@ -358,7 +364,7 @@ pub fn run(input: &PostSessionInput<'_>) -> Result<PostSession, PostSessionError
             &stations,
             input.registration,
             input.calibration,
-            threads,
+            workers,
         );
         for s in new {
             stations.insert(s.frame, s);
@@ -387,7 +393,7 @@ pub fn run(input: &PostSessionInput<'_>) -> Result<PostSession, PostSessionError
             input.registration,
             input.calibration,
             &config.loop_closure,
-            threads,
+            workers,
         )
     });
     let mut closures = Vec::new();
@@ -593,7 +599,7 @@ pub fn run(input: &PostSessionInput<'_>) -> Result<PostSession, PostSessionError
         &map_samples,
         input.calibration,
         input.map,
-        threads,
+        workers,
     );
     let map_ms = ms_since(t);
     let t = Instant::now();

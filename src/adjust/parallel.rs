@@ -5,6 +5,13 @@
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 
+/// How a post-session step runs: on how many threads, showing what progress.
+#[derive(Debug, Clone, Copy)]
+pub struct Workers {
+    pub threads: usize,
+    pub progress: crate::session::status::ProgressMode,
+}
+
 /// Threads to use: `configured`, or the machine's cores when 0.
 pub fn threads(configured: usize) -> usize {
     if configured > 0 {

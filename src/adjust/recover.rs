@@ -85,8 +85,9 @@ pub fn recover(
     stations: &BTreeMap<usize, Station>,
     registration: &RegistrationConfig,
     calibration: &Calibration,
-    threads: usize,
+    workers: super::parallel::Workers,
 ) -> (Vec<Station>, Vec<Edge>, RecoveryStats) {
+    let super::parallel::Workers { threads, progress } = workers;
     let mut frames: Vec<usize> = missing.iter().chain(retry).copied().collect();
     frames.sort_unstable();
     // The order registrations will ask for frames, if each registers
@@ -106,6 +107,7 @@ pub fn recover(
         plan.push(k);
     }
     let workers = threads.clamp(1, 4).min(plan.len().max(1));
+    let bar = progress.start("re-registration", frames.len(), "frames");
     std::thread::scope(|scope| {
         let receivers: Vec<_> = (0..workers)
             .map(|w| {
@@ -140,7 +142,9 @@ pub fn recover(
             registration,
             calibration,
             &mut ahead,
+            &bar,
         );
+        bar.finish();
         // Workers still preparing see their channel closed and stop.
         drop(receivers);
         result
@@ -186,6 +190,7 @@ fn register_all(
     registration: &RegistrationConfig,
     calibration: &Calibration,
     ahead: &mut Prefetched<'_>,
+    progress: &crate::session::status::Progress,
 ) -> (Vec<Station>, Vec<Edge>, RecoveryStats) {
     let mut stats = RecoveryStats {
         missing,
@@ -209,6 +214,7 @@ fn register_all(
         Ok(preparer.registration_frame(&frame, None, &mut StageTimings::default()))
     };
     for &k in frames {
+        progress.inc(1);
         let t = reader.timestamp(k);
         let before = all.range(..k).next_back().map(|(_, s)| *s);
         let after = all.range(k + 1..).next().map(|(_, s)| *s);

@@ -251,6 +251,7 @@ impl Shared {
                     out.map(),
                     out.graph(),
                     out.report(),
+                    out.report_html(),
                 ]
                 .iter()
                 .filter(|p| p.is_file())
@@ -588,6 +589,9 @@ impl Supervisor {
                                 config: &config,
                                 out: &out,
                                 acquisition: Some(acquisition),
+                                // The journal has the session's own lines;
+                                // `kinectd status` shows the stage.
+                                progress: crate::session::status::ProgressMode::Quiet,
                             },
                         );
                         let _ = events.send(Event::Adjusted {

@@ -12,6 +12,7 @@ pub const ODOMETRY_FILE: &str = "odometry.tum";
 pub const TRAJECTORY_FILE: &str = "trajectory.tum";
 pub const MAP_FILE: &str = "map.ply";
 pub const REPORT_FILE: &str = "report.json";
+pub const REPORT_HTML_FILE: &str = crate::report::HTML_FILE;
 pub const GRAPH_FILE: &str = "graph.g2o";
 
 /// The paths of one output directory.
@@ -41,6 +42,11 @@ impl OutputDir {
 
     pub fn report(&self) -> PathBuf {
         self.root.join(REPORT_FILE)
+    }
+
+    /// The figures: `report.html`, drawn from the other outputs.
+    pub fn report_html(&self) -> PathBuf {
+        self.root.join(REPORT_HTML_FILE)
     }
 
     pub fn graph(&self) -> PathBuf {

@@ -26,7 +26,7 @@ use crate::session::layout::{OutputDir, CALIBRATION_FILE};
 use crate::session::manifest::Manifest;
 use crate::session::recorder::FakenectWriter;
 use crate::session::report::{Phases, Report, Totals, WeightingTable};
-use crate::session::status::StatusSink;
+use crate::session::status::{ProgressMode, StatusSink};
 use crate::session::Ending;
 use crate::source::acquisition::AcquisitionConfig;
 use crate::source::freenect::driver::{DeviceInfo, DriverStats};
@@ -119,7 +119,17 @@ impl Recorded {
 /// Runs the session's frames through the pipeline; the recording is
 /// complete on disk (and its manifest finished) when this returns.
 pub fn record(session: Session<'_>) -> Result<Recorded, AppError> {
-    let input = serde_json::to_value(session.source.info()).unwrap_or_default();
+    let mut input = serde_json::to_value(session.source.info()).unwrap_or_default();
+    // Absolute paths, so `kinectd adjust` and `kinectd report` find the
+    // input and its ground truth from any working directory.
+    for key in ["path", "groundtruth"] {
+        if let Some(abs) = input[key]
+            .as_str()
+            .and_then(|p| std::fs::canonicalize(p).ok())
+        {
+            input[key] = abs.display().to_string().into();
+        }
+    }
     let config = session.config;
     let outcome = pipeline::run(
         session.source,
@@ -159,6 +169,8 @@ pub struct Finish<'a> {
     pub out: &'a OutputDir,
     /// Device and driver figures for the report.
     pub acquisition: Option<serde_json::Value>,
+    /// How the post-session stage shows its progress.
+    pub progress: ProgressMode,
 }
 
 /// The post-session stage (when the session registered) and `report.json`.
@@ -181,6 +193,7 @@ pub fn finish(recorded: Recorded, with: &Finish<'_>) -> Result<RunSummary, AppEr
             keyframes: &outcome.keyframes,
             map_samples: &outcome.map_samples,
             out: with.out,
+            progress: with.progress,
         })?)
     } else {
         None
@@ -201,6 +214,8 @@ pub fn finish(recorded: Recorded, with: &Finish<'_>) -> Result<RunSummary, AppEr
         frames: outcome.reports,
     };
     write_json(&with.out.report(), &report)?;
+    // The page is drawn from the files just written, as `kinectd report` does.
+    crate::report::write(&with.out.root, with.progress)?;
     Ok(RunSummary {
         totals,
         post,
@@ -225,6 +240,9 @@ pub fn run(
             config,
             out,
             acquisition: acquisition(),
+            progress: ProgressMode::Terminal {
+                interval_s: config.pipeline.status_interval_s,
+            },
         },
     )
 }
@@ -280,6 +298,10 @@ pub fn print_summary(command: &str, out: &OutputDir, s: &RunSummary) {
         post.map_voxel_m
     );
     println!("  {}", out.report().display());
+    println!(
+        "  {}  (the figures: open it in a browser)",
+        out.report_html().display()
+    );
     let p = &t.phases_s;
     let end_to_end = if p.total > 0.0 {
         t.frames as f64 / p.total

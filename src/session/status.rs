@@ -112,7 +112,7 @@ impl StatusSink for TerminalStatus {
                 None => indicatif::ProgressBar::new_spinner(),
             };
             let template = if frames.is_some() {
-                "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} frames  {msg}"
+                "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} frames  ETA {eta}  {msg}"
             } else {
                 "{spinner} [{elapsed_precise}] {msg}"
             };
@@ -159,9 +159,157 @@ impl StatusSink for TerminalStatus {
     }
 }
 
+/// How an offline command shows the progress of its long steps.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ProgressMode {
+    /// Nothing (the service, tests).
+    Quiet,
+    /// A bar with rate and ETA on a terminal; a plain line every
+    /// `interval_s` otherwise (a log, a pipe).
+    Terminal { interval_s: f64 },
+}
+
+impl ProgressMode {
+    /// Starts a step over `total` items, each one `unit` (e.g. "frames").
+    pub fn start(&self, label: &str, total: usize, unit: &'static str) -> Progress {
+        let ProgressMode::Terminal { interval_s } = *self else {
+            return Progress { inner: None };
+        };
+        if total == 0 {
+            return Progress { inner: None };
+        }
+        let bar = std::io::stderr().is_terminal().then(|| {
+            let bar = indicatif::ProgressBar::new(total as u64);
+            let template = format!(
+                "{{spinner}} {label} {{bar:30}} {{pos}}/{{len}} {unit}  {{per_sec}}  ETA {{eta}}"
+            );
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(&template)
+                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            );
+            bar
+        });
+        Progress {
+            inner: Some(std::sync::Arc::new(ProgressInner {
+                label: label.to_owned(),
+                unit,
+                total: total as u64,
+                done: std::sync::atomic::AtomicU64::new(0),
+                bar,
+                interval: Duration::from_secs_f64(interval_s.max(0.1)),
+                start: Instant::now(),
+                last_line: Mutex::new(Instant::now()),
+            })),
+        }
+    }
+}
+
+/// One step's progress; cheap to clone and to count from several threads.
+#[derive(Clone)]
+pub struct Progress {
+    inner: Option<std::sync::Arc<ProgressInner>>,
+}
+
+struct ProgressInner {
+    label: String,
+    unit: &'static str,
+    total: u64,
+    done: std::sync::atomic::AtomicU64,
+    bar: Option<indicatif::ProgressBar>,
+    interval: Duration,
+    start: Instant,
+    last_line: Mutex<Instant>,
+}
+
+impl ProgressInner {
+    /// The plain line: count, share, rate and the time left.
+    fn line(&self, done: u64) -> String {
+        let elapsed = self.start.elapsed().as_secs_f64().max(1e-9);
+        let rate = done as f64 / elapsed;
+        let left = if rate > 0.0 {
+            format!(
+                ", about {:.0} s left",
+                (self.total.saturating_sub(done)) as f64 / rate
+            )
+        } else {
+            String::new()
+        };
+        format!(
+            "{}: {done}/{} {} ({:.0} %), {rate:.1} {}/s{left}",
+            self.label,
+            self.total,
+            self.unit,
+            100.0 * done as f64 / self.total.max(1) as f64,
+            self.unit
+        )
+    }
+}
+
+impl Progress {
+    /// Shows nothing.
+    pub fn hidden() -> Self {
+        Self { inner: None }
+    }
+
+    /// `n` more items done.
+    pub fn inc(&self, n: u64) {
+        let Some(p) = &self.inner else { return };
+        let done = p.done.fetch_add(n, std::sync::atomic::Ordering::Relaxed) + n;
+        if let Some(bar) = &p.bar {
+            bar.set_position(done);
+        } else if let Ok(mut last) = p.last_line.try_lock() {
+            if last.elapsed() >= p.interval {
+                *last = Instant::now();
+                info!("{}", p.line(done));
+            }
+        }
+    }
+
+    /// The step is over: the bar is cleared; off a terminal, a last line
+    /// when the step was long enough to have printed any.
+    pub fn finish(&self) {
+        let Some(p) = &self.inner else { return };
+        if let Some(bar) = &p.bar {
+            bar.finish_and_clear();
+        } else if p.start.elapsed() >= p.interval {
+            let done = p.done.load(std::sync::atomic::Ordering::Relaxed);
+            info!("{}", p.line(done));
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_plain_progress_line_gives_count_share_rate_and_time_left() {
+        let p = ProgressInner {
+            label: "map".into(),
+            unit: "frames",
+            total: 200,
+            done: Default::default(),
+            bar: None,
+            interval: Duration::from_secs(1),
+            start: Instant::now() - Duration::from_secs(10),
+            last_line: Mutex::new(Instant::now()),
+        };
+        let line = p.line(50);
+        assert!(
+            line.starts_with("map: 50/200 frames (25 %), 5.0 frames/s, about 30 s left"),
+            "{line}"
+        );
+    }
+
+    #[test]
+    fn quiet_progress_and_empty_steps_show_nothing() {
+        let p = ProgressMode::Quiet.start("x", 10, "frames");
+        assert!(p.inner.is_none());
+        let p = ProgressMode::Terminal { interval_s: 1.0 }.start("x", 0, "frames");
+        assert!(p.inner.is_none());
+        p.inc(3);
+        p.finish();
+    }
 
     #[test]
     fn the_line_gives_rates_and_tracking() {

@@ -1,0 +1,517 @@
+//! What the page is drawn from, read back from an output directory alone:
+//! `report.json` (through typed views of the parts the figures use),
+//! `odometry.tum`, `trajectory.tum`, the ground truth when there is one, and
+//! `map.ply`.
+
+use std::collections::BTreeMap;
+use std::io::Read;
+use std::path::{Path, PathBuf};
+
+use nalgebra::{Point3, Vector3};
+use serde::Deserialize;
+
+use crate::eval::{self, Evaluation};
+use crate::registration::wls::kabsch;
+use crate::session::layout::OutputDir;
+use crate::trajectory::{read_tum, Stamped};
+
+use super::ReportError;
+
+/// Largest timestamp difference for pairing poses with the ground truth,
+/// as `kinectd eval` (the benchmark's 20 ms).
+const MAX_DT_S: f64 = 0.02;
+
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(default)]
+pub struct Totals {
+    pub frames: usize,
+    pub frames_in: usize,
+    pub registered: usize,
+    pub failed: usize,
+    pub fps: f64,
+    pub wall_s: f64,
+    pub mean_registration_ms: f64,
+    pub caught_up: u64,
+    pub drops: Drops,
+    pub phases_s: BTreeMap<String, f64>,
+}
+
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(default)]
+pub struct Drops {
+    pub registration_queue: u64,
+    pub record_queue: u64,
+    pub record_errors: u64,
+    pub bad_frames: u64,
+}
+
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(default)]
+pub struct Coarse {
+    pub keypoints: usize,
+    pub matches: usize,
+    pub ransac_inliers: usize,
+    pub correspondences: usize,
+    pub rmse_m: Option<f64>,
+}
+
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(default)]
+pub struct Icp {
+    pub iterations: usize,
+    pub rmse_m: f64,
+}
+
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(default)]
+pub struct Failure {
+    pub message: String,
+}
+
+/// One frame's line of `report.json`.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(default)]
+pub struct Frame {
+    pub index: usize,
+    pub timestamp: f64,
+    pub method: String,
+    pub coarse: Option<Coarse>,
+    pub icp: Option<Icp>,
+    pub failure: Option<Failure>,
+    /// Stage name (`cloud_ms`, …, `total_ms`) to milliseconds.
+    pub timings_ms: BTreeMap<String, f64>,
+}
+
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(default)]
+pub struct LoopCandidate {
+    pub from: usize,
+    pub to: usize,
+    pub verified: bool,
+    pub failure: Option<String>,
+    pub correction_m: Option<f64>,
+    pub correction_deg: Option<f64>,
+    pub kept: Option<bool>,
+}
+
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(default)]
+pub struct Post {
+    pub method: String,
+    pub adjusted: bool,
+    pub note: String,
+    pub frames: usize,
+    pub stations: usize,
+    pub interpolated_frames: usize,
+    pub keyframes: usize,
+    pub odometry_edges: usize,
+    pub loop_edges: usize,
+    pub loop_edges_kept: usize,
+    pub largest_correction_m: f64,
+    pub largest_correction_deg: f64,
+    pub loop_candidates: Vec<LoopCandidate>,
+    pub closures: Vec<LoopCandidate>,
+    pub map_points: usize,
+    pub map_voxel_m: f64,
+}
+
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(default)]
+pub struct ModeResult {
+    pub weights: String,
+    pub rmse_m: f64,
+    pub closure_distance_m: f64,
+    pub closure_angle_deg: f64,
+}
+
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(default)]
+pub struct WeightingRow {
+    pub index: usize,
+    pub ransac_inliers: usize,
+    pub correspondences: usize,
+    pub modes: Vec<ModeResult>,
+}
+
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(default)]
+pub struct ModeSummary {
+    pub weights: String,
+    pub mean_rmse_m: f64,
+    pub mean_closure_distance_m: f64,
+    pub max_closure_distance_m: f64,
+    pub mean_closure_angle_deg: f64,
+    pub max_closure_angle_deg: f64,
+    pub chained_distance_m: f64,
+    pub chained_angle_deg: f64,
+}
+
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(default)]
+pub struct Weighting {
+    pub used: Option<String>,
+    pub pairs: usize,
+    pub summary: Vec<ModeSummary>,
+    pub rows: Vec<WeightingRow>,
+}
+
+/// The parts of `report.json` the page shows.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(default)]
+pub struct ReportJson {
+    pub software: String,
+    pub input: serde_json::Value,
+    pub ending: serde_json::Value,
+    pub totals: Totals,
+    pub post_session: Option<Post>,
+    pub weighting_comparison: Option<Weighting>,
+    pub frames: Vec<Frame>,
+}
+
+/// A trajectory and where it came from.
+#[derive(Debug, Clone)]
+pub struct Track {
+    pub path: PathBuf,
+    pub poses: Vec<Stamped>,
+}
+
+/// The ground truth, its evaluation against the trajectory, and its
+/// positions brought into the trajectory's frame by the ATE's alignment.
+#[derive(Debug, Clone)]
+pub struct Truth {
+    pub path: PathBuf,
+    pub evaluation: Evaluation,
+    /// `(timestamp, position)` in the trajectory's world frame.
+    pub aligned: Vec<(f64, Vector3<f64>)>,
+}
+
+/// The fused map as written to `map.ply`.
+#[derive(Debug, Clone, Default)]
+pub struct MapCloud {
+    pub points: Vec<[f32; 3]>,
+    pub colours: Vec<[u8; 3]>,
+    pub voxel_m: Option<f64>,
+}
+
+/// Everything one page is drawn from.
+#[derive(Debug, Clone)]
+pub struct SessionData {
+    pub dir: PathBuf,
+    pub report: ReportJson,
+    pub odometry: Option<Track>,
+    pub trajectory: Option<Track>,
+    pub truth: Option<Truth>,
+    pub map: Option<MapCloud>,
+    /// Why a part is missing, one line each, shown on the page.
+    pub notes: Vec<String>,
+}
+
+fn read_track(path: &Path, notes: &mut Vec<String>) -> Option<Track> {
+    if !path.is_file() {
+        return None;
+    }
+    match read_tum(path) {
+        Ok(poses) => Some(Track {
+            path: path.to_owned(),
+            poses,
+        }),
+        Err(e) => {
+            notes.push(format!("not drawn: {e}"));
+            None
+        }
+    }
+}
+
+/// The ground-truth file of this directory: its own `groundtruth.txt`, else
+/// the one the input named.
+fn groundtruth_path(out: &OutputDir, input: &serde_json::Value) -> Option<PathBuf> {
+    if out.groundtruth().is_file() {
+        return Some(out.groundtruth());
+    }
+    input["groundtruth"]
+        .as_str()
+        .map(PathBuf::from)
+        .filter(|p| p.is_file())
+}
+
+fn align_truth(est: &[Stamped], gt_path: &Path, notes: &mut Vec<String>) -> Option<Truth> {
+    let gt = match read_tum(gt_path) {
+        Ok(gt) => gt,
+        Err(e) => {
+            notes.push(format!("ground truth not used: {e}"));
+            return None;
+        }
+    };
+    let Some(evaluation) = eval::evaluate(est, &gt, MAX_DT_S) else {
+        notes.push(format!(
+            "ground truth not used: fewer than 2 poses of the trajectory have a pose of {} within {} ms",
+            gt_path.display(),
+            MAX_DT_S * 1e3
+        ));
+        return None;
+    };
+    let pairs = eval::associate_poses(est, &gt, MAX_DT_S);
+    let e: Vec<Vector3<f64>> = pairs
+        .iter()
+        .map(|(e, _)| e.pose.translation.vector)
+        .collect();
+    let g: Vec<Vector3<f64>> = pairs
+        .iter()
+        .map(|(_, g)| g.pose.translation.vector)
+        .collect();
+    // The ATE's alignment (gt_from_est), inverted: the truth drawn in the
+    // trajectory's frame.
+    let est_from_gt = kabsch(&g, &e, None).inverse();
+    // Only the truth over the trajectory's own time span (a ground truth
+    // often runs on before and after the recording).
+    let (t0, t1) = (
+        est[0].timestamp - MAX_DT_S,
+        est[est.len() - 1].timestamp + MAX_DT_S,
+    );
+    let aligned = gt
+        .iter()
+        .filter(|s| (t0..=t1).contains(&s.timestamp))
+        .map(|s| {
+            (
+                s.timestamp,
+                (est_from_gt * Point3::from(s.pose.translation.vector)).coords,
+            )
+        })
+        .collect();
+    Some(Truth {
+        path: gt_path.to_owned(),
+        evaluation,
+        aligned,
+    })
+}
+
+/// Reads a `map.ply` as kinectd writes it (binary little-endian, float x y z,
+/// uchar red green blue); any other layout is an error naming the file.
+pub fn read_map(path: &Path) -> Result<MapCloud, ReportError> {
+    let bad = |what: String| ReportError::Map {
+        path: path.to_owned(),
+        problem: what,
+    };
+    let mut bytes = Vec::new();
+    std::fs::File::open(path)
+        .and_then(|mut f| f.read_to_end(&mut bytes))
+        .map_err(|e| bad(e.to_string()))?;
+    const END: &[u8] = b"end_header\n";
+    let end = bytes
+        .windows(END.len())
+        .take(4096)
+        .position(|w| w == END)
+        .ok_or_else(|| bad("no `end_header` line in the first 4 KiB".into()))?;
+    let header =
+        std::str::from_utf8(&bytes[..end]).map_err(|_| bad("the header is not text".into()))?;
+    let mut lines = header.lines();
+    if lines.next() != Some("ply") {
+        return Err(bad("does not start with `ply`".into()));
+    }
+    let mut count = None;
+    let mut properties = Vec::new();
+    let mut voxel_m = None;
+    for line in lines {
+        let words: Vec<&str> = line.split_whitespace().collect();
+        match words.as_slice() {
+            ["format", "binary_little_endian", "1.0"] => {}
+            ["format", other, ..] => {
+                return Err(bad(format!(
+                    "format {other}: expected binary_little_endian as kinectd writes"
+                )))
+            }
+            ["element", "vertex", n] => {
+                count = Some(
+                    n.parse::<usize>()
+                        .map_err(|_| bad(format!("vertex count `{n}` is not a number")))?,
+                );
+            }
+            ["element", other, ..] => {
+                return Err(bad(format!("unexpected element `{other}`")));
+            }
+            ["property", ty, name] => properties.push(format!("{ty} {name}")),
+            ["comment", rest @ ..] => {
+                if let Some(k) = rest.iter().position(|w| *w == "voxel") {
+                    voxel_m = rest.get(k + 1).and_then(|v| v.parse::<f64>().ok());
+                }
+            }
+            _ => return Err(bad(format!("unexpected header line `{line}`"))),
+        }
+    }
+    let expected = [
+        "float x",
+        "float y",
+        "float z",
+        "uchar red",
+        "uchar green",
+        "uchar blue",
+    ];
+    if properties != expected {
+        return Err(bad(format!(
+            "vertex properties [{}]: expected [{}]",
+            properties.join(", "),
+            expected.join(", ")
+        )));
+    }
+    let count = count.ok_or_else(|| bad("no `element vertex` line".into()))?;
+    let body = &bytes[end + END.len()..];
+    if body.len() != count * 15 {
+        return Err(bad(format!(
+            "{} bytes of vertices after the header, expected {} for {count} points",
+            body.len(),
+            count * 15
+        )));
+    }
+    let mut map = MapCloud {
+        points: Vec::with_capacity(count),
+        colours: Vec::with_capacity(count),
+        voxel_m,
+    };
+    for v in body.chunks_exact(15) {
+        let f = |k: usize| f32::from_le_bytes([v[k], v[k + 1], v[k + 2], v[k + 3]]);
+        map.points.push([f(0), f(4), f(8)]);
+        map.colours.push([v[12], v[13], v[14]]);
+    }
+    Ok(map)
+}
+
+impl SessionData {
+    /// Reads what `dir` holds. Only `report.json` is required; a missing or
+    /// unreadable trajectory, ground truth or map leaves its figure out,
+    /// with a note saying why.
+    pub fn load(dir: &Path) -> Result<Self, ReportError> {
+        let out = OutputDir::new(dir);
+        let path = out.report();
+        let text = std::fs::read_to_string(&path).map_err(|source| {
+            if source.kind() == std::io::ErrorKind::NotFound {
+                ReportError::NoReport {
+                    dir: dir.to_owned(),
+                }
+            } else {
+                ReportError::Read {
+                    path: path.clone(),
+                    source,
+                }
+            }
+        })?;
+        let report: ReportJson = serde_json::from_str(&text).map_err(|e| ReportError::Json {
+            path: path.clone(),
+            line: e.line(),
+            column: e.column(),
+            problem: e.to_string(),
+        })?;
+        let mut notes = Vec::new();
+        let odometry = read_track(&out.odometry(), &mut notes);
+        let trajectory = read_track(&out.trajectory(), &mut notes);
+        let truth = match (
+            trajectory.as_ref().or(odometry.as_ref()),
+            groundtruth_path(&out, &report.input),
+        ) {
+            (Some(est), Some(gt)) => align_truth(&est.poses, &gt, &mut notes),
+            _ => None,
+        };
+        let map = if out.map().is_file() {
+            match read_map(&out.map()) {
+                Ok(m) => Some(m),
+                Err(e) => {
+                    notes.push(format!("map not drawn: {e}"));
+                    None
+                }
+            }
+        } else {
+            None
+        };
+        Ok(Self {
+            dir: dir.to_owned(),
+            report,
+            odometry,
+            trajectory,
+            truth,
+            map,
+            notes,
+        })
+    }
+
+    /// The position of recorded frame `k` on `track`: the track's `k`-th
+    /// pose when it has one per recorded frame (the adjusted trajectory and
+    /// the odometry after the post-session stage), else the pose at the
+    /// frame's timestamp in the report.
+    pub fn position_of(&self, track: &Track, k: usize) -> Option<Vector3<f64>> {
+        let recorded = self.report.post_session.as_ref().map(|p| p.frames);
+        if recorded == Some(track.poses.len()) {
+            return track.poses.get(k).map(|s| s.pose.translation.vector);
+        }
+        let t = self.report.frames.iter().find(|f| f.index == k)?.timestamp;
+        let i = track.poses.partition_point(|s| s.timestamp < t - 1e-4);
+        track
+            .poses
+            .get(i)
+            .filter(|s| (s.timestamp - t).abs() <= 1e-4)
+            .map(|s| s.pose.translation.vector)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn write(path: &Path, bytes: &[u8]) {
+        std::fs::write(path, bytes).unwrap();
+    }
+
+    fn ply(points: &[([f32; 3], [u8; 3])]) -> Vec<u8> {
+        let mut b = format!(
+            "ply\nformat binary_little_endian 1.0\ncomment kinectd map, voxel 0.01 m, world = first depth camera frame\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n",
+            points.len()
+        )
+        .into_bytes();
+        for (p, c) in points {
+            for v in p {
+                b.extend_from_slice(&v.to_le_bytes());
+            }
+            b.extend_from_slice(c);
+        }
+        b
+    }
+
+    #[test]
+    fn the_map_reads_back_as_written() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("map.ply");
+        let pts = [
+            ([1.0, -2.0, 3.5], [10, 20, 30]),
+            ([0.0, 0.5, 1.0], [255, 0, 7]),
+        ];
+        write(&path, &ply(&pts));
+        let m = read_map(&path).unwrap();
+        assert_eq!(m.points, vec![pts[0].0, pts[1].0]);
+        assert_eq!(m.colours, vec![pts[0].1, pts[1].1]);
+        assert_eq!(m.voxel_m, Some(0.01));
+    }
+
+    #[test]
+    fn a_truncated_or_foreign_map_is_refused_by_name() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("map.ply");
+        let mut b = ply(&[([1.0, 2.0, 3.0], [1, 2, 3])]);
+        b.pop();
+        write(&path, &b);
+        let e = read_map(&path).unwrap_err().to_string();
+        assert!(e.contains("map.ply") && e.contains("14 bytes"), "{e}");
+        write(&path, b"ply\nformat ascii 1.0\nend_header\n");
+        let e = read_map(&path).unwrap_err().to_string();
+        assert!(e.contains("ascii"), "{e}");
+        write(&path, b"not a ply at all");
+        assert!(read_map(&path).is_err());
+    }
+
+    #[test]
+    fn a_directory_without_report_json_says_so() {
+        let dir = tempfile::tempdir().unwrap();
+        let e = SessionData::load(dir.path()).unwrap_err().to_string();
+        assert!(e.contains("report.json"), "{e}");
+        write(&dir.path().join("report.json"), b"{\"totals\": [");
+        let e = SessionData::load(dir.path()).unwrap_err().to_string();
+        assert!(e.contains("line 1"), "{e}");
+    }
+}

@@ -1,0 +1,86 @@
+//! `report.html`: the session on one page a person would rather look at
+//! than read (the paper's figures, drawn from the session's own files).
+//!
+//! - [`data`] reads an output directory back: `report.json`, the
+//!   trajectories, the ground truth when there is one, `map.ply`.
+//! - [`figures`] holds one function per figure; [`plot`] the small chart
+//!   they are drawn on (the `svg` crate); [`map_view`] renders the map.
+//! - [`page`] lays the figures out in one self-contained HTML file: inline
+//!   SVG, the map pictures as embedded PNG, no script, no external file.
+//!
+//! Every command that writes `report.json` writes `report.html` after it,
+//! from the directory alone, as `kinectd report DIR` does.
+
+pub mod data;
+pub mod figures;
+pub mod map_view;
+pub mod page;
+pub mod plot;
+
+use std::path::{Path, PathBuf};
+
+use crate::session::status::ProgressMode;
+
+pub use data::SessionData;
+
+/// The file name of the page in an output directory.
+pub const HTML_FILE: &str = "report.html";
+
+#[derive(Debug, thiserror::Error)]
+pub enum ReportError {
+    #[error("{} has no report.json: run `kinectd replay`, `capture`, `demo` or `adjust` into it first", dir.display())]
+    NoReport { dir: PathBuf },
+    #[error("cannot read {}: {source}", path.display())]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{} is not a kinectd report (line {line}, column {column}): {problem}", path.display())]
+    Json {
+        path: PathBuf,
+        line: usize,
+        column: usize,
+        problem: String,
+    },
+    #[error("{}: {problem}", path.display())]
+    Map { path: PathBuf, problem: String },
+    #[error("cannot write {}: {source}", path.display())]
+    Write {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+}
+
+/// What [`write`] made.
+#[derive(Debug, Clone)]
+pub struct Written {
+    pub path: PathBuf,
+    /// Figure ids drawn, in page order.
+    pub figures: Vec<&'static str>,
+    pub bytes: usize,
+    /// Parts left out and why.
+    pub notes: Vec<String>,
+}
+
+/// Writes `dir/report.html` from what `dir` holds (atomically), showing
+/// its progress figure by figure as `progress` says.
+pub fn write(dir: &Path, progress: ProgressMode) -> Result<Written, ReportError> {
+    let bar = progress.start("report", page::FIGURES + 1, "steps");
+    let data = SessionData::load(dir)?;
+    bar.inc(1);
+    let (html, figures) = page::render(&data, &bar);
+    bar.finish();
+    let path = dir.join(HTML_FILE);
+    crate::source::pnm::write_atomically(&path, html.as_bytes()).map_err(|e| {
+        ReportError::Write {
+            path: path.clone(),
+            source: std::io::Error::other(e.to_string()),
+        }
+    })?;
+    Ok(Written {
+        path,
+        figures,
+        bytes: html.len(),
+        notes: data.notes,
+    })
+}
