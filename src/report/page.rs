@@ -62,9 +62,15 @@ fn summary(data: &SessionData) -> String {
     ];
     if let Some(truth) = &data.truth {
         let e = &truth.evaluation;
+        // Three significant digits down to 1 mm, two decimals below.
+        let ate_mm = e.ate_m.rmse * 1e3;
+        let ate = if ate_mm < 10.0 {
+            format!("{ate_mm:.2}")
+        } else {
+            format!("{ate_mm:.1}")
+        };
         parts.push(format!(
-            "ATE <b id=\"s-ate\">{:.1}</b> mm over {} poses",
-            e.ate_m.rmse * 1e3,
+            "ATE <b id=\"s-ate\">{ate}</b> mm over {} poses",
             e.pairs
         ));
         if let Some(r) = &e.rpe_frame {

@@ -455,7 +455,7 @@ impl Chart {
             .add(
                 label(&s.x_label, "x-label")
                     .set("x", left + 0.5 * s.width)
-                    .set("y", h - 8.0)
+                    .set("y", TOP + s.height + BOTTOM - 8.0)
                     .set("text-anchor", "middle"),
             )
             .add(
@@ -585,6 +585,57 @@ mod tests {
         assert_eq!(range([3.0, 3.0], 0.05), (2.7, 3.3));
         assert_eq!(range([], 0.05), (0.0, 1.0));
         assert_eq!(range([f64::NAN, 0.0, 10.0], 0.1), (-1.0, 11.0));
+    }
+
+    fn spec(width: f64) -> ChartSpec {
+        ChartSpec {
+            id: "t".into(),
+            title: "t".into(),
+            x_label: "x (m)".into(),
+            y_label: "y (m)".into(),
+            x_range: (0.0, 1.0),
+            y_range: (0.0, 1.0),
+            width,
+            height: 100.0,
+            equal_aspect: false,
+            y_categories: Vec::new(),
+        }
+    }
+
+    /// The number after `key` in `text`.
+    fn number_after(text: &str, key: &str) -> f64 {
+        let rest = &text[text.find(key).unwrap() + key.len()..];
+        let end = rest
+            .find(|c: char| !(c.is_ascii_digit() || c == '.'))
+            .unwrap();
+        rest[..end].parse().unwrap()
+    }
+
+    #[test]
+    fn a_wrapped_legend_moves_the_plot_down_and_keeps_the_x_label_inside() {
+        let mut c = Chart::new(spec(200.0));
+        for name in [
+            "ground truth (aligned)",
+            "odometry",
+            "loop edges",
+            "adjusted",
+        ] {
+            c.legend(name, "#000", Mark::Line);
+        }
+        let (_, h) = c.size();
+        let svg = c.finish().to_string();
+        let shift = number_after(&svg, "translate(0 ");
+        assert!(
+            shift >= 2.0 * LEGEND_ROW,
+            "three rows at 200 px: shift {shift}"
+        );
+        let label = &svg[svg.find("class=\"x-label\"").unwrap()..];
+        let y = number_after(label, "y=\"");
+        assert!(y + shift < h, "x label at {} of {h}", y + shift);
+        // One row when it fits: no shift.
+        let mut c = Chart::new(spec(800.0));
+        c.legend("odometry", "#000", Mark::Line);
+        assert!(c.finish().to_string().contains("translate(0 0)"));
     }
 
     #[test]

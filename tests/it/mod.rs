@@ -5,6 +5,7 @@ pub mod demo;
 pub mod eval_cli;
 pub mod fakenect;
 pub mod real_data;
+pub mod report;
 pub mod service;
 
 use std::path::{Path, PathBuf};
