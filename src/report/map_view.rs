@@ -299,11 +299,10 @@ pub fn render(
     path: &[Vector3<f64>],
     view: View,
 ) -> Option<Picture> {
-    let projected: Vec<[f64; 3]> = map
-        .points
-        .iter()
-        .map(|p| frame.project(&Vector3::new(p[0].into(), p[1].into(), p[2].into())))
-        .collect();
+    // Points are projected as they are drawn, never all kept: a large
+    // map costs the picture's memory, not a copy of itself.
+    let project =
+        |p: &[f32; 3]| frame.project(&Vector3::new(p[0].into(), p[1].into(), p[2].into()));
     let path_view: Vec<[f64; 3]> = path.iter().map(|p| frame.project(p)).collect();
     let cut = match view {
         View::Top => path_view
@@ -324,16 +323,24 @@ pub fn render(
             View::Side => (p[0], p[2], -p[1]),
         }
     };
-    let kept: Vec<usize> = (0..projected.len())
-        .filter(|&i| cut.keeps(&projected[i]))
-        .collect();
-    if kept.is_empty() {
+    // The extent: 0.1–99.9 % of the points kept (of at most 200 000 of
+    // them, evenly taken), so a few stray voxels do not shrink the room to
+    // a corner.
+    let step = (map.points.len() / 200_000).max(1);
+    let (mut hs, mut vs): (Vec<f64>, Vec<f64>) = map
+        .points
+        .iter()
+        .step_by(step)
+        .map(project)
+        .filter(|p| cut.keeps(p))
+        .map(|p| {
+            let (h, v, _) = coords(&p);
+            (h, v)
+        })
+        .unzip();
+    if hs.is_empty() {
         return None;
     }
-    // The extent: 0.1–99.9 % of the points, so a few stray voxels do not
-    // shrink the room to a corner.
-    let mut hs: Vec<f64> = kept.iter().map(|&i| coords(&projected[i]).0).collect();
-    let mut vs: Vec<f64> = kept.iter().map(|&i| coords(&projected[i]).1).collect();
     hs.sort_by(f64::total_cmp);
     vs.sort_by(f64::total_cmp);
     let (mut h0, mut h1) = (percentile(&hs, 0.001), percentile(&hs, 0.999));
@@ -353,9 +360,14 @@ pub fn render(
     let height = ((v1 - v0) / px).ceil().max(1.0) as u32;
     let mut nearest = vec![f64::NEG_INFINITY; width as usize * height as usize];
     let mut img = image::RgbImage::from_pixel(width, height, image::Rgb([255, 255, 255]));
-    let mut drawn = 0;
-    for &i in &kept {
-        let (h, v, near) = coords(&projected[i]);
+    let (mut drawn, mut cut_away) = (0, 0);
+    for (p, colour) in map.points.iter().zip(&map.colours) {
+        let p = project(p);
+        if !cut.keeps(&p) {
+            cut_away += 1;
+            continue;
+        }
+        let (h, v, near) = coords(&p);
         let col = ((h - h0) / px).floor();
         let row = ((v1 - v) / px).floor();
         if col < 0.0 || row < 0.0 || col >= f64::from(width) || row >= f64::from(height) {
@@ -368,7 +380,7 @@ pub fn render(
                 drawn += 1;
             }
             nearest[slot] = near;
-            img.put_pixel(col, row, image::Rgb(map.colours[i]));
+            img.put_pixel(col, row, image::Rgb(*colour));
         }
     }
     let mut png = Vec::new();
@@ -382,7 +394,7 @@ pub fn render(
         x_range: (h0, h0 + f64::from(width) * px),
         y_range: (v1 - f64::from(height) * px, v1),
         drawn,
-        cut: projected.len() - kept.len(),
+        cut: cut_away,
         cutaway: cut.describe(),
     })
 }
