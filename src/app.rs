@@ -131,7 +131,7 @@ pub fn run(command: Command) -> Result<(), AppError> {
             Ok(())
         }
         Command::Run { config } => {
-            let loaded = load_config(config.as_deref())?;
+            let loaded = Config::load_live(config.as_deref())?;
             crate::daemon::control::run(loaded, config)
         }
         Command::Status { client } => ask(&client, &Request::Status {}),
@@ -500,7 +500,7 @@ fn capture_calibration_views(
     config: Option<&Path>,
 ) -> Result<(), AppError> {
     use crate::calibration::capture::{capture_views, CaptureOptions};
-    let config = load_config(config)?;
+    let config = Config::load_live(config)?;
     let (cols, rows) = board
         .ok_or_else(|| AppError::Usage("--calibration-views needs --board COLSxROWS".into()))?;
     if views == 0 {
@@ -558,7 +558,7 @@ fn capture(
     no_register: bool,
     config: Option<&Path>,
 ) -> Result<(), AppError> {
-    let config = load_config(config)?;
+    let config = Config::load_live(config)?;
     if frames == Some(0) {
         return Err(AppError::Usage("--frames must be at least 1".into()));
     }

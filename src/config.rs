@@ -83,11 +83,58 @@ impl Config {
         self.storage.validate()?;
         self.synthetic.validate()
     }
+
+    /// The settings a live sensor cannot honour, refused by the commands
+    /// that open one (`capture`, `run`) instead of being quietly changed.
+    pub fn validate_live(&self) -> Result<(), String> {
+        if self.pipeline.overflow == Some(crate::pipeline::Overflow::Block) {
+            return Err(
+                "pipeline.overflow = \"block\" cannot apply to a live sensor: the Kinect \
+                        delivers frames whether or not registration keeps up, so a full frame \
+                        queue drops its oldest frame (every frame is still recorded); remove the \
+                        key or set \"drop_oldest\""
+                    .into(),
+            );
+        }
+        Ok(())
+    }
+
+    /// [`Config::load`] (or the defaults) for a command that opens the
+    /// live sensor: also [`Config::validate_live`].
+    pub fn load_live(path: Option<&Path>) -> Result<Self, ConfigError> {
+        let config = match path {
+            Some(p) => Self::load(p)?,
+            None => Self::default(),
+        };
+        config
+            .validate_live()
+            .map_err(|message| ConfigError::Invalid {
+                origin: path.map_or("defaults".into(), |p| p.display().to_string()),
+                message,
+            })?;
+        Ok(config)
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_live_sensor_refuses_a_blocking_frame_queue_and_zero_buffers_are_refused() {
+        let mut c = Config::default();
+        assert_eq!(c.validate_live(), Ok(()), "the defaults apply live");
+        c.pipeline.overflow = Some(crate::pipeline::Overflow::DropOldest);
+        assert_eq!(c.validate_live(), Ok(()));
+        c.pipeline.overflow = Some(crate::pipeline::Overflow::Block);
+        assert_eq!(c.validate(), Ok(()), "a replay honours block");
+        let e = c.validate_live().unwrap_err();
+        assert!(e.starts_with("pipeline.overflow = \"block\""), "{e}");
+        let mut c = Config::default();
+        c.acquisition.buffer_pool = 0;
+        let e = c.validate().unwrap_err();
+        assert!(e.starts_with("acquisition.buffer_pool = 0"), "{e}");
+    }
 
     #[test]
     fn shipped_config_equals_the_default() {

@@ -61,7 +61,11 @@ pub struct PipelineConfig {
     pub frame_queue_capacity: usize,
     pub record_queue_capacity: usize,
     pub pose_queue_capacity: usize,
-    pub overflow: Overflow,
+    /// When the frame queue is full. Unset: `block` for a recording (every
+    /// frame is processed), `drop_oldest` for a live sensor, which cannot
+    /// wait; `block` with a live sensor is refused when the config loads
+    /// ([`crate::config::Config::validate_live`]).
+    pub overflow: Option<Overflow>,
     /// With `drop_oldest` (live): a frame taken while others wait behind it
     /// gets its SIFT features one octave up (the image halved: about a third
     /// of the work), so the registration catches up instead of dropping
@@ -82,7 +86,7 @@ impl Default for PipelineConfig {
             frame_queue_capacity: 4,
             record_queue_capacity: 32,
             pose_queue_capacity: 64,
-            overflow: Overflow::Block,
+            overflow: None,
             catch_up: true,
             status_interval_s: 2.0,
         }
@@ -214,10 +218,12 @@ pub fn run(
     let recording = recorder_thread.is_some();
     let registering = registration.is_some();
 
-    let overflow = if info.live {
-        Overflow::DropOldest
-    } else {
-        config.overflow
+    let overflow = match (info.live, config.overflow) {
+        (false, Some(o)) => o,
+        (false, None) => Overflow::Block,
+        // `block` was refused for live commands at load; a source that is
+        // live under a replay command (none is) could not wait either.
+        (true, _) => Overflow::DropOldest,
     };
     // Only where it changes something: a coarse step whose SIFT can start higher.
     let catch_up = config.catch_up

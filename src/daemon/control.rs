@@ -162,7 +162,7 @@ fn reload(config_path: Option<&Path>, commands: &Sender<Command>) {
         info!("SIGHUP: no --config file to reload");
         return;
     };
-    match Config::load(path) {
+    match Config::load_live(Some(path)) {
         Ok(config) => {
             info!("SIGHUP: reloading {}", path.display());
             let _ = commands.send(Command::Reload(Box::new(config)));

@@ -99,9 +99,9 @@ impl AcquisitionConfig {
                 self.queue_capacity
             ));
         }
-        if self.buffer_pool > 4096 {
+        if self.buffer_pool == 0 || self.buffer_pool > 4096 {
             return Err(format!(
-                "acquisition.buffer_pool = {} must be at most 4096",
+                "acquisition.buffer_pool = {} must be 1..=4096 (spare image buffers: without one the driver could not hand a frame on)",
                 self.buffer_pool
             ));
         }

@@ -143,3 +143,48 @@ fn missing_input_and_an_absent_service_say_so() {
     let o = kinectd(&["replay"]);
     assert_eq!(o.status.code(), Some(64));
 }
+
+#[test]
+fn settings_a_command_cannot_apply_are_refused_with_their_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let write = |name: &str, text: &str| {
+        let p = dir.path().join(name);
+        std::fs::write(&p, text).unwrap();
+        p
+    };
+    // A live sensor cannot wait for the registration: `block` is refused by
+    // the commands that open one, before any device is opened.
+    let block = write("block.toml", "[pipeline]\noverflow = \"block\"\n");
+    let session = dir.path().join("unused-session");
+    for args in [
+        vec!["capture", "--out", session.to_str().unwrap(), "--config"],
+        vec!["run", "--config"],
+    ] {
+        let mut args = args;
+        args.push(block.to_str().unwrap());
+        let o = kinectd(&args);
+        assert_eq!(o.status.code(), Some(64), "{args:?}: {}", stderr(&o));
+        let e = stderr(&o);
+        assert!(
+            e.contains("block.toml") && e.contains("pipeline.overflow"),
+            "{e}"
+        );
+    }
+    assert!(!session.exists(), "nothing was created");
+    // A replay honours it; zero spare buffers is refused by every command.
+    let pool = write("pool.toml", "[acquisition]\nbuffer_pool = 0\n");
+    let o = kinectd(&[
+        "replay",
+        "/nonexistent",
+        "--out",
+        dir.path().join("o").to_str().unwrap(),
+        "--config",
+        pool.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(64), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("acquisition.buffer_pool = 0"),
+        "{}",
+        stderr(&o)
+    );
+}

@@ -243,7 +243,8 @@ impl Assembler {
         depth_size: (usize, usize),
         video_size: (usize, usize),
     ) -> Self {
-        let pool = config.buffer_pool.max(1);
+        // At least 1: `AcquisitionConfig::validate` refuses 0.
+        let pool = config.buffer_pool;
         Self {
             pairer: Pairer::new(config.pair_tolerance_ms * 1e-3, config.target_fps),
             depth_pool: BufferPool::new(depth_size.0 * depth_size.1, pool),
