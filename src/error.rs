@@ -100,7 +100,9 @@ impl AppError {
             AppError::Eval(_) => 65,
             AppError::Pipeline(PipelineError::Source(SourceError::Io { .. })) => 66,
             AppError::Pipeline(PipelineError::Source(_)) => 65,
-            AppError::Pipeline(PipelineError::Output(_) | PipelineError::Graph(_)) => 74,
+            AppError::Pipeline(
+                PipelineError::Output(_) | PipelineError::Graph(_) | PipelineError::Recorder(_),
+            ) => 74,
             AppError::Pipeline(PipelineError::Panicked(_)) => 70,
             AppError::PostSession(PostSessionError::Source(_))
             | AppError::PostSession(PostSessionError::Graph(adjust::graph::GraphError::Format {

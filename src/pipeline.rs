@@ -30,7 +30,7 @@ use crate::registration::{
     RegistrationConfig,
 };
 use crate::session::layout::OutputDir;
-use crate::session::recorder::FakenectWriter;
+use crate::session::recorder::{FrameRecorder, RecorderError};
 use crate::session::report::{BadFrame, Drops, FrameReport, Totals};
 use crate::session::status::{Status, StatusSink};
 use crate::session::Ending;
@@ -124,6 +124,8 @@ pub enum PipelineError {
     Graph(#[from] GraphError),
     #[error("the {0} thread panicked")]
     Panicked(&'static str),
+    #[error("the recording could not be finished: {0}. The frames INDEX.txt lists are on disk; the session is left unfinished")]
+    Recorder(#[from] RecorderError),
 }
 
 /// Everything the run produced, for the post-session stage and the report.
@@ -169,7 +171,7 @@ pub fn run(
     loop_closure: &LoopClosureConfig,
     map: &MapConfig,
     config: &PipelineConfig,
-    recorder: Option<FakenectWriter>,
+    recorder: Option<Box<dyn FrameRecorder>>,
     out: &OutputDir,
     stop: Arc<AtomicBool>,
     status: &dyn StatusSink,
@@ -444,10 +446,7 @@ pub fn run(
         .join()
         .map_err(|_| PipelineError::Panicked("source"))?;
     let recorded = match recorder_thread {
-        Some(t) => t
-            .join()
-            .map_err(|_| PipelineError::Panicked("recorder"))?
-            .ok(),
+        Some(t) => Some(t.join().map_err(|_| PipelineError::Panicked("recorder"))?),
         None => None,
     };
     if let Some(w) = odometry {
@@ -460,6 +459,8 @@ pub fn run(
         return Err(e);
     }
     let ending = source_result?;
+    // Written after the trajectory and the graph, so those are kept too.
+    let recorded = recorded.transpose()?;
 
     let bad_frames = counters
         .bad_frames
@@ -613,6 +614,80 @@ fn enqueue(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Counts the frames it is given; its finish fails when told to.
+    struct Recorder {
+        written: Arc<std::sync::atomic::AtomicUsize>,
+        fail_finish: bool,
+    }
+
+    impl FrameRecorder for Recorder {
+        fn write(&mut self, _: &crate::frame::Frame) -> Result<(), RecorderError> {
+            self.written.fetch_add(1, Ordering::Relaxed);
+            Ok(())
+        }
+
+        fn finish(self: Box<Self>) -> Result<usize, RecorderError> {
+            if self.fail_finish {
+                return Err(RecorderError::Io {
+                    path: "INDEX.txt".into(),
+                    source: std::io::Error::other("sync failed"),
+                });
+            }
+            Ok(self.written.load(Ordering::Relaxed))
+        }
+    }
+
+    fn record_only(fail_finish: bool) -> (Result<PipelineOutcome, PipelineError>, usize) {
+        let source = crate::source::synthetic::SyntheticSource::new(
+            &crate::source::synthetic::SyntheticConfig {
+                frames: 4,
+                width: 64,
+                height: 48,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let calibration = source.calibration().clone();
+        let dir = tempfile::tempdir().unwrap();
+        let written = Arc::new(std::sync::atomic::AtomicUsize::new(0));
+        let result = run(
+            Box::new(source),
+            &calibration,
+            None,
+            &LoopClosureConfig::default(),
+            &MapConfig::default(),
+            &PipelineConfig::default(),
+            Some(Box::new(Recorder {
+                written: Arc::clone(&written),
+                fail_finish,
+            })),
+            &OutputDir::new(dir.path()),
+            Arc::new(AtomicBool::new(false)),
+            &crate::session::status::NoStatus,
+        );
+        (result, written.load(Ordering::Relaxed))
+    }
+
+    #[test]
+    fn a_recording_that_cannot_be_finished_fails_the_run() {
+        let (ok, written) = record_only(false);
+        assert_eq!(ok.unwrap().recorded, Some(4));
+        assert_eq!(written, 4);
+        let (failed, written) = record_only(true);
+        assert_eq!(written, 4, "every frame reached the recorder");
+        match failed {
+            Err(e @ PipelineError::Recorder(_)) => {
+                let text = e.to_string();
+                assert!(
+                    text.contains("INDEX.txt") && text.contains("sync failed"),
+                    "{text}"
+                );
+            }
+            Err(e) => panic!("another error: {e}"),
+            Ok(_) => panic!("a recording that could not be finished was taken as done"),
+        }
+    }
 
     #[test]
     fn drop_oldest_keeps_the_newest_and_counts() {

@@ -556,7 +556,7 @@ impl Supervisor {
                             calibration: &calibration,
                             config: &config,
                             register: true,
-                            recorder: Some(recorder),
+                            recorder: Some(Box::new(recorder)),
                             manifest: Some(&manifest),
                             out: &out,
                             stop,

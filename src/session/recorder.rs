@@ -30,6 +30,26 @@ pub enum RecorderError {
     Image(#[from] PnmError),
 }
 
+/// Where a session's frames are recorded, on the recorder thread.
+pub trait FrameRecorder: Send {
+    /// Writes one frame; an error loses that frame only (counted and logged
+    /// by the caller), the recording goes on.
+    fn write(&mut self, frame: &Frame) -> Result<(), RecorderError>;
+    /// Makes what was written durable; the frames written, or why the
+    /// recording could not be finished (the command then fails).
+    fn finish(self: Box<Self>) -> Result<usize, RecorderError>;
+}
+
+impl FrameRecorder for FakenectWriter {
+    fn write(&mut self, frame: &Frame) -> Result<(), RecorderError> {
+        FakenectWriter::write(self, frame)
+    }
+
+    fn finish(self: Box<Self>) -> Result<usize, RecorderError> {
+        FakenectWriter::finish(*self)
+    }
+}
+
 /// Appends frames to a fakenect-layout directory.
 pub struct FakenectWriter {
     dir: PathBuf,

@@ -24,7 +24,7 @@ use crate::error::AppError;
 use crate::pipeline::{self, PipelineOutcome};
 use crate::session::layout::{OutputDir, CALIBRATION_FILE};
 use crate::session::manifest::Manifest;
-use crate::session::recorder::FakenectWriter;
+use crate::session::recorder::FrameRecorder;
 use crate::session::report::{Phases, Report, Totals, WeightingTable};
 use crate::session::status::{ProgressMode, StatusSink};
 use crate::session::Ending;
@@ -55,7 +55,7 @@ pub struct Session<'a> {
     pub config: &'a Config,
     /// False: record only (no registration, no post-session stage).
     pub register: bool,
-    pub recorder: Option<FakenectWriter>,
+    pub recorder: Option<Box<dyn FrameRecorder>>,
     /// The recording's `session.toml`, marked finished with the frame count
     /// once the recorder is done.
     pub manifest: Option<&'a Manifest>,
