@@ -5,6 +5,7 @@
 
 use serde::Serialize;
 
+pub mod finite;
 pub mod layout;
 pub mod manifest;
 pub mod recorder;

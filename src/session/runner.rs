@@ -119,7 +119,7 @@ impl Recorded {
 /// Runs the session's frames through the pipeline; the recording is
 /// complete on disk (and its manifest finished) when this returns.
 pub fn record(session: Session<'_>) -> Result<Recorded, AppError> {
-    let mut input = serde_json::to_value(session.source.info()).unwrap_or_default();
+    let mut input = report_value(session.out, "input", session.source.info())?;
     // Absolute paths, so `kinectd adjust` and `kinectd report` find the
     // input and its ground truth from any working directory.
     for key in ["path", "groundtruth"] {
@@ -203,8 +203,8 @@ pub fn finish(recorded: Recorded, with: &Finish<'_>) -> Result<RunSummary, AppEr
     let report = Report {
         software: format!("kinectd {}", env!("CARGO_PKG_VERSION")),
         input,
-        calibration: calibration_json(with.calibration),
-        config: serde_json::to_value(config).unwrap_or_default(),
+        calibration: calibration_json(with.out, with.calibration)?,
+        config: report_value(with.out, "config", config)?,
         ending: outcome.ending.clone(),
         acquisition: with.acquisition.clone(),
         totals: totals.clone(),
@@ -247,16 +247,37 @@ pub fn run(
     )
 }
 
-fn calibration_json(c: &Calibration) -> serde_json::Value {
-    let values = toml::from_str::<toml::Value>(&c.to_toml())
-        .ok()
-        .and_then(|v| serde_json::to_value(v).ok())
-        .unwrap_or_default();
-    json!({ "origin": c.origin, "values": values })
+fn calibration_json(out: &OutputDir, c: &Calibration) -> Result<serde_json::Value, AppError> {
+    let values = toml::from_str::<toml::Value>(&c.to_toml()).map_err(|e| AppError::Output {
+        path: out.report(),
+        source: std::io::Error::other(format!("calibration: its own TOML does not read back: {e}")),
+    })?;
+    Ok(json!({ "origin": c.origin, "values": report_value(out, "calibration", &values)? }))
 }
 
-/// Writes `value` as pretty JSON to `path`, atomically.
+/// `value` as JSON for `report.json`, or an error naming the part and the
+/// reason: a number JSON cannot hold (NaN, ±∞: serde_json would write
+/// `null`), or a value serde_json refuses.
+fn report_value(
+    out: &OutputDir,
+    part: &str,
+    value: &impl serde::Serialize,
+) -> Result<serde_json::Value, AppError> {
+    let bad = |problem: String| AppError::Output {
+        path: out.report(),
+        source: std::io::Error::other(format!("{part}: {problem}")),
+    };
+    crate::session::finite::check(value).map_err(|e| bad(e.to_string()))?;
+    serde_json::to_value(value).map_err(|e| bad(e.to_string()))
+}
+
+/// Writes `value` as pretty JSON to `path`, atomically; a number JSON
+/// cannot hold is an error naming where it is, not a silent `null`.
 pub fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<(), AppError> {
+    crate::session::finite::check(value).map_err(|e| AppError::Output {
+        path: path.to_owned(),
+        source: std::io::Error::other(e.to_string()),
+    })?;
     let text = serde_json::to_string_pretty(value).map_err(|e| AppError::Output {
         path: path.to_owned(),
         source: e.into(),
