@@ -102,7 +102,7 @@ fn pose_graphs(c: &mut Criterion) {
                     || g.clone(),
                     |mut g| optimize(&mut g, 0, &PoseGraphConfig::default()).expect("optimises"),
                     BatchSize::LargeInput,
-                )
+                );
             },
         );
         group.bench_function(format!("translation-lum {n} stations"), |b| {
@@ -110,7 +110,7 @@ fn pose_graphs(c: &mut Criterion) {
                 || g.clone(),
                 |mut g| adjust_translations(&mut g, 0, &LumConfig::default()).expect("solves"),
                 BatchSize::LargeInput,
-            )
+            );
         });
     }
     group.finish();

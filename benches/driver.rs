@@ -30,7 +30,7 @@ fn driver(c: &mut Criterion) {
                 tx.try_send(frame).expect("room in the queue");
                 // The pipeline takes it and, eventually, lets its buffers go back to the pool.
                 drop(rx.try_recv());
-            })
+            });
         },
     );
     assert!(

@@ -51,13 +51,13 @@ fn registration(c: &mut Criterion) {
                 },
                 |mut r| r.process(&b),
                 BatchSize::LargeInput,
-            )
+            );
         });
     }
     let config = RegistrationConfig::default();
     let mut preparer = Preparer::new(config.clone(), calibration.clone());
     c.bench_function("prepare stage (cloud, cells, SIFT, association)", |bench| {
-        bench.iter(|| preparer.prepare(&b))
+        bench.iter(|| preparer.prepare(&b));
     });
     c.bench_function("register stage (index, match, RANSAC, WLS, ICP)", |bench| {
         bench.iter_batched(
@@ -68,7 +68,7 @@ fn registration(c: &mut Criterion) {
             },
             |(mut r, prepared)| r.register(&b, prepared),
             BatchSize::LargeInput,
-        )
+        );
     });
 }
 

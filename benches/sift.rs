@@ -82,7 +82,7 @@ fn sift(c: &mut Criterion) {
         };
         let (query, train) = (grow(1), grow(3));
         c.bench_function("match 1000 x 1000 descriptors (ratio test)", |b| {
-            b.iter(|| match_descriptors(&query, &train, &MatchConfig::default()))
+            b.iter(|| match_descriptors(&query, &train, &MatchConfig::default()));
         });
     }
     if let Some(file) = file {

@@ -104,10 +104,10 @@ impl AppError {
                 PipelineError::Output(_) | PipelineError::Graph(_) | PipelineError::Recorder(_),
             ) => 74,
             AppError::Pipeline(PipelineError::Panicked(_)) => 70,
-            AppError::PostSession(PostSessionError::Source(_))
-            | AppError::PostSession(PostSessionError::Graph(adjust::graph::GraphError::Format {
-                ..
-            })) => 65,
+            AppError::PostSession(
+                PostSessionError::Source(_)
+                | PostSessionError::Graph(adjust::graph::GraphError::Format { .. }),
+            ) => 65,
             AppError::PostSession(PostSessionError::Input(_)) => 66,
             AppError::PostSession(_) => 74,
             AppError::Report(crate::report::ReportError::NoReport { .. }) => 66,

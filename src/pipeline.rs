@@ -281,7 +281,7 @@ pub fn run(
                                     b.push(BadFrame {
                                         index,
                                         error: e.to_string(),
-                                    })
+                                    });
                                 })
                                 .ok();
                         }

@@ -159,8 +159,8 @@ mod tests {
         let path = dir.path().join("t.tum");
         let poses: Vec<Stamped> = (0..5)
             .map(|k| Stamped {
-                timestamp: 1_700_000_000.0 + k as f64 / 30.0,
-                pose: pose_from_params(&[0.1 * k as f64, -0.05, 0.2, k as f64, 0.5, -1.0]),
+                timestamp: 1_700_000_000.0 + f64::from(k) / 30.0,
+                pose: pose_from_params(&[0.1 * f64::from(k), -0.05, 0.2, f64::from(k), 0.5, -1.0]),
             })
             .collect();
         write_tum(&path, "test", &poses).unwrap();

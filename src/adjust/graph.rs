@@ -744,7 +744,7 @@ mod tests {
     fn sample_graph() -> PoseGraph {
         let poses: Vec<Pose> = (0..4)
             .map(|k| {
-                let k = k as f64;
+                let k = f64::from(k);
                 pose_from_params(&[0.1 * k, -0.05 * k, 0.3 * k, k, 0.5 * k, -0.2])
             })
             .collect();

@@ -170,7 +170,7 @@ mod tests {
     fn exact_edges_give_the_true_stations_from_a_drifted_start() {
         let truth: Vec<Pose> = (0..40)
             .map(|k| {
-                let a = std::f64::consts::TAU * k as f64 / 40.0;
+                let a = std::f64::consts::TAU * f64::from(k) / 40.0;
                 pose_from_params(&[0.3 * a.sin(), 0.1, a, 3.0 * a.cos(), 3.0 * a.sin(), 0.2 * a])
             })
             .collect();

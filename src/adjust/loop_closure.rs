@@ -481,7 +481,9 @@ pub fn find_loops(
             let read_ms = ms_since(t);
             let mut timings = StageTimings::default();
             let frame = preparer.registration_frame(&frame, features[k].clone(), &mut timings);
-            let mut cpu = build_cpu.lock().unwrap_or_else(|e| e.into_inner());
+            let mut cpu = build_cpu
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner);
             cpu.read_ms += read_ms;
             cpu.prepare_ms += timings.total_ms + timings.kdtree_ms;
             Some(Arc::new(frame))
@@ -561,7 +563,9 @@ pub fn find_loops(
         },
     );
     timings.verification_ms = ms_since(t);
-    timings.verification_cpu = build_cpu.into_inner().unwrap_or_else(|e| e.into_inner());
+    timings.verification_cpu = build_cpu
+        .into_inner()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
     for v in verified.iter().flatten() {
         if let Tried::Yes(Some(v)) = v {
             timings.verification_cpu.add(&v.cpu);

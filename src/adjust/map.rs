@@ -125,7 +125,7 @@ struct Voxel {
 /// Voxel coordinates packed into one key: 21 bits each, ±10 km at 1 cm.
 #[inline]
 fn pack(x: i32, y: i32, z: i32) -> u64 {
-    let b = |v: i32| (v as i64 + (1 << 20)) as u64 & ((1 << 21) - 1);
+    let b = |v: i32| (i64::from(v) + (1 << 20)) as u64 & ((1 << 21) - 1);
     b(x) << 42 | b(y) << 21 | b(z)
 }
 
@@ -876,8 +876,8 @@ mod tests {
                         .collect(),
                 };
                 let pose = Pose::new(
-                    nalgebra::Vector3::new(0.013 * f as f64, -0.007 * f as f64, 0.002),
-                    nalgebra::Vector3::new(0.0, 0.02 * f as f64, 0.01),
+                    nalgebra::Vector3::new(0.013 * f64::from(f), -0.007 * f64::from(f), 0.002),
+                    nalgebra::Vector3::new(0.0, 0.02 * f64::from(f), 0.01),
                 );
                 (samples, pose)
             })
@@ -940,7 +940,7 @@ mod tests {
         let path = dir.path().join("map.ply");
         let mut m = VoxelMap::new(0.05);
         for i in 0..10 {
-            m.insert(&Point3::new(i as f64 * 0.1, 1.0, -2.0), [i as u8, 2, 3]);
+            m.insert(&Point3::new(f64::from(i) * 0.1, 1.0, -2.0), [i as u8, 2, 3]);
         }
         assert_eq!(m.write_ply(&path, false, 2).unwrap(), 10);
         let mut f = std::fs::File::open(&path).unwrap();

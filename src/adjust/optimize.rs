@@ -356,7 +356,7 @@ pub fn optimize(
                 let trial_errors = errors_at(&trial);
                 let trial_cost = weighted_cost(&trial_errors, &weights);
                 if trial_cost <= cost {
-                    let size = delta.iter().map(|d| d.amax()).fold(0.0, f64::max);
+                    let size = delta.iter().map(nalgebra::Matrix::amax).fold(0.0, f64::max);
                     step = Some((trial, trial_errors, cost - trial_cost, size));
                     lambda = (lambda / 10.0).max(1e-12);
                     break;

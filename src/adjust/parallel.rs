@@ -17,7 +17,7 @@ pub fn threads(configured: usize) -> usize {
     if configured > 0 {
         configured
     } else {
-        std::thread::available_parallelism().map_or(1, |n| n.get())
+        std::thread::available_parallelism().map_or(1, std::num::NonZero::get)
     }
 }
 
@@ -61,7 +61,7 @@ pub fn map_indexed<S: Send, R: Send>(
     });
     let results = slots
         .into_inner()
-        .unwrap_or_else(|p| p.into_inner())
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
         .into_iter()
         .map(|r| r.expect("every index is taken by exactly one worker"))
         .collect();

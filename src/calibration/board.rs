@@ -923,7 +923,7 @@ mod tests {
                 found_rows,
                 ..
             }) => {
-                assert!(found_cols * found_rows < 54, "{found_cols}×{found_rows}")
+                assert!(found_cols * found_rows < 54, "{found_cols}×{found_rows}");
             }
             other => panic!("expected a partial board, got {other:?}"),
         }

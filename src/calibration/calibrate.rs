@@ -248,7 +248,7 @@ fn detect_all(listing: &ViewsDir, board: &Board) -> Vec<[Corners; 2]> {
     ];
     let next = std::sync::atomic::AtomicUsize::new(0);
     let threads = std::thread::available_parallelism()
-        .map_or(1, |n| n.get())
+        .map_or(1, std::num::NonZero::get)
         .min(4);
     let mut results: Vec<(usize, [Corners; 2])> = std::thread::scope(|scope| {
         let workers: Vec<_> = (0..threads)

@@ -429,7 +429,7 @@ pub fn closed_form_intrinsics(homographies: &[Matrix3<f64>]) -> Option<(f64, f64
         rows.push(v(&h, 0, 0) - v(&h, 1, 1));
     }
     // Zero skew: B12 = 0, weighted like one view's equations.
-    let weight = rows.iter().map(|r| r.norm()).sum::<f64>() / rows.len() as f64;
+    let weight = rows.iter().map(nalgebra::Matrix::norm).sum::<f64>() / rows.len() as f64;
     rows.push(SMatrix::<f64, 1, 6>::new(0.0, weight, 0.0, 0.0, 0.0, 0.0));
     let mut vtv = SMatrix::<f64, 6, 6>::zeros();
     for r in &rows {

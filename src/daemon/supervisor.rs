@@ -90,7 +90,9 @@ impl LiveStatus {
     }
 
     fn lock(&self) -> MutexGuard<'_, Live> {
-        self.inner.lock().unwrap_or_else(|p| p.into_inner())
+        self.inner
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
     }
 
     fn snapshot(&self) -> Status {
@@ -171,7 +173,9 @@ impl Shared {
 
     fn lock(&self) -> MutexGuard<'_, Inner> {
         // A poisoned lock means a panic elsewhere; the data is still the last state.
-        self.inner.lock().unwrap_or_else(|p| p.into_inner())
+        self.inner
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
     }
 
     fn beat(&self) {

@@ -204,11 +204,13 @@ mod tests {
         for v in (0..480).step_by(7) {
             for u in (0..640).step_by(7) {
                 let (x, y) = cam
-                    .unproject_normalized(u as f64, v as f64)
+                    .unproject_normalized(f64::from(u), f64::from(v))
                     .expect("invertible");
                 let (xd, yd) = cam.distortion.distort(x, y);
                 let (u2, v2) = (cam.fx * xd + cam.cx, cam.fy * yd + cam.cy);
-                worst = worst.max((u2 - u as f64).abs()).max((v2 - v as f64).abs());
+                worst = worst
+                    .max((u2 - f64::from(u)).abs())
+                    .max((v2 - f64::from(v)).abs());
             }
         }
         // Newton stops at 1e-14 in normalised units, ~5e-12 px.
@@ -219,8 +221,8 @@ mod tests {
     fn undistort_distort_round_trip_on_ideal_points() {
         let d = tum_fr1().distortion;
         for i in 0..100 {
-            let x = -0.6 + 1.2 * (i as f64) / 99.0;
-            let y = 0.45 - 0.9 * ((i * 37 % 100) as f64) / 99.0;
+            let x = -0.6 + 1.2 * f64::from(i) / 99.0;
+            let y = 0.45 - 0.9 * f64::from(i * 37 % 100) / 99.0;
             let (xd, yd) = d.distort(x, y);
             let (x2, y2) = d.undistort(xd, yd).expect("invertible");
             assert!(
@@ -272,6 +274,6 @@ mod tests {
         let i = 17 * 64 + 33;
         let p = rays.point(i, 2.0);
         let q = cam.back_project(33.0, 17.0, 2.0).unwrap();
-        assert!((p.x as f64 - q.x).abs() < 1e-6 && (p.y as f64 - q.y).abs() < 1e-6);
+        assert!((f64::from(p.x) - q.x).abs() < 1e-6 && (f64::from(p.y) - q.y).abs() < 1e-6);
     }
 }

@@ -412,7 +412,7 @@ fn robust_solve(
         let scale = 1.4826 * r[r.len() / 2];
         match worst {
             Some((i, v)) if idx.len() > 3 && scale > 0.0 && v > threshold * scale => {
-                kept[i] = false
+                kept[i] = false;
             }
             _ => {
                 return Ok(Robust {

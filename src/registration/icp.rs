@@ -617,7 +617,12 @@ pub fn register_with(
 /// arm that makes a rotation comparable with a translation.
 fn lever_arm(pairs: &Pairs) -> f64 {
     let n = pairs.len().max(1) as f64;
-    (pairs.targets.iter().map(|q| q.norm_squared()).sum::<f64>() / n)
+    (pairs
+        .targets
+        .iter()
+        .map(nalgebra::Matrix::norm_squared)
+        .sum::<f64>()
+        / n)
         .sqrt()
         .max(0.1)
 }
@@ -960,7 +965,12 @@ fn angular_filter(
     }
     let n = residuals.len() as f64;
     let mean = residuals.iter().sum::<Vector3<f64>>() / n;
-    let rms = (residuals.iter().map(|r| r.norm_squared()).sum::<f64>() / n).sqrt();
+    let rms = (residuals
+        .iter()
+        .map(nalgebra::Matrix::norm_squared)
+        .sum::<f64>()
+        / n)
+        .sqrt();
     let mean_norm = mean.norm();
     if mean_norm < 0.5 * rms || mean_norm == 0.0 {
         return 0;

@@ -343,7 +343,7 @@ mod tests {
             b[2 * i] = [rng.random_range(0.0..640.0), rng.random_range(0.0..480.0)];
         }
         // Sub-pixel noise on the rest.
-        for p in a.iter_mut() {
+        for p in &mut a {
             p[0] += rng.random_range(-0.3..0.3);
             p[1] += rng.random_range(-0.3..0.3);
         }
@@ -370,7 +370,7 @@ mod tests {
     fn the_angle_test_removes_matches_against_the_motion() {
         // A sideways pan: every match moves ~+20 px in x, except two that move back.
         let a: Vec<[f64; 2]> = (0..20)
-            .map(|i| [100.0 + 20.0 * i as f64, 200.0 + (i % 5) as f64 * 30.0])
+            .map(|i| [100.0 + 20.0 * f64::from(i), 200.0 + f64::from(i % 5) * 30.0])
             .collect();
         let mut b: Vec<[f64; 2]> = a.iter().map(|p| [p[0] + 20.0, p[1] + 0.5]).collect();
         b[3] = [a[3][0] - 15.0, a[3][1]];

@@ -85,9 +85,8 @@ pub fn kabsch(target: &[Vector3<f64>], source: &[Vector3<f64>], weights: Option<
         h += (source[i] - cs) * (target[i] - ct).transpose() * w(i);
     }
     let svd = h.svd(true, true);
-    let (u, v_t) = match (svd.u, svd.v_t) {
-        (Some(u), Some(v_t)) => (u, v_t),
-        _ => return Pose::translation(ct.x - cs.x, ct.y - cs.y, ct.z - cs.z),
+    let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
+        return Pose::translation(ct.x - cs.x, ct.y - cs.y, ct.z - cs.z);
     };
     let v = v_t.transpose();
     let d = (v * u.transpose()).determinant().signum();
@@ -383,7 +382,7 @@ mod tests {
     #[test]
     fn collinear_points_are_degenerate_and_two_are_too_few() {
         let pts: Vec<_> = (0..10)
-            .map(|i| Vector3::new(i as f64 * 0.1, 0.0, 2.0))
+            .map(|i| Vector3::new(f64::from(i) * 0.1, 0.0, 2.0))
             .collect();
         assert!(matches!(
             solve(&pts, &pts, None, &RigidConfig::default()),

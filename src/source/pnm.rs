@@ -342,7 +342,7 @@ pub fn encode_ppm(image: &RgbImage) -> Vec<u8> {
 pub fn encode_disparity_pgm(image: &DepthImage) -> Vec<u8> {
     let mut out = format!("P5 {} {} 65535\n", image.width, image.height).into_bytes();
     out.reserve(image.data.len() * 2);
-    for d in image.data.iter() {
+    for d in &image.data {
         out.extend_from_slice(&d.to_le_bytes());
     }
     out
@@ -360,7 +360,9 @@ pub fn write_atomically_with(
         let file = std::fs::File::create(&tmp)?;
         let mut w = std::io::BufWriter::with_capacity(1 << 16, file);
         fill(&mut w)?;
-        let file = w.into_inner().map_err(|e| e.into_error())?;
+        let file = w
+            .into_inner()
+            .map_err(std::io::IntoInnerError::into_error)?;
         file.sync_data()?;
         drop(file);
         std::fs::rename(&tmp, path)
@@ -388,7 +390,7 @@ pub fn write_ppm(path: &Path, image: &RgbImage) -> Result<(), PnmError> {
 pub fn write_disparity_pgm(path: &Path, image: &DepthImage) -> Result<(), PnmError> {
     write_atomically_with(path, |w| {
         writeln!(w, "P5 {} {} 65535", image.width, image.height)?;
-        for d in image.data.iter() {
+        for d in &image.data {
             w.write_all(&d.to_le_bytes())?;
         }
         Ok(())

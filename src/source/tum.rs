@@ -231,7 +231,7 @@ mod tests {
         let mut rgb_list = String::from("# color images\n");
         let mut depth_list = String::from("# depth images\n");
         for k in 0..3 {
-            let t = 10.0 + k as f64 / 30.0;
+            let t = 10.0 + f64::from(k) / 30.0;
             let d = image::ImageBuffer::<image::Luma<u16>, _>::from_fn(4, 3, |x, _| {
                 image::Luma([5000 + x as u16])
             });

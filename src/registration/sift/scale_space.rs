@@ -453,7 +453,7 @@ mod tests {
         let mut m2 = 0.0;
         for x in 0..41 {
             let col: f32 = (0..41).map(|y| out.at(x, y)).sum();
-            m2 += col as f64 * ((x as f64) - 20.0).powi(2);
+            m2 += f64::from(col) * ((x as f64) - 20.0).powi(2);
         }
         assert!((m2 - 4.0).abs() < 0.01, "variance {m2}");
     }

@@ -450,7 +450,7 @@ fn run_driver(
     let handler = {
         let collector = Rc::clone(&collector);
         Box::new(move |stream: Stream, bytes: &[u8], ticks: u32| {
-            collector.borrow_mut().on_image(stream, bytes, ticks)
+            collector.borrow_mut().on_image(stream, bytes, ticks);
         })
     };
     if let Err(e) = dev.start(handler) {

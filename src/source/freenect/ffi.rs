@@ -12,6 +12,9 @@
 //! thread creates, uses and drops them. libfreenect calls the frame
 //! callbacks from inside [`Context::process_events`], on that same thread.
 
+// The one module allowed `unsafe` (Cargo.toml [lints] denies it elsewhere).
+#![allow(unsafe_code)]
+
 use std::ffi::{c_char, c_int, c_void, CStr};
 use std::marker::PhantomData;
 use std::ptr::NonNull;
@@ -386,7 +389,7 @@ impl Context {
     pub fn process_events(&self, timeout: Duration) -> Result<(), i32> {
         let mut tv = sys::timeval {
             tv_sec: timeout.as_secs() as _,
-            tv_usec: timeout.subsec_micros() as _,
+            tv_usec: timeout.subsec_micros().into(),
         };
         // SAFETY: the context is live; `tv` outlives the call.
         let code = unsafe { sys::freenect_process_events_timeout(self.ptr.as_ptr(), &mut tv) };
@@ -435,7 +438,7 @@ fn dispatch(dev: *mut sys::freenect_device, data: *mut c_void, ts: u32, stream: 
         let bytes = std::slice::from_raw_parts(data as *const u8, len);
         // A panic must not unwind into C.
         let _ = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-            (slot.handler)(stream, bytes, ts)
+            (slot.handler)(stream, bytes, ts);
         }));
     }
 }

@@ -216,7 +216,7 @@ impl Renderer {
     ) -> Vec<T> {
         let mut out = vec![T::default(); width * height];
         let threads = std::thread::available_parallelism()
-            .map_or(1, |n| n.get())
+            .map_or(1, std::num::NonZero::get)
             .clamp(1, 8);
         let rows_per = height.div_ceil(threads);
         std::thread::scope(|s| {
@@ -452,8 +452,8 @@ mod tests {
     fn walk_is_smooth_and_camera_axes_are_right_handed() {
         let walk = Walk::new();
         for k in 0..300 {
-            let a = walk.world_from_depth(k as f64 / 30.0);
-            let b = walk.world_from_depth((k + 1) as f64 / 30.0);
+            let a = walk.world_from_depth(f64::from(k) / 30.0);
+            let b = walk.world_from_depth(f64::from(k + 1) / 30.0);
             let rel = a.inverse() * b;
             assert!(
                 rel.translation.vector.norm() < 0.02,

@@ -269,7 +269,7 @@ impl Builder {
         );
         // A drawer front or two, proud of the face by 2 cm.
         for k in 0..self.rng.random_range(0..3) {
-            let z = h * (0.3 + 0.35 * k as f64);
+            let z = h * (0.3 + 0.35 * f64::from(k));
             self.block(
                 o,
                 yaw,
@@ -339,7 +339,7 @@ impl Builder {
         );
         let boards = self.rng.random_range(3..6);
         for k in 0..boards {
-            let z = 0.05 + (h - 0.07) * k as f64 / (boards - 1) as f64;
+            let z = 0.05 + (h - 0.07) * f64::from(k) / f64::from(boards - 1);
             self.block(
                 o,
                 yaw,
@@ -1064,7 +1064,7 @@ mod tests {
         let b = Scene::furnished(3, (3.0, 2.5, 1.2));
         assert_eq!(a.objects.len(), b.objects.len());
         for k in 0..32 {
-            let a_ = k as f64 / 32.0 * std::f64::consts::TAU;
+            let a_ = f64::from(k) / 32.0 * std::f64::consts::TAU;
             let o = Point3::new(3.0 + 0.8 * a_.cos(), 2.5 + 0.8 * a_.sin(), 1.4);
             let h = a.intersect(&o, &Vector3::new(a_.cos(), a_.sin(), 0.0), 0.0, 0.3);
             assert!(h.is_none());

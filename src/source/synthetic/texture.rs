@@ -96,7 +96,7 @@ mod tests {
         let mut min: f64 = 1.0;
         let mut max: f64 = 0.0;
         for i in 0..2000 {
-            let uv = [i as f64 * 0.013, (i * 7 % 300) as f64 * 0.011];
+            let uv = [f64::from(i) * 0.013, f64::from(i * 7 % 300) * 0.011];
             let a = albedo(&m, uv, 0.005);
             assert_eq!(a, albedo(&m, uv, 0.005));
             for c in a {
