@@ -66,6 +66,9 @@ pub struct Evaluation {
     pub estimated: usize,
     pub truth: usize,
     pub ate_m: Stats,
+    /// The ATE's alignment: the rigid transform taking the estimated
+    /// positions onto the true ones.
+    pub gt_from_est: crate::geometry::Pose,
     pub rpe_frame: Option<Rpe>,
     pub rpe_second: Option<Rpe>,
 }
@@ -145,6 +148,7 @@ pub fn evaluate(est: &[Stamped], gt: &[Stamped], max_dt_s: f64) -> Option<Evalua
         estimated: est.len(),
         truth: gt.len(),
         ate_m: Stats::of(&ate)?,
+        gt_from_est,
         rpe_frame,
         rpe_second,
     })

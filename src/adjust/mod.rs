@@ -263,7 +263,7 @@ pub struct PostSessionInput<'a> {
 
 /// Frames whose times are within this of each other are the same frame
 /// (file names carry microseconds; frames are at least 16 ms apart).
-const SAME_FRAME_S: f64 = 1e-4;
+pub(crate) const SAME_FRAME_S: f64 = 1e-4;
 
 /// The frame of `reader` at time `t`, if any.
 fn frame_at(times: &[f64], t: f64) -> Option<usize> {

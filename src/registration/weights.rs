@@ -48,6 +48,17 @@ pub struct WeightModel {
     pub mu: f64,
 }
 
+impl Weighting {
+    /// The name in the config, on the command line and in report.json.
+    pub fn name(self) -> &'static str {
+        match self {
+            Weighting::None => "none",
+            Weighting::Z => "z",
+            Weighting::Xyz => "xyz",
+        }
+    }
+}
+
 impl WeightModel {
     /// From the calibration's disparity slope `c2` (m⁻¹), its disparity σ,
     /// the colour focal length (px) and the keypoint position σ (px).

@@ -1,5 +1,7 @@
 //! What the page is drawn from, read back from an output directory alone:
-//! `report.json` (through typed views of the parts the figures use),
+//! `report.json` (its totals and weighting comparison as the session wrote
+//! them, its frames and post-session stage through typed views of the
+//! parts the figures use),
 //! `odometry.tum`, `trajectory.tum`, the ground truth when there is one, and
 //! `map.ply`.
 
@@ -10,9 +12,10 @@ use std::path::{Path, PathBuf};
 use nalgebra::{Point3, Vector3};
 use serde::Deserialize;
 
+use crate::adjust::SAME_FRAME_S;
 use crate::eval::{self, Evaluation};
-use crate::registration::wls::kabsch;
 use crate::session::layout::OutputDir;
+use crate::session::report::{Totals, WeightingTable};
 use crate::trajectory::{read_tum, Stamped};
 
 use super::ReportError;
@@ -20,30 +23,6 @@ use super::ReportError;
 /// Largest timestamp difference for pairing poses with the ground truth,
 /// as `kinectd eval` (the benchmark's 20 ms).
 const MAX_DT_S: f64 = 0.02;
-
-#[derive(Debug, Clone, Default, Deserialize)]
-#[serde(default)]
-pub struct Totals {
-    pub frames: usize,
-    pub frames_in: usize,
-    pub registered: usize,
-    pub failed: usize,
-    pub fps: f64,
-    pub wall_s: f64,
-    pub mean_registration_ms: f64,
-    pub caught_up: u64,
-    pub drops: Drops,
-    pub phases_s: BTreeMap<String, f64>,
-}
-
-#[derive(Debug, Clone, Default, Deserialize)]
-#[serde(default)]
-pub struct Drops {
-    pub registration_queue: u64,
-    pub record_queue: u64,
-    pub record_errors: u64,
-    pub bad_frames: u64,
-}
 
 #[derive(Debug, Clone, Default, Deserialize)]
 #[serde(default)]
@@ -115,46 +94,6 @@ pub struct Post {
     pub map_voxel_m: f64,
 }
 
-#[derive(Debug, Clone, Default, Deserialize)]
-#[serde(default)]
-pub struct ModeResult {
-    pub weights: String,
-    pub rmse_m: f64,
-    pub closure_distance_m: f64,
-    pub closure_angle_deg: f64,
-}
-
-#[derive(Debug, Clone, Default, Deserialize)]
-#[serde(default)]
-pub struct WeightingRow {
-    pub index: usize,
-    pub ransac_inliers: usize,
-    pub correspondences: usize,
-    pub modes: Vec<ModeResult>,
-}
-
-#[derive(Debug, Clone, Default, Deserialize)]
-#[serde(default)]
-pub struct ModeSummary {
-    pub weights: String,
-    pub mean_rmse_m: f64,
-    pub mean_closure_distance_m: f64,
-    pub max_closure_distance_m: f64,
-    pub mean_closure_angle_deg: f64,
-    pub max_closure_angle_deg: f64,
-    pub chained_distance_m: f64,
-    pub chained_angle_deg: f64,
-}
-
-#[derive(Debug, Clone, Default, Deserialize)]
-#[serde(default)]
-pub struct Weighting {
-    pub used: Option<String>,
-    pub pairs: usize,
-    pub summary: Vec<ModeSummary>,
-    pub rows: Vec<WeightingRow>,
-}
-
 /// The parts of `report.json` the page shows.
 #[derive(Debug, Clone, Default, Deserialize)]
 #[serde(default)]
@@ -164,7 +103,7 @@ pub struct ReportJson {
     pub ending: serde_json::Value,
     pub totals: Totals,
     pub post_session: Option<Post>,
-    pub weighting_comparison: Option<Weighting>,
+    pub weighting_comparison: Option<WeightingTable>,
     pub frames: Vec<Frame>,
 }
 
@@ -250,18 +189,8 @@ fn align_truth(est: &[Stamped], gt_path: &Path, notes: &mut Vec<String>) -> Opti
         ));
         return None;
     };
-    let pairs = eval::associate_poses(est, &gt, MAX_DT_S);
-    let e: Vec<Vector3<f64>> = pairs
-        .iter()
-        .map(|(e, _)| e.pose.translation.vector)
-        .collect();
-    let g: Vec<Vector3<f64>> = pairs
-        .iter()
-        .map(|(_, g)| g.pose.translation.vector)
-        .collect();
-    // The ATE's alignment (gt_from_est), inverted: the truth drawn in the
-    // trajectory's frame.
-    let est_from_gt = kabsch(&g, &e, None).inverse();
+    // The ATE's alignment, inverted: the truth drawn in the trajectory's frame.
+    let est_from_gt = evaluation.gt_from_est.inverse();
     // Only the truth over the trajectory's own time span (a ground truth
     // often runs on before and after the recording).
     let (t0, t1) = (
@@ -432,22 +361,42 @@ impl SessionData {
         })
     }
 
-    /// The position of recorded frame `k` on `track`: the track's `k`-th
-    /// pose when it has one per recorded frame (the adjusted trajectory and
-    /// the odometry after the post-session stage), else the pose at the
-    /// frame's timestamp in the report.
+    /// True when `track` has one pose per recorded frame, in frame order
+    /// (the adjusted trajectory, and the odometry after the post-session
+    /// stage); otherwise its poses are matched to frames by timestamp.
+    fn one_pose_per_frame(&self, track: &Track) -> bool {
+        self.report.post_session.as_ref().map(|p| p.frames) == Some(track.poses.len())
+    }
+
+    /// The position of recorded frame `k` on `track`.
     pub fn position_of(&self, track: &Track, k: usize) -> Option<Vector3<f64>> {
-        let recorded = self.report.post_session.as_ref().map(|p| p.frames);
-        if recorded == Some(track.poses.len()) {
+        if self.one_pose_per_frame(track) {
             return track.poses.get(k).map(|s| s.pose.translation.vector);
         }
-        let t = self.report.frames.iter().find(|f| f.index == k)?.timestamp;
-        let i = track.poses.partition_point(|s| s.timestamp < t - 1e-4);
+        let frames = &self.report.frames;
+        let f = frames.get(frames.partition_point(|f| f.index < k))?;
+        let t = (f.index == k).then_some(f.timestamp)?;
+        let i = track
+            .poses
+            .partition_point(|s| s.timestamp < t - SAME_FRAME_S);
         track
             .poses
             .get(i)
-            .filter(|s| (s.timestamp - t).abs() <= 1e-4)
+            .filter(|s| (s.timestamp - t).abs() <= SAME_FRAME_S)
             .map(|s| s.pose.translation.vector)
+    }
+
+    /// The frame index of the `i`-th pose of `track`.
+    pub fn frame_of_pose(&self, track: &Track, i: usize) -> Option<usize> {
+        if self.one_pose_per_frame(track) {
+            return Some(i);
+        }
+        let t = track.poses.get(i)?.timestamp;
+        let frames = &self.report.frames;
+        frames
+            .get(frames.partition_point(|f| f.timestamp < t - SAME_FRAME_S))
+            .filter(|f| (f.timestamp - t).abs() <= SAME_FRAME_S)
+            .map(|f| f.index)
     }
 }
 

@@ -9,6 +9,8 @@ use nalgebra::Vector3;
 use super::data::{Frame, SessionData, Track};
 use super::map_view::{self, View, ViewFrame};
 use super::plot::{range, Chart, ChartSpec, Mark, PALETTE};
+use crate::registration::weights::Weighting;
+use crate::session::report::ModeResult;
 
 /// One figure of the page.
 #[derive(Debug, Clone)]
@@ -516,20 +518,6 @@ fn view_labels(view: View) -> (&'static str, &'static str) {
     }
 }
 
-/// The frame index of the `i`-th pose of `track` for hover text.
-fn frame_of_pose(data: &SessionData, track: &Track, i: usize) -> Option<usize> {
-    let recorded = data.report.post_session.as_ref().map(|p| p.frames);
-    if recorded == Some(track.poses.len()) {
-        return Some(i);
-    }
-    let t = track.poses[i].timestamp;
-    data.report
-        .frames
-        .iter()
-        .find(|f| (f.timestamp - t).abs() <= 1e-4)
-        .map(|f| f.index)
-}
-
 /// Draws the session's paths (odometry, adjusted, ground truth) and its
 /// loop edges into `chart`.
 fn draw_paths(chart: &mut Chart, data: &SessionData, frame: &ViewFrame, view: View) {
@@ -606,7 +594,7 @@ fn draw_paths(chart: &mut Chart, data: &SessionData, frame: &ViewFrame, view: Vi
             .step_by(step)
             .map(|i| {
                 let p = track.poses[i].pose.translation.vector;
-                let which = frame_of_pose(data, track, i).map_or_else(
+                let which = data.frame_of_pose(track, i).map_or_else(
                     || format!("t = {:.3} s", track.poses[i].timestamp),
                     |k| format!("frame {k}"),
                 );
@@ -773,10 +761,10 @@ pub fn map_side(data: &SessionData, frame: &ViewFrame) -> Option<Figure> {
     map_view(data, frame, View::Side)
 }
 
-const WEIGHT_NAMES: [(&str, &str); 3] = [
-    ("none", "unweighted"),
-    ("z", "Z (eq. 21)"),
-    ("xyz", "XYZ (eqs. 27–28)"),
+const WEIGHTINGS: [(Weighting, &str); 3] = [
+    (Weighting::None, "unweighted"),
+    (Weighting::Z, "Z (eq. 21)"),
+    (Weighting::Xyz, "XYZ (eqs. 27–28)"),
 ];
 
 fn weight_colour(k: usize) -> &'static str {
@@ -790,7 +778,7 @@ fn weighting_chart(
     title: &str,
     y_label: &str,
     modes: &[usize],
-    value: impl Fn(&super::data::ModeResult) -> f64,
+    value: impl Fn(&ModeResult) -> f64,
     unit: &str,
 ) -> Option<(Chart, usize)> {
     let w = data.report.weighting_comparison.as_ref()?;
@@ -801,7 +789,7 @@ fn weighting_chart(
         .rows
         .iter()
         .flat_map(|r| r.modes.iter())
-        .filter(|m| modes.iter().any(|&k| WEIGHT_NAMES[k].0 == m.weights))
+        .filter(|m| modes.iter().any(|&k| WEIGHTINGS[k].0 == m.weights))
         .map(&value)
         .collect();
     let (_, hi) = range(values.iter().copied(), 0.08);
@@ -814,12 +802,13 @@ fn weighting_chart(
         (0.0, hi.max(1e-9)),
     ));
     for &k in modes {
-        let (name, label) = WEIGHT_NAMES[k];
+        let (weighting, label) = WEIGHTINGS[k];
+        let name = weighting.name();
         let pts: Vec<(usize, f64, String)> = w
             .rows
             .iter()
             .filter_map(|r| {
-                let m = r.modes.iter().find(|m| m.weights == name)?;
+                let m = r.modes.iter().find(|m| m.weights == weighting)?;
                 let v = value(m);
                 Some((
                     r.index,

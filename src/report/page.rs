@@ -151,25 +151,8 @@ fn session_table(data: &SessionData) -> String {
         ));
     }
     let phases = &r.totals.phases_s;
-    if !phases.is_empty() {
-        let order = [
-            "registration",
-            "re_registration",
-            "loop_closure",
-            "adjustment",
-            "map",
-            "writing",
-            "total",
-        ];
-        let text: Vec<String> = order
-            .iter()
-            .filter_map(|k| {
-                phases
-                    .get(*k)
-                    .map(|s| format!("{} {s:.1} s", k.replace('_', "-")))
-            })
-            .collect();
-        rows.push(row(&["wall time".into(), text.join(", ")], false));
+    if phases.total > 0.0 {
+        rows.push(row(&["wall time".into(), phases.line()], false));
     }
     format!("<table id=\"session\">{}</table>", rows.join(""))
 }
@@ -189,7 +172,7 @@ fn weighting_table(data: &SessionData) -> Option<String> {
     for s in &w.summary {
         rows.push(row(
             &[
-                s.weights.clone(),
+                s.weights.name().to_owned(),
                 format!("{:.3}", s.mean_rmse_m * 1e3),
                 format!(
                     "{:.2} / {:.2}",
@@ -212,7 +195,7 @@ fn weighting_table(data: &SessionData) -> Option<String> {
     Some(format!(
         "<p>{} pairs solved under every weighting; the trajectory used <b>{}</b>.</p><table id=\"weighting\">{}</table>",
         w.pairs,
-        escape_html(w.used.as_deref().unwrap_or("—")),
+        w.used.map_or("—", |u| u.name()),
         rows.join("")
     ))
 }

@@ -1,7 +1,7 @@
 //! `report.json`: per-frame statistics and timings, totals, drops, and the
 //! configuration and calibration used.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::geometry::se3::tum_from_pose;
 
@@ -75,7 +75,8 @@ impl FrameReport {
 }
 
 /// Frames the pipeline could not take, by cause.
-#[derive(Debug, Clone, Default, Serialize)]
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+#[serde(default)]
 pub struct Drops {
     /// Dropped (oldest first) because the registration queue was full.
     pub registration_queue: u64,
@@ -95,7 +96,8 @@ pub struct BadFrame {
 }
 
 /// Whole-run figures.
-#[derive(Debug, Clone, Default, Serialize)]
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+#[serde(default)]
 pub struct Totals {
     /// Frames registered (each has a line in odometry.tum and trajectory.tum).
     pub frames: usize,
@@ -124,7 +126,8 @@ pub struct Totals {
 
 /// Where a command's wall time went, seconds: the live registration, then
 /// the post-session stage's steps one after another.
-#[derive(Debug, Clone, Default, Serialize)]
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+#[serde(default)]
 pub struct Phases {
     pub registration: f64,
     pub re_registration: f64,
@@ -191,7 +194,7 @@ pub struct Report {
 }
 
 /// One weighting's solution of one pair.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ModeResult {
     pub weights: Weighting,
     /// Unweighted RMS of the keypoint discrepancies under this solution, m (Fig. 11).
@@ -202,7 +205,7 @@ pub struct ModeResult {
 }
 
 /// One pair of the comparison.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct WeightingRow {
     pub index: usize,
     pub reference: Option<usize>,
@@ -213,7 +216,7 @@ pub struct WeightingRow {
 }
 
 /// One weighting over the whole run.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ModeSummary {
     pub weights: Weighting,
     pub mean_rmse_m: f64,
@@ -229,7 +232,7 @@ pub struct ModeSummary {
 
 /// The comparison of the weightings, built from every frame whose coarse
 /// step solved (the trajectory itself uses `used`).
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct WeightingTable {
     pub used: Option<Weighting>,
     pub pairs: usize,
