@@ -323,7 +323,7 @@ fn demo(
     clear_earlier_demo(&out)?;
     let source = SyntheticSource::new(&config.synthetic).map_err(AppError::Usage)?;
     let calibration = source.calibration().clone();
-    let recorder = FakenectWriter::create(out_dir)?;
+    let recorder = FakenectWriter::create_with(out_dir, config.storage.recording_policy())?;
     let truth = source.groundtruth();
     // Ground truth in the first camera's frame, like the trajectory kinectd writes.
     let world_from_first = truth[0].pose.inverse();
@@ -372,6 +372,7 @@ fn demo(
         &|| None,
     )?;
     print_summary("demo", &out, &summary);
+    disk_full(&summary.ending, out_dir)?;
     let ev = eval::evaluate_files(&out.groundtruth(), &out.trajectory(), 0.02)?;
     println!(
         "against the synthetic ground truth ({}): {}",
@@ -433,16 +434,46 @@ fn adjust_dir(
         .map(|c| parse_closure(c))
         .collect::<Result<Vec<_>, _>>()?;
     let out = OutputDir::new(dir);
+    // A session that did not end (killed, or the power cut) is repaired to
+    // its last whole frame first, and finished with a report of its own.
+    let unfinished = match out.manifest().is_file() {
+        true => Some(Manifest::load(&out.manifest())?).filter(|m| !m.complete),
+        false => None,
+    };
+    let repairs = match &unfinished {
+        Some(_) => {
+            let notes = crate::session::recovery::repair(&out).map_err(|e| AppError::Output {
+                path: e.path.clone(),
+                source: e.source,
+            })?;
+            for n in &notes {
+                warn!("{}: {n}", dir.display());
+            }
+            notes
+        }
+        None => Vec::new(),
+    };
     if !out.odometry().is_file() {
-        return Err(AppError::Usage(format!(
-            "{} has no odometry.tum: run `kinectd replay` or `kinectd capture` into it first",
-            dir.display()
-        )));
+        return Err(AppError::Usage(match unfinished {
+            Some(_) => format!(
+                "{} is an unfinished recording that was not being registered (no odometry.tum): \
+                 register it with `kinectd replay {} --out OTHER_DIR`",
+                dir.display(),
+                dir.display()
+            ),
+            None => format!(
+                "{} has no odometry.tum: run `kinectd replay` or `kinectd capture` into it first",
+                dir.display()
+            ),
+        }));
     }
     let recording = recording_of(dir)?;
     let kind = replay::detect(&recording)?;
     let calibration = resolve_calibration(calibration, Some(&recording), kind)?;
     let reader = replay::open_reader(&recording, &config.replay)?;
+    let progress = crate::session::status::ProgressMode::Terminal {
+        interval_s: config.pipeline.status_interval_s,
+    };
     let post = adjust::run(&PostSessionInput {
         reader: reader.as_ref(),
         calibration: &calibration,
@@ -453,9 +484,7 @@ fn adjust_dir(
         keyframes: &Default::default(),
         map_samples: &Default::default(),
         out: &out,
-        progress: crate::session::status::ProgressMode::Terminal {
-            interval_s: config.pipeline.status_interval_s,
-        },
+        progress,
     })?;
     if let Ok(text) = std::fs::read_to_string(out.report()) {
         let mut r: serde_json::Value =
@@ -468,12 +497,22 @@ fn adjust_dir(
             source: std::io::Error::other(e.to_string()),
         })?;
         write_json(&out.report(), &r)?;
-        crate::report::write(
-            dir,
-            crate::session::status::ProgressMode::Terminal {
-                interval_s: config.pipeline.status_interval_s,
-            },
-        )?;
+    } else {
+        // The command that made the session died before its report.
+        runner::write_recovered_report(&out, reader.info(), &calibration, &config, &post)?;
+    }
+    if out.report().is_file() {
+        crate::report::write(dir, progress)?;
+    }
+    if let Some(manifest) = &unfinished {
+        // Last: a session killed again while being finished is still unfinished.
+        manifest.save_recovered(reader.len(), repairs.join("; "), &out.manifest())?;
+        println!(
+            "kinectd adjust: {} did not end cleanly; finished from its {} recorded frames and marked recovered in {}",
+            dir.display(),
+            reader.len(),
+            out.manifest().display()
+        );
     }
     println!(
         "kinectd adjust: {} frames of {}",
@@ -575,7 +614,7 @@ fn capture(
         }
     };
     let out = OutputDir::new(out_dir);
-    let recorder = FakenectWriter::create(out_dir)?;
+    let recorder = FakenectWriter::create_with(out_dir, config.storage.recording_policy())?;
     let source = match FreenectSource::open(&config.acquisition) {
         Ok(s) => s,
         Err(e) => {
@@ -637,11 +676,24 @@ fn capture(
             out_dir.display()
         );
     }
+    disk_full(&summary.ending, out_dir)?;
     match summary.ending {
         Ending::DeviceLost { serial, reason } => Err(AppError::DeviceLost {
             serial,
             reason,
             out: out_dir.to_owned(),
+        }),
+        _ => Ok(()),
+    }
+}
+
+/// A session whose recording stopped for disk space is finalized, and
+/// its command fails so that the operator hears of it.
+fn disk_full(ending: &Ending, out: &Path) -> Result<(), AppError> {
+    match ending {
+        Ending::DiskFull { reason, .. } => Err(AppError::DiskFull {
+            reason: reason.clone(),
+            out: out.to_owned(),
         }),
         _ => Ok(()),
     }

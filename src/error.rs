@@ -73,12 +73,15 @@ pub enum AppError {
         reason: String,
         out: PathBuf,
     },
+    #[error("{reason}. The session in {} is finalized with every frame written before", out.display())]
+    DiskFull { reason: String, out: PathBuf },
 }
 
 impl AppError {
     /// The process exit code: 64 usage/config, 65 bad input data, 66 input
     /// missing, 69 unavailable (no device, no permission, or a part not
-    /// built yet), 70 internal, 73 cannot create output, 74 I/O, 75 the
+    /// built yet), 70 internal, 73 cannot create output, 74 I/O (also: a
+    /// recording stopped for disk space, its session finalized), 75 the
     /// device was lost during a capture (the session is saved; try again);
     /// 1 the service refused a client's request (its reason is printed).
     pub fn exit_code(&self) -> i32 {
@@ -116,7 +119,10 @@ impl AppError {
             ) => 65,
             AppError::Report(_) => 74,
             AppError::Recorder(RecorderError::Exists { .. }) => 73,
-            AppError::Recorder(_) | AppError::Manifest(_) | AppError::Output { .. } => 74,
+            AppError::Recorder(_)
+            | AppError::Manifest(_)
+            | AppError::Output { .. }
+            | AppError::DiskFull { .. } => 74,
             AppError::NotBuilt { .. }
             | AppError::Driver(_)
             | AppError::ServiceUnavailable { .. } => 69,

@@ -153,7 +153,17 @@ struct Counters {
     caught_up: AtomicU64,
     record_drops: AtomicU64,
     record_errors: AtomicU64,
+    /// Frames not recorded because the recording had stopped for disk space.
+    disk_full: AtomicU64,
     bad_frames: Mutex<Vec<BadFrame>>,
+}
+
+/// How the recorder thread ended.
+struct RecorderEnd {
+    /// The frames written, once made durable.
+    finished: Result<usize, RecorderError>,
+    /// The error that stopped the recording early (the disk).
+    stopped_by: Option<RecorderError>,
 }
 
 /// Runs `source` through registration (unless `registration` is `None`),
@@ -200,19 +210,40 @@ pub fn run(
 
     let recorder_thread = recorder.map(|mut writer| {
         let counters = Arc::clone(&counters);
+        let stop = Arc::clone(&stop);
         std::thread::Builder::new()
             .name("recorder".into())
-            .spawn(move || {
+            .spawn(move || -> RecorderEnd {
+                let mut stopped_by = None;
                 for frame in record_rx {
-                    if let Err(e) = writer.write(&frame) {
-                        counters.record_errors.fetch_add(1, Ordering::Relaxed);
-                        error!("recorder lost frame {}: {e}", frame.index);
+                    if stopped_by.is_some() {
+                        // Drained, so that the source never waits on a
+                        // recorder that has stopped.
+                        counters.disk_full.fetch_add(1, Ordering::Relaxed);
+                        continue;
+                    }
+                    match writer.write(&frame) {
+                        Ok(()) => {}
+                        Err(e) if e.is_fatal() => {
+                            error!("{e}");
+                            stop.store(true, Ordering::Relaxed);
+                            counters.disk_full.fetch_add(1, Ordering::Relaxed);
+                            stopped_by = Some(e);
+                        }
+                        Err(e) => {
+                            counters.record_errors.fetch_add(1, Ordering::Relaxed);
+                            error!("recorder lost frame {}: {e}", frame.index);
+                        }
                     }
                 }
-                writer.finish().map_err(|e| {
+                let finished = writer.finish().map_err(|e| {
                     error!("recorder could not finish: {e}");
                     e
-                })
+                });
+                RecorderEnd {
+                    finished,
+                    stopped_by,
+                }
             })
             .map_err(|_| PipelineError::Panicked("recorder"))
     });
@@ -458,9 +489,24 @@ pub fn run(
     if let Some(e) = write_error {
         return Err(e);
     }
-    let ending = source_result?;
+    let mut ending = source_result?;
     // Written after the trajectory and the graph, so those are kept too.
-    let recorded = recorded.transpose()?;
+    let recorded = match recorded {
+        Some(RecorderEnd {
+            finished,
+            stopped_by,
+        }) => {
+            let n = finished?;
+            if let Some(e) = stopped_by {
+                ending = Ending::DiskFull {
+                    dir: out.root.clone(),
+                    reason: e.to_string(),
+                };
+            }
+            Some(n)
+        }
+        None => None,
+    };
 
     let bad_frames = counters
         .bad_frames
@@ -497,6 +543,7 @@ pub fn run(
             registration_queue: counters.registration_drops.load(Ordering::Relaxed),
             record_queue: counters.record_drops.load(Ordering::Relaxed),
             record_errors: counters.record_errors.load(Ordering::Relaxed),
+            disk_full: counters.disk_full.load(Ordering::Relaxed),
             bad_frames: bad_frames.len() as u64,
         },
         unpaired_rgb: info.unpaired_rgb,
@@ -528,13 +575,14 @@ fn graph_lines(
     if r.method == Method::Failed {
         return Ok(false);
     }
-    graph.push_vertex(&Vertex {
+    let vertex = Vertex {
         id: r.index,
         timestamp: r.timestamp,
         world_from_camera: r.world_from_camera,
-    })?;
+    };
     let (Some(reference), Some(rel), Some(cov)) = (r.reference, r.ref_from_camera, r.covariance)
     else {
+        graph.push_station(&vertex, None)?;
         return Ok(false);
     };
     let (edge, substituted) = chain_edge(
@@ -551,7 +599,7 @@ fn graph_lines(
             "odometry covariance: {why}; its edge in graph.g2o gets the fallback information"
         );
     }
-    graph.push_edge(&edge)?;
+    graph.push_station(&vertex, Some(&edge))?;
     Ok(substituted.is_some())
 }
 

@@ -140,12 +140,28 @@ impl TumWriter {
 }
 
 /// Writes a whole trajectory.
+/// Writes a whole trajectory atomically: killed at any instant, `path`
+/// holds the old trajectory or the new one (`kinectd adjust` rewrites
+/// odometry.tum, which holds the only copy of the live registration).
 pub fn write_tum(path: &Path, comment: &str, poses: &[Stamped]) -> Result<(), TrajectoryError> {
-    let mut w = TumWriter::create(path, comment)?;
-    for p in poses {
-        w.push(p)?;
-    }
-    w.finish()
+    crate::source::pnm::write_atomically_with(path, |w| {
+        writeln!(w, "# {comment}")?;
+        writeln!(w, "# timestamp tx ty tz qx qy qz qw")?;
+        for p in poses {
+            writeln!(w, "{}", tum_line(p))?;
+        }
+        Ok(())
+    })
+    .map_err(|e| match e {
+        crate::source::pnm::PnmError::Write { source, .. } => TrajectoryError::Write {
+            path: path.to_owned(),
+            source,
+        },
+        other => TrajectoryError::Write {
+            path: path.to_owned(),
+            source: std::io::Error::other(other.to_string()),
+        },
+    })
 }
 
 #[cfg(test)]

@@ -656,15 +656,14 @@ impl G2oWriter {
             })
     }
 
-    /// A station (before any edge that names it); the first one is fixed.
-    pub fn push_vertex(&mut self, v: &Vertex) -> Result<(), GraphError> {
-        let text = vertex_lines(v, !self.fixed);
+    /// A station and the edge that reaches it, in one write: killed at any
+    /// instant, the file holds both or neither. The first station is fixed.
+    pub fn push_station(&mut self, v: &Vertex, edge: Option<&Edge>) -> Result<(), GraphError> {
+        let mut text = vertex_lines(v, !self.fixed);
         self.fixed = true;
-        self.write(&text)
-    }
-
-    pub fn push_edge(&mut self, e: &Edge) -> Result<(), GraphError> {
-        let text = edge_lines(e);
+        if let Some(e) = edge {
+            text += &edge_lines(e);
+        }
         self.write(&text)
     }
 

@@ -299,12 +299,21 @@ pub fn run(input: &PostSessionInput<'_>) -> Result<PostSession, PostSessionError
         )));
     }
     let session_graph = graph::read_g2o(&graph_path)?;
+    // Poses and stations after the recording's last frame are of frames the
+    // live registration took but the recorder never wrote (the recording
+    // stopped for disk space, or the process was killed with frames still
+    // queued): left out, with a warning. Any other pose must be a frame's.
+    let recording_end = times
+        .last()
+        .map_or(f64::NEG_INFINITY, |&t| t + SAME_FRAME_S);
+    let mut past_the_end = 0;
     let mut odo_pose: BTreeMap<usize, Pose> = BTreeMap::new();
     for s in &odometry {
         match frame_at(&times, s.timestamp) {
             Some(k) => {
                 odo_pose.insert(k, s.pose);
             }
+            None if s.timestamp > recording_end => past_the_end += 1,
             None => warn!(
                 "{}: pose at {:.6} s matches no frame of the recording",
                 out.odometry().display(),
@@ -317,6 +326,9 @@ pub fn run(input: &PostSessionInput<'_>) -> Result<PostSession, PostSessionError
     let mut stations: BTreeMap<usize, Station> = BTreeMap::new();
     for v in &session_graph.vertices {
         let Some(k) = frame_at(&times, v.timestamp) else {
+            if v.timestamp > recording_end {
+                continue;
+            }
             return Err(PostSessionError::Input(format!(
                 "{}: vertex {} at {:.6} s matches no frame of the recording",
                 graph_path.display(),
@@ -336,14 +348,24 @@ pub fn run(input: &PostSessionInput<'_>) -> Result<PostSession, PostSessionError
             },
         );
     }
+    if past_the_end > 0 {
+        warn!(
+            "{}: {past_the_end} poses are of frames after the recording's last ({} frames): \
+             registered live but never recorded, they are left out",
+            out.odometry().display(),
+            times.len()
+        );
+    }
     let mut edges: Vec<Edge> = session_graph
         .edges
         .iter()
         .filter(|e| !e.kind.is_loop())
-        .map(|e| Edge {
-            from: frame_of_vertex[&e.from],
-            to: frame_of_vertex[&e.to],
-            ..*e
+        .filter_map(|e| {
+            Some(Edge {
+                from: *frame_of_vertex.get(&e.from)?,
+                to: *frame_of_vertex.get(&e.to)?,
+                ..*e
+            })
         })
         .collect();
     // 1. Frames the live registration dropped.

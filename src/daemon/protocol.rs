@@ -83,8 +83,12 @@ pub enum SessionState {
     /// Recorded, but the post-session stage failed or never ran
     /// (`kinectd adjust DIR` finishes it).
     Recorded,
-    /// The recording did not finish cleanly (the service was killed).
+    /// The recording did not finish cleanly (the service was killed, or
+    /// the power cut); `kinectd adjust DIR` finishes it.
     Incomplete,
+    /// Did not finish cleanly, then finished by `kinectd adjust` from what
+    /// was on disk: every output is there (session.toml `[recovered]`).
+    Recovered,
 }
 
 /// One session in the `sessions` reply.

@@ -270,7 +270,7 @@ impl Shared {
                     state,
                     frames: manifest
                         .as_ref()
-                        .filter(|m| m.complete)
+                        .filter(|m| m.complete || m.recovered.is_some())
                         .map(|m| m.frames as u64),
                     outputs,
                     error,
@@ -286,6 +286,9 @@ fn on_disk_state(out: &OutputDir, manifest: Option<&Manifest>) -> SessionState {
             SessionState::Done
         }
         Some(m) if m.complete => SessionState::Recorded,
+        Some(m) if m.recovered.is_some() && out.report().is_file() && out.trajectory().is_file() => {
+            SessionState::Recovered
+        }
         _ => SessionState::Incomplete,
     }
 }
@@ -504,10 +507,11 @@ impl Supervisor {
                 Err(e) => return self.fail(format!("service.calibration: {e}")),
             },
         };
-        let recorder = match FakenectWriter::create(&path) {
-            Ok(r) => r,
-            Err(e) => return self.fail(e.to_string()),
-        };
+        let recorder =
+            match FakenectWriter::create_with(&path, self.config.storage.recording_policy()) {
+                Ok(r) => r,
+                Err(e) => return self.fail(e.to_string()),
+            };
         let mut acquisition = self.config.acquisition.clone();
         if let Some(v) = video {
             acquisition.video = v;
@@ -703,6 +707,14 @@ impl Supervisor {
                 let mut lost = false;
                 let state = match &result {
                     Ok(ending) => {
+                        if let Ending::DiskFull { reason, .. } = ending {
+                            let message = format!(
+                                "{reason}; the session {} is finalized with every frame written before",
+                                path.display()
+                            );
+                            error!("{message}");
+                            self.shared.lock().last_error = Some(message);
+                        }
                         if let Ending::DeviceLost { serial, reason } = ending {
                             lost = true;
                             let message = format!(
@@ -792,6 +804,15 @@ mod tests {
             &["odometry.tum", "graph.g2o"],
         );
         make("20261216T120000Z-killed", None, &["odometry.tum"]);
+        make(
+            "20261216T130000Z-recovered",
+            None,
+            &["trajectory.tum", "report.json", "map.ply"],
+        );
+        let recovered = OutputDir::new(&storage.path().join("20261216T130000Z-recovered"));
+        manifest
+            .save_recovered(9, String::new(), &recovered.manifest())
+            .unwrap();
         std::fs::write(storage.path().join("not-a-session.txt"), "").unwrap();
         let shared = Shared::new(storage.path(), Duration::from_secs(2));
         let list = shared.sessions();
@@ -805,6 +826,7 @@ mod tests {
                 ("20261216T100000Z-done", SessionState::Done, Some(12)),
                 ("20261216T110000Z-recorded", SessionState::Recorded, Some(7)),
                 ("20261216T120000Z-killed", SessionState::Incomplete, None),
+                ("20261216T130000Z-recovered", SessionState::Recovered, Some(9)),
             ]
         );
         assert_eq!(

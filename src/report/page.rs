@@ -276,6 +276,14 @@ pub fn render(data: &SessionData, progress: &Progress) -> (String, Vec<&'static 
         false,
     );
     let mut notes: Vec<String> = data.notes.clone();
+    if data.report.ending["kind"] == "interrupted" {
+        notes.push(
+            "the session did not end (the process was killed, or the power cut): `kinectd adjust` \
+             finished it from the files on disk; the per-frame statistics, live timings and drop \
+             counts died with the process, so their figures are left out"
+                .into(),
+        );
+    }
     if data.map.is_none() {
         notes.push("no map.ply in this directory: the map figures are left out".into());
     }

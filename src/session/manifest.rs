@@ -27,8 +27,26 @@ pub struct Manifest {
     pub calibration: String,
     /// Frames (RGB + depth pairs) recorded; final once `complete`.
     pub frames: usize,
-    /// False while recording, or if the recorder never finished.
+    /// False while recording, or if the recorder never finished (the
+    /// process was killed, or the power cut).
     pub complete: bool,
+    /// An unfinished session that `kinectd adjust` finished from what was
+    /// on disk (`complete` stays false: the recording did not end cleanly).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub recovered: Option<Recovered>,
+}
+
+/// How an unfinished session was finished.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Recovered {
+    /// Seconds since the Unix epoch.
+    pub at_unix_s: f64,
+    /// The frames read from the recording, up to its last listed one.
+    pub frames: usize,
+    /// What the repair changed ("" when nothing needed it), e.g. a torn
+    /// last line of INDEX.txt left out.
+    pub repairs: String,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -50,6 +68,12 @@ pub enum ManifestError {
     },
 }
 
+fn now_unix_s() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+}
+
 impl Manifest {
     /// The manifest of a recording that starts now (`complete = false`).
     pub fn started(
@@ -62,9 +86,7 @@ impl Manifest {
     ) -> Self {
         Self {
             software: format!("kinectd {}", env!("CARGO_PKG_VERSION")),
-            created_unix_s: std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map_or(0.0, |d| d.as_secs_f64()),
+            created_unix_s: now_unix_s(),
             source: source.to_owned(),
             device_serial: device_serial.to_owned(),
             video: video.to_owned(),
@@ -74,7 +96,27 @@ impl Manifest {
             calibration: calibration.to_owned(),
             frames: 0,
             complete: false,
+            recovered: None,
         }
+    }
+
+    /// This unfinished manifest, marked recovered with `frames` frames.
+    pub fn save_recovered(
+        &self,
+        frames: usize,
+        repairs: String,
+        path: &Path,
+    ) -> Result<(), ManifestError> {
+        Manifest {
+            frames,
+            recovered: Some(Recovered {
+                at_unix_s: now_unix_s(),
+                frames,
+                repairs,
+            }),
+            ..self.clone()
+        }
+        .save(path)
     }
 
     /// Saves this manifest as finished with `frames` frames.
@@ -99,10 +141,11 @@ impl Manifest {
     }
 
     pub fn save(&self, path: &Path) -> Result<(), ManifestError> {
-        let text = format!(
-            "# kinectd session manifest\n{}",
-            toml::to_string(self).unwrap_or_default()
-        );
+        let body = toml::to_string(self).map_err(|e| ManifestError::Write {
+            path: path.to_owned(),
+            source: std::io::Error::other(e.to_string()),
+        })?;
+        let text = format!("# kinectd session manifest\n{body}");
         crate::source::pnm::write_atomically(path, text.as_bytes()).map_err(|e| {
             ManifestError::Write {
                 path: path.to_owned(),
@@ -130,6 +173,7 @@ mod tests {
             depth: "11bit".into(),
             calibration: "calibration.toml".into(),
             frames: 3,
+            recovered: None,
             complete: true,
         };
         let p = dir.path().join("session.toml");

@@ -1,7 +1,8 @@
 //! Sessions: the directory layout ([`layout`]), the lossless
 //! fakenect-layout recorder ([`recorder`]), the `session.toml` manifest
 //! ([`manifest`]), the run report ([`report`]), where progress goes
-//! ([`status`]) and the lifecycle every command shares ([`runner`]).
+//! ([`status`]), the lifecycle every command shares ([`runner`]) and the
+//! repair of a session that did not end ([`recovery`]).
 
 use serde::Serialize;
 
@@ -9,6 +10,7 @@ pub mod finite;
 pub mod layout;
 pub mod manifest;
 pub mod recorder;
+pub mod recovery;
 pub mod report;
 pub mod runner;
 pub mod status;
@@ -23,4 +25,13 @@ pub enum Ending {
     Stopped,
     /// The live device stopped delivering frames.
     DeviceLost { serial: String, reason: String },
+    /// The recording stopped: its disk was full, or a frame would have left
+    /// less than `storage.min_free_mb`. The frames written are kept.
+    DiskFull {
+        dir: std::path::PathBuf,
+        reason: String,
+    },
+    /// The process was killed or the power cut before the session ended;
+    /// `kinectd adjust` finished it from what was on disk.
+    Interrupted,
 }

@@ -1,16 +1,36 @@
 //! The recorder: writes frames losslessly in the fakenect layout, so that
 //! libfreenect's `fakenect` and kinectd's replay both read the result.
 //!
-//! Crash safety: each image is written to a `.part` file, synced to disk and
-//! renamed into place before its line is appended to `INDEX.txt` and
-//! flushed, so INDEX.txt never names a partial file: after a crash every
-//! frame listed is readable, and after a power loss every line that made it
-//! to disk (INDEX.txt is synced every second and at the end) names a
-//! complete frame.
+//! Crash safety. Each image is written to a `.part` file and renamed into
+//! place before its line is appended to `INDEX.txt`, and each line reaches
+//! the operating system (one `write` per frame) before the next frame is
+//! taken: after `kill -9` every frame INDEX.txt lists is whole on disk, and
+//! the line being written is either all there or not at all.
+//!
+//! A power cut is what [`Fsync`] (`storage.fsync`) decides:
+//! - `frame`: each image is synced before its rename, the directory after
+//!   it, and INDEX.txt after the frame's lines: a power cut loses at most
+//!   the frame being written.
+//! - `interval` (the default): each image is synced before its rename; the
+//!   directory and INDEX.txt every `storage.fsync_interval_s`. A power cut
+//!   loses the frames of at most that long, and a listed image is whole or
+//!   absent, never partial (kinectd's reader of an unfinished session stops
+//!   at the first absent one).
+//! - `none`: nothing is synced until the recording ends. The fastest; a
+//!   power cut can lose the last ~30 s (the kernel's writeback) and leave
+//!   listed images partial.
+//!
+//! Disk space: before each frame the free space of the recording's file
+//! system is read; a frame that would leave less than `storage.min_free_mb`
+//! is not written, and the recording ends there ([`RecorderError::is_fatal`]),
+//! as it does when a write finds the disk full.
 
 use std::fs::{File, OpenOptions};
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use serde::{Deserialize, Serialize};
 
 use super::layout::INDEX_FILE;
 use crate::frame::Frame;
@@ -28,12 +48,60 @@ pub enum RecorderError {
     },
     #[error(transparent)]
     Image(#[from] PnmError),
+    #[error("only {free_mb} MB free in {}, under storage.min_free_mb = {reserve_mb}: recording stopped after {frames} frames", dir.display())]
+    Reserve {
+        dir: PathBuf,
+        free_mb: u64,
+        reserve_mb: u64,
+        frames: usize,
+    },
+    #[error("{} is full: recording stopped after {frames} frames ({source})", dir.display())]
+    DiskFull {
+        dir: PathBuf,
+        frames: usize,
+        source: std::io::Error,
+    },
+}
+
+impl RecorderError {
+    /// Errors after which no further frame can be recorded (the disk is
+    /// full, or would be): the recording ends with the frames written.
+    pub fn is_fatal(&self) -> bool {
+        matches!(self, Self::Reserve { .. } | Self::DiskFull { .. })
+    }
+}
+
+/// `storage.fsync`: when a recording is synced to disk (module docs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Fsync {
+    Frame,
+    Interval,
+    None,
+}
+
+/// How a recording is made durable and how much disk it leaves free.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RecordingPolicy {
+    pub fsync: Fsync,
+    /// `Fsync::Interval`: how often the directory and INDEX.txt are synced.
+    pub interval: Duration,
+    /// A frame that would leave less free space than this is not written.
+    pub min_free_bytes: u64,
+}
+
+impl Default for RecordingPolicy {
+    /// What `[storage]` defaults to.
+    fn default() -> Self {
+        crate::daemon::StorageConfig::default().recording_policy()
+    }
 }
 
 /// Where a session's frames are recorded, on the recorder thread.
 pub trait FrameRecorder: Send {
-    /// Writes one frame; an error loses that frame only (counted and logged
-    /// by the caller), the recording goes on.
+    /// Writes one frame. An error that [`RecorderError::is_fatal`] ends the
+    /// recording; any other loses that frame only (counted and logged by
+    /// the caller), and the recording goes on.
     fn write(&mut self, frame: &Frame) -> Result<(), RecorderError>;
     /// Makes what was written durable; the frames written, or why the
     /// recording could not be finished (the command then fails).
@@ -53,23 +121,36 @@ impl FrameRecorder for FakenectWriter {
 /// Appends frames to a fakenect-layout directory.
 pub struct FakenectWriter {
     dir: PathBuf,
+    /// The directory itself, opened to sync its entries (the renames).
+    dir_handle: File,
     index: BufWriter<File>,
     frames: usize,
-    last_sync: std::time::Instant,
+    policy: RecordingPolicy,
+    last_sync: Instant,
 }
 
-/// INDEX.txt is synced to disk at least this often; every line in it names
-/// files that were synced before the line was written.
-const INDEX_SYNC_INTERVAL: std::time::Duration = std::time::Duration::from_secs(1);
+fn is_disk_full(e: &std::io::Error) -> bool {
+    matches!(
+        e.kind(),
+        std::io::ErrorKind::StorageFull | std::io::ErrorKind::QuotaExceeded
+    )
+}
 
 impl FakenectWriter {
-    /// Starts a recording in `dir` (created if needed). Refuses a directory
-    /// that already has an INDEX.txt.
+    /// Starts a recording in `dir` (created if needed) with the default
+    /// [`RecordingPolicy`]. Refuses a directory that already has an INDEX.txt.
     pub fn create(dir: &Path) -> Result<Self, RecorderError> {
-        std::fs::create_dir_all(dir).map_err(|source| RecorderError::Io {
-            path: dir.to_owned(),
-            source,
-        })?;
+        Self::create_with(dir, RecordingPolicy::default())
+    }
+
+    /// [`FakenectWriter::create`] with `policy`.
+    pub fn create_with(dir: &Path, policy: RecordingPolicy) -> Result<Self, RecorderError> {
+        let io = |path: &Path| {
+            let path = path.to_owned();
+            move |source| RecorderError::Io { path, source }
+        };
+        std::fs::create_dir_all(dir).map_err(io(dir))?;
+        let dir_handle = File::open(dir).map_err(io(dir))?;
         let path = dir.join(INDEX_FILE);
         let file = OpenOptions::new()
             .write(true)
@@ -89,9 +170,11 @@ impl FakenectWriter {
             })?;
         Ok(Self {
             dir: dir.to_owned(),
+            dir_handle,
             index: BufWriter::new(file),
             frames: 0,
-            last_sync: std::time::Instant::now(),
+            policy,
+            last_sync: Instant::now(),
         })
     }
 
@@ -99,52 +182,109 @@ impl FakenectWriter {
         self.frames
     }
 
+    /// Refuses a frame of `bytes` that would leave less than the reserve.
+    fn check_reserve(&self, bytes: u64) -> Result<(), RecorderError> {
+        if self.policy.min_free_bytes == 0 {
+            return Ok(());
+        }
+        let free = crate::daemon::free_bytes(&self.dir).map_err(|source| RecorderError::Io {
+            path: self.dir.clone(),
+            source,
+        })?;
+        if free.saturating_sub(bytes) < self.policy.min_free_bytes {
+            return Err(RecorderError::Reserve {
+                dir: self.dir.clone(),
+                free_mb: free / 1_000_000,
+                reserve_mb: self.policy.min_free_bytes / 1_000_000,
+                frames: self.frames,
+            });
+        }
+        Ok(())
+    }
+
+    /// An error writing into the recording: a full disk ends it.
+    fn failed(&self, e: RecorderError) -> RecorderError {
+        match e {
+            RecorderError::Io { source, .. }
+            | RecorderError::Image(PnmError::Write { source, .. })
+                if is_disk_full(&source) =>
+            {
+                RecorderError::DiskFull {
+                    dir: self.dir.clone(),
+                    frames: self.frames,
+                    source,
+                }
+            }
+            e => e,
+        }
+    }
+
     /// Writes one frame: its depth PGM and RGB PPM, then their INDEX lines.
     pub fn write(&mut self, frame: &Frame) -> Result<(), RecorderError> {
+        let bytes = 2 * frame.depth.data.len() + frame.rgb.data.len() + 128;
+        self.check_reserve(bytes as u64)?;
+        self.write_frame(frame).map_err(|e| self.failed(e))?;
+        self.frames += 1;
+        Ok(())
+    }
+
+    fn write_frame(&mut self, frame: &Frame) -> Result<(), RecorderError> {
         let depth_ticks = frame.depth_ticks.map_or(0, |t| t.0);
         let rgb_ticks = frame.rgb_ticks.map_or(0, |t| t.0);
         let depth_name = entry_file_name(EntryKind::Depth, frame.timestamp.0, depth_ticks);
         let rgb_name = entry_file_name(EntryKind::Rgb, frame.rgb_timestamp.0, rgb_ticks);
-        pnm::write_disparity_pgm(&self.dir.join(&depth_name), &frame.depth)?;
-        pnm::write_ppm(&self.dir.join(&rgb_name), &frame.rgb)?;
+        let sync_images = self.policy.fsync != Fsync::None;
+        pnm::write_disparity_pgm_with(&self.dir.join(&depth_name), &frame.depth, sync_images)?;
+        pnm::write_ppm_with(&self.dir.join(&rgb_name), &frame.rgb, sync_images)?;
+        let sync_now = match self.policy.fsync {
+            Fsync::Frame => true,
+            Fsync::Interval => self.last_sync.elapsed() >= self.policy.interval,
+            Fsync::None => false,
+        };
+        let index = self.dir.join(INDEX_FILE);
+        let io = |path: &Path| {
+            let path = path.to_owned();
+            move |source| RecorderError::Io { path, source }
+        };
+        if sync_now {
+            // The renames before the lines that name them.
+            self.dir_handle.sync_all().map_err(io(&self.dir))?;
+        }
         let (first, second) = if frame.rgb_timestamp.0 < frame.timestamp.0 {
             (&rgb_name, &depth_name)
         } else {
             (&depth_name, &rgb_name)
         };
-        let index = self.dir.join(INDEX_FILE);
-        let io = |source| RecorderError::Io {
-            path: index.clone(),
-            source,
-        };
-        writeln!(self.index, "{first}\n{second}").map_err(io)?;
-        self.index.flush().map_err(io)?;
-        if self.last_sync.elapsed() >= INDEX_SYNC_INTERVAL {
-            self.index.get_ref().sync_data().map_err(io)?;
-            self.last_sync = std::time::Instant::now();
+        // One write: the frame's two lines reach the file together.
+        writeln!(self.index, "{first}\n{second}").map_err(io(&index))?;
+        self.index.flush().map_err(io(&index))?;
+        if sync_now {
+            self.index.get_ref().sync_data().map_err(io(&index))?;
+            self.last_sync = Instant::now();
         }
-        self.frames += 1;
         Ok(())
     }
 
-    /// Flushes and syncs INDEX.txt.
+    /// Flushes INDEX.txt and syncs the recording (with `Fsync::None`, the
+    /// whole file system, since its images were not synced one by one).
     pub fn finish(mut self) -> Result<usize, RecorderError> {
         let index = self.dir.join(INDEX_FILE);
-        self.index.flush().map_err(|source| RecorderError::Io {
-            path: index.clone(),
-            source,
-        })?;
-        self.index
-            .get_ref()
-            .sync_all()
-            .map_err(|source| RecorderError::Io {
-                path: index,
-                source,
+        let io = |path: &Path| {
+            let path = path.to_owned();
+            move |source| RecorderError::Io { path, source }
+        };
+        self.index.flush().map_err(io(&index))?;
+        if self.policy.fsync == Fsync::None {
+            nix::unistd::syncfs(&self.dir_handle).map_err(|e| RecorderError::Io {
+                path: self.dir.clone(),
+                source: e.into(),
             })?;
+        }
+        self.dir_handle.sync_all().map_err(io(&self.dir))?;
+        self.index.get_ref().sync_all().map_err(io(&index))?;
         Ok(self.frames)
     }
 }
-
 #[cfg(test)]
 mod tests {
     use super::*;

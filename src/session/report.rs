@@ -84,6 +84,9 @@ pub struct Drops {
     pub record_queue: u64,
     /// Frames the recorder could not write.
     pub record_errors: u64,
+    /// Frames not recorded because the recording stopped for disk space
+    /// (the first is the one that did not fit).
+    pub disk_full: u64,
     /// Frames the source could not read (corrupt or missing files).
     pub bad_frames: u64,
 }

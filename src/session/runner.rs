@@ -223,6 +223,42 @@ pub fn finish(recorded: Recorded, with: &Finish<'_>) -> Result<RunSummary, AppEr
     })
 }
 
+/// `report.json` of an unfinished session that `kinectd adjust` finished:
+/// what the files on disk still tell. The per-frame lines, the live
+/// timings and the drop counters were the process's and died with it; the
+/// totals are counted from the odometry and the post-session stage.
+pub fn write_recovered_report(
+    out: &OutputDir,
+    input: &crate::source::SourceInfo,
+    calibration: &Calibration,
+    config: &Config,
+    post: &PostSession,
+) -> Result<(), AppError> {
+    let frames = post.frames - post.recovery.missing;
+    let totals = Totals {
+        frames,
+        frames_in: post.frames,
+        registered: frames - post.recovery.retried,
+        failed: post.recovery.retried,
+        phases_s: Phases::new(0.0, Some(&post.timings_ms)),
+        ..Totals::default()
+    };
+    let report = Report {
+        software: format!("kinectd {}", env!("CARGO_PKG_VERSION")),
+        input: report_value(out, "input", input)?,
+        calibration: calibration_json(out, calibration)?,
+        config: report_value(out, "config", config)?,
+        ending: Ending::Interrupted,
+        acquisition: None,
+        totals,
+        post_session: Some(post.clone()),
+        bad_frames: Vec::new(),
+        weighting_comparison: None,
+        frames: Vec::new(),
+    };
+    write_json(&out.report(), &report)
+}
+
 /// [`record`], then [`finish`]: a command's whole session. `acquisition` is
 /// read after the frames have stopped.
 pub fn run(

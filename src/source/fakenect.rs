@@ -51,6 +51,11 @@ pub fn entry_file_name(kind: EntryKind, host_time_s: f64, ticks: u32) -> String 
 const EXPECTED_LINE: &str =
     "a file name like `d-1294591127.011405-1920153600.pgm` (r-…ppm, d-…pgm or a-…dump)";
 
+/// Whether `text` is a well-formed INDEX.txt entry.
+pub fn is_entry(text: &str) -> bool {
+    parse_entry(text, 0).is_some()
+}
+
 fn parse_entry(text: &str, line: usize) -> Option<IndexEntry> {
     let mut chars = text.chars();
     let kind = match (chars.next()?, chars.next()?) {

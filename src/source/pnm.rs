@@ -355,6 +355,18 @@ pub fn write_atomically_with(
     path: &Path,
     fill: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
 ) -> Result<(), PnmError> {
+    write_through_part(path, true, fill)
+}
+
+/// Writes `path` through `path.part`, renamed into place when whole: after
+/// a crash the file is whole or absent. `sync`: the data is synced to disk
+/// before the rename, so that a power loss cannot leave it partial either.
+/// On an error the `.part` file is removed (a full disk gets its space back).
+fn write_through_part(
+    path: &Path,
+    sync: bool,
+    fill: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
+) -> Result<(), PnmError> {
     let tmp = path.with_extension("part");
     let write = || -> std::io::Result<()> {
         let file = std::fs::File::create(&tmp)?;
@@ -363,13 +375,18 @@ pub fn write_atomically_with(
         let file = w
             .into_inner()
             .map_err(std::io::IntoInnerError::into_error)?;
-        file.sync_data()?;
+        if sync {
+            file.sync_data()?;
+        }
         drop(file);
         std::fs::rename(&tmp, path)
     };
-    write().map_err(|source| PnmError::Write {
-        path: path.to_owned(),
-        source,
+    write().map_err(|source| {
+        let _ = std::fs::remove_file(&tmp);
+        PnmError::Write {
+            path: path.to_owned(),
+            source,
+        }
     })
 }
 
@@ -380,7 +397,12 @@ pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), PnmError> {
 
 /// Writes an RGB PPM as fakenect-record does, atomically.
 pub fn write_ppm(path: &Path, image: &RgbImage) -> Result<(), PnmError> {
-    write_atomically_with(path, |w| {
+    write_ppm_with(path, image, true)
+}
+
+/// [`write_ppm`], synced to disk before its rename only when `sync`.
+pub fn write_ppm_with(path: &Path, image: &RgbImage, sync: bool) -> Result<(), PnmError> {
+    write_through_part(path, sync, |w| {
         writeln!(w, "P6 {} {} 255", image.width, image.height)?;
         w.write_all(&image.data)
     })
@@ -388,7 +410,16 @@ pub fn write_ppm(path: &Path, image: &RgbImage) -> Result<(), PnmError> {
 
 /// Writes a depth PGM as fakenect-record does (little-endian samples), atomically.
 pub fn write_disparity_pgm(path: &Path, image: &DepthImage) -> Result<(), PnmError> {
-    write_atomically_with(path, |w| {
+    write_disparity_pgm_with(path, image, true)
+}
+
+/// [`write_disparity_pgm`], synced to disk before its rename only when `sync`.
+pub fn write_disparity_pgm_with(
+    path: &Path,
+    image: &DepthImage,
+    sync: bool,
+) -> Result<(), PnmError> {
+    write_through_part(path, sync, |w| {
         writeln!(w, "P5 {} {} 65535", image.width, image.height)?;
         for d in &image.data {
             w.write_all(&d.to_le_bytes())?;

@@ -1,6 +1,7 @@
 pub mod adjust;
 pub mod calibrate;
 pub mod cli_errors;
+pub mod crash;
 pub mod demo;
 pub mod eval_cli;
 pub mod fakenect;

@@ -1,0 +1,322 @@
+//! Nothing recorded is lost: a capture killed with SIGKILL at random
+//! instants, and a capture whose disk fills, under libfreenect's fakenect.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use super::{kinectd, poses, stderr, stdout};
+
+/// Frames in the recording fakenect replays (30 Hz: one second).
+const FRAMES: usize = 30;
+
+fn fakenect() -> &'static str {
+    ["/usr/bin/fakenect", "/usr/local/bin/fakenect"]
+        .into_iter()
+        .find(|p| Path::new(p).is_file())
+        .expect("fakenect is not installed: the README's first command installs libfreenect-bin")
+}
+
+fn recording() -> &'static Path {
+    static DIR: std::sync::OnceLock<tempfile::TempDir> = std::sync::OnceLock::new();
+    DIR.get_or_init(|| super::synthetic_recording(FRAMES, 5))
+        .path()
+}
+
+/// Every frame at the sensor's rate, a light post-session stage (the
+/// point here is what is on disk, not the map's detail).
+const CONFIG: &str = "[acquisition]\ntarget_fps = 30.0\nlost_after_s = 0.5\n\
+                      [adjust.loop_closure]\nenabled = false\n[map]\nstride_px = 8\n";
+
+fn config(dir: &Path, extra: &str) -> PathBuf {
+    let p = dir.join("kinectd.toml");
+    std::fs::write(&p, format!("{CONFIG}{extra}")).unwrap();
+    p
+}
+
+/// INDEX.txt's lines, each checked to be whole (ends in a newline).
+fn index_lines(dir: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(dir.join("INDEX.txt")).unwrap_or_default();
+    assert!(
+        text.is_empty() || text.ends_with('\n'),
+        "{}: INDEX.txt ends in a torn line: {:?}",
+        dir.display(),
+        text.lines().last()
+    );
+    text.lines().map(str::to_owned).collect()
+}
+
+/// Checks that every image INDEX.txt lists is whole (its header's size and
+/// exactly that many samples); the depth frames listed, in order.
+fn listed_frames_are_whole(dir: &Path) -> Vec<String> {
+    let lines = index_lines(dir);
+    for l in &lines {
+        let path = dir.join(l);
+        if l.starts_with("d-") {
+            let (img, _) = kinectd::source::pnm::read_disparity_pgm(&path)
+                .unwrap_or_else(|e| panic!("listed {l} is not whole: {e}"));
+            assert_eq!((img.width, img.height), (640, 480), "{l}");
+        } else if l.starts_with("r-") {
+            let img = kinectd::source::pnm::read_ppm(&path)
+                .unwrap_or_else(|e| panic!("listed {l} is not whole: {e}"));
+            assert_eq!((img.width, img.height), (640, 480), "{l}");
+        }
+    }
+    lines.into_iter().filter(|l| l.starts_with("d-")).collect()
+}
+
+/// The sample bytes of every `kind` ('d' or 'r') image, in INDEX order.
+fn images(dir: &Path, kind: char) -> Vec<Vec<u8>> {
+    index_lines(dir)
+        .iter()
+        .filter(|l| l.starts_with(kind))
+        .map(|l| {
+            let b = std::fs::read(dir.join(l)).unwrap();
+            let header = b.iter().position(|&c| c == b'\n').unwrap();
+            b[header + 1..].to_vec()
+        })
+        .collect()
+}
+
+fn manifest(dir: &Path) -> toml::Value {
+    toml::from_str(&std::fs::read_to_string(dir.join("session.toml")).unwrap()).unwrap()
+}
+
+fn json(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+/// A small xorshift: the instants are random, and the same on every run.
+struct Rng(u64);
+
+impl Rng {
+    fn next_unit(&mut self) -> f64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        (self.0 >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+#[test]
+fn kill_9_at_20_instants_loses_no_listed_frame_and_adjust_finishes_each_session() {
+    let work = tempfile::tempdir().unwrap();
+    let cfg = config(work.path(), "");
+    let mut rng = Rng(0x9e37_79b9_7f4a_7c15);
+    let mut killed_while_recording = 0;
+    for trial in 0..20 {
+        let session = work.path().join(format!("s{trial}"));
+        let mut child = Command::new(fakenect())
+            .arg(recording())
+            .arg(env!("CARGO_BIN_EXE_kinectd"))
+            .args(["capture", "--out", session.to_str().unwrap()])
+            .arg("--config")
+            .arg(&cfg)
+            .env("KINECTD_LOG", "warn")
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("fakenect runs");
+        // From the first recorded frame to a little past the recording's
+        // end: the kill lands while frames are written, registered, or the
+        // session is being adjusted and mapped.
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while index_lines(&session).is_empty() && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let wait = Duration::from_secs_f64(0.05 + 1.4 * rng.next_unit());
+        std::thread::sleep(wait);
+        // fakenect's script runs kinectd as its child: SIGKILL kinectd itself.
+        let pid = Command::new("pgrep")
+            .args(["-P", &child.id().to_string()])
+            .output()
+            .unwrap();
+        let pid = String::from_utf8_lossy(&pid.stdout).trim().to_owned();
+        if !pid.is_empty() {
+            Command::new("kill").args(["-KILL", &pid]).status().unwrap();
+        }
+        let _ = child.kill();
+        child.wait().unwrap();
+
+        let listed = listed_frames_are_whole(&session);
+        assert!(
+            !listed.is_empty(),
+            "trial {trial}: a frame was listed before the kill"
+        );
+        let complete = manifest(&session)["complete"].as_bool().unwrap();
+        if !complete {
+            killed_while_recording += 1;
+        }
+        assert!(
+            !std::fs::read_dir(&session).unwrap().any(|e| e
+                .unwrap()
+                .path()
+                .extension()
+                .is_some_and(|x| x == "part"))
+                || !complete,
+            "trial {trial}: a finished session keeps no .part file"
+        );
+
+        // fakenect reads it to its last listed frame, byte for byte.
+        let again = work.path().join(format!("again{trial}"));
+        let n = listed.len().to_string();
+        let o = Command::new(fakenect())
+            .arg(&session)
+            .arg(env!("CARGO_BIN_EXE_kinectd"))
+            .args(["capture", "--no-register", "--frames", &n, "--out"])
+            .arg(&again)
+            .arg("--config")
+            .arg(&cfg)
+            .env("KINECTD_LOG", "warn")
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "trial {trial}: {}", stderr(&o));
+        assert_eq!(images(&again, 'd'), images(&session, 'd'), "trial {trial}");
+        assert_eq!(images(&again, 'r'), images(&session, 'r'), "trial {trial}");
+
+        // `kinectd adjust` finishes it: trajectory, map, report, and marks
+        // an unfinished one recovered.
+        let o = kinectd(&[
+            "adjust",
+            session.to_str().unwrap(),
+            "--config",
+            cfg.to_str().unwrap(),
+        ]);
+        assert!(
+            o.status.success(),
+            "trial {trial} (killed {wait:?} after the first frame, {} listed): {}\n{}",
+            listed.len(),
+            stdout(&o),
+            stderr(&o)
+        );
+        assert_eq!(
+            poses(&session.join("trajectory.tum")),
+            listed.len(),
+            "trial {trial}: a pose for every listed frame"
+        );
+        assert!(session.join("map.ply").is_file() && session.join("report.html").is_file());
+        let m = manifest(&session);
+        if complete {
+            assert!(m.get("recovered").is_none(), "trial {trial}: {m}");
+        } else {
+            let recovered = &m["recovered"];
+            assert_eq!(
+                recovered["frames"].as_integer(),
+                Some(listed.len() as i64),
+                "trial {trial}: {m}"
+            );
+            // SIGKILL leaves nothing torn: the only repair is removing the
+            // image that was being written, never listed.
+            let repairs = recovered["repairs"].as_str().unwrap();
+            assert!(
+                repairs.is_empty()
+                    || repairs
+                        .split("; ")
+                        .all(|r| r.starts_with("removed ")
+                            && r.contains(".part, an image never listed")),
+                "trial {trial}: {repairs}"
+            );
+            let report = json(&session.join("report.json"));
+            assert_eq!(report["ending"]["kind"], "interrupted", "trial {trial}");
+            assert_eq!(
+                report["post_session"]["frames"].as_u64(),
+                Some(listed.len() as u64)
+            );
+        }
+        std::fs::remove_dir_all(&again).unwrap();
+    }
+    eprintln!("{killed_while_recording} of 20 kills landed while recording");
+    // The instants are spread over the whole session; most land while it records.
+    assert!(
+        killed_while_recording >= 10,
+        "only {killed_while_recording} of 20 kills landed while recording"
+    );
+}
+
+/// Runs `script` (sh) in a new mount namespace with a `size`-limited tmpfs
+/// mounted on `mnt`: as an unprivileged user through a user namespace, or
+/// as root where user namespaces are not allowed.
+fn with_small_disk(mnt: &Path, size: &str, script: &str) -> Output {
+    let mount = format!(
+        "mount -t tmpfs -o size={size} kinectd-test {} && {script}",
+        mnt.display()
+    );
+    for flags in [&["-r", "-m"][..], &["-m"][..]] {
+        let o = Command::new("unshare")
+            .args(flags)
+            .args(["sh", "-c", &mount])
+            .output()
+            .expect("unshare runs (util-linux)");
+        let e = stderr(&o);
+        if !(e.contains("unshare failed") || e.contains("mount: ") && e.contains("permission")) {
+            return o;
+        }
+    }
+    panic!("cannot make a small file system here: neither a user namespace nor root's own mount namespace can mount a tmpfs");
+}
+
+#[test]
+fn a_full_disk_stops_the_recording_before_it_fills_and_finalizes_the_session() {
+    let work = tempfile::tempdir().unwrap();
+    let cfg = config(work.path(), "[storage]\nmin_free_mb = 20\n");
+    let mnt = work.path().join("mnt");
+    std::fs::create_dir(&mnt).unwrap();
+    let kept = work.path().join("kept");
+    // 48 MB with 20 MB kept free: room for about 18 of the 30 frames
+    // (1.5 MB each). The session is copied out before the tmpfs goes.
+    let script = format!(
+        "'{fakenect}' '{rec}' '{bin}' capture --out '{mnt}/s' --config '{cfg}'; echo \"exit=$?\"; \
+         df -B1 --output=avail '{mnt}' | tail -1; cp -a '{mnt}/s' '{kept}'",
+        fakenect = fakenect(),
+        rec = recording().display(),
+        bin = env!("CARGO_BIN_EXE_kinectd"),
+        mnt = mnt.display(),
+        cfg = cfg.display(),
+        kept = kept.display(),
+    );
+    let o = with_small_disk(&mnt, "48m", &script);
+    let out = stdout(&o);
+    let e = stderr(&o);
+    assert!(
+        out.contains("exit=74"),
+        "a stopped recording fails the command: {out}\n{e}"
+    );
+    assert!(
+        e.contains(&format!("{}/s", mnt.display())) && e.contains("storage.min_free_mb = 20"),
+        "the error names the directory and the reserve: {e}"
+    );
+    assert!(e.contains("finalized"), "{e}");
+    let avail: u64 = out
+        .lines()
+        .rev()
+        .find_map(|l| l.trim().parse().ok())
+        .expect("df printed the free space");
+    assert!(
+        avail > 0,
+        "the disk never filled: {avail} bytes free at the end"
+    );
+
+    let listed = listed_frames_are_whole(&kept);
+    assert!(
+        (5..FRAMES).contains(&listed.len()),
+        "{} frames recorded before the reserve",
+        listed.len()
+    );
+    let m = manifest(&kept);
+    assert_eq!(m["complete"].as_bool(), Some(true), "{m}");
+    assert_eq!(m["frames"].as_integer(), Some(listed.len() as i64), "{m}");
+    assert_eq!(poses(&kept.join("trajectory.tum")), listed.len());
+    assert!(kept.join("map.ply").is_file() && kept.join("report.html").is_file());
+    let report = json(&kept.join("report.json"));
+    assert_eq!(
+        report["ending"]["kind"], "disk_full",
+        "{}",
+        report["ending"]
+    );
+    assert!(report["totals"]["drops"]["disk_full"].as_u64().unwrap() >= 1);
+    assert!(!std::fs::read_dir(&kept).unwrap().any(|e| e
+        .unwrap()
+        .path()
+        .extension()
+        .is_some_and(|x| x == "part")));
+}
