@@ -117,6 +117,7 @@ async fn bind(socket: &Path) -> Result<UnixListener, AppError> {
             path: dir.to_owned(),
             source,
         })?;
+        check_socket_dir(dir)?;
     }
     if socket.exists() {
         if UnixStream::connect(socket).await.is_ok() {
@@ -140,6 +141,7 @@ async fn bind(socket: &Path) -> Result<UnixListener, AppError> {
             source,
         }
     })?;
+    check_socket(socket)?;
     match nix::unistd::Group::from_name(SOCKET_GROUP) {
         Ok(Some(group)) => {
             if let Err(e) = std::os::unix::fs::chown(socket, None, Some(group.gid.as_raw())) {
@@ -155,6 +157,49 @@ async fn bind(socket: &Path) -> Result<UnixListener, AppError> {
         ),
     }
     Ok(listener)
+}
+
+/// Refuses a socket directory in which another user could replace the
+/// socket with their own: one anyone may write to without the sticky bit
+/// (which keeps others from renaming or removing what is not theirs).
+fn check_socket_dir(dir: &Path) -> Result<(), AppError> {
+    use std::os::unix::fs::MetadataExt;
+    let meta = std::fs::metadata(dir).map_err(|source| AppError::Output {
+        path: dir.to_owned(),
+        source,
+    })?;
+    let mode = meta.mode();
+    if mode & 0o002 != 0 && mode & 0o1000 == 0 {
+        return Err(AppError::Usage(format!(
+            "the control socket's directory {} (mode {:o}) may be written by anyone and is not sticky: \
+             another user could replace the socket. Use a directory of kinectd's own \
+             (the unit's RuntimeDirectory, /run/kinectd) or chmod o-w it",
+            dir.display(),
+            mode & 0o7777
+        )));
+    }
+    Ok(())
+}
+
+/// Checks the bound socket is this process's, mode 0660 (a umask or an
+/// unusual file system could leave it otherwise): nobody else but the
+/// socket's group may send a request.
+fn check_socket(socket: &Path) -> Result<(), AppError> {
+    use std::os::unix::fs::MetadataExt;
+    let meta = std::fs::symlink_metadata(socket).map_err(|source| AppError::Output {
+        path: socket.to_owned(),
+        source,
+    })?;
+    let uid = nix::unistd::geteuid().as_raw();
+    let mode = meta.mode() & 0o7777;
+    if meta.uid() != uid || mode != 0o660 {
+        return Err(AppError::Usage(format!(
+            "the control socket {} is owned by uid {} with mode {mode:o}, not this service's (uid {uid}, mode 660): refusing to serve on it",
+            socket.display(),
+            meta.uid()
+        )));
+    }
+    Ok(())
 }
 
 fn reload(config_path: Option<&Path>, commands: &Sender<Command>) {

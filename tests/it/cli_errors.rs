@@ -188,3 +188,30 @@ fn settings_a_command_cannot_apply_are_refused_with_their_key() {
         stderr(&o)
     );
 }
+
+#[test]
+fn the_service_refuses_a_socket_directory_anyone_may_write() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = tempfile::tempdir().unwrap();
+    let open = dir.path().join("open");
+    std::fs::create_dir(&open).unwrap();
+    std::fs::set_permissions(&open, std::fs::Permissions::from_mode(0o777)).unwrap();
+    let config = dir.path().join("k.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[service]\nsocket = \"{}/control.sock\"\n[storage]\ndir = \"{}/sessions\"\n",
+            open.display(),
+            dir.path().display()
+        ),
+    )
+    .unwrap();
+    let o = kinectd(&["run", "--config", config.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(64), "{}", stderr(&o));
+    let e = stderr(&o);
+    assert!(
+        e.contains(&open.display().to_string()) && e.contains("may be written by anyone"),
+        "{e}"
+    );
+    assert!(!open.join("control.sock").exists(), "nothing was served");
+}

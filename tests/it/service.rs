@@ -124,6 +124,7 @@ impl Service {
             .permissions()
             .mode();
         assert_eq!(mode & 0o777, 0o660, "socket mode {mode:o}");
+        unix_sockets_only(service.child.id());
         service
     }
 
@@ -210,6 +211,40 @@ impl Drop for Service {
 }
 
 /// Frames listed in a session's INDEX.txt (each a depth or an RGB image).
+/// Every socket the process `pid` holds is a Unix socket: none is in the
+/// kernel's TCP or UDP tables (no listener, no connection).
+fn unix_sockets_only(pid: u32) {
+    let inodes: Vec<String> = std::fs::read_dir(format!("/proc/{pid}/fd"))
+        .unwrap()
+        .filter_map(|e| std::fs::read_link(e.ok()?.path()).ok())
+        .filter_map(|l| {
+            let l = l.to_string_lossy().into_owned();
+            Some(l.strip_prefix("socket:[")?.strip_suffix(']')?.to_owned())
+        })
+        .collect();
+    assert!(!inodes.is_empty(), "the service holds its control socket");
+    let table = |name: &str, column: usize| -> Vec<String> {
+        std::fs::read_to_string(format!("/proc/{pid}/net/{name}"))
+            .unwrap_or_default()
+            .lines()
+            .skip(1)
+            .filter_map(|l| l.split_whitespace().nth(column).map(str::to_owned))
+            .collect()
+    };
+    let unix = table("unix", 6);
+    for name in ["tcp", "tcp6", "udp", "udp6"] {
+        let inet = table(name, 9);
+        assert!(
+            !inodes.iter().any(|i| inet.contains(i)),
+            "the service holds a {name} socket"
+        );
+    }
+    assert!(
+        inodes.iter().all(|i| unix.contains(i)),
+        "every socket of the service is a Unix socket: {inodes:?}"
+    );
+}
+
 fn listed_frames(session: &Path) -> usize {
     std::fs::read_to_string(session.join("INDEX.txt"))
         .unwrap()
