@@ -1,7 +1,7 @@
 //! Trajectories in the TUM format: one line per pose,
 //! `timestamp tx ty tz qx qy qz qw` (`world_from_camera`, metres), `#` comments.
 
-use std::io::{BufRead, BufWriter, Write};
+use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 use crate::geometry::se3::{pose_from_tum, tum_from_pose};
@@ -38,17 +38,25 @@ pub enum TrajectoryError {
 
 /// Reads a TUM trajectory, sorted by time.
 pub fn read_tum(path: &Path) -> Result<Vec<Stamped>, TrajectoryError> {
-    let file = std::fs::File::open(path).map_err(|source| TrajectoryError::Read {
+    let bytes = std::fs::read(path).map_err(|source| TrajectoryError::Read {
         path: path.to_owned(),
         source,
     })?;
+    parse_tum(&bytes, path)
+}
+
+/// Parses the bytes of a TUM trajectory read from `path` (named in errors,
+/// with the line), sorted by time. A line that is not UTF-8 is an error on
+/// that line, like any other that is not 8 numbers.
+pub fn parse_tum(bytes: &[u8], path: &Path) -> Result<Vec<Stamped>, TrajectoryError> {
     let mut out = Vec::new();
-    for (i, line) in std::io::BufReader::new(file).lines().enumerate() {
-        let line = line.map_err(|source| TrajectoryError::Read {
+    for (i, raw) in bytes.split(|&b| b == b'\n').enumerate() {
+        let bad = || TrajectoryError::Format {
             path: path.to_owned(),
-            source,
-        })?;
-        let text = line.trim();
+            line: i + 1,
+            found: String::from_utf8_lossy(raw).trim().to_owned(),
+        };
+        let text = std::str::from_utf8(raw).map_err(|_| bad())?.trim();
         if text.is_empty() || text.starts_with('#') {
             continue;
         }
@@ -56,11 +64,6 @@ pub fn read_tum(path: &Path) -> Result<Vec<Stamped>, TrajectoryError> {
             .split_whitespace()
             .filter_map(|v| v.parse().ok())
             .collect();
-        let bad = || TrajectoryError::Format {
-            path: path.to_owned(),
-            line: i + 1,
-            found: text.to_owned(),
-        };
         if values.len() != 8
             || text.split_whitespace().count() != 8
             || values.iter().any(|v| !v.is_finite())

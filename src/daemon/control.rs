@@ -263,18 +263,9 @@ fn value(v: impl serde::Serialize) -> serde_json::Value {
 }
 
 async fn answer(line: &[u8], shared: &Shared, commands: &Sender<Command>) -> serde_json::Value {
-    let text = match std::str::from_utf8(line) {
-        Ok(t) => t.trim(),
-        Err(_) => return value(ErrorReply::new("request is not UTF-8")),
-    };
-    let request: Request = match serde_json::from_str(text) {
+    let request = match super::protocol::parse_request(line) {
         Ok(r) => r,
-        Err(e) => {
-            return value(ErrorReply::new(format!(
-                "bad request ({e}); expected one JSON object per line: \
-                 {{\"cmd\": \"status\" | \"start\" | \"stop\" | \"sessions\"}}"
-            )))
-        }
+        Err(e) => return value(ErrorReply::new(e)),
     };
     match request {
         Request::Status {} => value(shared.status()),

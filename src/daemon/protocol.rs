@@ -136,6 +136,19 @@ impl ErrorReply {
 /// A session's folder name: `<UTC time>[-label]`. A label may hold letters,
 /// digits, `.`, `_` and `-`, at most 64 of them, and not start with `.`:
 /// it can never name another folder.
+/// One request line as the control socket reads it (at most
+/// [`MAX_REQUEST_BYTES`]), or why it is refused.
+pub fn parse_request(line: &[u8]) -> Result<Request, String> {
+    let text = std::str::from_utf8(line)
+        .map_err(|e| format!("request is not UTF-8 (at byte {})", e.valid_up_to()))?;
+    serde_json::from_str(text.trim()).map_err(|e| {
+        format!(
+            "bad request ({e}); expected one JSON object per line: \
+             {{\"cmd\": \"status\" | \"start\" | \"stop\" | \"sessions\"}}"
+        )
+    })
+}
+
 pub fn session_name(utc: &str, label: Option<&str>) -> Result<String, String> {
     let Some(label) = label.filter(|l| !l.is_empty()) else {
         return Ok(utc.to_owned());

@@ -286,7 +286,9 @@ fn on_disk_state(out: &OutputDir, manifest: Option<&Manifest>) -> SessionState {
             SessionState::Done
         }
         Some(m) if m.complete => SessionState::Recorded,
-        Some(m) if m.recovered.is_some() && out.report().is_file() && out.trajectory().is_file() => {
+        Some(m)
+            if m.recovered.is_some() && out.report().is_file() && out.trajectory().is_file() =>
+        {
             SessionState::Recovered
         }
         _ => SessionState::Incomplete,
@@ -826,7 +828,11 @@ mod tests {
                 ("20261216T100000Z-done", SessionState::Done, Some(12)),
                 ("20261216T110000Z-recorded", SessionState::Recorded, Some(7)),
                 ("20261216T120000Z-killed", SessionState::Incomplete, None),
-                ("20261216T130000Z-recovered", SessionState::Recovered, Some(9)),
+                (
+                    "20261216T130000Z-recovered",
+                    SessionState::Recovered,
+                    Some(9)
+                ),
             ]
         );
         assert_eq!(

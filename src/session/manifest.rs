@@ -134,7 +134,12 @@ impl Manifest {
             path: path.to_owned(),
             source,
         })?;
-        toml::from_str(&text).map_err(|e| ManifestError::Parse {
+        Self::parse(&text, path)
+    }
+
+    /// Parses the text of a `session.toml` read from `path` (named in errors).
+    pub fn parse(text: &str, path: &Path) -> Result<Self, ManifestError> {
+        toml::from_str(text).map_err(|e| ManifestError::Parse {
             path: path.to_owned(),
             message: e.to_string().trim_end().to_owned(),
         })

@@ -94,27 +94,42 @@ fn parse_entry(text: &str, line: usize) -> Option<IndexEntry> {
 /// file it names must exist.
 pub fn parse_index(dir: &Path) -> Result<Vec<IndexEntry>, SourceError> {
     let path = dir.join(INDEX_FILE);
-    let text = std::fs::read_to_string(&path).map_err(|source| SourceError::Io {
+    let bytes = std::fs::read(&path).map_err(|source| SourceError::Io {
         path: path.clone(),
         source,
     })?;
+    parse_index_bytes(&bytes, dir)
+}
+
+/// Parses the bytes of `dir/INDEX.txt` (see [`parse_index`]).
+pub fn parse_index_bytes(bytes: &[u8], dir: &Path) -> Result<Vec<IndexEntry>, SourceError> {
+    let path = dir.join(INDEX_FILE);
+    let lines: Vec<&[u8]> = bytes.split(|&b| b == b'\n').collect();
+    // The piece after the last newline, if any, is a line without one.
+    let torn = !bytes.is_empty() && !bytes.ends_with(b"\n");
     let mut entries = Vec::new();
-    for (i, raw) in text.lines().enumerate() {
+    for (i, raw) in lines.iter().enumerate() {
         let line = i + 1;
-        let trimmed = raw.trim();
+        let text = String::from_utf8_lossy(raw);
+        let trimmed = text.trim();
         if trimmed.is_empty() {
             continue;
         }
-        let entry = parse_entry(trimmed, line).ok_or_else(|| SourceError::Index {
-            path: path.clone(),
-            line,
-            expected: if i + 1 == text.lines().count() && !text.ends_with('\n') {
-                format!("{EXPECTED_LINE} (the last line has no newline: the file may be truncated)")
-            } else {
-                EXPECTED_LINE.to_owned()
-            },
-            found: trimmed.to_owned(),
-        })?;
+        let entry = std::str::from_utf8(raw)
+            .ok()
+            .and_then(|t| parse_entry(t.trim(), line))
+            .ok_or_else(|| SourceError::Index {
+                path: path.clone(),
+                line,
+                expected: if torn && i + 1 == lines.len() {
+                    format!(
+                        "{EXPECTED_LINE} (the last line has no newline: the file may be truncated)"
+                    )
+                } else {
+                    EXPECTED_LINE.to_owned()
+                },
+                found: trimmed.to_owned(),
+            })?;
         if entry.kind != EntryKind::Accel && !dir.join(&entry.file).is_file() {
             return Err(SourceError::MissingFile {
                 index: path,

@@ -23,27 +23,33 @@ pub fn is_tum_folder(dir: &Path) -> bool {
 
 /// Parses a TUM file list (`timestamp filename`), sorted by time.
 pub fn parse_list(path: &Path) -> Result<Vec<(f64, String)>, SourceError> {
-    let text = std::fs::read_to_string(path).map_err(|source| SourceError::Io {
+    let bytes = std::fs::read(path).map_err(|source| SourceError::Io {
         path: path.to_owned(),
         source,
     })?;
+    parse_list_bytes(&bytes, path)
+}
+
+/// Parses the bytes of a TUM file list read from `path` (named in errors,
+/// with the line), sorted by time.
+pub fn parse_list_bytes(bytes: &[u8], path: &Path) -> Result<Vec<(f64, String)>, SourceError> {
     let mut out = Vec::new();
-    for (i, raw) in text.lines().enumerate() {
-        let line = raw.trim();
+    for (i, raw) in bytes.split(|&b| b == b'\n').enumerate() {
+        let bad = || SourceError::Index {
+            path: path.to_owned(),
+            line: i + 1,
+            expected: "`timestamp filename` (UTF-8)".into(),
+            found: String::from_utf8_lossy(raw).trim().to_owned(),
+        };
+        let line = std::str::from_utf8(raw).map_err(|_| bad())?.trim();
         if line.is_empty() || line.starts_with('#') {
             continue;
         }
         let mut it = line.split_whitespace();
-        let parsed = match (it.next().map(str::parse::<f64>), it.next(), it.next()) {
-            (Some(Ok(t)), Some(name), None) if t.is_finite() => Some((t, name.to_owned())),
-            _ => None,
+        let entry = match (it.next().map(str::parse::<f64>), it.next(), it.next()) {
+            (Some(Ok(t)), Some(name), None) if t.is_finite() => (t, name.to_owned()),
+            _ => return Err(bad()),
         };
-        let entry = parsed.ok_or_else(|| SourceError::Index {
-            path: path.to_owned(),
-            line: i + 1,
-            expected: "`timestamp filename`".into(),
-            found: line.to_owned(),
-        })?;
         out.push(entry);
     }
     out.sort_by(|a, b| a.0.total_cmp(&b.0));

@@ -1,0 +1,11 @@
+//! calibration.toml: never a panic; every error names the file.
+#![no_main]
+use libfuzzer_sys::fuzz_target;
+
+fuzz_target!(|data: &[u8]| {
+    let path = std::path::Path::new("calibration.toml");
+    let text = String::from_utf8_lossy(data);
+    if let Err(e) = kinectd::calibration::Calibration::from_toml_str(&text, path) {
+        assert!(e.to_string().contains("calibration.toml"), "{e}");
+    }
+});
