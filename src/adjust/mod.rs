@@ -367,6 +367,10 @@ pub fn run(input: &PostSessionInput<'_>) -> Result<PostSession, PostSessionError
                 ..*e
             })
         })
+        // A frame delivered twice with one timestamp is one frame of the
+        // recording: the edge between its two deliveries joins a station
+        // to itself, and says nothing.
+        .filter(|e| e.from != e.to)
         .collect();
     // 1. Frames the live registration dropped.
     let t = Instant::now();

@@ -126,6 +126,11 @@ impl Default for EdgeUncertainty {
 #[serde(default, deny_unknown_fields)]
 pub struct RegistrationConfig {
     pub initial_guess: InitialGuess,
+    /// The constant-velocity prediction extrapolates at most this long past
+    /// the last registered frame; beyond (tracking lost for longer, the
+    /// sensor covered, a gap in the timestamps) the pose holds still until
+    /// the view comes back and registers against the last reference again.
+    pub max_prediction_s: f64,
     /// Use every n-th pixel in each direction for the clouds.
     pub cloud_stride_px: usize,
     /// Average each depth over this radius on the same surface before
@@ -153,6 +158,7 @@ impl Default for RegistrationConfig {
     fn default() -> Self {
         Self {
             initial_guess: InitialGuess::ConstantVelocity,
+            max_prediction_s: 0.5,
             cloud_stride_px: 2,
             smoothing_radius_px: 2,
             min_depth_m: 0.4,
@@ -171,6 +177,12 @@ impl Default for RegistrationConfig {
 
 impl RegistrationConfig {
     pub fn validate(&self) -> Result<(), String> {
+        if !(self.max_prediction_s.is_finite() && (0.0..=10.0).contains(&self.max_prediction_s)) {
+            return Err(format!(
+                "registration.max_prediction_s = {} must be in [0, 10]",
+                self.max_prediction_s
+            ));
+        }
         if self.cloud_stride_px == 0 || self.cloud_stride_px > 16 {
             return Err(format!(
                 "registration.cloud_stride_px = {} must be 1..=16",
@@ -304,6 +316,8 @@ pub struct Registrar {
     last: Option<(Pose, f64)>,
     /// Motion over the last interval (`prev_from_curr`) and its length, s.
     velocity: Option<(Pose, f64)>,
+    /// Time of the last frame that registered.
+    last_registered_t: Option<f64>,
 }
 
 pub(crate) fn ms_since(t: Instant) -> f64 {
@@ -527,17 +541,25 @@ impl Registrar {
             reference: None,
             last: None,
             velocity: None,
+            last_registered_t: None,
         }
     }
 
-    /// The predicted `world_from_camera` at time `t`.
+    /// The predicted `world_from_camera` at time `t`: the last motion
+    /// extrapolated, up to `max_prediction_s` past the last registered
+    /// frame; the last pose from there on, and for a time that goes back.
     fn predict(&self, t: f64) -> Pose {
         let Some((world_from_last, t_last)) = self.last else {
             return Pose::identity();
         };
+        let horizon = self.last_registered_t.map_or(t_last, |r| r) + self.config.max_prediction_s;
         match (self.config.initial_guess, self.velocity) {
-            (InitialGuess::ConstantVelocity, Some((motion, dt))) if dt > 0.0 => {
-                renormalized(&(world_from_last * scale_motion(&motion, (t - t_last) / dt)))
+            (InitialGuess::ConstantVelocity, Some((motion, dt))) if dt > 0.0 && t > t_last => {
+                let until = t.min(horizon);
+                if until <= t_last {
+                    return world_from_last;
+                }
+                renormalized(&(world_from_last * scale_motion(&motion, (until - t_last) / dt)))
             }
             _ => world_from_last,
         }
@@ -623,7 +645,16 @@ impl Registrar {
                 out.world_from_camera = world_from_camera;
                 out.ref_from_camera = Some(ref_from_cur);
                 out.covariance = Some(relative.covariance);
-                if t > t_last {
+                // After the prediction held still (tracking lost for longer
+                // than `max_prediction_s`), the motion since the last
+                // predicted pose is not a velocity: start afresh.
+                let resumed = self
+                    .last_registered_t
+                    .is_some_and(|r| t_last - r > self.config.max_prediction_s);
+                self.last_registered_t = Some(t);
+                if resumed {
+                    self.velocity = None;
+                } else if t > t_last {
                     self.velocity = Some((
                         renormalized(&(world_from_last.inverse() * world_from_camera)),
                         t - t_last,

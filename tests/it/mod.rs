@@ -5,6 +5,7 @@ pub mod crash;
 pub mod demo;
 pub mod eval_cli;
 pub mod fakenect;
+pub mod hostile;
 pub mod parsers;
 pub mod real_data;
 pub mod report;

@@ -1,0 +1,326 @@
+//! Hostile frame streams: a sensor that sends nothing useful for a while,
+//! or sends it wrong, must not crash kinectd or lose the trajectory. The
+//! seeded synthetic walk (320×240) is played through the whole session,
+//! recording included, with stretches of:
+//! - all-invalid depth;
+//! - black, then saturated, colour (no texture: the coarse step has
+//!   nothing, ICP alone carries on);
+//! - the same frame repeated with the same timestamp;
+//! - a timestamp going backwards, then one jumping 5 s ahead;
+//! - the sensor covered for ten seconds (no depth, black colour) while it
+//!   does not move.
+
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+
+use kinectd::calibration::RAW_DISPARITY_NO_DATA;
+use kinectd::config::Config;
+use kinectd::frame::{Frame, Timestamp};
+use kinectd::geometry::Pose;
+use kinectd::session::layout::OutputDir;
+use kinectd::session::recorder::FakenectWriter;
+use kinectd::session::runner::{self, Session};
+use kinectd::session::status::NoStatus;
+use kinectd::source::synthetic::{SyntheticConfig, SyntheticSource};
+use kinectd::source::{FrameSource, SourceError, SourceInfo, SourceKind};
+
+/// What a delivered frame is, for the checks.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Kind {
+    Normal,
+    NoDepth,
+    Black,
+    Saturated,
+    Repeated,
+    Backwards,
+    Jump,
+    Covered,
+}
+
+struct Stream {
+    frames: Vec<(Frame, Kind, usize)>,
+    next: usize,
+    info: SourceInfo,
+}
+
+impl FrameSource for Stream {
+    fn info(&self) -> &SourceInfo {
+        &self.info
+    }
+
+    fn next_frame(&mut self) -> Result<Option<Frame>, SourceError> {
+        let f = self.frames.get(self.next).map(|(f, _, _)| f.clone());
+        self.next += 1;
+        Ok(f)
+    }
+}
+
+/// The stream: (frame, its kind, the walk frame whose true pose it has).
+fn stream(walk: &SyntheticSource) -> Vec<(Frame, Kind, usize)> {
+    let mut out: Vec<(Frame, Kind, usize)> = Vec::new();
+    let mut t = 1_700_000_000.0;
+    let push = |out: &mut Vec<(Frame, Kind, usize)>, k: usize, kind: Kind, t: f64| {
+        let mut f = walk.render(k);
+        match kind {
+            Kind::NoDepth => f
+                .depth
+                .data
+                .iter_mut()
+                .for_each(|d| *d = RAW_DISPARITY_NO_DATA),
+            Kind::Black => f.rgb.data.iter_mut().for_each(|c| *c = 0),
+            Kind::Saturated => f.rgb.data.iter_mut().for_each(|c| *c = 255),
+            Kind::Covered => {
+                f.depth
+                    .data
+                    .iter_mut()
+                    .for_each(|d| *d = RAW_DISPARITY_NO_DATA);
+                f.rgb.data.iter_mut().for_each(|c| *c = 0);
+            }
+            _ => {}
+        }
+        f.index = out.len();
+        f.timestamp = Timestamp(t);
+        f.rgb_timestamp = Timestamp(t + 0.001);
+        f.depth_ticks = None;
+        f.rgb_ticks = None;
+        out.push((f, kind, k));
+    };
+    let dt = 1.0 / 30.0;
+    let mut walk_k = 0;
+    let run = |out: &mut Vec<_>, n: usize, kind: Kind, t: &mut f64, walk_k: &mut usize| {
+        for _ in 0..n {
+            push(out, *walk_k, kind, *t);
+            *t += dt;
+            *walk_k += 1;
+        }
+    };
+    run(&mut out, 20, Kind::Normal, &mut t, &mut walk_k);
+    run(&mut out, 5, Kind::NoDepth, &mut t, &mut walk_k);
+    run(&mut out, 5, Kind::Normal, &mut t, &mut walk_k);
+    run(&mut out, 5, Kind::Black, &mut t, &mut walk_k);
+    run(&mut out, 5, Kind::Saturated, &mut t, &mut walk_k);
+    run(&mut out, 5, Kind::Normal, &mut t, &mut walk_k);
+    // The last frame again, twice, with its own timestamp.
+    let (last_t, last_k) = (t - dt, walk_k - 1);
+    push(&mut out, last_k, Kind::Repeated, last_t);
+    push(&mut out, last_k, Kind::Repeated, last_t);
+    // Half a second back, then five seconds ahead.
+    push(&mut out, walk_k, Kind::Backwards, t - 0.5);
+    walk_k += 1;
+    t += 5.0;
+    push(&mut out, walk_k, Kind::Jump, t);
+    walk_k += 1;
+    t += dt;
+    run(&mut out, 8, Kind::Normal, &mut t, &mut walk_k);
+    // Covered for ten seconds; the sensor holds still meanwhile.
+    let held = walk_k - 1;
+    for _ in 0..300 {
+        push(&mut out, held, Kind::Covered, t);
+        t += dt;
+    }
+    run(&mut out, 20, Kind::Normal, &mut t, &mut walk_k);
+    out
+}
+
+fn distance(a: &Pose, b: &Pose) -> f64 {
+    (a.translation.vector - b.translation.vector).norm()
+}
+
+#[test]
+fn hostile_streams_are_flagged_and_the_trajectory_survives_them() {
+    let synthetic = SyntheticConfig {
+        width: 320,
+        height: 240,
+        frames: 120,
+        seed: 3,
+        ..SyntheticConfig::default()
+    };
+    let walk = SyntheticSource::new(&synthetic).unwrap();
+    let calibration = walk.calibration().clone();
+    let truth = walk.groundtruth();
+    let first = truth[0].pose.inverse();
+    let true_pose = |k: usize| first * truth[k].pose;
+    let frames = stream(&walk);
+    let kinds: Vec<(Kind, usize)> = frames.iter().map(|(_, k, w)| (*k, *w)).collect();
+    let n = frames.len();
+
+    let dir = tempfile::tempdir().unwrap();
+    let out = OutputDir::new(dir.path());
+    let config = Config {
+        storage: kinectd::daemon::StorageConfig {
+            min_free_mb: 0,
+            ..Default::default()
+        },
+        ..Config::default()
+    };
+    let recorder =
+        FakenectWriter::create_with(dir.path(), config.storage.recording_policy()).unwrap();
+    let manifest = kinectd::session::manifest::Manifest::started(
+        "synthetic",
+        "hostile",
+        "rgb",
+        320,
+        240,
+        "calibration.toml",
+    );
+    runner::begin_recording(&out, &calibration, &manifest).unwrap();
+    let source = Stream {
+        frames,
+        next: 0,
+        info: SourceInfo {
+            kind: SourceKind::Synthetic,
+            path: None,
+            frames: Some(n),
+            unpaired_rgb: 0,
+            unpaired_depth: 0,
+            groundtruth: None,
+            live: false,
+            device_serial: None,
+        },
+    };
+    let reopen = || kinectd::source::replay::open_reader(dir.path(), &config.replay);
+    let summary = runner::run(
+        Session {
+            source: Box::new(source),
+            calibration: &calibration,
+            config: &config,
+            register: true,
+            recorder: Some(Box::new(recorder)),
+            manifest: Some(&manifest),
+            out: &out,
+            stop: Arc::new(AtomicBool::new(false)),
+            status: &NoStatus,
+        },
+        &reopen,
+        &|| None,
+    )
+    .expect("a hostile stream is not an error of the session");
+    assert_eq!(summary.totals.frames, n, "every frame got a pose");
+
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.report()).unwrap()).unwrap();
+    let frames = report["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), n);
+    let poses = kinectd::trajectory::read_tum(&out.odometry()).unwrap();
+    assert_eq!(poses.len(), n, "odometry.tum has every frame");
+    let pose_of = |i: usize| {
+        let t = frames[i]["timestamp"].as_f64().unwrap();
+        poses
+            .iter()
+            .find(|p| (p.timestamp - t).abs() < 1e-6)
+            .map(|p| p.pose)
+            .unwrap()
+    };
+    let method = |i: usize| frames[i]["method"].as_str().unwrap().to_owned();
+    let failure = |i: usize| frames[i]["failure"].clone();
+
+    if std::env::var_os("KINECTD_HOSTILE_TABLE").is_some() {
+        for (i, (kind, walk_k)) in kinds.iter().enumerate() {
+            eprintln!(
+                "{i:4} {kind:?} walk {walk_k} {} err {:.3} ref {} {}",
+                method(i),
+                distance(&pose_of(i), &true_pose(*walk_k)),
+                frames[i]["reference"],
+                failure(i)["message"]
+            );
+        }
+    }
+    if std::env::var_os("KINECTD_HOSTILE_TABLE").is_some() {
+        for (i, (kind, walk_k)) in kinds.iter().enumerate() {
+            eprintln!(
+                "{i:4} {kind:?} walk {walk_k} {} err {:.3} ref {} {}",
+                method(i),
+                distance(&pose_of(i), &true_pose(*walk_k)),
+                frames[i]["reference"],
+                failure(i)["message"]
+            );
+        }
+    }
+    for (i, (kind, _)) in kinds.iter().enumerate() {
+        match kind {
+            // No depth: flagged, with a typed reason (not just a message).
+            Kind::NoDepth | Kind::Covered => {
+                assert_eq!(method(i), "failed", "frame {i} ({kind:?})");
+                let f = failure(i);
+                assert!(
+                    f["reason"].is_string() && f["message"].is_string(),
+                    "frame {i}: {f}"
+                );
+            }
+            // No texture: the coarse step has no keypoints, ICP alone
+            // carries the track. (How well depends on the geometry: on this
+            // walk one view lets ICP slide along a wall; see #13.)
+            Kind::Black | Kind::Saturated => {
+                assert_eq!(method(i), "icp", "frame {i} ({kind:?}): {}", failure(i));
+                let coarse = &frames[i]["coarse"];
+                assert!(
+                    coarse.is_null()
+                        || coarse["failure"].is_object()
+                        || coarse["failure"].is_string(),
+                    "frame {i}: {coarse}"
+                );
+            }
+            _ => {}
+        }
+    }
+    // While covered, the motion is extrapolated for max_prediction_s (0.5 s,
+    // 16 cm at this walk's 0.32 m/s), then the pose holds: no flight along
+    // the last velocity for ten seconds.
+    let covered: Vec<usize> = (0..n).filter(|&i| kinds[i].0 == Kind::Covered).collect();
+    let before = covered[0] - 1;
+    let held = covered[16];
+    for &i in &covered {
+        let e = distance(&pose_of(i), &pose_of(before));
+        assert!(
+            e < 0.2,
+            "covered frame {i} drifted {e:.3} m from the last seen pose"
+        );
+        if i > held {
+            let moved = distance(&pose_of(i), &pose_of(held));
+            assert!(moved < 1e-3, "covered frame {i} still moving: {moved:.4} m");
+        }
+    }
+    // When the view comes back the track is found again against what was
+    // seen before, within two frames, and stays within 3 cm of the truth.
+    let back = covered.last().unwrap() + 1;
+    assert!(
+        (back..back + 2).any(|i| method(i) != "failed"),
+        "not re-localised: {:?}",
+        (back..back + 3).map(method).collect::<Vec<_>>()
+    );
+    // Registered against the last view before the cover, the frames after
+    // it sit where that view says, not where the prediction drifted to:
+    // their motion from the last frame before the cover is the true one,
+    // within 2 cm.
+    let relative = |i: usize| {
+        let seen = pose_of(before).inverse() * pose_of(i);
+        let truth = true_pose(kinds[before].1).inverse() * true_pose(kinds[i].1);
+        distance(&seen, &truth)
+    };
+    for i in back + 1..n {
+        let e = relative(i);
+        assert!(
+            e < 0.02,
+            "frame {i} after the cover: its motion since frame {before} is off by {e:.3} m"
+        );
+    }
+    // Every frame with any depth has a pose after the session too.
+    assert_eq!(
+        kinectd::trajectory::read_tum(&out.trajectory())
+            .unwrap()
+            .len(),
+        kinectd::source::replay::open_reader(dir.path(), &config.replay)
+            .unwrap()
+            .len()
+    );
+    // The report shows the lost stretches: the covered ten seconds is one.
+    let html = std::fs::read_to_string(out.report_html()).unwrap();
+    assert!(
+        html.contains(&format!(
+            "frames {}–{}",
+            covered[0],
+            covered.last().unwrap()
+        )),
+        "the covered stretch is shaded in report.html"
+    );
+}
