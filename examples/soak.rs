@@ -84,6 +84,10 @@ fn sample() -> (u64, u64, usize) {
 }
 
 fn main() {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::new("warn"))
+        .with_writer(std::io::stderr)
+        .init();
     let args: Vec<String> = std::env::args().collect();
     if args.len() < 3 {
         eprintln!("usage: soak MINUTES OUT_DIR [WIDTH HEIGHT]");

@@ -289,7 +289,11 @@ pub fn run(input: &PostSessionInput<'_>) -> Result<PostSession, PostSessionError
         ));
     }
     // The odometry: every processed frame's pose, and the graph's chain.
-    let odometry = read_tum(&out.odometry())?;
+    // A session killed before its first pose was written has none.
+    let odometry = match read_tum(&out.odometry()) {
+        Err(crate::trajectory::TrajectoryError::Empty { .. }) => Vec::new(),
+        r => r?,
+    };
     let graph_path = out.graph();
     if !graph_path.is_file() {
         return Err(PostSessionError::Input(format!(
@@ -307,6 +311,7 @@ pub fn run(input: &PostSessionInput<'_>) -> Result<PostSession, PostSessionError
         .last()
         .map_or(f64::NEG_INFINITY, |&t| t + SAME_FRAME_S);
     let mut past_the_end = 0;
+    let mut unrecorded_poses = 0;
     let mut odo_pose: BTreeMap<usize, Pose> = BTreeMap::new();
     for s in &odometry {
         match frame_at(&times, s.timestamp) {
@@ -314,27 +319,23 @@ pub fn run(input: &PostSessionInput<'_>) -> Result<PostSession, PostSessionError
                 odo_pose.insert(k, s.pose);
             }
             None if s.timestamp > recording_end => past_the_end += 1,
-            None => warn!(
-                "{}: pose at {:.6} s matches no frame of the recording",
-                out.odometry().display(),
-                s.timestamp
-            ),
+            None => unrecorded_poses += 1,
         }
     }
     // Stations: the graph's vertices, renumbered by the recording's frames.
     let mut frame_of_vertex = rustc_hash::FxHashMap::default();
     let mut stations: BTreeMap<usize, Station> = BTreeMap::new();
+    // A live session's recording can also miss frames inside its span:
+    // those the record queue lost (counted in report.json). Their stations
+    // are left out with a warning; a graph none of whose stations is in
+    // the recording belongs to another one.
+    let mut unrecorded = 0;
     for v in &session_graph.vertices {
         let Some(k) = frame_at(&times, v.timestamp) else {
-            if v.timestamp > recording_end {
-                continue;
+            if v.timestamp <= recording_end {
+                unrecorded += 1;
             }
-            return Err(PostSessionError::Input(format!(
-                "{}: vertex {} at {:.6} s matches no frame of the recording",
-                graph_path.display(),
-                v.id,
-                v.timestamp
-            )));
+            continue;
         };
         frame_of_vertex.insert(v.id, k);
         let pose = odo_pose.get(&k).copied().unwrap_or(v.world_from_camera);
@@ -345,6 +346,36 @@ pub fn run(input: &PostSessionInput<'_>) -> Result<PostSession, PostSessionError
                 frame: k,
                 timestamp: times[k],
                 world_from_camera: pose,
+            },
+        );
+    }
+    if stations.is_empty() && !session_graph.vertices.is_empty() {
+        return Err(PostSessionError::Input(format!(
+            "{}: none of its {} stations is a frame of the recording (first at {:.6} s): \
+             the graph is another recording's",
+            graph_path.display(),
+            session_graph.vertices.len(),
+            session_graph.vertices[0].timestamp
+        )));
+    }
+    if unrecorded > 0 || unrecorded_poses > 0 {
+        warn!(
+            "{}: {unrecorded_poses} poses ({unrecorded} stations) are of frames the recording \
+             does not have (lost by the record queue): they are left out",
+            out.odometry().display()
+        );
+    }
+    // No station (the live registration had posed nothing yet): the first
+    // recorded frame is the origin, as it would have been live, and the
+    // others are registered from it as dropped frames are.
+    if stations.is_empty() && !times.is_empty() {
+        odo_pose.insert(0, Pose::identity());
+        stations.insert(
+            0,
+            Station {
+                frame: 0,
+                timestamp: times[0],
+                world_from_camera: Pose::identity(),
             },
         );
     }

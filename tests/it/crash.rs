@@ -320,3 +320,73 @@ fn a_full_disk_stops_the_recording_before_it_fills_and_finalizes_the_session() {
         .extension()
         .is_some_and(|x| x == "part")));
 }
+
+#[test]
+fn lost_frames_and_a_session_killed_before_its_first_pose_are_still_finished() {
+    // A live session whose recorder fell behind lost frames from the
+    // recording (counted in report.json) that the live registration still
+    // posed: the post-session stage leaves those out instead of refusing
+    // the session (found by the 30-minute soak).
+    let work = tempfile::tempdir().unwrap();
+    let dir = work.path().join("s");
+    std::fs::create_dir(&dir).unwrap();
+    for e in std::fs::read_dir(recording()).unwrap() {
+        let p = e.unwrap().path();
+        std::fs::copy(&p, dir.join(p.file_name().unwrap())).unwrap();
+    }
+    let cfg = config(work.path(), "");
+    let o = kinectd(&[
+        "replay",
+        dir.to_str().unwrap(),
+        "--out",
+        dir.to_str().unwrap(),
+        "--config",
+        cfg.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    // Frames 10, 11 and 12 never reached the disk: the recorder writes a
+    // frame's two lines together, so they are lines 20 to 25.
+    let lines = index_lines(&dir);
+    assert_eq!(lines.len(), 2 * FRAMES);
+    let text: String = lines
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| !(20..26).contains(i))
+        .map(|(_, l)| format!("{l}\n"))
+        .collect();
+    std::fs::write(dir.join("INDEX.txt"), text).unwrap();
+    let o = kinectd(&[
+        "adjust",
+        dir.to_str().unwrap(),
+        "--config",
+        cfg.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
+    assert!(
+        stderr(&o).contains("lost by the record queue"),
+        "{}",
+        stderr(&o)
+    );
+    assert_eq!(poses(&dir.join("trajectory.tum")), FRAMES - 3);
+
+    // Killed before the live registration wrote its first pose: the first
+    // recorded frame is the origin and the rest are registered from it.
+    for file in ["odometry.tum", "graph.g2o"] {
+        let path = dir.join(file);
+        let header: String = std::fs::read_to_string(&path)
+            .unwrap()
+            .lines()
+            .filter(|l| l.starts_with('#'))
+            .map(|l| format!("{l}\n"))
+            .collect();
+        std::fs::write(&path, header).unwrap();
+    }
+    let o = kinectd(&[
+        "adjust",
+        dir.to_str().unwrap(),
+        "--config",
+        cfg.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
+    assert_eq!(poses(&dir.join("trajectory.tum")), FRAMES - 3);
+}
