@@ -451,6 +451,18 @@ fn adjust_dir(
             }
             notes
         }
+        // A finished session can still hold an output a kill interrupted.
+        None if out.holds_recording() => {
+            let notes =
+                crate::session::recovery::remove_parts(&out).map_err(|e| AppError::Output {
+                    path: e.path.clone(),
+                    source: e.source,
+                })?;
+            for n in &notes {
+                warn!("{}: {n}", dir.display());
+            }
+            notes
+        }
         None => Vec::new(),
     };
     if !out.odometry().is_file() {

@@ -31,21 +31,11 @@ pub const INTERRUPTED_INDEX: &str = "INDEX.txt.interrupted";
 /// Repairs the unfinished session in `out`; what was changed, one note per
 /// change (none when the session was whole, as after `kill -9`).
 pub fn repair(out: &OutputDir) -> Result<Vec<String>, RepairError> {
-    let mut notes = Vec::new();
+    let mut notes = remove_parts(out)?;
     let err = |path: &Path| {
         let path = path.to_owned();
         move |source| RepairError { path, source }
     };
-    for entry in std::fs::read_dir(&out.root).map_err(err(&out.root))? {
-        let path = entry.map_err(err(&out.root))?.path();
-        if path.extension().is_some_and(|e| e == "part") {
-            std::fs::remove_file(&path).map_err(err(&path))?;
-            notes.push(format!(
-                "removed {}, an image never listed",
-                file_name(&path)
-            ));
-        }
-    }
     let index = out.index();
     if let Some(text) = read_if_present(&index)? {
         let keep = listed_whole(&text, &out.root);
@@ -69,6 +59,30 @@ pub fn repair(out: &OutputDir) -> Result<Vec<String>, RepairError> {
         if keep < text.len() {
             replace(&path, &text[..keep])?;
             notes.push(format!("{}: cut a torn last line", file_name(&path)));
+        }
+    }
+    Ok(notes)
+}
+
+/// Removes the `.part` files a killed process left in `out`: an image
+/// never listed, or an output (trajectory, report, map) that was being
+/// replaced and whose old version is still in place. None is ever whole.
+pub fn remove_parts(out: &OutputDir) -> Result<Vec<String>, RepairError> {
+    let err = |path: &Path| {
+        let path = path.to_owned();
+        move |source| RepairError { path, source }
+    };
+    let mut notes = Vec::new();
+    for entry in std::fs::read_dir(&out.root).map_err(err(&out.root))? {
+        let path = entry.map_err(err(&out.root))?.path();
+        if path.extension().is_some_and(|e| e == "part") {
+            std::fs::remove_file(&path).map_err(err(&path))?;
+            let name = file_name(&path);
+            notes.push(if name.starts_with("d-") || name.starts_with("r-") {
+                format!("removed {name}, an image never listed")
+            } else {
+                format!("removed {name}, an output never finished")
+            });
         }
     }
     Ok(notes)

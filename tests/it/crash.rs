@@ -86,6 +86,24 @@ fn json(path: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
 
+/// The processes whose parent is `parent` (from /proc: no procps needed).
+fn children_of(parent: u32) -> Vec<i32> {
+    std::fs::read_dir("/proc")
+        .unwrap()
+        .filter_map(|e| {
+            let pid: i32 = e.ok()?.file_name().to_str()?.parse().ok()?;
+            let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+            // pid (comm) state ppid ...: the command may hold spaces.
+            let ppid: u32 = stat[stat.rfind(')')? + 1..]
+                .split_whitespace()
+                .nth(1)?
+                .parse()
+                .ok()?;
+            (ppid == parent).then_some(pid)
+        })
+        .collect()
+}
+
 /// A small xorshift: the instants are random, and the same on every run.
 struct Rng(u64);
 
@@ -127,13 +145,11 @@ fn kill_9_at_20_instants_loses_no_listed_frame_and_adjust_finishes_each_session(
         let wait = Duration::from_secs_f64(0.05 + 1.4 * rng.next_unit());
         std::thread::sleep(wait);
         // fakenect's script runs kinectd as its child: SIGKILL kinectd itself.
-        let pid = Command::new("pgrep")
-            .args(["-P", &child.id().to_string()])
-            .output()
-            .unwrap();
-        let pid = String::from_utf8_lossy(&pid.stdout).trim().to_owned();
-        if !pid.is_empty() {
-            Command::new("kill").args(["-KILL", &pid]).status().unwrap();
+        for pid in children_of(child.id()) {
+            let _ = nix::sys::signal::kill(
+                nix::unistd::Pid::from_raw(pid),
+                nix::sys::signal::Signal::SIGKILL,
+            );
         }
         let _ = child.kill();
         child.wait().unwrap();
@@ -147,14 +163,22 @@ fn kill_9_at_20_instants_loses_no_listed_frame_and_adjust_finishes_each_session(
         if !complete {
             killed_while_recording += 1;
         }
-        assert!(
-            !std::fs::read_dir(&session).unwrap().any(|e| e
+        let parts = |dir: &Path| -> Vec<String> {
+            std::fs::read_dir(dir)
                 .unwrap()
-                .path()
-                .extension()
-                .is_some_and(|x| x == "part"))
-                || !complete,
-            "trial {trial}: a finished session keeps no .part file"
+                .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+                .filter(|n| n.ends_with(".part"))
+                .collect()
+        };
+        // A finished recording left no image half-written (an output being
+        // replaced by the post-session stage may be).
+        assert!(
+            !complete
+                || !parts(&session)
+                    .iter()
+                    .any(|n| n.starts_with("d-") || n.starts_with("r-")),
+            "trial {trial}: {:?}",
+            parts(&session)
         );
 
         // fakenect reads it to its last listed frame, byte for byte.
@@ -195,6 +219,11 @@ fn kill_9_at_20_instants_loses_no_listed_frame_and_adjust_finishes_each_session(
             "trial {trial}: a pose for every listed frame"
         );
         assert!(session.join("map.ply").is_file() && session.join("report.html").is_file());
+        assert!(
+            parts(&session).is_empty(),
+            "trial {trial}: {:?}",
+            parts(&session)
+        );
         let m = manifest(&session);
         if complete {
             assert!(m.get("recovered").is_none(), "trial {trial}: {m}");
@@ -210,10 +239,9 @@ fn kill_9_at_20_instants_loses_no_listed_frame_and_adjust_finishes_each_session(
             let repairs = recovered["repairs"].as_str().unwrap();
             assert!(
                 repairs.is_empty()
-                    || repairs
-                        .split("; ")
-                        .all(|r| r.starts_with("removed ")
-                            && r.contains(".part, an image never listed")),
+                    || repairs.split("; ").all(|r| r.starts_with("removed ")
+                        && r.contains(".part, an ")
+                        && r.ends_with(" never listed")),
                 "trial {trial}: {repairs}"
             );
             let report = json(&session.join("report.json"));
