@@ -318,9 +318,11 @@ pub struct IcpStats {
     pub converged: bool,
 }
 
-/// Why ICP gave up.
+/// Why ICP gave up. In report.json it sits inside a frame's failure, whose
+/// own tag is `reason` (`"icp"`): its tag is `icp_reason`, so that the
+/// object does not hold the key twice.
 #[derive(Debug, Clone, PartialEq, thiserror::Error, Serialize)]
-#[serde(tag = "reason", rename_all = "snake_case")]
+#[serde(tag = "icp_reason", rename_all = "snake_case")]
 pub enum IcpFailure {
     #[error("{found} reference centroids or search points, at least {needed} needed")]
     TooFewPoints { found: usize, needed: usize },

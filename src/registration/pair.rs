@@ -514,6 +514,19 @@ mod tests {
     use super::*;
 
     #[test]
+    fn an_icp_failure_names_each_reason_once_in_json() {
+        let f = RegistrationFailure::Icp(IcpFailure::TooFewPoints {
+            found: 0,
+            needed: 50,
+        });
+        let text = serde_json::to_string(&f).unwrap();
+        assert_eq!(
+            text,
+            r#"{"reason":"icp","icp_reason":"too_few_points","found":0,"needed":50}"#
+        );
+    }
+
+    #[test]
     fn keep_better_weighs_each_pose_by_the_other_data() {
         // ICP 10 % worse on the keypoints, coarse 50 % worse on the geometry: ICP.
         assert!(keep_refined([4e-3, 4.4e-3], [6e-3, 4e-3], 1.0));
