@@ -441,30 +441,18 @@ fn adjust_dir(
         false => None,
     };
     let repairs = match &unfinished {
-        Some(_) => {
-            let notes = crate::session::recovery::repair(&out).map_err(|e| AppError::Output {
-                path: e.path.clone(),
-                source: e.source,
-            })?;
-            for n in &notes {
-                warn!("{}: {n}", dir.display());
-            }
-            notes
-        }
+        Some(_) => crate::session::recovery::repair(&out),
         // A finished session can still hold an output a kill interrupted.
-        None if out.holds_recording() => {
-            let notes =
-                crate::session::recovery::remove_parts(&out).map_err(|e| AppError::Output {
-                    path: e.path.clone(),
-                    source: e.source,
-                })?;
-            for n in &notes {
-                warn!("{}: {n}", dir.display());
-            }
-            notes
-        }
-        None => Vec::new(),
-    };
+        None if out.holds_recording() => crate::session::recovery::remove_parts(&out),
+        None => Ok(Vec::new()),
+    }
+    .map_err(|e| AppError::Output {
+        path: e.path,
+        source: e.source,
+    })?;
+    for n in &repairs {
+        warn!("{}: {n}", dir.display());
+    }
     if !out.odometry().is_file() {
         return Err(AppError::Usage(match unfinished {
             Some(_) => format!(

@@ -112,8 +112,7 @@ impl TumWriter {
         };
         let file = std::fs::File::create(path).map_err(err)?;
         let mut out = BufWriter::new(file);
-        writeln!(out, "# {comment}").map_err(err)?;
-        writeln!(out, "# timestamp tx ty tz qx qy qz qw").map_err(err)?;
+        write_header(&mut out, comment).map_err(err)?;
         Ok(Self {
             path: path.to_owned(),
             out,
@@ -143,13 +142,18 @@ impl TumWriter {
 }
 
 /// Writes a whole trajectory.
+/// A TUM file's two comment lines: what it is, and its columns.
+fn write_header(w: &mut dyn Write, comment: &str) -> std::io::Result<()> {
+    writeln!(w, "# {comment}")?;
+    writeln!(w, "# timestamp tx ty tz qx qy qz qw")
+}
+
 /// Writes a whole trajectory atomically: killed at any instant, `path`
 /// holds the old trajectory or the new one (`kinectd adjust` rewrites
 /// odometry.tum, which holds the only copy of the live registration).
 pub fn write_tum(path: &Path, comment: &str, poses: &[Stamped]) -> Result<(), TrajectoryError> {
     crate::source::pnm::write_atomically_with(path, |w| {
-        writeln!(w, "# {comment}")?;
-        writeln!(w, "# timestamp tx ty tz qx qy qz qw")?;
+        write_header(w, comment)?;
         for p in poses {
             writeln!(w, "{}", tum_line(p))?;
         }

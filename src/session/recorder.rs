@@ -123,10 +123,18 @@ pub struct FakenectWriter {
     dir: PathBuf,
     /// The directory itself, opened to sync its entries (the renames).
     dir_handle: File,
+    /// `dir/INDEX.txt`, and the file.
+    index_path: PathBuf,
     index: BufWriter<File>,
     frames: usize,
     policy: RecordingPolicy,
     last_sync: Instant,
+}
+
+/// The error of an I/O operation on `path`.
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> RecorderError {
+    let path = path.to_owned();
+    move |source| RecorderError::Io { path, source }
 }
 
 fn is_disk_full(e: &std::io::Error) -> bool {
@@ -145,10 +153,6 @@ impl FakenectWriter {
 
     /// [`FakenectWriter::create`] with `policy`.
     pub fn create_with(dir: &Path, policy: RecordingPolicy) -> Result<Self, RecorderError> {
-        let io = |path: &Path| {
-            let path = path.to_owned();
-            move |source| RecorderError::Io { path, source }
-        };
         std::fs::create_dir_all(dir).map_err(io(dir))?;
         let dir_handle = File::open(dir).map_err(io(dir))?;
         let path = dir.join(INDEX_FILE);
@@ -171,6 +175,7 @@ impl FakenectWriter {
         Ok(Self {
             dir: dir.to_owned(),
             dir_handle,
+            index_path: path,
             index: BufWriter::new(file),
             frames: 0,
             policy,
@@ -241,11 +246,7 @@ impl FakenectWriter {
             Fsync::Interval => self.last_sync.elapsed() >= self.policy.interval,
             Fsync::None => false,
         };
-        let index = self.dir.join(INDEX_FILE);
-        let io = |path: &Path| {
-            let path = path.to_owned();
-            move |source| RecorderError::Io { path, source }
-        };
+        let index = &self.index_path;
         if sync_now {
             // The renames before the lines that name them.
             self.dir_handle.sync_all().map_err(io(&self.dir))?;
@@ -256,10 +257,10 @@ impl FakenectWriter {
             (&depth_name, &rgb_name)
         };
         // One write: the frame's two lines reach the file together.
-        writeln!(self.index, "{first}\n{second}").map_err(io(&index))?;
-        self.index.flush().map_err(io(&index))?;
+        writeln!(self.index, "{first}\n{second}").map_err(io(index))?;
+        self.index.flush().map_err(io(index))?;
         if sync_now {
-            self.index.get_ref().sync_data().map_err(io(&index))?;
+            self.index.get_ref().sync_data().map_err(io(index))?;
             self.last_sync = Instant::now();
         }
         Ok(())
@@ -268,11 +269,7 @@ impl FakenectWriter {
     /// Flushes INDEX.txt and syncs the recording (with `Fsync::None`, the
     /// whole file system, since its images were not synced one by one).
     pub fn finish(mut self) -> Result<usize, RecorderError> {
-        let index = self.dir.join(INDEX_FILE);
-        let io = |path: &Path| {
-            let path = path.to_owned();
-            move |source| RecorderError::Io { path, source }
-        };
+        let index = self.index_path.clone();
         self.index.flush().map_err(io(&index))?;
         if self.policy.fsync == Fsync::None {
             nix::unistd::syncfs(&self.dir_handle).map_err(|e| RecorderError::Io {

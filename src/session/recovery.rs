@@ -32,10 +32,6 @@ pub const INTERRUPTED_INDEX: &str = "INDEX.txt.interrupted";
 /// change (none when the session was whole, as after `kill -9`).
 pub fn repair(out: &OutputDir) -> Result<Vec<String>, RepairError> {
     let mut notes = remove_parts(out)?;
-    let err = |path: &Path| {
-        let path = path.to_owned();
-        move |source| RepairError { path, source }
-    };
     let index = out.index();
     if let Some(text) = read_if_present(&index)? {
         let keep = listed_whole(&text, &out.root);
@@ -68,10 +64,6 @@ pub fn repair(out: &OutputDir) -> Result<Vec<String>, RepairError> {
 /// never listed, or an output (trajectory, report, map) that was being
 /// replaced and whose old version is still in place. None is ever whole.
 pub fn remove_parts(out: &OutputDir) -> Result<Vec<String>, RepairError> {
-    let err = |path: &Path| {
-        let path = path.to_owned();
-        move |source| RepairError { path, source }
-    };
     let mut notes = Vec::new();
     for entry in std::fs::read_dir(&out.root).map_err(err(&out.root))? {
         let path = entry.map_err(err(&out.root))?.path();
@@ -88,6 +80,12 @@ pub fn remove_parts(out: &OutputDir) -> Result<Vec<String>, RepairError> {
     Ok(notes)
 }
 
+/// The error of an I/O operation on `path`.
+fn err(path: &Path) -> impl FnOnce(std::io::Error) -> RepairError {
+    let path = path.to_owned();
+    move |source| RepairError { path, source }
+}
+
 fn file_name(path: &Path) -> String {
     path.file_name().map_or_else(
         || path.display().to_string(),
@@ -101,10 +99,7 @@ fn read_if_present(path: &Path) -> Result<Option<String>, RepairError> {
         // the trajectories are ASCII, so lossy reading changes nothing whole.
         Ok(bytes) => Ok(Some(String::from_utf8_lossy(&bytes).into_owned())),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
-        Err(source) => Err(RepairError {
-            path: path.to_owned(),
-            source,
-        }),
+        Err(source) => Err(err(path)(source)),
     }
 }
 
