@@ -104,7 +104,10 @@ impl AppError {
             AppError::Pipeline(PipelineError::Source(SourceError::Io { .. })) => 66,
             AppError::Pipeline(PipelineError::Source(_)) => 65,
             AppError::Pipeline(
-                PipelineError::Output(_) | PipelineError::Graph(_) | PipelineError::Recorder(_),
+                PipelineError::Output(_)
+                | PipelineError::Graph(_)
+                | PipelineError::Recorder(_)
+                | PipelineError::FrameLog { .. },
             ) => 74,
             AppError::Pipeline(PipelineError::Panicked(_)) => 70,
             AppError::PostSession(

@@ -29,9 +29,12 @@ use crate::registration::{
     EdgeUncertainty, FrameRegistration, HalfPrepared, Method, PreparedFrame, Preparer, Registrar,
     RegistrationConfig,
 };
+use crate::session::frame_log::{FrameLog, LoggedFrames};
 use crate::session::layout::OutputDir;
 use crate::session::recorder::{FrameRecorder, RecorderError};
-use crate::session::report::{BadFrame, Drops, FrameReport, Totals};
+use crate::session::report::{
+    BadFrame, Drops, FrameReport, Totals, WeightingTable, WeightingTableBuilder,
+};
 use crate::session::status::{Status, StatusSink};
 use crate::session::Ending;
 use crate::source::{FrameSource, SourceError};
@@ -122,6 +125,11 @@ pub enum PipelineError {
     Output(#[from] TrajectoryError),
     #[error(transparent)]
     Graph(#[from] GraphError),
+    #[error("cannot write {}: {source}", path.display())]
+    FrameLog {
+        path: std::path::PathBuf,
+        source: std::io::Error,
+    },
     #[error("the {0} thread panicked")]
     Panicked(&'static str),
     #[error("the recording could not be finished: {0}. The frames INDEX.txt lists are on disk; the session is left unfinished")]
@@ -130,8 +138,10 @@ pub enum PipelineError {
 
 /// Everything the run produced, for the post-session stage and the report.
 pub struct PipelineOutcome {
-    pub registrations: Vec<FrameRegistration>,
-    pub reports: Vec<FrameReport>,
+    /// The frames' lines of the report, streamed to disk as they came.
+    pub frames: LoggedFrames,
+    /// The weightings compared on the same pairs, when `compare_weightings` is on.
+    pub weighting_comparison: Option<WeightingTable>,
     pub totals: Totals,
     pub bad_frames: Vec<BadFrame>,
     /// Frames the recorder wrote, when recording.
@@ -397,8 +407,21 @@ pub fn run(
     };
 
     status.begin(info.frames, info.live);
-    let mut registrations = Vec::new();
-    let mut reports = Vec::new();
+    // Nothing per frame is kept in memory: a frame's report line goes to
+    // disk and only the counts stay (issue #13: memory bounded by the
+    // volume explored, not by the session's length).
+    let mut frame_log =
+        match registration {
+            Some(_) => Some(FrameLog::create(&out.frame_log()).map_err(|source| {
+                PipelineError::FrameLog {
+                    path: out.frame_log(),
+                    source,
+                }
+            })?),
+            None => None,
+        };
+    let mut weighting = WeightingTableBuilder::default();
+    let (mut frames, mut registered, mut registration_ms) = (0usize, 0usize, 0.0f64);
     let mut write_error: Option<PipelineError> = None;
     let mut failed_in_a_row = 0;
     let keyframes = loop_closure.keyframe_rule();
@@ -438,11 +461,16 @@ pub fn run(
         } else {
             failed_in_a_row = 0;
         }
-        reports.push(FrameReport::from_registration(&r));
-        registrations.push(r);
+        if let Some(log) = frame_log.as_mut() {
+            log.push(&FrameReport::from_registration(&r));
+        }
+        weighting.offer(&r);
+        frames += 1;
+        registered += usize::from(r.method != Method::Failed);
+        registration_ms += r.timings.total_ms;
         status.update(&Status {
             frames_in: counters.frames_in.load(Ordering::Relaxed),
-            registered: registrations.len(),
+            registered: frames,
             elapsed: started.elapsed(),
             drops: counters.registration_drops.load(Ordering::Relaxed)
                 + counters.record_drops.load(Ordering::Relaxed),
@@ -513,11 +541,6 @@ pub fn run(
         .lock()
         .map(|b| b.clone())
         .unwrap_or_default();
-    let registered = registrations
-        .iter()
-        .filter(|r| r.method != Method::Failed)
-        .count();
-    let frames = registrations.len();
     let totals = Totals {
         frames,
         registered,
@@ -530,11 +553,7 @@ pub fn run(
         },
         wall_s,
         mean_registration_ms: if frames > 0 {
-            registrations
-                .iter()
-                .map(|r| r.timings.total_ms)
-                .sum::<f64>()
-                / frames as f64
+            registration_ms / frames as f64
         } else {
             0.0
         },
@@ -553,8 +572,8 @@ pub fn run(
         phases_s: Default::default(),
     };
     Ok(PipelineOutcome {
-        registrations,
-        reports,
+        frames: frame_log.map_or_else(LoggedFrames::none, FrameLog::finish),
+        weighting_comparison: weighting.finish(),
         totals,
         bad_frames,
         recorded,

@@ -14,6 +14,8 @@ pub const MAP_FILE: &str = "map.ply";
 pub const REPORT_FILE: &str = "report.json";
 pub const REPORT_HTML_FILE: &str = crate::report::HTML_FILE;
 pub const GRAPH_FILE: &str = "graph.g2o";
+/// The per-frame lines of report.json while the session runs ([`super::frame_log`]).
+pub const FRAME_LOG_FILE: &str = "report.frames.jsonl";
 
 /// The paths of one output directory.
 #[derive(Debug, Clone)]
@@ -47,6 +49,10 @@ impl OutputDir {
     /// The figures: `report.html`, drawn from the other outputs.
     pub fn report_html(&self) -> PathBuf {
         self.root.join(REPORT_HTML_FILE)
+    }
+
+    pub fn frame_log(&self) -> PathBuf {
+        self.root.join(FRAME_LOG_FILE)
     }
 
     pub fn graph(&self) -> PathBuf {

@@ -7,6 +7,7 @@
 use serde::Serialize;
 
 pub mod finite;
+pub mod frame_log;
 pub mod layout;
 pub mod manifest;
 pub mod recorder;

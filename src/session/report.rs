@@ -193,7 +193,8 @@ pub struct Report {
     pub bad_frames: Vec<BadFrame>,
     /// The three weightings of the coarse step on the same pairs (paper, Figs. 11–13).
     pub weighting_comparison: Option<WeightingTable>,
-    pub frames: Vec<FrameReport>,
+    /// One line a frame, streamed from the session's [`super::frame_log`].
+    pub frames: super::frame_log::LoggedFrames,
 }
 
 /// One weighting's solution of one pair.
@@ -250,47 +251,57 @@ fn difference(a: &Pose, b: &Pose) -> (f64, f64) {
     )
 }
 
-impl WeightingTable {
-    /// `None` when no frame carries a comparison (`compare_weightings` off or no coarse result).
-    pub fn build(registrations: &[FrameRegistration]) -> Option<Self> {
-        let mut rows = Vec::new();
-        let mut chains: Vec<(Weighting, Pose)> = Vec::new();
-        let mut used = None;
-        for r in registrations {
-            let Some(cmp) = &r.weighting else { continue };
-            let Some(none) = cmp.solutions.iter().find(|s| s.weights == Weighting::None) else {
-                continue;
-            };
-            used = used.or(r.coarse.as_ref().and_then(|c| c.stats.weights));
-            let modes = cmp
-                .solutions
-                .iter()
-                .map(|s| {
-                    let (closure_distance_m, closure_angle_deg) =
-                        difference(&s.ref_from_cur, &none.ref_from_cur);
-                    ModeResult {
-                        weights: s.weights,
-                        rmse_m: s.rmse_m,
-                        closure_distance_m,
-                        closure_angle_deg,
-                    }
-                })
-                .collect();
-            // Chain only pairs every weighting solved, so the chains stay comparable.
-            for s in cmp.solutions.iter().filter(|_| cmp.solutions.len() == 3) {
-                match chains.iter_mut().find(|c| c.0 == s.weights) {
-                    Some(c) => c.1 *= s.ref_from_cur,
-                    None => chains.push((s.weights, s.ref_from_cur)),
+/// Builds a [`WeightingTable`] frame by frame, as registrations come.
+#[derive(Default)]
+pub struct WeightingTableBuilder {
+    rows: Vec<WeightingRow>,
+    chains: Vec<(Weighting, Pose)>,
+    used: Option<Weighting>,
+}
+
+impl WeightingTableBuilder {
+    /// Takes frame `r`'s comparison, if it carries one.
+    pub fn offer(&mut self, r: &FrameRegistration) {
+        let Some(cmp) = &r.weighting else { return };
+        let Some(none) = cmp.solutions.iter().find(|s| s.weights == Weighting::None) else {
+            return;
+        };
+        self.used = self
+            .used
+            .or(r.coarse.as_ref().and_then(|c| c.stats.weights));
+        let modes = cmp
+            .solutions
+            .iter()
+            .map(|s| {
+                let (closure_distance_m, closure_angle_deg) =
+                    difference(&s.ref_from_cur, &none.ref_from_cur);
+                ModeResult {
+                    weights: s.weights,
+                    rmse_m: s.rmse_m,
+                    closure_distance_m,
+                    closure_angle_deg,
                 }
+            })
+            .collect();
+        // Chain only pairs every weighting solved, so the chains stay comparable.
+        for s in cmp.solutions.iter().filter(|_| cmp.solutions.len() == 3) {
+            match self.chains.iter_mut().find(|c| c.0 == s.weights) {
+                Some(c) => c.1 *= s.ref_from_cur,
+                None => self.chains.push((s.weights, s.ref_from_cur)),
             }
-            rows.push(WeightingRow {
-                index: r.index,
-                reference: r.reference,
-                ransac_inliers: r.coarse.as_ref().map_or(0, |c| c.stats.ransac_inliers),
-                correspondences: cmp.correspondences,
-                modes,
-            });
         }
+        self.rows.push(WeightingRow {
+            index: r.index,
+            reference: r.reference,
+            ransac_inliers: r.coarse.as_ref().map_or(0, |c| c.stats.ransac_inliers),
+            correspondences: cmp.correspondences,
+            modes,
+        });
+    }
+
+    /// `None` when no frame carried a comparison (`compare_weightings` off or no coarse result).
+    pub fn finish(self) -> Option<WeightingTable> {
+        let Self { rows, chains, used } = self;
         if rows.is_empty() {
             return None;
         }
@@ -331,7 +342,7 @@ impl WeightingTable {
                 })
             })
             .collect();
-        Some(Self {
+        Some(WeightingTable {
             used,
             pairs: rows.len(),
             summary,

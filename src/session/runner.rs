@@ -22,10 +22,11 @@ use crate::calibration::Calibration;
 use crate::config::Config;
 use crate::error::AppError;
 use crate::pipeline::{self, PipelineOutcome};
+use crate::session::frame_log::LoggedFrames;
 use crate::session::layout::{OutputDir, CALIBRATION_FILE};
 use crate::session::manifest::Manifest;
 use crate::session::recorder::FrameRecorder;
-use crate::session::report::{Phases, Report, Totals, WeightingTable};
+use crate::session::report::{Phases, Report, Totals};
 use crate::session::status::{ProgressMode, StatusSink};
 use crate::session::Ending;
 use crate::source::acquisition::AcquisitionConfig;
@@ -210,10 +211,10 @@ pub fn finish(recorded: Recorded, with: &Finish<'_>) -> Result<RunSummary, AppEr
         totals: totals.clone(),
         post_session: post.clone(),
         bad_frames: outcome.bad_frames,
-        weighting_comparison: WeightingTable::build(&outcome.registrations),
-        frames: outcome.reports,
+        weighting_comparison: outcome.weighting_comparison,
+        frames: outcome.frames,
     };
-    write_json(&with.out.report(), &report)?;
+    write_report(with.out, &report)?;
     // The page is drawn from the files just written, as `kinectd report` does.
     crate::report::write(&with.out.root, with.progress)?;
     Ok(RunSummary {
@@ -224,9 +225,10 @@ pub fn finish(recorded: Recorded, with: &Finish<'_>) -> Result<RunSummary, AppEr
 }
 
 /// `report.json` of an unfinished session that `kinectd adjust` finished:
-/// what the files on disk still tell. The per-frame lines, the live
-/// timings and the drop counters were the process's and died with it; the
-/// totals are counted from the odometry and the post-session stage.
+/// what the files on disk still tell. The per-frame lines are those the
+/// process had logged ([`crate::session::frame_log`]); the live timings and
+/// the drop counters were the process's and died with it; the totals are
+/// counted from the odometry and the post-session stage.
 pub fn write_recovered_report(
     out: &OutputDir,
     input: &crate::source::SourceInfo,
@@ -254,9 +256,19 @@ pub fn write_recovered_report(
         post_session: Some(post.clone()),
         bad_frames: Vec::new(),
         weighting_comparison: None,
-        frames: Vec::new(),
+        // The lines the killed process had logged, when it got that far.
+        frames: LoggedFrames::recovered(&out.frame_log()).unwrap_or_else(LoggedFrames::none),
     };
-    write_json(&out.report(), &report)
+    write_report(out, &report)
+}
+
+/// Writes `report.json`, then removes the frame log it took its lines from.
+fn write_report(out: &OutputDir, report: &Report) -> Result<(), AppError> {
+    write_json(&out.report(), report)?;
+    report.frames.remove().map_err(|source| AppError::Output {
+        path: report.frames.path().to_owned(),
+        source,
+    })
 }
 
 /// [`record`], then [`finish`]: a command's whole session. `acquisition` is
@@ -314,11 +326,12 @@ pub fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<(), AppE
         path: path.to_owned(),
         source: std::io::Error::other(e.to_string()),
     })?;
-    let text = serde_json::to_string_pretty(value).map_err(|e| AppError::Output {
-        path: path.to_owned(),
-        source: e.into(),
-    })?;
-    crate::source::pnm::write_atomically(path, text.as_bytes()).map_err(|e| AppError::Output {
+    // Streamed: the frames' lines come from their log, never all in memory.
+    crate::source::pnm::write_atomically_with(path, |w| {
+        serde_json::to_writer_pretty(&mut *w, value).map_err(std::io::Error::from)?;
+        w.write_all(b"\n")
+    })
+    .map_err(|e| AppError::Output {
         path: path.to_owned(),
         source: std::io::Error::other(e.to_string()),
     })

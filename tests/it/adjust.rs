@@ -57,6 +57,9 @@ fn walk() -> &'static Walk {
             replay.to_str().unwrap(),
         ]);
         assert!(o.status.success(), "{}", stderr(&o));
+        // report.json took every frame's line from the log, which is gone.
+        assert_eq!(report(&replay)["frames"].as_array().unwrap().len(), FRAMES);
+        assert!(!replay.join("report.frames.jsonl").exists());
         Walk {
             _dir: dir,
             replay,

@@ -122,6 +122,7 @@ fn kill_9_at_20_instants_loses_no_listed_frame_and_adjust_finishes_each_session(
     let cfg = config(work.path(), "");
     let mut rng = Rng(0x9e37_79b9_7f4a_7c15);
     let mut killed_while_recording = 0;
+    let mut logged_lines = 0;
     for trial in 0..20 {
         let session = work.path().join(format!("s{trial}"));
         let mut child = Command::new(fakenect())
@@ -198,6 +199,12 @@ fn kill_9_at_20_instants_loses_no_listed_frame_and_adjust_finishes_each_session(
         assert_eq!(images(&again, 'd'), images(&session, 'd'), "trial {trial}");
         assert_eq!(images(&again, 'r'), images(&session, 'r'), "trial {trial}");
 
+        // The live registration's poses, each written with its report line.
+        let live_poses = match session.join("odometry.tum").is_file() {
+            true => poses(&session.join("odometry.tum")),
+            false => 0,
+        };
+
         // `kinectd adjust` finishes it: trajectory, map, report, and marks
         // an unfinished one recovered.
         let o = kinectd(&[
@@ -223,6 +230,10 @@ fn kill_9_at_20_instants_loses_no_listed_frame_and_adjust_finishes_each_session(
             parts(&session).is_empty(),
             "trial {trial}: {:?}",
             parts(&session)
+        );
+        assert!(
+            !session.join("report.frames.jsonl").exists(),
+            "trial {trial}: report.json took the frame log's lines"
         );
         let m = manifest(&session);
         if complete {
@@ -250,10 +261,31 @@ fn kill_9_at_20_instants_loses_no_listed_frame_and_adjust_finishes_each_session(
                 report["post_session"]["frames"].as_u64(),
                 Some(listed.len() as u64)
             );
+            // The per-frame lines the process logged survive it: one per
+            // live pose (the kill may fall between a pose and its line).
+            let frames = report["frames"].as_array().unwrap();
+            assert!(
+                frames.len() <= live_poses && frames.len() + 1 >= live_poses,
+                "trial {trial}: {} report lines for {live_poses} live poses",
+                frames.len()
+            );
+            let indices: Vec<u64> = frames
+                .iter()
+                .map(|f| f["index"].as_u64().unwrap())
+                .collect();
+            assert!(
+                indices.windows(2).all(|w| w[0] < w[1]),
+                "trial {trial}: {indices:?}"
+            );
+            logged_lines += frames.len();
         }
         std::fs::remove_dir_all(&again).unwrap();
     }
-    eprintln!("{killed_while_recording} of 20 kills landed while recording");
+    eprintln!(
+        "{killed_while_recording} of 20 kills landed while recording; \
+         their reports kept {logged_lines} per-frame lines"
+    );
+    assert!(logged_lines > 0, "no killed session kept a report line");
     // The instants are spread over the whole session; most land while it records.
     assert!(
         killed_while_recording >= 10,
