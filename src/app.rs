@@ -433,6 +433,59 @@ fn adjust_dir(
         .iter()
         .map(|c| parse_closure(c))
         .collect::<Result<Vec<_>, _>>()?;
+    let progress = crate::session::status::ProgressMode::Terminal {
+        interval_s: config.pipeline.status_interval_s,
+    };
+    let done = adjust_session(dir, calibration, &config, &closures, progress)?;
+    let out = OutputDir::new(dir);
+    if let Some(frames) = done.recovered {
+        println!(
+            "kinectd adjust: {} did not end cleanly; finished from its {frames} recorded frames and marked recovered in {}",
+            dir.display(),
+            out.manifest().display()
+        );
+    }
+    let post = &done.post;
+    println!(
+        "kinectd adjust: {} frames of {}",
+        post.frames,
+        done.recording.display()
+    );
+    print_post_session(&out, post);
+    println!(
+        "  {}  ({} points from {} frames)",
+        out.map().display(),
+        post.map_points,
+        post.map.frames
+    );
+    if out.report_html().is_file() {
+        println!("  {}", out.report_html().display());
+    }
+    Ok(())
+}
+
+/// What [`adjust_session`] did.
+pub struct Adjusted {
+    pub post: adjust::PostSession,
+    /// The recording the session's outputs were made from.
+    pub recording: PathBuf,
+    /// The frames an unfinished session was finished from, when it was one
+    /// (its `session.toml` now has `[recovered]`).
+    pub recovered: Option<usize>,
+}
+
+/// The post-session stage run again on the session or output directory
+/// `dir` (`kinectd adjust`, and the service at start-up for the sessions a
+/// crash left unfinished). A session that did not end (killed, or the power
+/// cut) is repaired to its last whole frame first, finished with a report
+/// of its own, and marked recovered.
+pub fn adjust_session(
+    dir: &Path,
+    calibration: Option<&Path>,
+    config: &Config,
+    closures: &[(usize, usize)],
+    progress: crate::session::status::ProgressMode,
+) -> Result<Adjusted, AppError> {
     let out = OutputDir::new(dir);
     // A session that did not end (killed, or the power cut) is repaired to
     // its last whole frame first, and finished with a report of its own.
@@ -471,16 +524,13 @@ fn adjust_dir(
     let kind = replay::detect(&recording)?;
     let calibration = resolve_calibration(calibration, Some(&recording), kind)?;
     let reader = replay::open_reader(&recording, &config.replay)?;
-    let progress = crate::session::status::ProgressMode::Terminal {
-        interval_s: config.pipeline.status_interval_s,
-    };
     let post = adjust::run(&PostSessionInput {
         reader: reader.as_ref(),
         calibration: &calibration,
         registration: &config.registration,
         adjust: &config.adjust,
         map: &config.map,
-        closures: &closures,
+        closures,
         keyframes: &Default::default(),
         map_samples: &Default::default(),
         out: &out,
@@ -497,39 +547,32 @@ fn adjust_dir(
             source: std::io::Error::other(e.to_string()),
         })?;
         write_json(&out.report(), &r)?;
+        // The frame log of a process killed after it wrote report.json,
+        // which holds its lines.
+        crate::session::frame_log::LoggedFrames::recovered(&out.frame_log())
+            .map_or(Ok(()), |log| log.remove())
+            .map_err(|source| AppError::Output {
+                path: out.frame_log(),
+                source,
+            })?;
     } else {
         // The command that made the session died before its report.
-        runner::write_recovered_report(&out, reader.info(), &calibration, &config, &post)?;
+        runner::write_recovered_report(&out, reader.info(), &calibration, config, &post)?;
     }
     if out.report().is_file() {
         crate::report::write(dir, progress)?;
     }
+    let mut recovered = None;
     if let Some(manifest) = &unfinished {
         // Last: a session killed again while being finished is still unfinished.
         manifest.save_recovered(reader.len(), repairs.join("; "), &out.manifest())?;
-        println!(
-            "kinectd adjust: {} did not end cleanly; finished from its {} recorded frames and marked recovered in {}",
-            dir.display(),
-            reader.len(),
-            out.manifest().display()
-        );
+        recovered = Some(reader.len());
     }
-    println!(
-        "kinectd adjust: {} frames of {}",
-        post.frames,
-        recording.display()
-    );
-    print_post_session(&out, &post);
-    println!(
-        "  {}  ({} points from {} frames)",
-        out.map().display(),
-        post.map_points,
-        post.map.frames
-    );
-    if out.report_html().is_file() {
-        println!("  {}", out.report_html().display());
-    }
-    Ok(())
+    Ok(Adjusted {
+        post,
+        recording,
+        recovered,
+    })
 }
 
 fn capture_calibration_views(

@@ -80,11 +80,12 @@ pub enum SessionState {
     Adjusting,
     /// Recorded and adjusted: every output is there.
     Done,
-    /// Recorded, but the post-session stage failed or never ran
-    /// (`kinectd adjust DIR` finishes it).
+    /// Recorded, but the post-session stage failed or never ran (the
+    /// service retries it at its next start; `kinectd adjust DIR` too).
     Recorded,
     /// The recording did not finish cleanly (the service was killed, or
-    /// the power cut); `kinectd adjust DIR` finishes it.
+    /// the power cut); the service finishes it at its next start, and
+    /// `kinectd adjust DIR` does too.
     Incomplete,
     /// Did not finish cleanly, then finished by `kinectd adjust` from what
     /// was on disk: every output is there (session.toml `[recovered]`).

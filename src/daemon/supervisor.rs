@@ -15,6 +15,13 @@
 //! like `stop` does (every frame before it is kept) and the supervisor goes
 //! back to probing. Free space under `storage.min_free_mb` stops the
 //! recording with an error naming the directory.
+//!
+//! At start-up, the sessions an earlier run left unfinished (killed, or the
+//! power cut, while recording or while adjusting) are finished one after
+//! another by a thread of their own, as `kinectd adjust DIR` would
+//! ([`crate::app::adjust_session`]): repaired to their last whole frame,
+//! adjusted, mapped, reported and marked recovered. Before each, it waits
+//! while a session records, so that the live registration keeps the cores.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -302,10 +309,12 @@ enum Event {
         path: PathBuf,
         result: Result<Ending, String>,
     },
-    /// The post-session stage ended.
+    /// The post-session stage ended: the session's state then, or why it
+    /// failed and the state it is left in.
     Adjusted {
         path: PathBuf,
-        result: Result<(), String>,
+        result: Result<SessionState, String>,
+        failed: SessionState,
     },
 }
 
@@ -336,6 +345,9 @@ struct Supervisor {
     threads: Vec<JoinHandle<()>>,
     next_probe: Instant,
     backoff: Duration,
+    /// Set once the service is asked to end: the start-up recovery starts no
+    /// further session.
+    shutting_down: Arc<AtomicBool>,
 }
 
 const FIRST_BACKOFF: Duration = Duration::from_secs(1);
@@ -354,6 +366,7 @@ impl Supervisor {
             threads: Vec::new(),
             next_probe: Instant::now(),
             backoff: FIRST_BACKOFF,
+            shutting_down: Arc::new(AtomicBool::new(false)),
         }
     }
 
@@ -367,6 +380,7 @@ impl Supervisor {
 
     fn run(mut self, commands: &Receiver<Command>) {
         let mut deadline: Option<Instant> = None;
+        self.finish_unfinished();
         loop {
             self.shared.beat();
             select! {
@@ -384,6 +398,7 @@ impl Supervisor {
                     }
                     Ok(Command::Reload(config)) => self.reload(*config),
                     Ok(Command::Shutdown) | Err(_) => {
+                        self.shutting_down.store(true, Ordering::Relaxed);
                         if deadline.is_none() {
                             let grace = Duration::from_secs_f64(self.config.service.stop_grace_s);
                             deadline = Some(Instant::now() + grace);
@@ -421,6 +436,103 @@ impl Supervisor {
                 self.watch_disk();
             } else if Instant::now() >= self.next_probe {
                 self.probe();
+            }
+        }
+    }
+
+    /// Starts the thread that finishes the sessions an earlier run left
+    /// unfinished: `complete = false` in session.toml (killed or the power
+    /// cut while recording), or complete without its trajectory or report
+    /// (while adjusting). They are listed as `adjusting` until finished.
+    fn finish_unfinished(&mut self) {
+        let storage = self.config.storage.dir.clone();
+        let Ok(entries) = std::fs::read_dir(&storage) else {
+            return;
+        };
+        let mut todo: Vec<(PathBuf, SessionState)> = entries
+            .flatten()
+            .map(|e| e.path())
+            .filter_map(|path| {
+                let out = OutputDir::new(&path);
+                // Only this service's sessions: a recording with its manifest.
+                let manifest = Manifest::load(&out.manifest()).ok()?;
+                let state = on_disk_state(&out, Some(&manifest));
+                (out.holds_recording()
+                    && matches!(state, SessionState::Incomplete | SessionState::Recorded))
+                .then_some((path, state))
+            })
+            .collect();
+        if todo.is_empty() {
+            return;
+        }
+        todo.sort_by(|a, b| a.0.cmp(&b.0));
+        {
+            let mut inner = self.shared.lock();
+            for (path, _) in &todo {
+                inner
+                    .sessions
+                    .insert(path.clone(), (SessionState::Adjusting, None));
+            }
+        }
+        info!(
+            sessions = todo.len(),
+            "{} session(s) an earlier run left unfinished: finishing them",
+            todo.len()
+        );
+        let paths: Vec<PathBuf> = todo.iter().map(|(p, _)| p.clone()).collect();
+        let (config, shared, events, shutting_down) = (
+            self.config.clone(),
+            Arc::clone(&self.shared),
+            self.events_tx.clone(),
+            Arc::clone(&self.shutting_down),
+        );
+        let thread = std::thread::Builder::new()
+            .name("recovery".into())
+            .spawn(move || {
+                for (path, was) in todo {
+                    // A live session keeps the cores to itself.
+                    while matches!(shared.state(), State::Recording | State::Finishing)
+                        && !shutting_down.load(Ordering::Relaxed)
+                    {
+                        std::thread::sleep(Duration::from_millis(250));
+                    }
+                    if shutting_down.load(Ordering::Relaxed) {
+                        // Still unfinished on disk: the next start takes it up.
+                        shared.lock().sessions.insert(path, (was, None));
+                        continue;
+                    }
+                    info!(session = %path.display(), "finishing a session an earlier run left unfinished");
+                    let result = std::panic::catch_unwind(|| {
+                        crate::app::adjust_session(
+                            &path,
+                            None,
+                            &config,
+                            &[],
+                            crate::session::status::ProgressMode::Quiet,
+                        )
+                    })
+                    .map_err(|_| "the recovery thread panicked".to_owned())
+                    .and_then(|r| r.map_err(|e| e.to_string()))
+                    .map(|done| match done.recovered {
+                        Some(_) => SessionState::Recovered,
+                        None => SessionState::Done,
+                    });
+                    let _ = events.send(Event::Adjusted {
+                        path,
+                        result,
+                        failed: was,
+                    });
+                }
+            });
+        match thread {
+            Ok(t) => self.threads.push(t),
+            Err(e) => {
+                error!("cannot start the thread that finishes unfinished sessions: {e}");
+                // Listed from their files again: unfinished.
+                let mut inner = self.shared.lock();
+                for path in &paths {
+                    inner.sessions.remove(path);
+                }
             }
         }
     }
@@ -606,7 +718,10 @@ impl Supervisor {
                         );
                         let _ = events.send(Event::Adjusted {
                             path: path.clone(),
-                            result: finished.map(|_| ()).map_err(|e| e.to_string()),
+                            result: finished
+                                .map(|_| SessionState::Done)
+                                .map_err(|e| e.to_string()),
+                            failed: SessionState::Recorded,
                         });
                     }));
                     if caught.is_err() {
@@ -615,6 +730,7 @@ impl Supervisor {
                             Event::Adjusted {
                                 path,
                                 result: Err(why),
+                                failed: SessionState::Recorded,
                             }
                         } else {
                             Event::Recorded {
@@ -750,11 +866,15 @@ impl Supervisor {
                     self.next_probe = Instant::now();
                 }
             }
-            Event::Adjusted { path, result } => {
+            Event::Adjusted {
+                path,
+                result,
+                failed,
+            } => {
                 let entry = match result {
-                    Ok(()) => {
-                        info!(session = %path.display(), "session done: trajectory, map and report written");
-                        (SessionState::Done, None)
+                    Ok(state) => {
+                        info!(session = %path.display(), state = ?state, "session finished: trajectory, map and report written");
+                        (state, None)
                     }
                     Err(e) => {
                         let message = format!(
@@ -764,7 +884,7 @@ impl Supervisor {
                         );
                         error!("{message}");
                         self.shared.lock().last_error = Some(message.clone());
-                        (SessionState::Recorded, Some(message))
+                        (failed, Some(message))
                     }
                 };
                 self.shared.lock().sessions.insert(path, entry);

@@ -51,7 +51,8 @@ struct Service {
     storage: PathBuf,
     log: PathBuf,
     notes: Arc<Mutex<Vec<String>>>,
-    _dir: tempfile::TempDir,
+    /// The socket, storage and config; taken by [`Service::kill_keeping_dir`].
+    dir: Option<tempfile::TempDir>,
 }
 
 impl Service {
@@ -73,13 +74,19 @@ impl Service {
     }
 
     fn start(auto_start: bool) -> Self {
-        let dir = tempfile::tempdir().unwrap();
+        Self::start_in(tempfile::tempdir().unwrap(), auto_start)
+    }
+
+    /// Starts the service on `dir`'s config and storage (written afresh).
+    fn start_in(dir: tempfile::TempDir, auto_start: bool) -> Self {
         let socket = dir.path().join("control.sock");
         let storage = dir.path().join("sessions");
         let config = dir.path().join("kinectd.toml");
         std::fs::write(&config, Self::config_text(&socket, &storage, auto_start, 1)).unwrap();
         // The service manager's end of the notify protocol.
         let notify_path = dir.path().join("notify.sock");
+        // A service started again on the same directory binds it afresh.
+        let _ = std::fs::remove_file(&notify_path);
         let notify = UnixDatagram::bind(&notify_path).unwrap();
         let notes = Arc::new(Mutex::new(Vec::new()));
         {
@@ -95,7 +102,13 @@ impl Service {
                 }
             });
         }
-        let log = dir.path().join("service.log");
+        let log = dir.path().join(format!(
+            "service-{}.log",
+            std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .unwrap()
+                .as_nanos()
+        ));
         let child = Command::new(env!("CARGO_BIN_EXE_kinectd"))
             .args(["run", "--config", config.to_str().unwrap()])
             .env("FAKENECT_PATH", recording())
@@ -113,7 +126,7 @@ impl Service {
             storage,
             log,
             notes,
-            _dir: dir,
+            dir: Some(dir),
         };
         service.wait_for("the service answers", Duration::from_secs(30), |s| {
             s.try_request("{\"cmd\":\"status\"}").is_some()
@@ -185,6 +198,21 @@ impl Service {
 
     fn signal(&self, signal: nix::sys::signal::Signal) {
         nix::sys::signal::kill(nix::unistd::Pid::from_raw(self.child.id() as i32), signal).unwrap();
+    }
+
+    /// SIGKILLs the service (a crash, or the power cut for what the
+    /// process held) and gives back its directory.
+    fn kill_keeping_dir(mut self) -> tempfile::TempDir {
+        self.child.kill().unwrap();
+        self.child.wait().unwrap();
+        self.dir.take().unwrap()
+    }
+
+    fn session_state(&self, path: &Path) -> Option<String> {
+        self.sessions()
+            .iter()
+            .find(|e| e["path"].as_str() == path.to_str())
+            .and_then(|e| e["state"].as_str().map(str::to_owned))
     }
 
     fn wait_exit(&mut self, timeout: Duration) -> std::process::ExitStatus {
@@ -515,5 +543,97 @@ fn the_systemd_unit_verifies() {
     assert!(
         out.status.success() && !text.contains("kinectd.service"),
         "{text}"
+    );
+}
+
+#[test]
+fn the_sessions_an_earlier_run_left_unfinished_are_finished_at_the_next_start() {
+    let service = Service::start(false);
+    service.wait_for_state("idle", Duration::from_secs(30));
+    let start = |label: &str| {
+        let r = service.request(&format!("{{\"cmd\":\"start\",\"label\":\"{label}\"}}"));
+        assert_eq!(r["ok"], true, "{r}");
+        PathBuf::from(r["session"].as_str().unwrap())
+    };
+    let recording = |path: &Path, frames: u64| {
+        service.wait_for("frames recorded", Duration::from_secs(30), |s| {
+            let st = s.status();
+            st["session"].as_str() == path.to_str()
+                && st["frames_recorded"].as_u64().unwrap_or(0) >= frames
+        });
+    };
+    // One session recorded whole; the crash then takes its post-session
+    // outputs (as if it came while they were being written).
+    let whole = start("whole");
+    recording(&whole, 20);
+    assert_eq!(service.request("{\"cmd\":\"stop\"}")["ok"], true);
+    service.wait_for("the first session done", Duration::from_secs(120), |s| {
+        s.session_state(&whole).as_deref() == Some("done")
+    });
+    // One killed while it records.
+    let killed = start("killed");
+    recording(&killed, 40);
+    let dir = service.kill_keeping_dir();
+    for f in ["trajectory.tum", "map.ply", "report.json", "report.html"] {
+        std::fs::remove_file(whole.join(f)).unwrap();
+    }
+    let manifest = std::fs::read_to_string(killed.join("session.toml")).unwrap();
+    assert!(manifest.contains("complete = false"), "{manifest}");
+    assert!(killed.join("report.frames.jsonl").is_file());
+    let live_poses = poses(&killed.join("odometry.tum"));
+    assert!(live_poses > 0);
+
+    // The next start finishes both by itself, and lists them as it goes.
+    let service = Service::start_in(dir, false);
+    let states = |s: &Service| (s.session_state(&whole), s.session_state(&killed));
+    let (a, b) = states(&service);
+    assert!(
+        [&a, &b]
+            .iter()
+            .all(|s| matches!(s.as_deref(), Some("adjusting" | "done" | "recovered"))),
+        "{a:?} {b:?}"
+    );
+    service.wait_for("both sessions finished", Duration::from_secs(240), |s| {
+        states(s) == (Some("done".into()), Some("recovered".into()))
+    });
+    assert!(
+        service.log().contains("left unfinished"),
+        "{}",
+        service.log()
+    );
+    for dir in [&whole, &killed] {
+        let frames = listed_frames(dir);
+        assert!(frames >= 20, "{dir:?}: {frames}");
+        assert_eq!(poses(&dir.join("trajectory.tum")), frames, "{dir:?}");
+        assert!(dir.join("map.ply").is_file() && dir.join("report.html").is_file());
+        assert!(!dir.join("report.frames.jsonl").exists(), "{dir:?}");
+    }
+    let manifest: toml::Value =
+        toml::from_str(&std::fs::read_to_string(killed.join("session.toml")).unwrap()).unwrap();
+    assert_eq!(manifest["complete"].as_bool(), Some(false), "{manifest}");
+    assert_eq!(
+        manifest["recovered"]["frames"].as_integer(),
+        Some(listed_frames(&killed) as i64),
+        "{manifest}"
+    );
+    let report: Value =
+        serde_json::from_str(&std::fs::read_to_string(killed.join("report.json")).unwrap())
+            .unwrap();
+    assert_eq!(
+        report["ending"]["kind"], "interrupted",
+        "{}",
+        report["ending"]
+    );
+    // The per-frame lines the killed process had logged are in its report.
+    // (one per live pose; the kill may fall between a pose and its line).
+    let lines = report["frames"].as_array().map_or(0, Vec::len);
+    assert!(
+        lines <= live_poses && lines + 1 >= live_poses,
+        "{lines} lines for {live_poses} live poses"
+    );
+    let whole_manifest = std::fs::read_to_string(whole.join("session.toml")).unwrap();
+    assert!(
+        whole_manifest.contains("complete = true") && !whole_manifest.contains("[recovered]"),
+        "{whole_manifest}"
     );
 }
