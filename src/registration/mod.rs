@@ -131,6 +131,13 @@ pub struct RegistrationConfig {
     /// sensor covered, a gap in the timestamps) the pose holds still until
     /// the view comes back and registers against the last reference again.
     pub max_prediction_s: f64,
+    /// The constant velocity is the motion over the registered frames of
+    /// the last this many seconds (at least the last interval), not over
+    /// the last interval alone: one noisy registration then skews the
+    /// prediction by a fraction of its error. It matters where the
+    /// prediction is kept: for failed frames, and in the directions of
+    /// motion that ICP alone cannot observe (a textureless wall).
+    pub velocity_window_s: f64,
     /// Use every n-th pixel in each direction for the clouds.
     pub cloud_stride_px: usize,
     /// Average each depth over this radius on the same surface before
@@ -159,6 +166,7 @@ impl Default for RegistrationConfig {
         Self {
             initial_guess: InitialGuess::ConstantVelocity,
             max_prediction_s: 0.5,
+            velocity_window_s: 0.2,
             cloud_stride_px: 2,
             smoothing_radius_px: 2,
             min_depth_m: 0.4,
@@ -177,6 +185,12 @@ impl Default for RegistrationConfig {
 
 impl RegistrationConfig {
     pub fn validate(&self) -> Result<(), String> {
+        if !(self.velocity_window_s.is_finite() && (0.0..=2.0).contains(&self.velocity_window_s)) {
+            return Err(format!(
+                "registration.velocity_window_s = {} must be in [0, 2]",
+                self.velocity_window_s
+            ));
+        }
         if !(self.max_prediction_s.is_finite() && (0.0..=10.0).contains(&self.max_prediction_s)) {
             return Err(format!(
                 "registration.max_prediction_s = {} must be in [0, 10]",
@@ -314,8 +328,11 @@ pub struct Registrar {
     reference: Option<Reference>,
     /// Pose and time of the last frame seen (registered or predicted).
     last: Option<(Pose, f64)>,
-    /// Motion over the last interval (`prev_from_curr`) and its length, s.
+    /// Motion over the velocity window (`prev_from_curr`) and its length, s.
     velocity: Option<(Pose, f64)>,
+    /// Poses and times of the frames registered in the velocity window,
+    /// oldest first.
+    recent: std::collections::VecDeque<(Pose, f64)>,
     /// Time of the last frame that registered.
     last_registered_t: Option<f64>,
 }
@@ -541,8 +558,30 @@ impl Registrar {
             reference: None,
             last: None,
             velocity: None,
+            recent: std::collections::VecDeque::new(),
             last_registered_t: None,
         }
+    }
+
+    /// Takes the registered pose `world_from_camera` at `t` into the
+    /// velocity: the motion from the oldest registered frame within
+    /// `velocity_window_s` (or the previous one, if older) to this one.
+    fn update_velocity(&mut self, world_from_camera: Pose, t: f64) {
+        if self.recent.back().is_some_and(|&(_, last)| t <= last) {
+            return;
+        }
+        self.recent.push_back((world_from_camera, t));
+        let window = self.config.velocity_window_s;
+        while self.recent.len() > 2 && t - self.recent[1].1 >= window {
+            self.recent.pop_front();
+        }
+        let (world_from_oldest, t0) = self.recent[0];
+        self.velocity = (self.recent.len() > 1).then(|| {
+            (
+                renormalized(&(world_from_oldest.inverse() * world_from_camera)),
+                t - t0,
+            )
+        });
     }
 
     /// The predicted `world_from_camera` at time `t`: the last motion
@@ -636,7 +675,7 @@ impl Registrar {
         out.coarse = pair.coarse;
         out.icp = pair.icp;
         out.weighting = pair.weighting;
-        let (world_from_last, t_last) = self.last.unwrap_or((Pose::identity(), t));
+        let t_last = self.last.map_or(t, |(_, t_last)| t_last);
         match pair.outcome {
             Ok(relative) => {
                 let ref_from_cur = relative.ref_from_cur;
@@ -654,12 +693,9 @@ impl Registrar {
                 self.last_registered_t = Some(t);
                 if resumed {
                     self.velocity = None;
-                } else if t > t_last {
-                    self.velocity = Some((
-                        renormalized(&(world_from_last.inverse() * world_from_camera)),
-                        t - t_last,
-                    ));
+                    self.recent.clear();
                 }
+                self.update_velocity(world_from_camera, t);
                 let moved = ref_from_cur.translation.vector.norm()
                     >= self.config.keyframe_translation_m
                     || ref_from_cur.rotation.angle().to_degrees()
@@ -684,5 +720,59 @@ impl Registrar {
         timings.total_ms = prepare_ms + ms_since(start);
         out.timings = timings;
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{UnitQuaternion, Vector3};
+
+    /// A registrar fed registered poses moving 1 cm a frame along x at
+    /// 30 Hz, the fifth 13 mm off (one noisy registration, as at 320×240):
+    /// its prediction for the next frame, and the true next pose.
+    fn predicted_after_a_noisy_pose(window_s: f64) -> (Pose, Pose) {
+        let config = RegistrationConfig {
+            velocity_window_s: window_s,
+            ..RegistrationConfig::default()
+        };
+        let mut r = Registrar::new(config, Calibration::kinect_default());
+        let at = |k: usize| {
+            Pose::from_parts(
+                Vector3::new(0.01 * k as f64, 0.0, 0.0).into(),
+                UnitQuaternion::identity(),
+            )
+        };
+        let dt = 1.0 / 30.0;
+        for k in 0..=5 {
+            let mut pose = at(k);
+            if k == 5 {
+                pose.translation.vector.y += 0.013;
+            }
+            let t = k as f64 * dt;
+            r.update_velocity(pose, t);
+            r.last = Some((pose, t));
+            r.last_registered_t = Some(t);
+        }
+        (r.predict(6.0 * dt), at(6))
+    }
+
+    #[test]
+    fn one_noisy_registration_skews_the_windowed_velocity_by_a_fraction_of_its_error() {
+        let skew = |window_s| {
+            let (predicted, truth) = predicted_after_a_noisy_pose(window_s);
+            (predicted.translation.vector - truth.translation.vector).norm()
+        };
+        // The last interval alone carries the 13 mm into the next frame
+        // (26 mm off); the window over 0.2 s (5 intervals here) a fifth of it.
+        let (last_interval, windowed) = (skew(0.0), skew(0.2));
+        assert!((last_interval - 0.026).abs() < 1e-9, "{last_interval}");
+        assert!((windowed - 0.013 * 1.2).abs() < 1e-9, "{windowed}");
+        // A frame with no newer time (delivered twice) leaves it as it was.
+        let config = RegistrationConfig::default();
+        let mut r = Registrar::new(config, Calibration::kinect_default());
+        r.update_velocity(Pose::identity(), 1.0);
+        r.update_velocity(Pose::identity(), 1.0);
+        assert!(r.velocity.is_none() && r.recent.len() == 1);
     }
 }

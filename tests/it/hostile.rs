@@ -104,8 +104,9 @@ fn stream(walk: &SyntheticSource) -> Vec<(Frame, Kind, usize)> {
     let (last_t, last_k) = (t - dt, walk_k - 1);
     push(&mut out, last_k, Kind::Repeated, last_t);
     push(&mut out, last_k, Kind::Repeated, last_t);
-    // Half a second back, then five seconds ahead.
-    push(&mut out, walk_k, Kind::Backwards, t - 0.5);
+    // Half a second back (between two earlier frames' times, so that each
+    // timestamp names one pose), then five seconds ahead.
+    push(&mut out, walk_k, Kind::Backwards, t - 0.5 + dt / 2.0);
     walk_k += 1;
     t += 5.0;
     push(&mut out, walk_k, Kind::Jump, t);
@@ -217,22 +218,12 @@ fn hostile_streams_are_flagged_and_the_trajectory_survives_them() {
     if std::env::var_os("KINECTD_HOSTILE_TABLE").is_some() {
         for (i, (kind, walk_k)) in kinds.iter().enumerate() {
             eprintln!(
-                "{i:4} {kind:?} walk {walk_k} {} err {:.3} ref {} {}",
+                "{i:4} {kind:?} walk {walk_k} {} err {:.3} ref {} {} icp {}",
                 method(i),
                 distance(&pose_of(i), &true_pose(*walk_k)),
                 frames[i]["reference"],
-                failure(i)["message"]
-            );
-        }
-    }
-    if std::env::var_os("KINECTD_HOSTILE_TABLE").is_some() {
-        for (i, (kind, walk_k)) in kinds.iter().enumerate() {
-            eprintln!(
-                "{i:4} {kind:?} walk {walk_k} {} err {:.3} ref {} {}",
-                method(i),
-                distance(&pose_of(i), &true_pose(*walk_k)),
-                frames[i]["reference"],
-                failure(i)["message"]
+                failure(i)["message"],
+                frames[i]["icp"]
             );
         }
     }
@@ -248,8 +239,7 @@ fn hostile_streams_are_flagged_and_the_trajectory_survives_them() {
                 );
             }
             // No texture: the coarse step has no keypoints, ICP alone
-            // carries the track. (How well depends on the geometry: on this
-            // walk one view lets ICP slide along a wall; see #13.)
+            // carries the track (its drift is bounded below).
             Kind::Black | Kind::Saturated => {
                 assert_eq!(method(i), "icp", "frame {i} ({kind:?}): {}", failure(i));
                 let coarse = &frames[i]["coarse"];
@@ -263,6 +253,23 @@ fn hostile_streams_are_flagged_and_the_trajectory_survives_them() {
             _ => {}
         }
     }
+    // Over the ten textureless frames ICP alone observes only some
+    // directions of motion (a wall seen face-on); the others keep the
+    // constant-velocity prediction, which is why it is the motion over
+    // `velocity_window_s`, not over one noisy interval. Measured: 12.5 cm
+    // off over the stretch's 11 intervals (the sensor moves about 1 cm an
+    // interval); 24.2 cm with the last interval's velocity.
+    let textureless: Vec<usize> = (0..n)
+        .filter(|&i| matches!(kinds[i].0, Kind::Black | Kind::Saturated))
+        .collect();
+    let (from, to) = (textureless[0] - 1, textureless.last().unwrap() + 1);
+    let seen = pose_of(from).inverse() * pose_of(to);
+    let truth_motion = true_pose(kinds[from].1).inverse() * true_pose(kinds[to].1);
+    let drift = distance(&seen, &truth_motion);
+    assert!(
+        drift < 0.15,
+        "ICP alone drifted {drift:.3} m over the textureless frames {from}–{to}"
+    );
     // While covered, the motion is extrapolated for max_prediction_s (0.5 s,
     // 16 cm at this walk's 0.32 m/s), then the pose holds: no flight along
     // the last velocity for ten seconds.
