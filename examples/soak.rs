@@ -1,7 +1,7 @@
 //! Soak: a long live session, to see that memory, queues and file
 //! descriptors stay bounded (RELIABILITY.md, #13 item 6).
 //!
-//! `cargo run --release --example soak -- MINUTES OUT_DIR [WIDTH HEIGHT]`
+//! `cargo run --release --example soak -- MINUTES OUT_DIR [WIDTH HEIGHT [CONFIG]]`
 //!
 //! A live source at 30 Hz (it never waits for kinectd: a full frame queue
 //! drops its oldest frame, as with the Kinect) plays the seeded synthetic
@@ -90,7 +90,7 @@ fn main() {
         .init();
     let args: Vec<String> = std::env::args().collect();
     if args.len() < 3 {
-        eprintln!("usage: soak MINUTES OUT_DIR [WIDTH HEIGHT]");
+        eprintln!("usage: soak MINUTES OUT_DIR [WIDTH HEIGHT [CONFIG]]");
         std::process::exit(64);
     }
     let minutes: f64 = args[1].parse().expect("MINUTES is a number");
@@ -124,13 +124,13 @@ fn main() {
         duration: Duration::from_secs_f64(minutes * 60.0),
         delivered: Arc::clone(&delivered),
     };
-    let config = Config {
-        storage: kinectd::daemon::StorageConfig {
-            min_free_mb: 2048,
-            ..Default::default()
-        },
-        ..Config::default()
+    // CONFIG: a kinectd config file, e.g. with smaller session caches to
+    // see memory level off sooner.
+    let mut config = match args.get(5) {
+        Some(path) => Config::load(std::path::Path::new(path)).expect("CONFIG"),
+        None => Config::default(),
     };
+    config.storage.min_free_mb = config.storage.min_free_mb.max(2048);
     let out = OutputDir::new(&out_dir);
     let recorder = FakenectWriter::create_with(&out_dir, config.storage.recording_policy())
         .expect("a new session directory");

@@ -34,7 +34,8 @@
 //! After a session, the keyframes come from the session itself: the
 //! pipeline keeps each keyframe it registered, made ready for registration
 //! (SIFT features, cloud, k-d tree, cells), in a [`KeyframeCache`] of at
-//! most `session_cache_mb`; beyond that only their features. Keyframes that
+//! most `session_cache_mb`: whole frames in three quarters of it, then only
+//! the features of later keyframes until it is full. Keyframes that
 //! are not kept (all of them under `kinectd adjust`) are read from the
 //! recording: once for their SIFT features (all of them are needed before
 //! the vocabulary exists), and again, only for keyframes that take part in a
@@ -113,8 +114,9 @@ pub struct LoopClosureConfig {
     /// Coarse correspondences a loop needs (after data snooping).
     pub min_correspondences: usize,
     pub max_information_condition: f64,
-    /// Memory for the keyframes the session keeps ready for verification;
-    /// past it, only their features are kept and the rest is read again.
+    /// Memory for the keyframes the session keeps ready for verification:
+    /// whole frames in three quarters of it, then only their features;
+    /// past it, nothing more is kept and the rest is read again.
     pub session_cache_mb: usize,
     pub vocabulary: VocabularyConfig,
 }
@@ -321,14 +323,21 @@ pub fn select_keyframes(stations: &[Station], rule: &KeyframeRule) -> Vec<usize>
     out
 }
 
-/// Keyframes a session has already made ready, by frame index: every one's
-/// features, and as many whole registration frames as fit in the budget.
+/// Keyframes a session has already made ready, by frame index: whole
+/// registration frames while they fit in three quarters of the budget, then
+/// the features of the later ones while the whole budget lasts (a tenth of
+/// a frame's size each). What does not fit is read from the recording
+/// again after the session, so that memory stays bounded however long the
+/// session runs over the same place.
 #[derive(Debug, Default)]
 pub struct KeyframeCache {
     pub features: FxHashMap<usize, Arc<FrameFeatures>>,
     pub frames: FxHashMap<usize, Arc<RegistrationFrame>>,
     budget: MemoryBudget,
 }
+
+/// The share of [`KeyframeCache`]'s budget whole frames may take.
+const WHOLE_FRAMES_SHARE: f64 = 0.75;
 
 impl KeyframeCache {
     pub fn new(budget_mb: usize) -> Self {
@@ -338,14 +347,20 @@ impl KeyframeCache {
         }
     }
 
-    /// Keeps keyframe `index`: the whole frame while the budget lasts, its
-    /// features in any case.
+    /// Keeps keyframe `index`: the whole frame while three quarters of the
+    /// budget last, else its features while the budget lasts.
     pub fn insert(&mut self, index: usize, frame: Arc<RegistrationFrame>) {
-        if let Some(f) = frame.shared_features() {
-            self.features.insert(index, f);
-        }
-        if self.budget.spend(frame.heap_bytes()) {
+        let features = frame.shared_features();
+        if self
+            .budget
+            .spend_within(frame.heap_bytes(), WHOLE_FRAMES_SHARE)
+        {
+            if let Some(f) = features {
+                self.features.insert(index, f);
+            }
             self.frames.insert(index, frame);
+        } else if let Some(f) = features.filter(|f| self.budget.spend(f.heap_bytes())) {
+            self.features.insert(index, f);
         }
     }
 
@@ -367,7 +382,7 @@ impl KeyframeCache {
         }
     }
 
-    /// Memory held by the whole frames kept, bytes (approximate).
+    /// Memory held by the frames and features kept, bytes (approximate).
     pub fn frame_bytes(&self) -> usize {
         self.budget.used()
     }
@@ -874,7 +889,7 @@ mod tests {
     use crate::source::synthetic::{SyntheticConfig, SyntheticSource};
 
     #[test]
-    fn the_session_cache_keeps_whole_frames_within_its_budget_and_all_features() {
+    fn the_session_cache_keeps_whole_frames_and_then_features_within_its_budget() {
         let source = SyntheticSource::new(&SyntheticConfig::default()).unwrap();
         let mut preparer =
             Preparer::new(RegistrationConfig::default(), source.calibration().clone());
@@ -894,22 +909,45 @@ mod tests {
             }
             cache
         };
+        // No budget: nothing is kept (the post-session stage reads it all).
         let none = fill(0);
         assert_eq!(
             (none.features.len(), none.frames.len(), none.frame_bytes()),
-            (3, 0, 0)
+            (0, 0, 0)
         );
         let all = fill(1024);
         assert_eq!((all.features.len(), all.frames.len()), (3, 3));
         assert_eq!(all.frame_bytes(), sizes.iter().sum::<usize>());
-        // Room for the first frame only: the others keep their features.
-        let mb = (sizes[0] + sizes[1] - 1) >> 20;
-        if mb << 20 >= sizes[0] {
-            let one = fill(mb);
-            assert!(one.frame_bytes() <= mb << 20);
-            assert!(one.frames.contains_key(&0) && !one.frames.contains_key(&1));
-            assert_eq!(one.features.len(), 3);
+        // Whole frames take at most three quarters; the features of the
+        // others fit in the rest, and nothing goes past the budget.
+        for budget in [sizes[0] * 4 / 3 + 1, sizes[0] + sizes[1]] {
+            let mut cache = KeyframeCache {
+                budget: MemoryBudget {
+                    used: 0,
+                    limit: budget,
+                },
+                ..KeyframeCache::default()
+            };
+            for (k, f) in frames.iter().enumerate() {
+                cache.insert(k, Arc::clone(f));
+            }
+            assert!(cache.frame_bytes() <= budget);
+            assert!(cache.frames.contains_key(&0) && !cache.frames.contains_key(&2));
+            assert_eq!(cache.features.len(), 3, "budget {budget}");
         }
+        let features = |k: usize| frames[k].shared_features().unwrap().heap_bytes();
+        let mut tight = KeyframeCache {
+            budget: MemoryBudget {
+                used: 0,
+                limit: features(0) + features(1),
+            },
+            ..KeyframeCache::default()
+        };
+        for (k, f) in frames.iter().enumerate() {
+            tight.insert(k, Arc::clone(f));
+        }
+        assert!(tight.frames.is_empty());
+        assert_eq!(tight.features.len(), 2, "the third's features do not fit");
         let renumbered = all.renumbered(|k| (k != 1).then_some(k + 10));
         let mut keys: Vec<usize> = renumbered.frames.keys().copied().collect();
         keys.sort_unstable();

@@ -235,6 +235,12 @@ impl MemoryBudget {
         fits
     }
 
+    /// Spends `bytes` if they fit within `share` (0..=1) of the limit.
+    pub fn spend_within(&mut self, bytes: usize, share: f64) -> bool {
+        let fits = self.used.saturating_add(bytes) as f64 <= self.limit as f64 * share;
+        fits && self.spend(bytes)
+    }
+
     pub fn used(&self) -> usize {
         self.used
     }

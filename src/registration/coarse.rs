@@ -129,6 +129,17 @@ pub struct FrameFeatures {
     pub points: Vec<Option<[f32; 3]>>,
 }
 
+impl FrameFeatures {
+    /// The memory the features hold, approximately: keypoints, descriptors
+    /// and their 3D points.
+    pub fn heap_bytes(&self) -> usize {
+        self.features.len()
+            * (std::mem::size_of::<crate::registration::sift::Keypoint>()
+                + crate::registration::sift::descriptor::LEN
+                + std::mem::size_of::<Option<[f32; 3]>>())
+    }
+}
+
 /// How the coarse step went, for the report.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct CoarseStats {

@@ -82,12 +82,7 @@ impl RegistrationFrame {
     /// counted as a copy of the points with their item numbers).
     pub fn heap_bytes(&self) -> usize {
         let per_point = 2 * std::mem::size_of::<[f32; 3]>() + std::mem::size_of::<u32>() + 1;
-        let features = self.features.as_ref().map_or(0, |f| {
-            f.features.len()
-                * (std::mem::size_of::<crate::registration::sift::Keypoint>()
-                    + crate::registration::sift::descriptor::LEN
-                    + std::mem::size_of::<Option<[f32; 3]>>())
-        });
+        let features = self.features.as_ref().map_or(0, |f| f.heap_bytes());
         self.points * per_point + self.cells.len() * std::mem::size_of::<Cell>() + features
     }
 }
