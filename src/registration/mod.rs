@@ -333,6 +333,9 @@ pub struct Registrar {
     /// Poses and times of the frames registered in the velocity window,
     /// oldest first.
     recent: std::collections::VecDeque<(Pose, f64)>,
+    /// The last intervals between frames, s: their median is the stream's
+    /// frame interval.
+    intervals: std::collections::VecDeque<f64>,
     /// Time of the last frame that registered.
     last_registered_t: Option<f64>,
 }
@@ -559,7 +562,33 @@ impl Registrar {
             last: None,
             velocity: None,
             recent: std::collections::VecDeque::new(),
+            intervals: std::collections::VecDeque::new(),
             last_registered_t: None,
+        }
+    }
+
+    /// Frame intervals between the reference (at `t_ref`) and a frame at
+    /// `t`, by the stream's median interval: after a gap in the frames (a
+    /// stream that stalled, images left unpaired) the motion limits scale
+    /// with the time that passed, not with the frame numbers.
+    fn intervals_since(&mut self, t_ref: f64, t: f64) -> usize {
+        const KEPT: usize = 31;
+        if let Some((_, t_last)) = self.last {
+            let dt = t - t_last;
+            if dt > 0.0 && dt.is_finite() {
+                if self.intervals.len() == KEPT {
+                    self.intervals.pop_front();
+                }
+                self.intervals.push_back(dt);
+            }
+        }
+        let mut sorted: Vec<f64> = self.intervals.iter().copied().collect();
+        sorted.sort_by(f64::total_cmp);
+        match sorted.get(sorted.len() / 2) {
+            Some(&interval) if interval > 0.0 && t > t_ref => {
+                ((t - t_ref) / interval).round().min(1e6) as usize
+            }
+            _ => 0,
         }
     }
 
@@ -658,8 +687,12 @@ impl Registrar {
         out.reference = Some(reference.frame.index);
         let predicted = self.predict(t);
         let guess = reference.world_from_ref.inverse() * predicted;
+        let since = self.intervals_since(reference.frame.timestamp, t);
         let options = PairOptions {
-            frames_apart: current.index.saturating_sub(reference.frame.index),
+            frames_apart: current
+                .index
+                .saturating_sub(reference.frame.index)
+                .max(since),
             min_coarse_correspondences: None,
             coarse: None,
         };

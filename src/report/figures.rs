@@ -39,6 +39,7 @@ const TRUTH_HALO: &str = "#bbbbbb";
 const LOOP: &str = PALETTE[5];
 const FAILED_BAND: &str = "#f4c7c3";
 const MISSING_BAND: &str = "#dddddd";
+const GAP_BAND: &str = "#9ec5e8";
 
 /// A stretch of frames the trajectory did not track.
 #[derive(Debug, Clone, PartialEq)]
@@ -56,10 +57,30 @@ pub enum StretchKind {
     Failed,
     /// No registration at all: dropped from the queue or unreadable.
     Missing,
+    /// No frame at all for a while, between frames `first` and `last`: the
+    /// sensor sent one stream without the other (its images are unpaired,
+    /// not frames), or nothing.
+    Gap,
 }
 
-/// The failed and the missing stretches of the session's frames.
+/// An interval between two frames longer than this, and than
+/// [`GAP_INTERVALS`] times the session's median interval, is a gap: past
+/// the default `registration.max_prediction_s`, no motion is predicted
+/// through it.
+const GAP_S: f64 = 0.5;
+const GAP_INTERVALS: f64 = 3.0;
+
+/// The failed and the missing stretches of the session's frames, and the
+/// gaps in time between them.
 pub fn stretches(frames: &[Frame]) -> Vec<Stretch> {
+    let mut intervals: Vec<f64> = frames
+        .windows(2)
+        .map(|w| w[1].timestamp - w[0].timestamp)
+        .filter(|dt| dt.is_finite() && *dt > 0.0)
+        .collect();
+    intervals.sort_by(f64::total_cmp);
+    let median = intervals.get(intervals.len() / 2).copied().unwrap_or(0.0);
+    let gap = GAP_S.max(GAP_INTERVALS * median);
     let mut out: Vec<Stretch> = Vec::new();
     let mut push =
         |first: usize, last: usize, kind: StretchKind, reason: String| match out.last_mut() {
@@ -71,9 +92,20 @@ pub fn stretches(frames: &[Frame]) -> Vec<Stretch> {
                 reason,
             }),
         };
-    let mut previous: Option<usize> = None;
+    let mut previous: Option<(usize, f64)> = None;
     for f in frames {
-        if let Some(p) = previous {
+        if let Some((p, t)) = previous {
+            let dt = f.timestamp - t;
+            if dt > gap {
+                push(
+                    p,
+                    f.index,
+                    StretchKind::Gap,
+                    format!(
+                        "{dt:.1} s without a frame (RGB or depth missing: their images are counted as unpaired)"
+                    ),
+                );
+            }
             if f.index > p + 1 {
                 push(
                     p + 1,
@@ -92,7 +124,7 @@ pub fn stretches(frames: &[Frame]) -> Vec<Stretch> {
                 .unwrap_or_default();
             push(f.index, f.index, StretchKind::Failed, reason);
         }
-        previous = Some(f.index);
+        previous = Some((f.index, f.timestamp));
     }
     out
 }
@@ -100,13 +132,26 @@ pub fn stretches(frames: &[Frame]) -> Vec<Stretch> {
 /// Shades the stretches across a per-frame chart.
 fn shade(chart: &mut Chart, stretches: &[Stretch]) {
     for s in stretches {
+        if s.kind == StretchKind::Gap {
+            // Between two frames: a narrow band where the time jumps.
+            chart.band(
+                s.first as f64 + 0.2,
+                s.last as f64 - 0.2,
+                GAP_BAND,
+                "band-gap",
+                &format!("between frames {} and {}: {}", s.first, s.last, s.reason),
+            );
+            continue;
+        }
         let (colour, class, what) = match s.kind {
             StretchKind::Failed => (
                 FAILED_BAND,
                 "band-failed",
                 "registration failed (tracking lost)",
             ),
-            StretchKind::Missing => (MISSING_BAND, "band-missing", "no registration"),
+            StretchKind::Missing | StretchKind::Gap => {
+                (MISSING_BAND, "band-missing", "no registration")
+            }
         };
         let frames = if s.first == s.last {
             format!("frame {}", s.first)
@@ -131,6 +176,9 @@ fn shade(chart: &mut Chart, stretches: &[Stretch]) {
     }
     if stretches.iter().any(|s| s.kind == StretchKind::Missing) {
         chart.legend("not registered", MISSING_BAND, Mark::Block);
+    }
+    if stretches.iter().any(|s| s.kind == StretchKind::Gap) {
+        chart.legend("no frame for a while", GAP_BAND, Mark::Block);
     }
 }
 
@@ -992,6 +1040,25 @@ mod tests {
         .collect();
         let s = stretches(&frames);
         assert_eq!(s.len(), 3, "{s:?}");
+        // Frames at 30 Hz, then a second without any (RGB missing).
+        let mut timed: Vec<Frame> = (0..6).map(|k| frame(k, "coarse")).collect();
+        for (k, f) in timed.iter_mut().enumerate() {
+            f.timestamp = 100.0 + k as f64 / 30.0 + if k >= 3 { 1.0 } else { 0.0 };
+        }
+        let g = stretches(&timed);
+        assert_eq!(g.len(), 1, "{g:?}");
+        assert_eq!((g[0].first, g[0].last, g[0].kind), (2, 3, StretchKind::Gap));
+        assert!(
+            g[0].reason.starts_with("1.0 s without a frame"),
+            "{}",
+            g[0].reason
+        );
+        // The same rate with no gap: none; nor for the frames above (no times).
+        timed
+            .iter_mut()
+            .enumerate()
+            .for_each(|(k, f)| f.timestamp = k as f64 / 30.0);
+        assert!(stretches(&timed).is_empty());
         assert_eq!(
             (s[0].first, s[0].last, s[0].kind),
             (2, 3, StretchKind::Failed)

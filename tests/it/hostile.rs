@@ -331,3 +331,87 @@ fn hostile_streams_are_flagged_and_the_trajectory_survives_them() {
         "the covered stretch is shaded in report.html"
     );
 }
+
+/// A second of a recording with depth but no RGB (the colour stream
+/// stalled): those depth images are unpaired, counted, not frames; the
+/// report shows the gap; the frame after it registers against the last one
+/// before, with the motion between them right.
+#[test]
+fn a_second_without_rgb_is_counted_shown_and_tracked_across() {
+    const FRAMES: usize = 70;
+    const SEED: u64 = 7;
+    let recording = super::synthetic_recording(FRAMES, SEED);
+    let index_path = recording.path().join("INDEX.txt");
+    let index = std::fs::read_to_string(&index_path).unwrap();
+    let rgb: Vec<&str> = index.lines().filter(|l| l.starts_with("r-")).collect();
+    assert_eq!(rgb.len(), FRAMES);
+    let missing: Vec<&str> = rgb[25..55].to_vec();
+    for name in &missing {
+        std::fs::remove_file(recording.path().join(name)).unwrap();
+    }
+    let kept: String = index
+        .lines()
+        .filter(|l| !missing.contains(l))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    std::fs::write(&index_path, kept).unwrap();
+
+    let out = tempfile::tempdir().unwrap();
+    let o = super::kinectd(&[
+        "replay",
+        recording.path().to_str().unwrap(),
+        "--out",
+        out.path().to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", super::stderr(&o));
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.path().join("report.json")).unwrap())
+            .unwrap();
+    let totals = &report["totals"];
+    assert_eq!(totals["unpaired_depth"], 30, "{totals}");
+    assert_eq!(totals["unpaired_rgb"], 0, "{totals}");
+    let frames = report["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), FRAMES - 30);
+    assert_eq!(
+        super::poses(&out.path().join("trajectory.tum")),
+        FRAMES - 30
+    );
+    // Frame 25 is the first after the gap (a second later); it registers.
+    let after = &frames[25];
+    assert_ne!(after["method"], "failed", "{after}");
+    let html = std::fs::read_to_string(out.path().join("report.html")).unwrap();
+    assert!(
+        html.contains("between frames 24 and 25: 1.0 s without a frame"),
+        "the gap is shown in report.html"
+    );
+    // Its motion since the last frame before the gap is the true one.
+    let walk = kinectd::source::synthetic::SyntheticSource::new(
+        &kinectd::source::synthetic::SyntheticConfig {
+            frames: FRAMES,
+            seed: SEED,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let truth = walk.groundtruth();
+    let odometry = kinectd::trajectory::read_tum(&out.path().join("odometry.tum")).unwrap();
+    let at = |poses: &[kinectd::trajectory::Stamped], t: f64| {
+        poses
+            .iter()
+            .min_by(|a, b| (a.timestamp - t).abs().total_cmp(&(b.timestamp - t).abs()))
+            .map(|p| p.pose)
+            .unwrap()
+    };
+    let (before_t, after_t) = (
+        frames[24]["timestamp"].as_f64().unwrap(),
+        frames[25]["timestamp"].as_f64().unwrap(),
+    );
+    let seen = at(&odometry, before_t).inverse() * at(&odometry, after_t);
+    let true_motion = at(&truth, before_t).inverse() * at(&truth, after_t);
+    let e = distance(&seen, &true_motion);
+    assert!(
+        true_motion.translation.vector.norm() > 0.1 && e < 0.02,
+        "motion across the gap off by {e:.3} m (true {:.3} m)",
+        true_motion.translation.vector.norm()
+    );
+}
