@@ -1,13 +1,16 @@
 #!/usr/bin/env bash
-# Runs every fuzz target for SECONDS (default 60) each, one after another,
-# and prints what each found. Needs a nightly toolchain and cargo-fuzz:
+# Runs every fuzz target (or those named after SECONDS) for SECONDS
+# (default 60) each, one after another, and prints what each found:
+#   fuzz/run.sh 60            all of them, a minute each
+#   fuzz/run.sh 600 config    one, ten minutes Needs a nightly toolchain and cargo-fuzz:
 #   rustup toolchain install nightly && cargo install cargo-fuzz
 # Seeds come from fuzz/seeds/TARGET (valid inputs); the corpus grows in
 # fuzz/corpus/TARGET and crashes land in fuzz/artifacts/TARGET (both ignored by git).
 set -euo pipefail
 cd "$(dirname "$0")"
 seconds="${1:-60}"
-targets=$(cargo +nightly fuzz list)
+shift || true
+targets="${*:-$(cargo +nightly fuzz list)}"
 status=0
 for t in $targets; do
     mkdir -p "corpus/$t"
