@@ -213,6 +213,14 @@ fn register_all(
         let frame = reader.read(k).map_err(|e| e.to_string())?;
         Ok(preparer.registration_frame(&frame, None, &mut StageTimings::default()))
     };
+    // The stream's frame interval, for the motion limits across a gap.
+    let interval = crate::registration::pair::median_interval(
+        stations
+            .values()
+            .zip(stations.values().skip(1))
+            .filter(|(a, b)| b.frame == a.frame + 1)
+            .map(|(a, b)| b.timestamp - a.timestamp),
+    );
     for &k in frames {
         progress.inc(1);
         let t = reader.timestamp(k);
@@ -255,7 +263,11 @@ fn register_all(
             };
             let guess = anchor.world_from_camera.inverse() * guess_world;
             let options = PairOptions {
-                frames_apart: k.abs_diff(anchor.frame),
+                frames_apart: crate::registration::pair::frames_apart(
+                    k.abs_diff(anchor.frame),
+                    (t - anchor.timestamp).abs(),
+                    interval,
+                ),
                 min_coarse_correspondences: None,
                 coarse: None,
             };

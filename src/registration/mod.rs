@@ -567,11 +567,9 @@ impl Registrar {
         }
     }
 
-    /// Frame intervals between the reference (at `t_ref`) and a frame at
-    /// `t`, by the stream's median interval: after a gap in the frames (a
-    /// stream that stalled, images left unpaired) the motion limits scale
-    /// with the time that passed, not with the frame numbers.
-    fn intervals_since(&mut self, t_ref: f64, t: f64) -> usize {
+    /// The stream's frame interval, s: the median of the last intervals
+    /// between frames, taking the one that ends at `t`.
+    fn frame_interval(&mut self, t: f64) -> Option<f64> {
         const KEPT: usize = 31;
         if let Some((_, t_last)) = self.last {
             let dt = t - t_last;
@@ -582,14 +580,7 @@ impl Registrar {
                 self.intervals.push_back(dt);
             }
         }
-        let mut sorted: Vec<f64> = self.intervals.iter().copied().collect();
-        sorted.sort_by(f64::total_cmp);
-        match sorted.get(sorted.len() / 2) {
-            Some(&interval) if interval > 0.0 && t > t_ref => {
-                ((t - t_ref) / interval).round().min(1e6) as usize
-            }
-            _ => 0,
-        }
+        pair::median_interval(self.intervals.iter().copied())
     }
 
     /// Takes the registered pose `world_from_camera` at `t` into the
@@ -687,12 +678,13 @@ impl Registrar {
         out.reference = Some(reference.frame.index);
         let predicted = self.predict(t);
         let guess = reference.world_from_ref.inverse() * predicted;
-        let since = self.intervals_since(reference.frame.timestamp, t);
+        let interval = self.frame_interval(t);
         let options = PairOptions {
-            frames_apart: current
-                .index
-                .saturating_sub(reference.frame.index)
-                .max(since),
+            frames_apart: pair::frames_apart(
+                current.index.saturating_sub(reference.frame.index),
+                t - reference.frame.timestamp,
+                interval,
+            ),
             min_coarse_correspondences: None,
             coarse: None,
         };

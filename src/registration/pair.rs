@@ -186,6 +186,28 @@ impl PairResult {
     }
 }
 
+/// Frame intervals between two frames `index_diff` frames and `dt_s`
+/// seconds apart: the index difference, or the time in `interval_s` (the
+/// stream's frame interval) when that is more. After a gap in the frames (a
+/// stream that stalled, its images left unpaired) the motion limits then
+/// scale with the time that passed, not with the frame numbers.
+pub fn frames_apart(index_diff: usize, dt_s: f64, interval_s: Option<f64>) -> usize {
+    let by_time = match interval_s {
+        Some(i) if i > 0.0 && dt_s.is_finite() && dt_s > 0.0 => {
+            (dt_s / i).round().min(1e6) as usize
+        }
+        _ => 0,
+    };
+    index_diff.max(by_time)
+}
+
+/// The median of `intervals` (positive, finite ones), s.
+pub fn median_interval(intervals: impl Iterator<Item = f64>) -> Option<f64> {
+    let mut v: Vec<f64> = intervals.filter(|d| d.is_finite() && *d > 0.0).collect();
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied()
+}
+
 /// What the caller knows about the pair.
 #[derive(Debug, Clone)]
 pub struct PairOptions {
@@ -507,6 +529,22 @@ fn mahalanobis2(estimate: &Pose, covariance: &Matrix6<f64>, other: &Pose) -> Opt
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn frames_apart_counts_the_time_across_a_gap() {
+        let interval = median_interval([0.033, 0.034, 1.0, 0.033, -1.0, f64::NAN].into_iter());
+        assert_eq!(interval, Some(0.034));
+        // Consecutive frames a frame interval apart: one.
+        assert_eq!(frames_apart(1, 0.033, interval), 1);
+        // Consecutive frames a second apart (a stalled stream): thirty.
+        assert_eq!(frames_apart(1, 1.02, interval), 30);
+        // A keyframe reference five frames back: five.
+        assert_eq!(frames_apart(5, 0.17, interval), 5);
+        // No interval known yet, or a time going back: the frame numbers.
+        assert_eq!(frames_apart(2, 9.0, None), 2);
+        assert_eq!(frames_apart(2, -0.5, interval), 2);
+        assert_eq!(median_interval(std::iter::empty()), None);
+    }
 
     #[test]
     fn an_icp_failure_names_each_reason_once_in_json() {
