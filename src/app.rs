@@ -549,12 +549,12 @@ pub fn adjust_session(
         write_json(&out.report(), &r)?;
         // The frame log of a process killed after it wrote report.json,
         // which holds its lines.
-        crate::session::frame_log::LoggedFrames::recovered(&out.frame_log())
-            .map_or(Ok(()), |log| log.remove())
-            .map_err(|source| AppError::Output {
+        crate::session::frame_log::remove_log(&out.frame_log()).map_err(|source| {
+            AppError::Output {
                 path: out.frame_log(),
                 source,
-            })?;
+            }
+        })?;
     } else {
         // The command that made the session died before its report.
         runner::write_recovered_report(&out, reader.info(), &calibration, config, &post)?;

@@ -328,10 +328,8 @@ pub struct Registrar {
     reference: Option<Reference>,
     /// Pose and time of the last frame seen (registered or predicted).
     last: Option<(Pose, f64)>,
-    /// Motion over the velocity window (`prev_from_curr`) and its length, s.
-    velocity: Option<(Pose, f64)>,
     /// Poses and times of the frames registered in the velocity window,
-    /// oldest first.
+    /// oldest first: the velocity is the motion from the first to the last.
     recent: std::collections::VecDeque<(Pose, f64)>,
     /// The last intervals between frames, s: their median is the stream's
     /// frame interval.
@@ -560,7 +558,6 @@ impl Registrar {
             preparer,
             reference: None,
             last: None,
-            velocity: None,
             recent: std::collections::VecDeque::new(),
             intervals: std::collections::VecDeque::new(),
             last_registered_t: None,
@@ -584,8 +581,8 @@ impl Registrar {
     }
 
     /// Takes the registered pose `world_from_camera` at `t` into the
-    /// velocity: the motion from the oldest registered frame within
-    /// `velocity_window_s` (or the previous one, if older) to this one.
+    /// velocity window: the registered frames of the last
+    /// `velocity_window_s`, and the one before them.
     fn update_velocity(&mut self, world_from_camera: Pose, t: f64) {
         if self.recent.back().is_some_and(|&(_, last)| t <= last) {
             return;
@@ -595,13 +592,13 @@ impl Registrar {
         while self.recent.len() > 2 && t - self.recent[1].1 >= window {
             self.recent.pop_front();
         }
-        let (world_from_oldest, t0) = self.recent[0];
-        self.velocity = (self.recent.len() > 1).then(|| {
-            (
-                renormalized(&(world_from_oldest.inverse() * world_from_camera)),
-                t - t0,
-            )
-        });
+    }
+
+    /// The motion over the velocity window (`oldest_from_newest`) and its
+    /// length, s; none before two frames have registered.
+    fn velocity(&self) -> Option<(Pose, f64)> {
+        let (&(oldest, t0), &(newest, t1)) = (self.recent.front()?, self.recent.back()?);
+        (t1 > t0).then(|| (renormalized(&(oldest.inverse() * newest)), t1 - t0))
     }
 
     /// The predicted `world_from_camera` at time `t`: the last motion
@@ -612,7 +609,7 @@ impl Registrar {
             return Pose::identity();
         };
         let horizon = self.last_registered_t.map_or(t_last, |r| r) + self.config.max_prediction_s;
-        match (self.config.initial_guess, self.velocity) {
+        match (self.config.initial_guess, self.velocity()) {
             (InitialGuess::ConstantVelocity, Some((motion, dt))) if dt > 0.0 && t > t_last => {
                 let until = t.min(horizon);
                 if until <= t_last {
@@ -717,7 +714,6 @@ impl Registrar {
                     .is_some_and(|r| t_last - r > self.config.max_prediction_s);
                 self.last_registered_t = Some(t);
                 if resumed {
-                    self.velocity = None;
                     self.recent.clear();
                 }
                 self.update_velocity(world_from_camera, t);
@@ -798,6 +794,6 @@ mod tests {
         let mut r = Registrar::new(config, Calibration::kinect_default());
         r.update_velocity(Pose::identity(), 1.0);
         r.update_velocity(Pose::identity(), 1.0);
-        assert!(r.velocity.is_none() && r.recent.len() == 1);
+        assert!(r.velocity().is_none() && r.recent.len() == 1);
     }
 }

@@ -73,14 +73,10 @@ const GAP_INTERVALS: f64 = 3.0;
 /// The failed and the missing stretches of the session's frames, and the
 /// gaps in time between them.
 pub fn stretches(frames: &[Frame]) -> Vec<Stretch> {
-    let mut intervals: Vec<f64> = frames
-        .windows(2)
-        .map(|w| w[1].timestamp - w[0].timestamp)
-        .filter(|dt| dt.is_finite() && *dt > 0.0)
-        .collect();
-    intervals.sort_by(f64::total_cmp);
-    let median = intervals.get(intervals.len() / 2).copied().unwrap_or(0.0);
-    let gap = GAP_S.max(GAP_INTERVALS * median);
+    let median = crate::registration::pair::median_interval(
+        frames.windows(2).map(|w| w[1].timestamp - w[0].timestamp),
+    );
+    let gap = GAP_S.max(GAP_INTERVALS * median.unwrap_or(0.0));
     let mut out: Vec<Stretch> = Vec::new();
     let mut push =
         |first: usize, last: usize, kind: StretchKind, reason: String| match out.last_mut() {

@@ -88,9 +88,18 @@ impl FrameLog {
     pub fn finish(mut self) -> LoggedFrames {
         self.file = None;
         LoggedFrames {
-            path: self.path,
+            path: Some(self.path),
             error: self.error,
         }
+    }
+}
+
+/// Removes the log at `path`, if there is one: once `report.json` holds
+/// its lines.
+pub fn remove_log(path: &Path) -> std::io::Result<()> {
+    match std::fs::remove_file(path) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(e),
+        _ => Ok(()),
     }
 }
 
@@ -98,7 +107,8 @@ impl FrameLog {
 /// the file back line by line: the report's `frames`.
 #[derive(Debug, Clone)]
 pub struct LoggedFrames {
-    path: PathBuf,
+    /// None: no log (a session that did not register).
+    path: Option<PathBuf>,
     error: Option<String>,
 }
 
@@ -108,7 +118,7 @@ impl LoggedFrames {
     /// JSON object. Absent when there is no such file.
     pub fn recovered(path: &Path) -> Option<Self> {
         path.is_file().then(|| Self {
-            path: path.to_owned(),
+            path: Some(path.to_owned()),
             error: None,
         })
     }
@@ -116,13 +126,9 @@ impl LoggedFrames {
     /// A log that holds no frames (a session that did not register).
     pub fn none() -> Self {
         Self {
-            path: PathBuf::new(),
+            path: None,
             error: None,
         }
-    }
-
-    pub fn path(&self) -> &Path {
-        &self.path
     }
 
     /// Why a line is missing from the log, if one is.
@@ -132,13 +138,7 @@ impl LoggedFrames {
 
     /// Removes the file, once `report.json` holds its lines.
     pub fn remove(&self) -> std::io::Result<()> {
-        if self.path.as_os_str().is_empty() {
-            return Ok(());
-        }
-        match std::fs::remove_file(&self.path) {
-            Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(e),
-            _ => Ok(()),
-        }
+        self.path.as_deref().map_or(Ok(()), remove_log)
     }
 
     /// Calls `each` with every whole line, in order.
@@ -146,11 +146,11 @@ impl LoggedFrames {
         &self,
         mut each: impl FnMut(Box<serde_json::value::RawValue>) -> Result<(), String>,
     ) -> Result<(), String> {
-        if self.path.as_os_str().is_empty() {
+        let Some(path) = &self.path else {
             return Ok(());
-        }
-        let what = |e: std::io::Error| format!("{}: {e}", self.path.display());
-        let file = std::fs::File::open(&self.path).map_err(what)?;
+        };
+        let what = |e: std::io::Error| format!("{}: {e}", path.display());
+        let file = std::fs::File::open(path).map_err(what)?;
         let mut reader = std::io::BufReader::with_capacity(1 << 16, file);
         let mut line = Vec::new();
         loop {
@@ -217,6 +217,14 @@ mod tests {
         }
     }
 
+    /// A fresh log in a directory of its own (kept while the directory lives).
+    fn new_log() -> (tempfile::TempDir, PathBuf, FrameLog) {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("log.jsonl");
+        let log = FrameLog::create(&path).unwrap();
+        (dir, path, log)
+    }
+
     fn frames_of(log: &LoggedFrames) -> Result<Vec<serde_json::Value>, String> {
         let text = serde_json::to_string_pretty(log).map_err(|e| e.to_string())?;
         serde_json::from_str(&text).map_err(|e| e.to_string())
@@ -224,9 +232,7 @@ mod tests {
 
     #[test]
     fn frames_round_trip_through_the_log_with_their_numbers_exact() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("log.jsonl");
-        let mut log = FrameLog::create(&path).unwrap();
+        let (_dir, path, mut log) = new_log();
         // Timestamps whose digits a reparse could change.
         let stamps = [1305031102.175304, 1305031102.211342, 0.1 + 0.2];
         for (i, t) in stamps.iter().enumerate() {
@@ -251,9 +257,7 @@ mod tests {
 
     #[test]
     fn a_torn_or_garbled_tail_is_left_out() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("log.jsonl");
-        let mut log = FrameLog::create(&path).unwrap();
+        let (dir, path, mut log) = new_log();
         for i in 0..4 {
             log.push(&frame(i, i as f64));
         }
@@ -279,9 +283,7 @@ mod tests {
 
     #[test]
     fn a_number_json_cannot_hold_fails_the_report_naming_the_frame() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("log.jsonl");
-        let mut log = FrameLog::create(&path).unwrap();
+        let (_dir, _path, mut log) = new_log();
         log.push(&frame(0, 0.0));
         log.push(&frame(1, f64::NAN));
         log.push(&frame(2, 2.0));
@@ -297,9 +299,7 @@ mod tests {
 
     #[test]
     fn a_log_whose_file_went_away_is_an_error_naming_it() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("log.jsonl");
-        let mut log = FrameLog::create(&path).unwrap();
+        let (_dir, path, mut log) = new_log();
         log.push(&frame(0, 0.0));
         let logged = log.finish();
         std::fs::remove_file(&path).unwrap();

@@ -266,7 +266,7 @@ pub fn write_recovered_report(
 fn write_report(out: &OutputDir, report: &Report) -> Result<(), AppError> {
     write_json(&out.report(), report)?;
     report.frames.remove().map_err(|source| AppError::Output {
-        path: report.frames.path().to_owned(),
+        path: out.frame_log(),
         source,
     })
 }

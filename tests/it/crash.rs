@@ -415,12 +415,15 @@ fn lost_frames_and_a_session_killed_before_its_first_pose_are_still_finished() {
         .map(|(_, l)| format!("{l}\n"))
         .collect();
     std::fs::write(dir.join("INDEX.txt"), text).unwrap();
-    let o = kinectd(&[
-        "adjust",
-        dir.to_str().unwrap(),
-        "--config",
-        cfg.to_str().unwrap(),
-    ]);
+    let adjust = || {
+        kinectd(&[
+            "adjust",
+            dir.to_str().unwrap(),
+            "--config",
+            cfg.to_str().unwrap(),
+        ])
+    };
+    let o = adjust();
     assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
     assert!(
         stderr(&o).contains("lost by the record queue"),
@@ -441,12 +444,7 @@ fn lost_frames_and_a_session_killed_before_its_first_pose_are_still_finished() {
             .collect();
         std::fs::write(&path, header).unwrap();
     }
-    let o = kinectd(&[
-        "adjust",
-        dir.to_str().unwrap(),
-        "--config",
-        cfg.to_str().unwrap(),
-    ]);
+    let o = adjust();
     assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
     assert_eq!(poses(&dir.join("trajectory.tum")), FRAMES - 3);
 }
