@@ -24,9 +24,8 @@ fn driver(c: &mut Criterion) {
             b.iter(|| {
                 ticks = ticks.wrapping_add(2_000_000);
                 assembler.on_image(Stream::Video, &rgb, ticks);
-                let frame = assembler
-                    .on_image(Stream::Depth, &depth, ticks.wrapping_add(30_000))
-                    .expect("pairs");
+                assembler.on_image(Stream::Depth, &depth, ticks.wrapping_add(30_000));
+                let frame = assembler.next_frame().expect("pairs");
                 tx.try_send(frame).expect("room in the queue");
                 // The pipeline takes it and, eventually, lets its buffers go back to the pool.
                 drop(rx.try_recv());

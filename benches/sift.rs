@@ -33,13 +33,12 @@ fn image() -> (Plane, Option<PathBuf>) {
         );
     }
     eprintln!("benchmarking on a synthetic frame (real data absent)");
-    let frame = SyntheticSource::new(&SyntheticConfig::default())
+    let rgb = SyntheticSource::new(&SyntheticConfig::default())
         .expect("default config")
-        .render(10);
-    (
-        Plane::from_rgb(frame.rgb.width, frame.rgb.height, &frame.rgb.data),
-        None,
-    )
+        .render(10)
+        .rgb
+        .expect("the synthetic room has colour");
+    (Plane::from_rgb(rgb.width, rgb.height, &rgb.data), None)
 }
 
 fn sift(c: &mut Criterion) {

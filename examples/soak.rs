@@ -115,6 +115,7 @@ fn main() {
             frames: None,
             unpaired_rgb: 0,
             unpaired_depth: 0,
+            depth_only: 0,
             groundtruth: None,
             live: true,
             device_serial: Some("soak".into()),

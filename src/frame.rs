@@ -171,7 +171,8 @@ pub struct DepthImage {
     pub units: DepthUnits,
 }
 
-/// One RGB + depth pair.
+/// One RGB + depth pair, or a depth image alone (a depth-only frame: the
+/// colour stream had no image near it, see [`crate::source::pairing`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Frame {
     /// Position in the source, from 0, counting every frame the source produced.
@@ -181,10 +182,20 @@ pub struct Frame {
     /// Device clock of the depth and RGB images, where the source has one.
     pub depth_ticks: Option<DeviceTicks>,
     pub rgb_ticks: Option<DeviceTicks>,
-    /// Time of the RGB image (equal to `timestamp` when the source has one time).
+    /// Time of the RGB image (equal to `timestamp` when the source has one
+    /// time, or the frame has no RGB image).
     pub rgb_timestamp: Timestamp,
-    pub rgb: RgbImage,
+    /// `None` for a depth-only frame: registered by ICP alone, and left out
+    /// of the map, whose points are coloured.
+    pub rgb: Option<RgbImage>,
     pub depth: DepthImage,
+}
+
+impl Frame {
+    /// A frame without an RGB image.
+    pub fn is_depth_only(&self) -> bool {
+        self.rgb.is_none()
+    }
 }
 
 /// Frames are shared between the registration and recorder queues.

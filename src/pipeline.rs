@@ -422,6 +422,7 @@ pub fn run(
         };
     let mut weighting = WeightingTableBuilder::default();
     let (mut frames, mut registered, mut registration_ms) = (0usize, 0usize, 0.0f64);
+    let mut depth_only = 0usize;
     let mut write_error: Option<PipelineError> = None;
     let mut failed_in_a_row = 0;
     let keyframes = loop_closure.keyframe_rule();
@@ -467,6 +468,7 @@ pub fn run(
         weighting.offer(&r);
         frames += 1;
         registered += usize::from(r.method != Method::Failed);
+        depth_only += usize::from(r.depth_only);
         registration_ms += r.timings.total_ms;
         status.update(&Status {
             frames_in: counters.frames_in.load(Ordering::Relaxed),
@@ -567,6 +569,7 @@ pub fn run(
         },
         unpaired_rgb: info.unpaired_rgb,
         unpaired_depth: info.unpaired_depth,
+        depth_only,
         fallback_information_edges: substituted_information,
         // Filled in by `session::runner::finish`, which knows the post-session stage.
         phases_s: Default::default(),
@@ -767,11 +770,11 @@ mod tests {
                 depth_ticks: None,
                 rgb_ticks: None,
                 rgb_timestamp: crate::frame::Timestamp(i as f64),
-                rgb: crate::frame::RgbImage {
+                rgb: Some(crate::frame::RgbImage {
                     width: 1,
                     height: 1,
                     data: vec![0; 3].into(),
-                },
+                }),
                 depth: crate::frame::DepthImage {
                     width: 1,
                     height: 1,

@@ -411,7 +411,8 @@ pub fn find_loops(
         kf_station.len(),
         "keyframes",
     );
-    let (features, _) = map_indexed(
+    // A keyframe without features is unreadable (an error), or depth-only.
+    let (read, _) = map_indexed(
         kf_station.len(),
         threads,
         || Preparer::new(registration.clone(), calibration.clone()),
@@ -419,25 +420,27 @@ pub fn find_loops(
             bar.inc(1);
             let frame = kf_station[i].frame;
             if let Some(f) = cached.features.get(&frame) {
-                return Some(Arc::clone(f));
+                return Ok(Some(Arc::clone(f)));
             }
             match reader.read(frame) {
-                Ok(frame) => preparer
+                Ok(frame) => Ok(preparer
                     .features(&frame, &mut StageTimings::default())
-                    .map(Arc::new),
+                    .map(Arc::new)),
                 Err(e) => {
                     warn!("loop closure: keyframe {frame}: {e}");
-                    None
+                    Err(())
                 }
             }
         },
     );
+    let unreadable_keyframes = read.iter().filter(|f| f.is_err()).count();
+    let features: Vec<Option<Arc<FrameFeatures>>> =
+        read.into_iter().map(|f| f.ok().flatten()).collect();
     let reused = kf_station
         .iter()
         .filter(|s| cached.features.contains_key(&s.frame))
         .count();
     bar.finish();
-    let unreadable_keyframes = features.iter().filter(|f| f.is_none()).count();
     timings.features_ms = ms_since(t);
     // 2. The vocabulary and the bags of words.
     let t = Instant::now();

@@ -195,7 +195,11 @@ impl FrameSamples {
                 let sample = (d >= min_m && d <= max_m && d > 0.0)
                     .then(|| p.rays().point(i, d))
                     .filter(|q| q.x.is_finite())
-                    .and_then(|q| color_of(calibration, &frame.rgb, &[q.x, q.y, q.z], i as u32, w));
+                    // A depth-only frame has no colour to give a point.
+                    .and_then(|q| {
+                        let rgb = frame.rgb.as_ref()?;
+                        color_of(calibration, rgb, &[q.x, q.y, q.z], i as u32, w)
+                    });
                 let (d, c) = sample.map_or((0.0, [0; 3]), |c| (d, c));
                 z.push(d);
                 color.push(c);
@@ -932,6 +936,27 @@ mod tests {
         assert_eq!(bits(&single), bits(&one));
         // Isolated voxels go whichever block their neighbours are in.
         assert!(one.points(true).len() < one.points(false).len());
+    }
+
+    #[test]
+    fn a_depth_only_frame_gives_the_map_no_points() {
+        let cfg = crate::source::synthetic::SyntheticConfig {
+            width: 80,
+            height: 60,
+            frames: 1,
+            ..Default::default()
+        };
+        let src = crate::source::synthetic::SyntheticSource::new(&cfg).unwrap();
+        let calibration = crate::source::synthetic::synthetic_calibration();
+        let mut frame = src.render(0);
+        let config = MapConfig::default();
+        let with = |frame: &Frame| {
+            let s = FrameSamples::of(frame, &calibration, &config, &mut None);
+            s.z.iter().filter(|&&z| z > 0.0).count()
+        };
+        assert!(with(&frame) > 100, "a coloured frame gives points");
+        frame.rgb = None;
+        assert_eq!(with(&frame), 0);
     }
 
     #[test]

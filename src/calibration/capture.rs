@@ -28,7 +28,7 @@ use super::board::{find_corners, Grey};
 use super::views::write_png;
 use super::zhang::Board;
 use crate::calibration::RAW_DISPARITY_NO_DATA;
-use crate::frame::{DepthImage, Frame};
+use crate::frame::{DepthImage, RgbImage};
 use crate::source::acquisition::VideoMode;
 use crate::source::pnm;
 use crate::source::{FrameSource, SourceError};
@@ -122,8 +122,8 @@ impl Coverage {
     }
 }
 
-/// A frame and the board's corners in its video image.
-type Found = (Frame, Vec<Vector2<f64>>);
+/// A frame's depth and video images, and the board's corners in the video image.
+type Found = (DepthImage, RgbImage, Vec<Vector2<f64>>);
 
 /// The board found in `frame`'s video image, held still over
 /// `still_frames` frames of `source`, and that frame; `None` when the
@@ -150,7 +150,13 @@ fn still_board(
             return Ok(None);
         };
         seen += 1;
-        let grey = Grey::from_rgb(frame.rgb.width, frame.rgb.height, &frame.rgb.data);
+        // A depth-only frame (the video stream stalled) shows no board.
+        let Some(video) = frame.rgb else {
+            previous = None;
+            still = 0;
+            continue;
+        };
+        let grey = Grey::from_rgb(video.width, video.height, &video.data);
         let Ok(corners) = find_corners(&grey, &options.board) else {
             previous = None;
             still = 0;
@@ -162,7 +168,7 @@ fn still_board(
         };
         previous = Some(corners.clone());
         if still >= options.still_frames {
-            return Ok(Some((frame, corners)));
+            return Ok(Some((frame.depth, video, corners)));
         }
     }
     Ok(None)
@@ -258,7 +264,7 @@ pub fn capture_views(
             let mut source = opened(open, VideoMode::Rgb)?;
             still_board(source.as_mut(), options, None, stop)
         };
-        let (color_frame, color_corners) = match color {
+        let (color_depth, color_video, color_corners) = match color {
             Ok(Some(found)) => found,
             Ok(None) if stop.load(Ordering::Relaxed) => break,
             Ok(None) => {
@@ -303,7 +309,7 @@ pub fn capture_views(
                 break;
             }
         };
-        let Some((ir_frame, ir_corners)) = ir else {
+        let Some((ir_depth, ir_video, ir_corners)) = ir else {
             if stop.load(Ordering::Relaxed) {
                 break;
             }
@@ -317,7 +323,7 @@ pub fn capture_views(
             );
             continue;
         };
-        match depth_change(&color_frame.depth, &ir_frame.depth, &ir_corners) {
+        match depth_change(&color_depth, &ir_depth, &ir_corners) {
             Some(change) if change <= options.depth_change => {}
             Some(change) => {
                 discard(
@@ -334,13 +340,13 @@ pub fn capture_views(
             ),
         }
         let stem = format!("{:03}", summary.views);
-        save_png(&folders[0].join(format!("{stem}.png")), &color_frame, false)?;
-        save_png(&folders[1].join(format!("{stem}.png")), &ir_frame, true)?;
-        pnm::write_disparity_pgm(&folders[2].join(format!("{stem}.pgm")), &ir_frame.depth)?;
+        save_png(&folders[0].join(format!("{stem}.png")), &color_video, false)?;
+        save_png(&folders[1].join(format!("{stem}.png")), &ir_video, true)?;
+        pnm::write_disparity_pgm(&folders[2].join(format!("{stem}.pgm")), &ir_depth)?;
         let cov = coverage.get_or_insert_with(|| {
             [
-                Coverage::new(color_frame.rgb.width, color_frame.rgb.height),
-                Coverage::new(ir_frame.rgb.width, ir_frame.rgb.height),
+                Coverage::new(color_video.width, color_video.height),
+                Coverage::new(ir_video.width, ir_video.height),
             ]
         });
         cov[0].add(&color_corners);
@@ -359,15 +365,15 @@ pub fn capture_views(
     Ok(summary)
 }
 
-/// Writes a frame's video image as PNG: RGB, or (IR, kept as grey RGB by
-/// the driver) its first channel as 8-bit grey.
-fn save_png(path: &Path, frame: &Frame, grey: bool) -> Result<(), pnm::PnmError> {
-    let size = (frame.rgb.width, frame.rgb.height);
+/// Writes a video image as PNG: RGB, or (IR, kept as grey RGB by the
+/// driver) its first channel as 8-bit grey.
+fn save_png(path: &Path, video: &RgbImage, grey: bool) -> Result<(), pnm::PnmError> {
+    let size = (video.width, video.height);
     if grey {
-        let first: Vec<u8> = frame.rgb.data.chunks_exact(3).map(|p| p[0]).collect();
+        let first: Vec<u8> = video.data.chunks_exact(3).map(|p| p[0]).collect();
         write_png(path, &first, size, true)
     } else {
-        write_png(path, &frame.rgb.data, size, false)
+        write_png(path, &video.data, size, false)
     }
 }
 
@@ -379,6 +385,7 @@ mod tests {
     use super::super::testkit::BOARD;
     use super::super::views::{read_color, read_ir};
     use super::*;
+    use crate::frame::Frame;
     use crate::frame::{RgbImage, Timestamp};
     use crate::source::{SourceInfo, SourceKind};
 
@@ -429,7 +436,7 @@ mod tests {
                 depth_ticks: None,
                 rgb_ticks: None,
                 rgb_timestamp: Timestamp(scene.clock as f64 / 30.0),
-                rgb,
+                rgb: Some(rgb),
                 depth: view.disparity.clone(),
             }))
         }
@@ -452,6 +459,7 @@ mod tests {
                     frames: None,
                     unpaired_rgb: 0,
                     unpaired_depth: 0,
+                    depth_only: 0,
                     groundtruth: None,
                     live: true,
                     device_serial: None,

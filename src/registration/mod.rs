@@ -270,6 +270,8 @@ pub struct FrameRegistration {
     pub index: usize,
     pub timestamp: f64,
     pub method: Method,
+    /// The frame had no colour image: ICP alone registered it.
+    pub depth_only: bool,
     /// Chained pose (odometry), the depth camera in the first frame's frame.
     pub world_from_camera: Pose,
     /// The frame registered against, and the relative pose and its covariance.
@@ -389,7 +391,9 @@ impl Preparer {
     }
 
     /// SIFT features of the frame and the keypoints' 3D points (§2.2.1.1,
-    /// §2.2.1.4); `None` when the coarse step is off.
+    /// §2.2.1.4); `None` when the coarse step is off, or the frame is
+    /// depth-only (then registered by ICP alone, as with a reference
+    /// without features).
     pub fn features(&mut self, frame: &Frame, timings: &mut StageTimings) -> Option<FrameFeatures> {
         self.features_with(frame, timings, false)
     }
@@ -402,16 +406,14 @@ impl Preparer {
         timings: &mut StageTimings,
         hurry: bool,
     ) -> Option<FrameFeatures> {
-        if !self.config.coarse.enabled {
-            return None;
-        }
+        let rgb = frame.rgb.as_ref().filter(|_| self.config.coarse.enabled)?;
         let projector = projector_for(&mut self.projector, &self.calibration, &frame.depth);
         let range = (
             self.config.min_depth_m as f32,
             self.config.max_depth_m as f32,
         );
         let t = Instant::now();
-        let grey = Plane::from_rgb(frame.rgb.width, frame.rgb.height, &frame.rgb.data);
+        let grey = Plane::from_rgb(rgb.width, rgb.height, &rgb.data);
         let configured = &self.config.coarse.sift;
         let sift = if hurry && configured.first_octave < 1 {
             self.hurried.get_or_insert_with(|| {
@@ -426,7 +428,7 @@ impl Preparer {
         let features = sift.detect(&grey);
         timings.sift_ms = ms_since(t);
         let t = Instant::now();
-        let color_size = (frame.rgb.width, frame.rgb.height);
+        let color_size = (rgb.width, rgb.height);
         if !self
             .projection
             .as_ref()
@@ -649,6 +651,7 @@ impl Registrar {
             index: current.index,
             timestamp: t,
             method: Method::First,
+            depth_only: frame.is_depth_only(),
             world_from_camera: Pose::identity(),
             reference: None,
             ref_from_camera: None,

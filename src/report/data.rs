@@ -54,6 +54,8 @@ pub struct Frame {
     pub index: usize,
     pub timestamp: f64,
     pub method: String,
+    /// No colour image: registered by ICP alone, no points in the map.
+    pub depth_only: bool,
     pub coarse: Option<Coarse>,
     pub icp: Option<Icp>,
     pub failure: Option<Failure>,

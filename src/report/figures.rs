@@ -40,6 +40,7 @@ const LOOP: &str = PALETTE[5];
 const FAILED_BAND: &str = "#f4c7c3";
 const MISSING_BAND: &str = "#dddddd";
 const GAP_BAND: &str = "#9ec5e8";
+const DEPTH_ONLY_BAND: &str = "#fbe3b0";
 
 /// A stretch of frames the trajectory did not track.
 #[derive(Debug, Clone, PartialEq)]
@@ -61,6 +62,9 @@ pub enum StretchKind {
     /// sensor sent one stream without the other (its images are unpaired,
     /// not frames), or nothing.
     Gap,
+    /// Frames of depth alone (the colour stream stalled): ICP alone
+    /// registered them, and they give the map no points.
+    DepthOnly,
 }
 
 /// An interval between two frames longer than this, and than
@@ -119,6 +123,16 @@ pub fn stretches(frames: &[Frame]) -> Vec<Stretch> {
                 .map(|x| x.message.clone())
                 .unwrap_or_default();
             push(f.index, f.index, StretchKind::Failed, reason);
+        } else if f.depth_only {
+            push(
+                f.index,
+                f.index,
+                StretchKind::DepthOnly,
+                format!(
+                    "no colour image within {:.0} ms: registered by ICP alone, no points in the map",
+                    crate::source::pairing::DEPTH_ONLY_AFTER_S * 1e3
+                ),
+            );
         }
         previous = Some((f.index, f.timestamp));
     }
@@ -148,6 +162,7 @@ fn shade(chart: &mut Chart, stretches: &[Stretch]) {
             StretchKind::Missing | StretchKind::Gap => {
                 (MISSING_BAND, "band-missing", "no registration")
             }
+            StretchKind::DepthOnly => (DEPTH_ONLY_BAND, "band-depth-only", "depth only"),
         };
         let frames = if s.first == s.last {
             format!("frame {}", s.first)
@@ -175,6 +190,9 @@ fn shade(chart: &mut Chart, stretches: &[Stretch]) {
     }
     if stretches.iter().any(|s| s.kind == StretchKind::Gap) {
         chart.legend("no frame for a while", GAP_BAND, Mark::Block);
+    }
+    if stretches.iter().any(|s| s.kind == StretchKind::DepthOnly) {
+        chart.legend("depth only (no colour)", DEPTH_ONLY_BAND, Mark::Block);
     }
 }
 
@@ -1055,6 +1073,16 @@ mod tests {
             .enumerate()
             .for_each(|(k, f)| f.timestamp = k as f64 / 30.0);
         assert!(stretches(&timed).is_empty());
+        // Depth-only frames in a row are one stretch.
+        for f in &mut timed[2..5] {
+            f.depth_only = true;
+        }
+        let d = stretches(&timed);
+        assert_eq!(d.len(), 1, "{d:?}");
+        assert_eq!(
+            (d[0].first, d[0].last, d[0].kind),
+            (2, 4, StretchKind::DepthOnly)
+        );
         assert_eq!(
             (s[0].first, s[0].last, s[0].kind),
             (2, 3, StretchKind::Failed)

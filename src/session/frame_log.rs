@@ -203,6 +203,7 @@ mod tests {
             index,
             timestamp: t,
             method: Method::Coarse,
+            depth_only: false,
             reference: index.checked_sub(1),
             points: 1000 + index,
             centroids: 10,

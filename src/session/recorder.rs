@@ -225,8 +225,11 @@ impl FakenectWriter {
     }
 
     /// Writes one frame: its depth PGM and RGB PPM, then their INDEX lines.
+    /// A depth-only frame is its depth PGM alone, which replay reads back
+    /// as one (no RGB image near it: [`crate::source::pairing::frames`]).
     pub fn write(&mut self, frame: &Frame) -> Result<(), RecorderError> {
-        let bytes = 2 * frame.depth.data.len() + frame.rgb.data.len() + 128;
+        let rgb_bytes = frame.rgb.as_ref().map_or(0, |rgb| rgb.data.len());
+        let bytes = 2 * frame.depth.data.len() + rgb_bytes + 128;
         self.check_reserve(bytes as u64)?;
         self.write_frame(frame).map_err(|e| self.failed(e))?;
         self.frames += 1;
@@ -237,10 +240,16 @@ impl FakenectWriter {
         let depth_ticks = frame.depth_ticks.map_or(0, |t| t.0);
         let rgb_ticks = frame.rgb_ticks.map_or(0, |t| t.0);
         let depth_name = entry_file_name(EntryKind::Depth, frame.timestamp.0, depth_ticks);
-        let rgb_name = entry_file_name(EntryKind::Rgb, frame.rgb_timestamp.0, rgb_ticks);
         let sync_images = self.policy.fsync != Fsync::None;
         pnm::write_disparity_pgm_with(&self.dir.join(&depth_name), &frame.depth, sync_images)?;
-        pnm::write_ppm_with(&self.dir.join(&rgb_name), &frame.rgb, sync_images)?;
+        let rgb_name = match &frame.rgb {
+            Some(rgb) => {
+                let name = entry_file_name(EntryKind::Rgb, frame.rgb_timestamp.0, rgb_ticks);
+                pnm::write_ppm_with(&self.dir.join(&name), rgb, sync_images)?;
+                Some(name)
+            }
+            None => None,
+        };
         let sync_now = match self.policy.fsync {
             Fsync::Frame => true,
             Fsync::Interval => self.last_sync.elapsed() >= self.policy.interval,
@@ -251,13 +260,15 @@ impl FakenectWriter {
             // The renames before the lines that name them.
             self.dir_handle.sync_all().map_err(io(&self.dir))?;
         }
-        let (first, second) = if frame.rgb_timestamp.0 < frame.timestamp.0 {
-            (&rgb_name, &depth_name)
-        } else {
-            (&depth_name, &rgb_name)
-        };
-        // One write: the frame's two lines reach the file together.
-        writeln!(self.index, "{first}\n{second}").map_err(io(index))?;
+        // One write: the frame's lines reach the file together.
+        match rgb_name {
+            Some(rgb_name) if frame.rgb_timestamp.0 < frame.timestamp.0 => {
+                writeln!(self.index, "{rgb_name}\n{depth_name}")
+            }
+            Some(rgb_name) => writeln!(self.index, "{depth_name}\n{rgb_name}"),
+            None => writeln!(self.index, "{depth_name}"),
+        }
+        .map_err(io(index))?;
         self.index.flush().map_err(io(index))?;
         if sync_now {
             self.index.get_ref().sync_data().map_err(io(index))?;
@@ -324,5 +335,45 @@ mod tests {
             .path()
             .extension()
             .is_some_and(|x| x == "part")));
+    }
+
+    #[test]
+    fn a_depth_only_frame_is_recorded_alone_and_replays_as_one() {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = SyntheticConfig {
+            width: 64,
+            height: 48,
+            frames: 10,
+            ..SyntheticConfig::default()
+        };
+        let mut src = SyntheticSource::new(&cfg).unwrap();
+        let mut w = FakenectWriter::create(dir.path()).unwrap();
+        let mut written = Vec::new();
+        // Colour missing for frames 3..=7, as live pairing gives it: 3, 4,
+        // 6 and 7 are within 90 ms of a colour image (dropped), 5 is not.
+        while let Some(mut f) = src.next_frame().unwrap() {
+            if (3..=7).contains(&f.index) {
+                if f.index != 5 {
+                    continue;
+                }
+                f.rgb = None;
+                f.rgb_ticks = None;
+                f.rgb_timestamp = f.timestamp;
+            }
+            w.write(&f).unwrap();
+            written.push(f);
+        }
+        assert_eq!(w.finish().unwrap(), 6);
+        let index = std::fs::read_to_string(dir.path().join(INDEX_FILE)).unwrap();
+        assert_eq!(index.lines().count(), 11, "{index}");
+        let mut replay = FakenectSource::open(dir.path(), SourceKind::Fakenect, 0.02).unwrap();
+        assert_eq!(replay.info().depth_only, 1);
+        assert_eq!(replay.info().unpaired_depth, 0);
+        for orig in &written {
+            let f = replay.next_frame().unwrap().unwrap();
+            assert_eq!((&f.depth, &f.rgb), (&orig.depth, &orig.rgb));
+            assert!((f.timestamp.0 - orig.timestamp.0).abs() < 1e-6);
+        }
+        assert!(replay.next_frame().unwrap().is_none());
     }
 }

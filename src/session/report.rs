@@ -17,6 +17,11 @@ pub struct FrameReport {
     pub index: usize,
     pub timestamp: f64,
     pub method: Method,
+    /// No colour image came with the depth image (the colour stream
+    /// stalled): ICP alone registered the frame, and it gives the map no
+    /// points. Absent when false.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub depth_only: bool,
     /// The frame this one was registered against.
     pub reference: Option<usize>,
     pub points: usize,
@@ -56,6 +61,7 @@ impl FrameReport {
             index: r.index,
             timestamp: r.timestamp,
             method: r.method,
+            depth_only: r.depth_only,
             reference: r.reference,
             points: r.points,
             centroids: r.centroids,
@@ -119,6 +125,9 @@ pub struct Totals {
     pub drops: Drops,
     pub unpaired_rgb: usize,
     pub unpaired_depth: usize,
+    /// Registered frames of a depth image alone, far from every colour
+    /// image (`source::pairing::DEPTH_ONLY_AFTER_S`).
+    pub depth_only: usize,
     /// Odometry edges whose covariance could not be inverted; graph.g2o gives
     /// them a weak fallback information (1 cm, 1°).
     pub fallback_information_edges: usize,

@@ -6,13 +6,15 @@
 //!
 //! RGB and depth are paired by time (see [`super::pairing`]): by the device
 //! clock when the recording carries one (unwrapped across the 32-bit wrap),
-//! by host time otherwise (converted datasets write 0 ticks).
+//! by host time otherwise (converted datasets write 0 ticks). A depth image
+//! far from every RGB image is a depth-only frame ([`super::pairing::frames`]):
+//! kinectd records one as a lone `d-` file.
 
 use std::path::{Path, PathBuf};
 
 use tracing::warn;
 
-use super::pairing::{associate, unwrap_ticks};
+use super::pairing::{unwrap_ticks, DEPTH_ONLY_AFTER_S};
 use super::pnm::{self, ByteOrder};
 use super::{FrameSource, SourceError, SourceInfo, SourceKind};
 use crate::frame::{DeviceTicks, Frame, Timestamp};
@@ -146,8 +148,9 @@ pub fn parse_index_bytes(bytes: &[u8], dir: &Path) -> Result<Vec<IndexEntry>, So
 pub struct FakenectSource {
     dir: PathBuf,
     info: SourceInfo,
-    /// Paired (depth, rgb) entries in depth-time order.
-    pairs: Vec<(IndexEntry, IndexEntry)>,
+    /// The frames' (depth, rgb) entries in depth-time order; no RGB entry
+    /// for a depth-only frame.
+    pairs: Vec<(IndexEntry, Option<IndexEntry>)>,
     next: usize,
     warned_big_endian: std::sync::atomic::AtomicBool,
 }
@@ -192,28 +195,34 @@ impl FakenectSource {
         rgb.sort_by(|a, b| a.0.total_cmp(&b.0));
         let dt: Vec<f64> = depth.iter().map(|d| d.0).collect();
         let rt: Vec<f64> = rgb.iter().map(|r| r.0).collect();
-        let pairs: Vec<(IndexEntry, IndexEntry)> = associate(&dt, &rt, tolerance_s)
-            .into_iter()
-            .map(|(d, r)| (depth[d].1.clone(), rgb[r].1.clone()))
-            .collect();
+        let pairs: Vec<(IndexEntry, Option<IndexEntry>)> =
+            super::pairing::frames(&dt, &rt, tolerance_s)
+                .into_iter()
+                .map(|(d, r)| (depth[d].1.clone(), r.map(|r| rgb[r].1.clone())))
+                .collect();
         if pairs.is_empty() {
             return Err(SourceError::NotARecording {
                 path: dir.to_owned(),
                 reason: format!(
-                    "{INDEX_FILE} lists {} depth and {} RGB images, and no depth image has an RGB image within {:.0} ms of it",
+                    "{INDEX_FILE} lists {} depth and {} RGB images, and no depth image has an \
+                     RGB image within {:.0} ms of it (nor is one {:.0} ms from every RGB image, \
+                     which would make it a depth-only frame)",
                     depth.len(),
                     rgb.len(),
-                    tolerance_s * 1e3
+                    tolerance_s * 1e3,
+                    DEPTH_ONLY_AFTER_S * 1e3
                 ),
             });
         }
+        let paired = pairs.iter().filter(|p| p.1.is_some()).count();
         let groundtruth = Some(dir.join("groundtruth.txt")).filter(|p| p.is_file());
         let info = SourceInfo {
             kind,
             path: Some(dir.to_owned()),
             frames: Some(pairs.len()),
-            unpaired_rgb: rgb.len() - pairs.len(),
+            unpaired_rgb: rgb.len() - paired,
             unpaired_depth: depth.len() - pairs.len(),
+            depth_only: pairs.len() - paired,
             groundtruth,
             live: false,
             device_serial: None,
@@ -238,13 +247,16 @@ impl FakenectSource {
         {
             warn!(file = %d.file, "depth PGM samples are big-endian (fakenect writes little-endian); reading them as big-endian");
         }
-        let rgb = pnm::read_ppm(&self.dir.join(&r.file)).map_err(|e| e.to_string())?;
+        let rgb = match r {
+            Some(r) => Some(pnm::read_ppm(&self.dir.join(&r.file)).map_err(|e| e.to_string())?),
+            None => None,
+        };
         Ok(Frame {
             index,
             timestamp: Timestamp(d.host_time_s),
             depth_ticks: Some(DeviceTicks(d.ticks)),
-            rgb_ticks: Some(DeviceTicks(r.ticks)),
-            rgb_timestamp: Timestamp(r.host_time_s),
+            rgb_ticks: r.as_ref().map(|r| DeviceTicks(r.ticks)),
+            rgb_timestamp: Timestamp(r.as_ref().map_or(d.host_time_s, |r| r.host_time_s)),
             rgb,
             depth,
         })

@@ -60,6 +60,9 @@ pub struct SourceInfo {
     /// RGB and depth images the time association left without a partner.
     pub unpaired_rgb: usize,
     pub unpaired_depth: usize,
+    /// Frames of a depth image alone, far from every RGB image
+    /// ([`pairing::DEPTH_ONLY_AFTER_S`]); counted in `frames`.
+    pub depth_only: usize,
     /// A ground-truth trajectory that comes with the input.
     pub groundtruth: Option<PathBuf>,
     /// A live sensor: frames cannot wait, so queues drop rather than block.

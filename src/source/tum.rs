@@ -3,11 +3,12 @@
 //! depth images 16-bit PNG with value = depth_m × 5000 (0 = no data), already
 //! registered to the colour camera. An optional `groundtruth.txt` holds the
 //! true trajectory. RGB and depth are associated by nearest timestamp within
-//! the tolerance (20 ms, as the benchmark's `associate.py`).
+//! the tolerance (20 ms, as the benchmark's `associate.py`); a depth image
+//! far from every RGB image is a depth-only frame ([`super::pairing::frames`]).
 
 use std::path::{Path, PathBuf};
 
-use super::pairing::associate;
+use super::pairing::DEPTH_ONLY_AFTER_S;
 use super::{FrameSource, SourceError, SourceInfo, SourceKind};
 use crate::frame::{DepthImage, DepthUnits, Frame, RgbImage, Timestamp};
 
@@ -56,12 +57,15 @@ pub fn parse_list_bytes(bytes: &[u8], path: &Path) -> Result<Vec<(f64, String)>,
     Ok(out)
 }
 
+/// A list entry: time and file name.
+type Listed = (f64, String);
+
 pub struct TumSource {
     dir: PathBuf,
     info: SourceInfo,
     depth_per_metre: f64,
-    /// (depth time, depth file, rgb time, rgb file)
-    pairs: Vec<(f64, String, f64, String)>,
+    /// (depth time, depth file, rgb time and file; none for a depth-only frame)
+    pairs: Vec<(f64, String, Option<Listed>)>,
     next: usize,
 }
 
@@ -71,24 +75,30 @@ impl TumSource {
         let rgb = parse_list(&dir.join(RGB_LIST))?;
         let dt: Vec<f64> = depth.iter().map(|d| d.0).collect();
         let rt: Vec<f64> = rgb.iter().map(|r| r.0).collect();
-        let pairs: Vec<_> = associate(&dt, &rt, tolerance_s)
+        let pairs: Vec<_> = super::pairing::frames(&dt, &rt, tolerance_s)
             .into_iter()
-            .map(|(d, r)| (depth[d].0, depth[d].1.clone(), rgb[r].0, rgb[r].1.clone()))
+            .map(|(d, r)| (depth[d].0, depth[d].1.clone(), r.map(|r| rgb[r].clone())))
             .collect();
+        let paired = pairs.iter().filter(|p| p.2.is_some()).count();
         if pairs.is_empty() {
             return Err(SourceError::NotARecording {
                 path: dir.to_owned(),
                 reason: format!(
-                    "{DEPTH_LIST} lists {} and {RGB_LIST} {} images, and no pair is within {:.0} ms",
+                    "{DEPTH_LIST} lists {} and {RGB_LIST} {} images, and no pair is within {:.0} ms \
+                     (nor is a depth image {:.0} ms from every RGB image, which would make it a \
+                     depth-only frame)",
                     depth.len(),
                     rgb.len(),
-                    tolerance_s * 1e3
+                    tolerance_s * 1e3,
+                    DEPTH_ONLY_AFTER_S * 1e3
                 ),
             });
         }
         // Check the first pair's files now, so a folder with the wrong paths
         // fails before processing starts; later missing files are bad frames.
-        for (list, name) in [(DEPTH_LIST, &pairs[0].1), (RGB_LIST, &pairs[0].3)] {
+        let first_rgb = pairs.iter().find_map(|p| p.2.as_ref().map(|r| &r.1));
+        for (list, name) in [(DEPTH_LIST, Some(&pairs[0].1)), (RGB_LIST, first_rgb)] {
+            let Some(name) = name else { continue };
             if !dir.join(name).is_file() {
                 return Err(SourceError::NotARecording {
                     path: dir.to_owned(),
@@ -101,8 +111,9 @@ impl TumSource {
             kind: SourceKind::Tum,
             path: Some(dir.to_owned()),
             frames: Some(pairs.len()),
-            unpaired_rgb: rgb.len() - pairs.len(),
+            unpaired_rgb: rgb.len() - paired,
             unpaired_depth: depth.len() - pairs.len(),
+            depth_only: pairs.len() - paired,
             groundtruth,
             live: false,
             device_serial: None,
@@ -119,18 +130,21 @@ impl TumSource {
     fn read(
         dir: &Path,
         depth_per_metre: f64,
-        pairs: &[(f64, String, f64, String)],
+        pairs: &[(f64, String, Option<Listed>)],
         index: usize,
     ) -> Result<Frame, String> {
-        let (dt, dname, rt, rname) = &pairs[index];
+        let (dt, dname, r) = &pairs[index];
         let depth = read_depth_png(&dir.join(dname), depth_per_metre)?;
-        let rgb = read_rgb_image(&dir.join(rname))?;
+        let rgb = match r {
+            Some((_, rname)) => Some(read_rgb_image(&dir.join(rname))?),
+            None => None,
+        };
         Ok(Frame {
             index,
             timestamp: Timestamp(*dt),
             depth_ticks: None,
             rgb_ticks: None,
-            rgb_timestamp: Timestamp(*rt),
+            rgb_timestamp: Timestamp(r.as_ref().map_or(*dt, |r| r.0)),
             rgb,
             depth,
         })
@@ -261,7 +275,7 @@ mod tests {
         let mut src = TumSource::open(dir.path(), 0.02, TUM_DEPTH_PER_METRE).unwrap();
         let f = src.next_frame().unwrap().unwrap();
         assert_eq!(f.depth.data[1], 5001);
-        assert_eq!(f.rgb.pixel(1, 2), [1, 2, 7]);
+        assert_eq!(f.rgb.expect("paired").pixel(1, 2), [1, 2, 7]);
         assert!((f.rgb_timestamp.0 - f.timestamp.0 - 0.005).abs() < 1e-9);
         assert_eq!(f.depth.units, DepthUnits::Scaled { per_metre: 5000.0 });
         assert!(src.next_frame().unwrap().is_some());

@@ -138,9 +138,7 @@ fn capture_records_every_frame_and_ends_as_a_lost_device() {
             .unwrap()
             .expect("as many frames as the original");
         assert!(
-            f.depth.data == g.depth.data
-                && f.rgb.data == g.rgb.data
-                && f.depth_ticks == g.depth_ticks,
+            f.depth.data == g.depth.data && f.rgb == g.rgb && f.depth_ticks == g.depth_ticks,
             "frame {n}"
         );
         n += 1;
@@ -304,6 +302,35 @@ fn default_rate_keeps_25_of_every_30_frames_and_limits_stop_cleanly() {
     );
     assert_eq!(o.status.code(), Some(73), "{}", stderr(&o));
     assert_eq!(images(&b, 'd').len(), 10);
+}
+
+#[test]
+fn live_pairing_makes_the_depth_only_frames_replay_makes() {
+    // The hostile test's recording: a second of colour images removed.
+    let rec = super::synthetic_recording(70, 7);
+    super::hostile::remove_rgb(rec.path(), super::hostile::NO_RGB);
+    let work = tempfile::tempdir().unwrap();
+    let cfg = config(work.path(), "[acquisition]\ntarget_fps = 30.0\n");
+    let a = work.path().join("a");
+    let o = capture(rec.path(), &a, &cfg, &["--no-register"]);
+    assert_eq!(o.status.code(), Some(75), "{}", stderr(&o));
+    // Live, the depth images far from every colour image became frames:
+    // recorded alone, the same ones replay makes of the original.
+    let depth_only = super::hostile::DEPTH_ONLY.count();
+    let paired = 70 - super::hostile::NO_RGB.len();
+    assert_eq!(images(&a, 'r').len(), paired);
+    assert_eq!(images(&a, 'd').len(), paired + depth_only);
+    let original = kinectd::source::replay::open(rec.path(), &Default::default()).unwrap();
+    assert_eq!(original.info().depth_only, depth_only);
+    let captured = kinectd::source::replay::open(&a, &Default::default()).unwrap();
+    assert_eq!(captured.info().depth_only, depth_only);
+    assert_eq!(captured.info().unpaired_depth, 0);
+    let frames = |mut s: Box<dyn FrameSource>| {
+        std::iter::from_fn(move || s.next_frame().unwrap())
+            .map(|f| (f.depth.data.to_vec(), f.rgb.map(|r| r.data.to_vec())))
+            .collect::<Vec<_>>()
+    };
+    assert!(frames(captured) == frames(original), "the same frames");
 }
 
 #[test]

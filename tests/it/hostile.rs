@@ -10,6 +10,7 @@
 //! - the sensor covered for ten seconds (no depth, black colour) while it
 //!   does not move.
 
+use std::path::Path;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
@@ -61,20 +62,21 @@ fn stream(walk: &SyntheticSource) -> Vec<(Frame, Kind, usize)> {
     let mut t = 1_700_000_000.0;
     let push = |out: &mut Vec<(Frame, Kind, usize)>, k: usize, kind: Kind, t: f64| {
         let mut f = walk.render(k);
+        let rgb = f.rgb.as_mut().expect("the synthetic room has colour");
         match kind {
             Kind::NoDepth => f
                 .depth
                 .data
                 .iter_mut()
                 .for_each(|d| *d = RAW_DISPARITY_NO_DATA),
-            Kind::Black => f.rgb.data.iter_mut().for_each(|c| *c = 0),
-            Kind::Saturated => f.rgb.data.iter_mut().for_each(|c| *c = 255),
+            Kind::Black => rgb.data.iter_mut().for_each(|c| *c = 0),
+            Kind::Saturated => rgb.data.iter_mut().for_each(|c| *c = 255),
             Kind::Covered => {
                 f.depth
                     .data
                     .iter_mut()
                     .for_each(|d| *d = RAW_DISPARITY_NO_DATA);
-                f.rgb.data.iter_mut().for_each(|c| *c = 0);
+                rgb.data.iter_mut().for_each(|c| *c = 0);
             }
             _ => {}
         }
@@ -174,6 +176,7 @@ fn hostile_streams_are_flagged_and_the_trajectory_survives_them() {
             frames: Some(n),
             unpaired_rgb: 0,
             unpaired_depth: 0,
+            depth_only: 0,
             groundtruth: None,
             live: false,
             device_serial: None,
@@ -336,18 +339,15 @@ fn hostile_streams_are_flagged_and_the_trajectory_survives_them() {
 /// stalled): those depth images are unpaired, counted, not frames; the
 /// report shows the gap; the frame after it registers against the last one
 /// before, with the motion between them right.
-#[test]
-fn a_second_without_rgb_is_counted_shown_and_tracked_across() {
-    const FRAMES: usize = 70;
-    const SEED: u64 = 7;
-    let recording = super::synthetic_recording(FRAMES, SEED);
-    let index_path = recording.path().join("INDEX.txt");
+/// Removes the colour images `missing` (by position) from the synthetic
+/// recording in `dir`: their files and their INDEX.txt lines.
+pub(super) fn remove_rgb(dir: &Path, missing: std::ops::Range<usize>) {
+    let index_path = dir.join("INDEX.txt");
     let index = std::fs::read_to_string(&index_path).unwrap();
     let rgb: Vec<&str> = index.lines().filter(|l| l.starts_with("r-")).collect();
-    assert_eq!(rgb.len(), FRAMES);
-    let missing: Vec<&str> = rgb[25..55].to_vec();
+    let missing: Vec<&str> = rgb[missing].to_vec();
     for name in &missing {
-        std::fs::remove_file(recording.path().join(name)).unwrap();
+        std::fs::remove_file(dir.join(name)).unwrap();
     }
     let kept: String = index
         .lines()
@@ -355,6 +355,23 @@ fn a_second_without_rgb_is_counted_shown_and_tracked_across() {
         .map(|l| format!("{l}\n"))
         .collect();
     std::fs::write(&index_path, kept).unwrap();
+}
+
+/// The synthetic walk's frames (30 Hz) whose colour images
+/// [`a_second_without_rgb_becomes_depth_only_frames_tracked_by_icp`] removes,
+/// and, of their depth images, those more than 90 ms from every colour
+/// image left: frames of their own.
+pub(super) const NO_RGB: std::ops::Range<usize> = 25..55;
+pub(super) const DEPTH_ONLY: std::ops::RangeInclusive<usize> = 27..=52;
+
+#[test]
+fn a_second_without_rgb_becomes_depth_only_frames_tracked_by_icp() {
+    const FRAMES: usize = 70;
+    const SEED: u64 = 7;
+    let recording = super::synthetic_recording(FRAMES, SEED);
+    remove_rgb(recording.path(), NO_RGB);
+    let depth_only = DEPTH_ONLY.count();
+    let frames_n = FRAMES - NO_RGB.len() + depth_only;
 
     let out = tempfile::tempdir().unwrap();
     let o = super::kinectd(&[
@@ -368,23 +385,38 @@ fn a_second_without_rgb_is_counted_shown_and_tracked_across() {
         serde_json::from_str(&std::fs::read_to_string(out.path().join("report.json")).unwrap())
             .unwrap();
     let totals = &report["totals"];
-    assert_eq!(totals["unpaired_depth"], 30, "{totals}");
-    assert_eq!(totals["unpaired_rgb"], 0, "{totals}");
-    let frames = report["frames"].as_array().unwrap();
-    assert_eq!(frames.len(), FRAMES - 30);
+    // The two depth images at either end of the run are within 90 ms of a
+    // colour image: dropped, as before.
     assert_eq!(
-        super::poses(&out.path().join("trajectory.tum")),
-        FRAMES - 30
+        totals["unpaired_depth"],
+        NO_RGB.len() - depth_only,
+        "{totals}"
     );
-    // Frame 25 is the first after the gap (a second later); it registers.
-    let after = &frames[25];
-    assert_ne!(after["method"], "failed", "{after}");
+    assert_eq!(totals["unpaired_rgb"], 0, "{totals}");
+    assert_eq!(totals["depth_only"], depth_only, "{totals}");
+    let frames = report["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), frames_n);
+    assert_eq!(super::poses(&out.path().join("trajectory.tum")), frames_n);
+    // Frames 25..=50 are the depth images 27..=52: flagged, registered by
+    // ICP alone, none failed.
+    let first = NO_RGB.start;
+    let last = first + depth_only - 1;
+    for (k, f) in frames.iter().enumerate() {
+        let alone = (first..=last).contains(&k);
+        assert_eq!(f["depth_only"].as_bool().unwrap_or(false), alone, "{f}");
+        if alone {
+            assert_eq!(f["method"], "icp", "{f}");
+            assert!(f["coarse"].is_null(), "{f}");
+        }
+    }
+    assert_ne!(frames[last + 1]["method"], "failed", "{}", frames[last + 1]);
     let html = std::fs::read_to_string(out.path().join("report.html")).unwrap();
     assert!(
-        html.contains("between frames 24 and 25: 1.0 s without a frame"),
-        "the gap is shown in report.html"
+        html.contains(&format!("frames {first}–{last}: depth only")),
+        "the depth-only stretch is shown in report.html"
     );
-    // Its motion since the last frame before the gap is the true one.
+    // Each pose through the run and past it, relative to the last frame
+    // before it, is the true motion, to within what ICP alone drifts.
     let walk = kinectd::source::synthetic::SyntheticSource::new(
         &kinectd::source::synthetic::SyntheticConfig {
             frames: FRAMES,
@@ -402,16 +434,29 @@ fn a_second_without_rgb_is_counted_shown_and_tracked_across() {
             .map(|p| p.pose)
             .unwrap()
     };
-    let (before_t, after_t) = (
-        frames[24]["timestamp"].as_f64().unwrap(),
-        frames[25]["timestamp"].as_f64().unwrap(),
+    let t = |k: usize| frames[k]["timestamp"].as_f64().unwrap();
+    let before_t = t(first - 1);
+    let mut worst = (0.0f64, 0);
+    for k in first..=last + 1 {
+        let seen = at(&odometry, before_t).inverse() * at(&odometry, t(k));
+        let true_motion = at(&truth, before_t).inverse() * at(&truth, t(k));
+        let e = distance(&seen, &true_motion);
+        if e > worst.0 {
+            worst = (e, k);
+        }
+    }
+    let across = at(&truth, before_t).inverse() * at(&truth, t(last + 1));
+    eprintln!(
+        "depth-only run: worst error {:.4} m at frame {} (true motion across {:.3} m)",
+        worst.0,
+        worst.1,
+        across.translation.vector.norm()
     );
-    let seen = at(&odometry, before_t).inverse() * at(&odometry, after_t);
-    let true_motion = at(&truth, before_t).inverse() * at(&truth, after_t);
-    let e = distance(&seen, &true_motion);
     assert!(
-        true_motion.translation.vector.norm() > 0.1 && e < 0.02,
-        "motion across the gap off by {e:.3} m (true {:.3} m)",
-        true_motion.translation.vector.norm()
+        across.translation.vector.norm() > 0.1 && worst.0 < 0.02,
+        "the motion through the run is off by {:.3} m at frame {} (true {:.3} m across)",
+        worst.0,
+        worst.1,
+        across.translation.vector.norm()
     );
 }

@@ -22,7 +22,7 @@ use serde::Serialize;
 use tracing::{error, info, warn};
 
 use super::ffi::{Context, FrameMode, FreenectError, Led, Stream, Subdevices, VideoFormat};
-use super::pairing::{Pairer, PairingCounts, Pending};
+use super::pairing::{Paired, Pairer, PairingCounts, Pending};
 use crate::frame::{
     Buffer, BufferPool, DepthImage, DepthUnits, DeviceTicks, Frame, RgbImage, Timestamp,
 };
@@ -120,6 +120,7 @@ impl FreenectSource {
             frames: None,
             unpaired_rgb: 0,
             unpaired_depth: 0,
+            depth_only: 0,
             groundtruth: None,
             live: true,
             device_serial: Some(device.serial.clone()),
@@ -217,7 +218,8 @@ pub fn usb_permission_problem() -> Option<PathBuf> {
 }
 
 /// Per-image work inside the libfreenect callback: copy the image into a
-/// pooled buffer, pair it, and return the frame it completes, if kept.
+/// pooled buffer and pair it ([`Self::on_image`]); then the frames it
+/// completes, if kept ([`Self::next_frame`]).
 pub struct Assembler {
     pairer: Pairer<Buffer<u16>, Buffer<u8>>,
     depth_pool: Arc<BufferPool<u16>>,
@@ -260,15 +262,15 @@ impl Assembler {
     /// One image from libfreenect: `bytes` as delivered (11-bit depth as
     /// host-order u16; RGB 3 bytes or IR 1 byte per pixel), `ticks` its
     /// device timestamp.
-    pub fn on_image(&mut self, stream: Stream, bytes: &[u8], ticks: u32) -> Option<Frame> {
+    pub fn on_image(&mut self, stream: Stream, bytes: &[u8], ticks: u32) {
         let host_time_s = now_s();
         let ticks = DeviceTicks(ticks);
-        let paired = match stream {
+        match stream {
             Stream::Depth => {
                 let (mut buf, reused) = self.depth_pool.take();
                 if bytes.len() != 2 * buf.len() {
                     self.stats.bad_images += 1;
-                    return None;
+                    return;
                 }
                 self.stats.buffer_allocations += u64::from(!reused);
                 for (d, c) in buf.iter_mut().zip(bytes.chunks_exact(2)) {
@@ -278,7 +280,7 @@ impl Assembler {
                     ticks,
                     host_time_s,
                     image: buf,
-                })
+                });
             }
             Stream::Video => {
                 let (mut buf, reused) = self.video_pool.take();
@@ -288,7 +290,7 @@ impl Assembler {
                 };
                 if bytes.len() != expected {
                     self.stats.bad_images += 1;
-                    return None;
+                    return;
                 }
                 self.stats.buffer_allocations += u64::from(!reused);
                 match self.video {
@@ -304,22 +306,26 @@ impl Assembler {
                     ticks,
                     host_time_s,
                     image: buf,
-                })
+                });
             }
-        };
+        }
         self.stats.pairing = self.pairer.counts;
-        let (d, v) = paired?;
+    }
+
+    /// The next frame the images so far completed and kept, oldest first.
+    pub fn next_frame(&mut self) -> Option<Frame> {
+        let Paired { depth: d, video } = self.pairer.pop()?;
         let frame = Frame {
             index: self.next_index,
             timestamp: Timestamp(d.host_time_s),
             depth_ticks: Some(d.ticks),
-            rgb_ticks: Some(v.ticks),
-            rgb_timestamp: Timestamp(v.host_time_s),
-            rgb: RgbImage {
+            rgb_ticks: video.as_ref().map(|v| v.ticks),
+            rgb_timestamp: Timestamp(video.as_ref().map_or(d.host_time_s, |v| v.host_time_s)),
+            rgb: video.map(|v| RgbImage {
                 width: self.video_size.0,
                 height: self.video_size.1,
                 data: v.image,
-            },
+            }),
             depth: DepthImage {
                 width: self.depth_size.0,
                 height: self.depth_size.1,
@@ -343,7 +349,8 @@ struct Collector {
 impl Collector {
     fn on_image(&mut self, stream: Stream, bytes: &[u8], ticks: u32) {
         self.last_image = Instant::now();
-        if let Some(frame) = self.assembler.on_image(stream, bytes, ticks) {
+        self.assembler.on_image(stream, bytes, ticks);
+        while let Some(frame) = self.assembler.next_frame() {
             let index = frame.index;
             match self.tx.try_send(Event::Frame(frame)) {
                 Ok(()) => {}
@@ -587,6 +594,12 @@ pub fn factory_data(index: usize) -> Result<(String, super::ffi::FactoryData), D
 mod tests {
     use super::*;
 
+    /// One image in; the frame it completes, if any.
+    fn push(a: &mut Assembler, stream: Stream, bytes: &[u8], ticks: u32) -> Option<Frame> {
+        a.on_image(stream, bytes, ticks);
+        a.next_frame()
+    }
+
     fn depth_bytes(v: u16) -> Vec<u8> {
         std::iter::repeat_n(v.to_le_bytes(), 640 * 480)
             .flatten()
@@ -604,16 +617,12 @@ mod tests {
         let mut frames = Vec::new();
         for k in 0..10u32 {
             let t = k.wrapping_mul(2_000_000).wrapping_sub(5_000_000); // wraps at k = 3
-            assert!(a.on_image(Stream::Video, &rgb, t).is_none());
-            let f = a
-                .on_image(
-                    Stream::Depth,
-                    &depth_bytes(700 + k as u16),
-                    t.wrapping_add(30_000),
-                )
+            assert!(push(&mut a, Stream::Video, &rgb, t).is_none());
+            let depth = depth_bytes(700 + k as u16);
+            let f = push(&mut a, Stream::Depth, &depth, t.wrapping_add(30_000))
                 .expect("paired within 2 ms");
             assert_eq!(f.depth.data[12345], 700 + k as u16);
-            assert_eq!(f.rgb.data[999], 7);
+            assert_eq!(f.rgb.as_ref().expect("paired").data[999], 7);
             assert_eq!(f.index, k as usize);
             frames.push(f);
             frames.truncate(1); // the pipeline lets frames go
@@ -622,7 +631,7 @@ mod tests {
         assert!(a.stats.buffer_allocations <= 4, "{:?}", a.stats);
         assert_eq!(a.stats.pairing.kept, 10);
         // A wrongly sized image is counted, not copied.
-        assert!(a.on_image(Stream::Depth, &[0u8; 10], 0).is_none());
+        assert!(push(&mut a, Stream::Depth, &[0u8; 10], 0).is_none());
         assert_eq!(a.stats.bad_images, 1);
     }
 
@@ -636,9 +645,10 @@ mod tests {
         let mut a = Assembler::new(&cfg, (640, 480), (640, 488));
         let ir: Vec<u8> = (0..640 * 488).map(|i| (i % 251) as u8).collect();
         a.on_image(Stream::Video, &ir, 100);
-        let f = a.on_image(Stream::Depth, &depth_bytes(800), 100).unwrap();
-        assert_eq!((f.rgb.width, f.rgb.height), (640, 488));
-        assert_eq!(f.rgb.pixel(5, 0), [5, 5, 5]);
+        let f = push(&mut a, Stream::Depth, &depth_bytes(800), 100).unwrap();
+        let rgb = f.rgb.expect("paired");
+        assert_eq!((rgb.width, rgb.height), (640, 488));
+        assert_eq!(rgb.pixel(5, 0), [5, 5, 5]);
     }
 
     #[test]

@@ -7,7 +7,14 @@
 //! simultaneous); images that find no partner are dropped and counted. Time
 //! differences are taken modulo 2³², so the wrap is invisible.
 //!
-//! Paired frames are then decimated evenly to the target rate: each frame
+//! A depth image without a partner is a depth-only frame when no video image
+//! lies within [`crate::source::pairing::DEPTH_ONLY_AFTER_S`] of it, the rule
+//! replay applies to a recording. Live, that is known once the video stream
+//! has passed that far beyond it, or, when the video stream has stalled,
+//! once the depth stream has passed twice as far: a depth-only frame comes
+//! out up to 0.18 s late, still in time order.
+//!
+//! Frames are then decimated evenly to the target rate: each frame
 //! earns `Δt × target_fps` of credit and is kept while the credit reaches ½
 //! (30 → 25 Hz keeps 5 of every 6, evenly spaced; 30 → 30 keeps all), with
 //! the credit capped at 1.5 frames so that a gap in the stream does not
@@ -36,18 +43,38 @@ pub struct Pending<T> {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
 pub struct PairingCounts {
     pub paired: u64,
+    /// Depth images made frames alone (no video image near them).
+    pub depth_only: u64,
     pub kept: u64,
     pub decimated: u64,
     pub unpaired_depth: u64,
     pub unpaired_video: u64,
 }
 
+/// A frame the pairer completed: a depth image, and its video image unless
+/// it is a depth-only frame.
+#[derive(Debug)]
+pub struct Paired<D, V> {
+    pub depth: Pending<D>,
+    pub video: Option<Pending<V>>,
+}
+
 /// Pairs depth with video and decimates; `D`, `V` are the image types.
+/// Frames come out of [`Self::pop`] in depth-time order.
 pub struct Pairer<D, V> {
     tolerance_ticks: i64,
+    depth_only_ticks: i64,
     target_fps: f64,
     depth: VecDeque<Pending<D>>,
     video: VecDeque<Pending<V>>,
+    /// Depth images that found no partner, oldest first, until it is known
+    /// whether a video image lies within `depth_only_ticks` of them.
+    alone: VecDeque<Pending<D>>,
+    /// The last video images' ticks, arrival order.
+    recent_video: VecDeque<u32>,
+    /// The newest depth image's ticks.
+    newest_depth: Option<u32>,
+    ready: VecDeque<Paired<D, V>>,
     last_kept: Option<u32>,
     credit: f64,
     pub counts: PairingCounts,
@@ -55,64 +82,114 @@ pub struct Pairer<D, V> {
 
 /// Images older than the newest by more than this many frames are given up.
 const QUEUE: usize = 3;
+/// Video ticks remembered: half a second at 30 Hz, past the time a depth
+/// image waits to be decided (`2 × DEPTH_ONLY_AFTER_S`).
+const RECENT_VIDEO: usize = 16;
 /// Credit beyond one frame and a half is forgotten (no bursts after a gap).
 const MAX_CREDIT: f64 = 1.5;
 
 impl<D, V> Pairer<D, V> {
     pub fn new(tolerance_s: f64, target_fps: f64) -> Self {
+        let ticks = |s: f64| (s * DeviceTicks::HZ).round() as i64;
         Self {
-            tolerance_ticks: (tolerance_s * DeviceTicks::HZ).round() as i64,
+            tolerance_ticks: ticks(tolerance_s),
+            depth_only_ticks: ticks(crate::source::pairing::DEPTH_ONLY_AFTER_S),
             target_fps,
             depth: VecDeque::with_capacity(QUEUE + 1),
             video: VecDeque::with_capacity(QUEUE + 1),
+            alone: VecDeque::new(),
+            recent_video: VecDeque::with_capacity(RECENT_VIDEO),
+            newest_depth: None,
+            ready: VecDeque::new(),
             last_kept: None,
             credit: 0.0,
             counts: PairingCounts::default(),
         }
     }
 
-    /// A depth image arrived; returns a frame when one is complete and kept.
-    pub fn push_depth(&mut self, d: Pending<D>) -> Option<(Pending<D>, Pending<V>)> {
+    /// The next completed and kept frame, oldest first.
+    pub fn pop(&mut self) -> Option<Paired<D, V>> {
+        self.ready.pop_front()
+    }
+
+    /// A depth image arrived; the frames it completes go to [`Self::pop`].
+    pub fn push_depth(&mut self, d: Pending<D>) {
         let ticks = d.ticks.0;
-        match take_partner(
-            &mut self.video,
-            ticks,
-            self.tolerance_ticks,
-            &mut self.counts.unpaired_video,
-        ) {
-            Some(v) => {
-                drop_older(&mut self.depth, ticks, &mut self.counts.unpaired_depth);
-                self.decimate(d, v)
+        self.newest_depth = Some(ticks);
+        match take_partner(&mut self.video, ticks, self.tolerance_ticks) {
+            Some((v, older)) => {
+                self.counts.unpaired_video += older.len() as u64;
+                let alone = &mut self.alone;
+                drop_older(&mut self.depth, ticks, |p| alone.push_back(p));
+                self.settle();
+                self.decimate(d, Some(v));
             }
             None => {
-                wait(&mut self.depth, d, &mut self.counts.unpaired_depth);
-                None
+                if let Some(p) = wait(&mut self.depth, d) {
+                    self.alone.push_back(p);
+                }
+                self.settle();
             }
         }
     }
 
-    /// A video image arrived; returns a frame when one is complete and kept.
-    pub fn push_video(&mut self, v: Pending<V>) -> Option<(Pending<D>, Pending<V>)> {
+    /// A video image arrived; the frames it completes go to [`Self::pop`].
+    pub fn push_video(&mut self, v: Pending<V>) {
         let ticks = v.ticks.0;
-        match take_partner(
-            &mut self.depth,
-            ticks,
-            self.tolerance_ticks,
-            &mut self.counts.unpaired_depth,
-        ) {
-            Some(d) => {
-                drop_older(&mut self.video, ticks, &mut self.counts.unpaired_video);
-                self.decimate(d, v)
+        if self.recent_video.len() == RECENT_VIDEO {
+            self.recent_video.pop_front();
+        }
+        self.recent_video.push_back(ticks);
+        match take_partner(&mut self.depth, ticks, self.tolerance_ticks) {
+            Some((d, older)) => {
+                self.alone.extend(older);
+                let dropped = &mut self.counts.unpaired_video;
+                drop_older(&mut self.video, ticks, |_| *dropped += 1);
+                self.settle();
+                self.decimate(d, Some(v));
             }
             None => {
-                wait(&mut self.video, v, &mut self.counts.unpaired_video);
-                None
+                if wait(&mut self.video, v).is_some() {
+                    self.counts.unpaired_video += 1;
+                }
+                self.settle();
             }
         }
     }
 
-    fn decimate(&mut self, d: Pending<D>, v: Pending<V>) -> Option<(Pending<D>, Pending<V>)> {
-        self.counts.paired += 1;
+    /// Decides the depth images left alone, oldest first, as far as the
+    /// streams tell: one with a video image within `depth_only_ticks` is
+    /// dropped; one without is a depth-only frame once the video stream has
+    /// passed that far beyond it, or the depth stream twice as far (the
+    /// video stream stalled). Runs before a pair is released, which the
+    /// alone images are all older than, so frames leave in time order.
+    fn settle(&mut self) {
+        while let Some(d) = self.alone.front() {
+            let t = d.ticks.0;
+            let near = self
+                .recent_video
+                .iter()
+                .any(|&v| tick_diff(v, t).abs() <= self.depth_only_ticks);
+            let beyond =
+                |newest: Option<u32>, by: i64| newest.is_some_and(|n| tick_diff(n, t) > by);
+            let decided = near
+                || beyond(self.recent_video.back().copied(), self.depth_only_ticks)
+                || beyond(self.newest_depth, 2 * self.depth_only_ticks);
+            if !decided {
+                break;
+            }
+            let d = self.alone.pop_front().expect("front exists");
+            if near {
+                self.counts.unpaired_depth += 1;
+            } else {
+                self.counts.depth_only += 1;
+                self.decimate(d, None);
+            }
+        }
+    }
+
+    fn decimate(&mut self, d: Pending<D>, v: Option<Pending<V>>) {
+        self.counts.paired += u64::from(v.is_some());
         let keep = match self.last_kept {
             None => true,
             Some(last) => {
@@ -127,49 +204,47 @@ impl<D, V> Pairer<D, V> {
             }
             self.last_kept = Some(d.ticks.0);
             self.counts.kept += 1;
-            Some((d, v))
+            self.ready.push_back(Paired { depth: d, video: v });
         } else {
             // The skipped frame still advances time.
             self.last_kept = Some(d.ticks.0);
             self.counts.decimated += 1;
-            None
         }
     }
 }
 
 /// The other stream's image closest to `ticks` within the tolerance, taken
-/// from its queue; the older ones before it can no longer pair and are
-/// dropped into `dropped`.
+/// from its queue, with the older ones queued before it, which can no
+/// longer pair.
 fn take_partner<T>(
     queue: &mut VecDeque<Pending<T>>,
     ticks: u32,
     tolerance: i64,
-    dropped: &mut u64,
-) -> Option<Pending<T>> {
+) -> Option<(Pending<T>, Vec<Pending<T>>)> {
     let i = closest(queue, ticks, tolerance)?;
-    *dropped += i as u64;
-    queue.drain(..i);
-    queue.pop_front()
+    let partner = queue.remove(i).expect("index from the queue");
+    Some((partner, queue.drain(..i).collect()))
 }
 
-/// Images of a stream older than a paired frame can no longer pair.
-fn drop_older<T>(queue: &mut VecDeque<Pending<T>>, ticks: u32, dropped: &mut u64) {
+/// Images of a stream older than a paired frame can no longer pair: each
+/// goes to `gone`.
+fn drop_older<T>(queue: &mut VecDeque<Pending<T>>, ticks: u32, mut gone: impl FnMut(Pending<T>)) {
     while queue
         .front()
         .is_some_and(|p| tick_diff(p.ticks.0, ticks) < 0)
     {
-        queue.pop_front();
-        *dropped += 1;
+        gone(queue.pop_front().expect("front exists"));
     }
 }
 
-/// Queues an image to wait for its partner, giving up the oldest beyond
-/// `QUEUE`.
-fn wait<T>(queue: &mut VecDeque<Pending<T>>, image: Pending<T>, dropped: &mut u64) {
+/// Queues an image to wait for its partner; returns the oldest, given up,
+/// beyond `QUEUE`.
+fn wait<T>(queue: &mut VecDeque<Pending<T>>, image: Pending<T>) -> Option<Pending<T>> {
     queue.push_back(image);
     if queue.len() > QUEUE {
-        queue.pop_front();
-        *dropped += 1;
+        queue.pop_front()
+    } else {
+        None
     }
 }
 
@@ -199,19 +274,78 @@ mod tests {
         }
     }
 
-    fn run(pairer: &mut Pairer<u32, u32>, events: &[(char, u32, u32)]) -> Vec<(u32, u32)> {
+    /// The frames `events` complete, as (depth tag, video tag or none).
+    fn frames(
+        pairer: &mut Pairer<u32, u32>,
+        events: &[(char, u32, u32)],
+    ) -> Vec<(u32, Option<u32>)> {
         let mut out = Vec::new();
         for &(kind, ticks, tag) in events {
-            let r = if kind == 'd' {
-                pairer.push_depth(p(ticks, tag))
+            if kind == 'd' {
+                pairer.push_depth(p(ticks, tag));
             } else {
-                pairer.push_video(p(ticks, tag))
-            };
-            if let Some((d, v)) = r {
-                out.push((d.image, v.image));
+                pairer.push_video(p(ticks, tag));
+            }
+            while let Some(f) = pairer.pop() {
+                out.push((f.depth.image, f.video.map(|v| v.image)));
             }
         }
         out
+    }
+
+    /// The paired frames `events` complete, as (depth tag, video tag).
+    fn run(pairer: &mut Pairer<u32, u32>, events: &[(char, u32, u32)]) -> Vec<(u32, u32)> {
+        frames(pairer, events)
+            .into_iter()
+            .map(|(d, v)| (d, v.expect("a paired frame")))
+            .collect()
+    }
+
+    #[test]
+    fn depth_far_from_every_video_image_is_a_frame_alone_as_in_replay() {
+        // 30 Hz for 2 s; video missing from 0.5 to 1.5 s, and once alone at
+        // 1.8 s; video arrives 1 ms after its depth.
+        let (mut events, mut depth_s, mut video_s) = (Vec::new(), Vec::new(), Vec::new());
+        for k in 0..60u32 {
+            let t = k * FRAME;
+            events.push(('d', t, k));
+            depth_s.push(f64::from(t) / DeviceTicks::HZ);
+            let s = f64::from(k) / 30.0;
+            if !(0.49..1.51).contains(&s) && (s - 1.8).abs() > 0.01 {
+                events.push(('v', t + MS, k));
+                video_s.push(f64::from(t + MS) / DeviceTicks::HZ);
+            }
+        }
+        let mut pairer = Pairer::new(0.002, 30.0);
+        let live = frames(&mut pairer, &events);
+        let replay: Vec<(u32, Option<u32>)> =
+            crate::source::pairing::frames(&depth_s, &video_s, 0.002)
+                .into_iter()
+                .map(|(d, r)| (d as u32, r.map(|_| d as u32)))
+                .collect();
+        assert_eq!(live, replay, "live and replay make the same frames");
+        let alone: Vec<u32> = live.iter().filter(|f| f.1.is_none()).map(|f| f.0).collect();
+        // Depth 15..=45 have no video; the two at either end are within
+        // 90 ms of the video images 14 and 46, and so is depth 54.
+        assert_eq!(alone, (17..=43).collect::<Vec<_>>());
+        assert_eq!(pairer.counts.depth_only, 27);
+        assert_eq!(pairer.counts.unpaired_depth, 5);
+    }
+
+    #[test]
+    fn a_stalled_video_stream_still_lets_depth_frames_out() {
+        let mut pairer = Pairer::new(0.002, 30.0);
+        let mut events = vec![('d', 0, 0), ('v', MS, 0)];
+        // Video never comes again: depth images come out alone, each once
+        // the depth stream is 180 ms past it, in order.
+        events.extend((1..40u32).map(|k| ('d', k * FRAME, k)));
+        let out = frames(&mut pairer, &events);
+        assert_eq!(out[0], (0, Some(0)));
+        let alone: Vec<u32> = out[1..].iter().map(|f| f.0).collect();
+        // Depth 1 and 2 are within 90 ms of video 0; 3..=33 are decided by
+        // depth 39 (more than 6 frames later).
+        assert_eq!(alone, (3..=33).collect::<Vec<_>>());
+        assert!(out[1..].iter().all(|f| f.1.is_none()));
     }
 
     #[test]

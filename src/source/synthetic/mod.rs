@@ -350,6 +350,7 @@ impl SyntheticSource {
             frames: Some(config.frames),
             unpaired_rgb: 0,
             unpaired_depth: 0,
+            depth_only: 0,
             groundtruth: None,
             live: false,
             device_serial: None,
@@ -414,7 +415,7 @@ impl SyntheticSource {
                 ticks.wrapping_add((RGB_DELAY_S * DeviceTicks::HZ) as u32),
             )),
             rgb_timestamp: Timestamp(self.timestamp(index).0 + RGB_DELAY_S),
-            rgb,
+            rgb: Some(rgb),
             depth,
         }
     }
@@ -517,14 +518,14 @@ mod tests {
         let a = src.render(1);
         let b = src.render(1);
         assert_eq!(a, b);
-        let mean = a.rgb.data.iter().map(|&c| f64::from(c)).sum::<f64>() / a.rgb.data.len() as f64;
-        let var = a
-            .rgb
+        let rgb = a.rgb.as_ref().expect("the synthetic room has colour");
+        let mean = rgb.data.iter().map(|&c| f64::from(c)).sum::<f64>() / rgb.data.len() as f64;
+        let var = rgb
             .data
             .iter()
             .map(|&c| (f64::from(c) - mean).powi(2))
             .sum::<f64>()
-            / a.rgb.data.len() as f64;
+            / rgb.data.len() as f64;
         assert!(
             var.sqrt() > 20.0,
             "colour image too flat: σ = {}",
