@@ -448,3 +448,129 @@ fn lost_frames_and_a_session_killed_before_its_first_pose_are_still_finished() {
     assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
     assert_eq!(poses(&dir.join("trajectory.tum")), FRAMES - 3);
 }
+
+#[test]
+fn a_simulated_power_cut_is_repaired_and_the_session_read_to_its_last_whole_frame() {
+    // A session killed while recording, then given what a power cut under
+    // `storage.fsync = "interval"` can leave on top: the last frames'
+    // images gone (their renames were not yet synced) while INDEX.txt still
+    // lists them, a torn line at the end of INDEX.txt, odometry.tum and
+    // graph.g2o, and an image still in its `.part` file.
+    let work = tempfile::tempdir().unwrap();
+    let cfg = config(work.path(), "");
+    let session = work.path().join("s");
+    let mut child = Command::new(fakenect())
+        .arg(recording())
+        .arg(env!("CARGO_BIN_EXE_kinectd"))
+        .args(["capture", "--out", session.to_str().unwrap()])
+        .arg("--config")
+        .arg(&cfg)
+        .env("KINECTD_LOG", "warn")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("fakenect runs");
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while index_lines(&session).len() < 24 && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    for pid in children_of(child.id()) {
+        let _ = nix::sys::signal::kill(
+            nix::unistd::Pid::from_raw(pid),
+            nix::sys::signal::Signal::SIGKILL,
+        );
+    }
+    let _ = child.kill();
+    child.wait().unwrap();
+    assert_eq!(manifest(&session)["complete"].as_bool(), Some(false));
+    let lines = index_lines(&session);
+    let frames = lines.iter().filter(|l| l.starts_with("d-")).count();
+    assert!(frames >= 12, "{frames} frames listed");
+
+    // The power cut.
+    let whole = lines.len() - 4; // the last two frames lose their images
+    for l in &lines[whole..] {
+        std::fs::remove_file(session.join(l)).unwrap();
+    }
+    let append = |file: &str, text: &str| {
+        use std::io::Write;
+        let mut f = std::fs::OpenOptions::new()
+            .append(true)
+            .open(session.join(file))
+            .unwrap();
+        f.write_all(text.as_bytes()).unwrap();
+    };
+    append("INDEX.txt", "d-1700000001.23");
+    append("odometry.tum", "1700000001.2 0.01 0.0");
+    append("graph.g2o", "VERTEX_SE3:QUAT 40 0.1");
+    std::fs::write(
+        session.join("d-1700000001.300000-0.pgm.part"),
+        b"P5\n640 480\n",
+    )
+    .unwrap();
+    let damaged = std::fs::read(session.join("INDEX.txt")).unwrap();
+
+    let o = kinectd(&[
+        "adjust",
+        session.to_str().unwrap(),
+        "--config",
+        cfg.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
+    // Cut back to the last whole frame, the original kept beside it.
+    assert_eq!(index_lines(&session), lines[..whole].to_vec());
+    assert_eq!(
+        std::fs::read(session.join("INDEX.txt.interrupted")).unwrap(),
+        damaged
+    );
+    let kept = frames - 2;
+    let m = manifest(&session);
+    assert_eq!(
+        m["recovered"]["frames"].as_integer(),
+        Some(kept as i64),
+        "{m}"
+    );
+    let repairs = m["recovered"]["repairs"].as_str().unwrap();
+    for said in [
+        "removed d-1700000001.300000-0.pgm.part, an image never listed",
+        "INDEX.txt: cut 5 line(s) after its last whole frame",
+        "odometry.tum: cut a torn last line",
+        "graph.g2o: cut a torn last line",
+    ] {
+        assert!(repairs.contains(said), "{said:?} not in {repairs:?}");
+    }
+    assert_eq!(poses(&session.join("trajectory.tum")), kept);
+    assert!(session.join("map.ply").is_file() && session.join("report.html").is_file());
+    // fakenect and kinectd's replay both read it to its last whole frame.
+    let again = work.path().join("again");
+    let o = Command::new(fakenect())
+        .arg(&session)
+        .arg(env!("CARGO_BIN_EXE_kinectd"))
+        .args([
+            "capture",
+            "--no-register",
+            "--frames",
+            &kept.to_string(),
+            "--out",
+        ])
+        .arg(&again)
+        .arg("--config")
+        .arg(&cfg)
+        .env("KINECTD_LOG", "warn")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(images(&again, 'd'), images(&session, 'd'));
+    assert_eq!(images(&again, 'r'), images(&session, 'r'));
+    let replayed = work.path().join("replayed");
+    let o = kinectd(&[
+        "replay",
+        session.to_str().unwrap(),
+        "--out",
+        replayed.to_str().unwrap(),
+        "--config",
+        cfg.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(poses(&replayed.join("trajectory.tum")), kept);
+}
