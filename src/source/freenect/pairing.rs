@@ -262,6 +262,7 @@ fn closest<T>(queue: &VecDeque<Pending<T>>, ticks: u32, tolerance: i64) -> Optio
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
 
     const FRAME: u32 = 2_000_000; // 1/30 s at 60 MHz
     const MS: u32 = 60_000;
@@ -330,6 +331,81 @@ mod tests {
         assert_eq!(alone, (17..=43).collect::<Vec<_>>());
         assert_eq!(pairer.counts.depth_only, 27);
         assert_eq!(pairer.counts.unpaired_depth, 5);
+    }
+
+    /// A 30 Hz stream of `n` frames: depth missing where `no_depth`, video
+    /// missing in the `gaps` (start, length) and where `no_video`; each
+    /// video image up to 1.5 ms after its depth image and arriving up to
+    /// 15 ms before or after it; depth ticks jittered by up to 0.5 ms.
+    /// Events in arrival order, and the depth and video (time in seconds,
+    /// frame number).
+    #[allow(clippy::type_complexity)]
+    fn stream(
+        n: usize,
+        no_depth: &[bool],
+        no_video: &[bool],
+        gaps: &[(usize, usize)],
+        jitter: &[(i32, i32, i32)],
+    ) -> (Vec<(char, u32, u32)>, Vec<(f64, u32)>, Vec<(f64, u32)>) {
+        let mut arrivals: Vec<(i64, char, u32, u32)> = Vec::new();
+        let (mut depth_s, mut video_s) = (Vec::new(), Vec::new());
+        for k in 0..n {
+            let (dj, off, lat) = jitter[k];
+            let t = (k as i64 * i64::from(FRAME) + i64::from(dj)) as u32 + FRAME;
+            if !no_depth[k] {
+                arrivals.push((i64::from(t), 'd', t, k as u32));
+                depth_s.push((f64::from(t) / DeviceTicks::HZ, k as u32));
+            }
+            let gap = gaps.iter().any(|&(s, l)| (s..s + l).contains(&k));
+            if !no_video[k] && !gap {
+                let v = t + off as u32;
+                arrivals.push((i64::from(v) + i64::from(lat), 'v', v, k as u32));
+                video_s.push((f64::from(v) / DeviceTicks::HZ, k as u32));
+            }
+        }
+        arrivals.sort_by_key(|a| a.0);
+        let events = arrivals.into_iter().map(|(_, c, t, k)| (c, t, k)).collect();
+        (events, depth_s, video_s)
+    }
+
+    proptest! {
+        #[test]
+        fn live_pairing_orders_counts_and_agrees_with_replay(
+            (n, no_depth, no_video, gaps, jitter) in (20usize..160).prop_flat_map(|n| (
+                Just(n),
+                proptest::collection::vec(proptest::bool::weighted(0.05), n),
+                proptest::collection::vec(proptest::bool::weighted(0.1), n),
+                proptest::collection::vec((0..n, 0..40usize), 0..3),
+                proptest::collection::vec((-30_000i32..30_000, 0..90_000i32, -900_000i32..900_000), n),
+            ))
+        ) {
+            let (events, depth_s, video_s) = stream(n, &no_depth, &no_video, &gaps, &jitter);
+            // A high target rate: nothing decimated, the pairing alone.
+            let mut pairer = Pairer::new(0.002, 1000.0);
+            let live = frames(&mut pairer, &events);
+            let tags: Vec<u32> = live.iter().map(|f| f.0).collect();
+            prop_assert!(tags.windows(2).all(|w| w[0] < w[1]), "in time order: {tags:?}");
+            // Every image is accounted for: in a frame, dropped, or still waiting.
+            let c = pairer.counts;
+            let pushed = |kind| events.iter().filter(|e| e.0 == kind).count() as u64;
+            let waiting_depth = (pairer.depth.len() + pairer.alone.len()) as u64;
+            prop_assert_eq!(c.paired + c.depth_only + c.unpaired_depth + waiting_depth, pushed('d'));
+            prop_assert_eq!(c.paired + c.unpaired_video + pairer.video.len() as u64, pushed('v'));
+            prop_assert_eq!(c.kept, live.len() as u64);
+            // Replay of the whole stream makes the same frames, but for the
+            // last 7 frames (0.23 s), which live may still be deciding.
+            let settled = depth_s.last().map_or(0, |d| d.1).saturating_sub(7);
+            let times = |v: &[(f64, u32)]| v.iter().map(|x| x.0).collect::<Vec<f64>>();
+            let mut replay: Vec<(u32, Option<u32>)> =
+                crate::source::pairing::frames(&times(&depth_s), &times(&video_s), 0.002)
+                    .into_iter()
+                    .map(|(d, r)| (depth_s[d].1, r.map(|r| video_s[r].1)))
+                    .collect();
+            replay.retain(|f| f.0 < settled);
+            let mut live = live;
+            live.retain(|f| f.0 < settled);
+            prop_assert_eq!(live, replay);
+        }
     }
 
     #[test]
