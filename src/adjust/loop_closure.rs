@@ -444,14 +444,14 @@ pub fn find_loops(
     timings.features_ms = ms_since(t);
     // 2. The vocabulary and the bags of words.
     let t = Instant::now();
-    let all: Vec<[u8; 128]> = features
+    let images: Vec<&[[u8; 128]]> = features
         .iter()
         .flatten()
-        .flat_map(|f| f.features.descriptors.iter().copied())
+        .map(|f| f.features.descriptors.as_slice())
         .collect();
     let v = &config.vocabulary;
     let vocabulary = Vocabulary::train(
-        &all,
+        &images,
         v.branching,
         v.depth,
         v.iterations,

@@ -73,18 +73,27 @@ fn closest(distances: impl Iterator<Item = f32>) -> usize {
 
 impl Vocabulary {
     /// Trains a tree of `branching` children per node and `depth` levels on
-    /// `descriptors` (at most `max_training` of them, evenly spread), with
-    /// `iterations` Lloyd iterations per node.
+    /// the descriptors of `images` (one slice per image, taken as one
+    /// sequence; at most `max_training` of them, evenly spread), with
+    /// `iterations` Lloyd iterations per node. Only the sample is copied:
+    /// the post-session stage's keyframes hold hundreds of megabytes of
+    /// descriptors, of which training takes 20 000.
     pub fn train(
-        descriptors: &[[u8; LEN]],
+        images: &[&[[u8; LEN]]],
         branching: usize,
         depth: usize,
         iterations: usize,
         max_training: usize,
         seed: u64,
     ) -> Self {
-        let step = descriptors.len().div_ceil(max_training.max(1)).max(1);
-        let data: Vec<[f32; LEN]> = descriptors.iter().step_by(step).map(to_f32).collect();
+        let total: usize = images.iter().map(|d| d.len()).sum();
+        let step = total.div_ceil(max_training.max(1)).max(1);
+        let data: Vec<[f32; LEN]> = images
+            .iter()
+            .flat_map(|d| d.iter())
+            .step_by(step)
+            .map(to_f32)
+            .collect();
         let mut vocabulary = Self {
             nodes: vec![Node {
                 first_child: 0,
@@ -369,8 +378,8 @@ mod tests {
     fn a_revisited_place_scores_best_among_all_others() {
         let places = 30;
         let (views, place_of) = views(places, 5);
-        let all: Vec<[u8; LEN]> = views.iter().flatten().copied().collect();
-        let vocabulary = Vocabulary::train(&all, 8, 3, 8, 20_000, 1);
+        let images: Vec<&[[u8; LEN]]> = views.iter().map(Vec::as_slice).collect();
+        let vocabulary = Vocabulary::train(&images, 8, 3, 8, 20_000, 1);
         assert!(vocabulary.words() > 100, "{} words", vocabulary.words());
         let histograms: Vec<_> = views.iter().map(|v| vocabulary.histogram(v)).collect();
         let db = Database::new(&histograms, vocabulary.words());
@@ -387,7 +396,13 @@ mod tests {
         }
         // A document scores 1 with itself, and training is deterministic.
         assert!((db.score(3, 3) - 1.0).abs() < 1e-5);
-        let again = Vocabulary::train(&all, 8, 3, 8, 20_000, 1);
+        let again = Vocabulary::train(&images, 8, 3, 8, 20_000, 1);
         assert_eq!(again.histogram(&views[0]), vocabulary.histogram(&views[0]));
+        // Trained on every other descriptor (a sample), from one slice or
+        // from many: the same tree.
+        let all: Vec<[u8; LEN]> = views.iter().flatten().copied().collect();
+        let sampled = Vocabulary::train(&images, 8, 3, 8, all.len() / 2, 1);
+        let whole = Vocabulary::train(&[&all], 8, 3, 8, all.len() / 2, 1);
+        assert_eq!(sampled.histogram(&views[7]), whole.histogram(&views[7]));
     }
 }
