@@ -85,6 +85,10 @@ const QUEUE: usize = 3;
 /// Video ticks remembered: half a second at 30 Hz, past the time a depth
 /// image waits to be decided (`2 × DEPTH_ONLY_AFTER_S`).
 const RECENT_VIDEO: usize = 16;
+/// Depth images left alone waiting for their decision, at most: past this
+/// (a device clock that jumped back, so that the streams never pass them)
+/// the oldest is decided on what has been seen.
+const ALONE: usize = 16;
 /// Credit beyond one frame and a half is forgotten (no bursts after a gap).
 const MAX_CREDIT: f64 = 1.5;
 
@@ -174,7 +178,8 @@ impl<D, V> Pairer<D, V> {
                 |newest: Option<u32>, by: i64| newest.is_some_and(|n| tick_diff(n, t) > by);
             let decided = near
                 || beyond(self.recent_video.back().copied(), self.depth_only_ticks)
-                || beyond(self.newest_depth, 2 * self.depth_only_ticks);
+                || beyond(self.newest_depth, 2 * self.depth_only_ticks)
+                || self.alone.len() > ALONE;
             if !decided {
                 break;
             }
@@ -422,6 +427,16 @@ mod tests {
         // depth 39 (more than 6 frames later).
         assert_eq!(alone, (3..=33).collect::<Vec<_>>());
         assert!(out[1..].iter().all(|f| f.1.is_none()));
+        // A depth clock that jumps back (never passing the waiting images)
+        // holds at most `ALONE` of them.
+        let mut pairer = Pairer::new(0.002, 30.0);
+        let back: Vec<_> = (0..100u32)
+            .map(|k| ('d', 1_000 * FRAME - k * FRAME, k))
+            .collect();
+        frames(&mut pairer, &back);
+        assert!(pairer.alone.len() <= ALONE, "{}", pairer.alone.len());
+        let waiting = pairer.alone.len() + pairer.depth.len();
+        assert_eq!(pairer.counts.depth_only as usize + waiting, 100);
     }
 
     #[test]
