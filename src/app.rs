@@ -540,20 +540,17 @@ pub fn adjust_session(
         // Each top-level section is kept as the text it is on disk, and
         // `post_session` replaced: a 30-minute session's report.json is
         // 228 MB, and as a `serde_json::Value` it took 0.9 GB more.
+        let failed = |problem: String| AppError::Output {
+            path: out.report(),
+            source: std::io::Error::other(problem),
+        };
         let mut r: std::collections::BTreeMap<String, &serde_json::value::RawValue> =
-            serde_json::from_str(&text).map_err(|e| AppError::Output {
-                path: out.report(),
-                source: std::io::Error::other(format!("report.json is not valid JSON: {e}")),
-            })?;
+            serde_json::from_str(&text)
+                .map_err(|e| failed(format!("report.json is not valid JSON: {e}")))?;
         let section = std::collections::BTreeMap::from([("post_session", &post)]);
-        crate::session::finite::check(&section).map_err(|e| AppError::Output {
-            path: out.report(),
-            source: std::io::Error::other(e.to_string()),
-        })?;
-        let post_json = serde_json::value::to_raw_value(&post).map_err(|e| AppError::Output {
-            path: out.report(),
-            source: std::io::Error::other(e.to_string()),
-        })?;
+        crate::session::finite::check(&section).map_err(|e| failed(e.to_string()))?;
+        let post_json =
+            serde_json::value::to_raw_value(&post).map_err(|e| failed(e.to_string()))?;
         r.insert("post_session".into(), &post_json);
         write_json(&out.report(), &r)?;
         // The frame log of a process killed after it wrote report.json,

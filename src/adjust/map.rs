@@ -176,16 +176,21 @@ impl FrameSamples {
         config: &MapConfig,
         projector: &mut Option<BackProjector>,
     ) -> Self {
-        let p = projector_for(
-            projector,
-            calibration,
-            frame.depth.width,
-            frame.depth.height,
-        );
         let (w, h) = (frame.depth.width, frame.depth.height);
         let stride = config.stride_px.max(1);
-        let (min_m, max_m) = (config.min_depth_m as f32, config.max_depth_m as f32);
         let n = w.div_ceil(stride) * h.div_ceil(stride);
+        // A depth-only frame has no colour to give a point: no samples.
+        let Some(rgb) = frame.rgb.as_ref() else {
+            return Self {
+                width: w,
+                height: h,
+                stride,
+                z: vec![0.0; n],
+                color: vec![[0; 3]; n],
+            };
+        };
+        let p = projector_for(projector, calibration, w, h);
+        let (min_m, max_m) = (config.min_depth_m as f32, config.max_depth_m as f32);
         let mut z = Vec::with_capacity(n);
         let mut color = Vec::with_capacity(n);
         for v in (0..h).step_by(stride) {
@@ -195,11 +200,7 @@ impl FrameSamples {
                 let sample = (d >= min_m && d <= max_m && d > 0.0)
                     .then(|| p.rays().point(i, d))
                     .filter(|q| q.x.is_finite())
-                    // A depth-only frame has no colour to give a point.
-                    .and_then(|q| {
-                        let rgb = frame.rgb.as_ref()?;
-                        color_of(calibration, rgb, &[q.x, q.y, q.z], i as u32, w)
-                    });
+                    .and_then(|q| color_of(calibration, rgb, &[q.x, q.y, q.z], i as u32, w));
                 let (d, c) = sample.map_or((0.0, [0; 3]), |c| (d, c));
                 z.push(d);
                 color.push(c);

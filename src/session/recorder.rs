@@ -300,17 +300,22 @@ mod tests {
     use crate::source::synthetic::{SyntheticConfig, SyntheticSource};
     use crate::source::{FrameSource, SourceKind};
 
-    #[test]
-    fn recording_replays_identically_and_is_never_overwritten() {
+    /// A directory, a writer into it, and a small synthetic walk of `frames`.
+    fn recording(frames: usize) -> (tempfile::TempDir, FakenectWriter, SyntheticSource) {
         let dir = tempfile::tempdir().unwrap();
         let cfg = SyntheticConfig {
             width: 64,
             height: 48,
-            frames: 4,
+            frames,
             ..SyntheticConfig::default()
         };
-        let mut src = SyntheticSource::new(&cfg).unwrap();
-        let mut w = FakenectWriter::create(dir.path()).unwrap();
+        let w = FakenectWriter::create(dir.path()).unwrap();
+        (dir, w, SyntheticSource::new(&cfg).unwrap())
+    }
+
+    #[test]
+    fn recording_replays_identically_and_is_never_overwritten() {
+        let (dir, mut w, mut src) = recording(4);
         let mut originals = Vec::new();
         while let Some(f) = src.next_frame().unwrap() {
             w.write(&f).unwrap();
@@ -339,15 +344,7 @@ mod tests {
 
     #[test]
     fn a_depth_only_frame_is_recorded_alone_and_replays_as_one() {
-        let dir = tempfile::tempdir().unwrap();
-        let cfg = SyntheticConfig {
-            width: 64,
-            height: 48,
-            frames: 10,
-            ..SyntheticConfig::default()
-        };
-        let mut src = SyntheticSource::new(&cfg).unwrap();
-        let mut w = FakenectWriter::create(dir.path()).unwrap();
+        let (dir, mut w, mut src) = recording(10);
         let mut written = Vec::new();
         // Colour missing for frames 3..=7, as live pairing gives it: 3, 4,
         // 6 and 7 are within 90 ms of a colour image (dropped), 5 is not.

@@ -2,7 +2,7 @@
 //! instants, and a capture whose disk fills, under libfreenect's fakenect.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 use super::{kinectd, poses, stderr, stdout};
@@ -104,6 +104,55 @@ fn children_of(parent: u32) -> Vec<i32> {
         .collect()
 }
 
+/// `fakenect recording() kinectd capture --out SESSION`, running.
+fn start_capture(session: &Path, cfg: &Path) -> Child {
+    Command::new(fakenect())
+        .arg(recording())
+        .arg(env!("CARGO_BIN_EXE_kinectd"))
+        .args(["capture", "--out", session.to_str().unwrap()])
+        .arg("--config")
+        .arg(cfg)
+        .env("KINECTD_LOG", "warn")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("fakenect runs")
+}
+
+/// SIGKILLs the capture: fakenect's script runs kinectd as its child, so
+/// kinectd itself, then the script.
+fn kill_capture(mut child: Child) {
+    for pid in children_of(child.id()) {
+        let _ = nix::sys::signal::kill(
+            nix::unistd::Pid::from_raw(pid),
+            nix::sys::signal::Signal::SIGKILL,
+        );
+    }
+    let _ = child.kill();
+    child.wait().unwrap();
+}
+
+/// fakenect replaying SESSION's first `frames` frames into a recording-only
+/// capture in AGAIN.
+fn replay_under_fakenect(session: &Path, frames: usize, again: &Path, cfg: &Path) -> Output {
+    Command::new(fakenect())
+        .arg(session)
+        .arg(env!("CARGO_BIN_EXE_kinectd"))
+        .args([
+            "capture",
+            "--no-register",
+            "--frames",
+            &frames.to_string(),
+            "--out",
+        ])
+        .arg(again)
+        .arg("--config")
+        .arg(cfg)
+        .env("KINECTD_LOG", "warn")
+        .output()
+        .unwrap()
+}
+
 /// A small xorshift: the instants are random, and the same on every run.
 struct Rng(u64);
 
@@ -125,17 +174,7 @@ fn kill_9_at_20_instants_loses_no_listed_frame_and_adjust_finishes_each_session(
     let mut logged_lines = 0;
     for trial in 0..20 {
         let session = work.path().join(format!("s{trial}"));
-        let mut child = Command::new(fakenect())
-            .arg(recording())
-            .arg(env!("CARGO_BIN_EXE_kinectd"))
-            .args(["capture", "--out", session.to_str().unwrap()])
-            .arg("--config")
-            .arg(&cfg)
-            .env("KINECTD_LOG", "warn")
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("fakenect runs");
+        let child = start_capture(&session, &cfg);
         // From the first recorded frame to a little past the recording's
         // end: the kill lands while frames are written, registered, or the
         // session is being adjusted and mapped.
@@ -145,15 +184,7 @@ fn kill_9_at_20_instants_loses_no_listed_frame_and_adjust_finishes_each_session(
         }
         let wait = Duration::from_secs_f64(0.05 + 1.4 * rng.next_unit());
         std::thread::sleep(wait);
-        // fakenect's script runs kinectd as its child: SIGKILL kinectd itself.
-        for pid in children_of(child.id()) {
-            let _ = nix::sys::signal::kill(
-                nix::unistd::Pid::from_raw(pid),
-                nix::sys::signal::Signal::SIGKILL,
-            );
-        }
-        let _ = child.kill();
-        child.wait().unwrap();
+        kill_capture(child);
 
         let listed = listed_frames_are_whole(&session);
         assert!(
@@ -184,17 +215,7 @@ fn kill_9_at_20_instants_loses_no_listed_frame_and_adjust_finishes_each_session(
 
         // fakenect reads it to its last listed frame, byte for byte.
         let again = work.path().join(format!("again{trial}"));
-        let n = listed.len().to_string();
-        let o = Command::new(fakenect())
-            .arg(&session)
-            .arg(env!("CARGO_BIN_EXE_kinectd"))
-            .args(["capture", "--no-register", "--frames", &n, "--out"])
-            .arg(&again)
-            .arg("--config")
-            .arg(&cfg)
-            .env("KINECTD_LOG", "warn")
-            .output()
-            .unwrap();
+        let o = replay_under_fakenect(&session, listed.len(), &again, &cfg);
         assert!(o.status.success(), "trial {trial}: {}", stderr(&o));
         assert_eq!(images(&again, 'd'), images(&session, 'd'), "trial {trial}");
         assert_eq!(images(&again, 'r'), images(&session, 'r'), "trial {trial}");
@@ -459,29 +480,12 @@ fn a_simulated_power_cut_is_repaired_and_the_session_read_to_its_last_whole_fram
     let work = tempfile::tempdir().unwrap();
     let cfg = config(work.path(), "");
     let session = work.path().join("s");
-    let mut child = Command::new(fakenect())
-        .arg(recording())
-        .arg(env!("CARGO_BIN_EXE_kinectd"))
-        .args(["capture", "--out", session.to_str().unwrap()])
-        .arg("--config")
-        .arg(&cfg)
-        .env("KINECTD_LOG", "warn")
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("fakenect runs");
+    let child = start_capture(&session, &cfg);
     let deadline = Instant::now() + Duration::from_secs(30);
     while index_lines(&session).len() < 24 && Instant::now() < deadline {
         std::thread::sleep(Duration::from_millis(5));
     }
-    for pid in children_of(child.id()) {
-        let _ = nix::sys::signal::kill(
-            nix::unistd::Pid::from_raw(pid),
-            nix::sys::signal::Signal::SIGKILL,
-        );
-    }
-    let _ = child.kill();
-    child.wait().unwrap();
+    kill_capture(child);
     assert_eq!(manifest(&session)["complete"].as_bool(), Some(false));
     let lines = index_lines(&session);
     let frames = lines.iter().filter(|l| l.starts_with("d-")).count();
@@ -543,22 +547,7 @@ fn a_simulated_power_cut_is_repaired_and_the_session_read_to_its_last_whole_fram
     assert!(session.join("map.ply").is_file() && session.join("report.html").is_file());
     // fakenect and kinectd's replay both read it to its last whole frame.
     let again = work.path().join("again");
-    let o = Command::new(fakenect())
-        .arg(&session)
-        .arg(env!("CARGO_BIN_EXE_kinectd"))
-        .args([
-            "capture",
-            "--no-register",
-            "--frames",
-            &kept.to_string(),
-            "--out",
-        ])
-        .arg(&again)
-        .arg("--config")
-        .arg(&cfg)
-        .env("KINECTD_LOG", "warn")
-        .output()
-        .unwrap();
+    let o = replay_under_fakenect(&session, kept, &again, &cfg);
     assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(images(&again, 'd'), images(&session, 'd'));
     assert_eq!(images(&again, 'r'), images(&session, 'r'));
