@@ -18,7 +18,7 @@
 use std::path::PathBuf;
 
 use kinectd::calibration::Calibration;
-use kinectd::calibration::RAW_DISPARITY_NO_DATA;
+use kinectd::frame::RAW_DISPARITY_NO_DATA;
 use kinectd::frame::{DepthImage, DepthUnits, DeviceTicks, Timestamp};
 use kinectd::session::recorder::FakenectWriter;
 use kinectd::source::replay::{open, ReplayConfig};

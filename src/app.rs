@@ -548,7 +548,7 @@ pub fn adjust_session(
             serde_json::from_str(&text)
                 .map_err(|e| failed(format!("report.json is not valid JSON: {e}")))?;
         let section = std::collections::BTreeMap::from([("post_session", &post)]);
-        crate::session::finite::check(&section).map_err(|e| failed(e.to_string()))?;
+        crate::io::json::check(&section).map_err(|e| failed(e.to_string()))?;
         let post_json =
             serde_json::value::to_raw_value(&post).map_err(|e| failed(e.to_string()))?;
         r.insert("post_session".into(), &post_json);
@@ -788,12 +788,7 @@ fn devices(calibration: Option<&Path>) -> Result<(), AppError> {
         let (serial, data) = driver::factory_data(0)?;
         let c = crate::calibration::factory::calibration(&data, &serial)
             .map_err(|e| AppError::Usage(e.to_string()))?;
-        crate::source::pnm::write_atomically(out, c.to_toml().as_bytes()).map_err(|e| {
-            AppError::Output {
-                path: out.to_owned(),
-                source: std::io::Error::other(e.to_string()),
-            }
-        })?;
+        crate::io::write_atomically(out, c.to_toml().as_bytes())?;
         println!(
             "wrote {} from the factory data of Kinect #0 (serial {serial}): depth camera f = {:.1} px, c2 = {:.8}, c3 = {:.6}; the colour camera keeps the Kinect defaults",
             out.display(),

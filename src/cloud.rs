@@ -3,7 +3,8 @@
 
 use nalgebra::Point3;
 
-use crate::calibration::{Calibration, RAW_DISPARITY_NO_DATA};
+use crate::calibration::Calibration;
+use crate::frame::RAW_DISPARITY_NO_DATA;
 use crate::frame::{DepthImage, DepthUnits, RgbImage};
 use crate::geometry::camera::PixelRays;
 

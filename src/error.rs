@@ -50,6 +50,10 @@ pub enum AppError {
     Manifest(#[from] ManifestError),
     #[error(transparent)]
     Report(#[from] crate::report::ReportError),
+    #[error(transparent)]
+    Write(#[from] crate::io::WriteError),
+    #[error(transparent)]
+    Json(#[from] crate::io::json::JsonError),
     #[error("cannot write {}: {source}", path.display())]
     Output {
         path: PathBuf,
@@ -125,6 +129,8 @@ impl AppError {
             AppError::Recorder(_)
             | AppError::Manifest(_)
             | AppError::Output { .. }
+            | AppError::Write(_)
+            | AppError::Json(_)
             | AppError::DiskFull { .. } => 74,
             AppError::NotBuilt { .. }
             | AppError::Driver(_)

@@ -61,6 +61,7 @@ pub mod error;
 pub mod eval;
 pub mod frame;
 pub mod geometry;
+pub mod io;
 pub mod pipeline;
 pub mod registration;
 pub mod report;

@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 
 use crate::geometry::se3::{pose_from_tum, tum_from_pose};
 use crate::geometry::Pose;
+use crate::io::{write_atomically_with, WriteError};
 
 /// A timed pose.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -21,11 +22,8 @@ pub enum TrajectoryError {
         path: PathBuf,
         source: std::io::Error,
     },
-    #[error("cannot write trajectory {}: {source}", path.display())]
-    Write {
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    Write(#[from] WriteError),
     #[error("{}, line {line}: expected `timestamp tx ty tz qx qy qz qw` (8 numbers, non-zero quaternion), found {found:?}", path.display())]
     Format {
         path: PathBuf,
@@ -106,7 +104,7 @@ pub struct TumWriter {
 
 impl TumWriter {
     pub fn create(path: &Path, comment: &str) -> Result<Self, TrajectoryError> {
-        let err = |source| TrajectoryError::Write {
+        let err = |source| WriteError {
             path: path.to_owned(),
             source,
         };
@@ -120,28 +118,28 @@ impl TumWriter {
     }
 
     pub fn push(&mut self, s: &Stamped) -> Result<(), TrajectoryError> {
-        let err = |source| TrajectoryError::Write {
+        let err = |source| WriteError {
             path: self.path.clone(),
             source,
         };
         writeln!(self.out, "{}", tum_line(s)).map_err(err)?;
-        self.out.flush().map_err(err)
+        Ok(self.out.flush().map_err(err)?)
     }
 
     pub fn finish(mut self) -> Result<(), TrajectoryError> {
         let path = self.path.clone();
-        self.out.flush().map_err(|source| TrajectoryError::Write {
+        self.out.flush().map_err(|source| WriteError {
             path: path.clone(),
             source,
         })?;
-        self.out
+        Ok(self
+            .out
             .get_ref()
             .sync_all()
-            .map_err(|source| TrajectoryError::Write { path, source })
+            .map_err(|source| WriteError { path, source })?)
     }
 }
 
-/// Writes a whole trajectory.
 /// A TUM file's two comment lines: what it is, and its columns.
 fn write_header(w: &mut dyn Write, comment: &str) -> std::io::Result<()> {
     writeln!(w, "# {comment}")?;
@@ -152,23 +150,14 @@ fn write_header(w: &mut dyn Write, comment: &str) -> std::io::Result<()> {
 /// holds the old trajectory or the new one (`kinectd adjust` rewrites
 /// odometry.tum, which holds the only copy of the live registration).
 pub fn write_tum(path: &Path, comment: &str, poses: &[Stamped]) -> Result<(), TrajectoryError> {
-    crate::source::pnm::write_atomically_with(path, |w| {
+    write_atomically_with(path, |w| {
         write_header(w, comment)?;
         for p in poses {
             writeln!(w, "{}", tum_line(p))?;
         }
         Ok(())
-    })
-    .map_err(|e| match e {
-        crate::source::pnm::PnmError::Write { source, .. } => TrajectoryError::Write {
-            path: path.to_owned(),
-            source,
-        },
-        other => TrajectoryError::Write {
-            path: path.to_owned(),
-            source: std::io::Error::other(other.to_string()),
-        },
-    })
+    })?;
+    Ok(())
 }
 
 #[cfg(test)]

@@ -6,11 +6,11 @@ use std::path::Path;
 
 fuzz_target!(|data: &[u8]| {
     let path = Path::new("fuzz.pnm");
-    if let Ok(img) = kinectd::source::pnm::decode_ppm(data, path) {
+    if let Ok(img) = kinectd::frame::pnm::decode_ppm(data, path) {
         assert_eq!(img.data.len(), img.width * img.height * 3);
     }
-    if let Ok((img, _)) = kinectd::source::pnm::decode_disparity_pgm(data, path) {
+    if let Ok((img, _)) = kinectd::frame::pnm::decode_disparity_pgm(data, path) {
         assert_eq!(img.data.len(), img.width * img.height);
     }
-    let _ = kinectd::source::pnm::decode_grey_pgm(data, path);
+    let _ = kinectd::frame::pnm::decode_grey_pgm(data, path);
 });

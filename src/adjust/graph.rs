@@ -29,6 +29,7 @@ use nalgebra::{Matrix3, Matrix6, Quaternion, Translation3, UnitQuaternion, Vecto
 use serde::Serialize;
 
 use crate::geometry::Pose;
+use crate::io::{write_atomically, WriteError};
 use crate::trajectory::Stamped;
 
 /// Where an edge comes from.
@@ -371,11 +372,8 @@ pub enum GraphError {
         path: PathBuf,
         source: std::io::Error,
     },
-    #[error("cannot write pose graph {}: {source}", path.display())]
-    Write {
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    Write(#[from] WriteError),
     #[error("{}, line {line}: {message}", path.display())]
     Format {
         path: PathBuf,
@@ -630,7 +628,7 @@ pub struct G2oWriter {
 
 impl G2oWriter {
     pub fn create(path: &Path) -> Result<Self, GraphError> {
-        let err = |source| GraphError::Write {
+        let err = |source| WriteError {
             path: path.to_owned(),
             source,
         };
@@ -650,9 +648,11 @@ impl G2oWriter {
         self.out
             .write_all(text.as_bytes())
             .and_then(|_| self.out.flush())
-            .map_err(|source| GraphError::Write {
-                path: path.clone(),
-                source,
+            .map_err(|source| {
+                GraphError::from(WriteError {
+                    path: path.clone(),
+                    source,
+                })
             })
     }
 
@@ -669,13 +669,12 @@ impl G2oWriter {
 
     pub fn finish(mut self) -> Result<(), GraphError> {
         self.write("")?;
-        self.out
-            .get_ref()
-            .sync_all()
-            .map_err(|source| GraphError::Write {
+        self.out.get_ref().sync_all().map_err(|source| {
+            GraphError::from(WriteError {
                 path: self.path.clone(),
                 source,
             })
+        })
     }
 }
 
@@ -718,12 +717,7 @@ fn edge_lines(e: &Edge) -> String {
 
 /// Writes `graph` to `path` atomically.
 pub fn write_g2o(graph: &PoseGraph, path: &Path) -> Result<(), GraphError> {
-    crate::source::pnm::write_atomically(path, to_g2o(graph).as_bytes()).map_err(|e| {
-        GraphError::Write {
-            path: path.to_owned(),
-            source: std::io::Error::other(e.to_string()),
-        }
-    })
+    Ok(write_atomically(path, to_g2o(graph).as_bytes())?)
 }
 
 /// Reads `graph.g2o`.

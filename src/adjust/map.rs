@@ -20,8 +20,7 @@
 //!   order, so the last bits, depend on which thread took which frame), and
 //!   each thread touches only its own share of memory.
 
-use std::io::{BufWriter, Write};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -36,6 +35,7 @@ use crate::calibration::Calibration;
 use crate::cloud::{color_of, BackProjector};
 use crate::frame::Frame;
 use crate::geometry::Pose;
+use crate::io::{write_atomically_with, WriteError};
 use crate::source::FrameReader;
 
 /// Map settings (`[map]` in the config).
@@ -104,13 +104,6 @@ impl MapConfig {
         }
         Ok(())
     }
-}
-
-#[derive(Debug, thiserror::Error)]
-#[error("cannot write map {}: {source}", path.display())]
-pub struct MapError {
-    pub path: PathBuf,
-    pub source: std::io::Error,
 }
 
 #[derive(Clone, Copy, Default)]
@@ -510,33 +503,24 @@ impl VoxelMap {
         path: &Path,
         remove_isolated: bool,
         threads: usize,
-    ) -> Result<usize, MapError> {
+    ) -> Result<usize, WriteError> {
         let points = self.points_with(remove_isolated, threads);
-        let err = |source| MapError {
-            path: path.to_owned(),
-            source,
-        };
-        let tmp = path.with_extension("ply.part");
-        let file = std::fs::File::create(&tmp).map_err(err)?;
-        let mut w = BufWriter::new(file);
-        write!(
-            w,
-            "ply\nformat binary_little_endian 1.0\ncomment kinectd map, voxel {} m, world = first depth camera frame\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n",
-            self.voxel_m,
-            points.len()
-        )
-        .map_err(err)?;
-        let mut bytes = Vec::with_capacity(points.len() * 15);
-        for (p, c) in &points {
-            for v in p {
-                bytes.extend_from_slice(&v.to_le_bytes());
+        write_atomically_with(path, |w| {
+            write!(
+                w,
+                "ply\nformat binary_little_endian 1.0\ncomment kinectd map, voxel {} m, world = first depth camera frame\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n",
+                self.voxel_m,
+                points.len()
+            )?;
+            let mut bytes = Vec::with_capacity(points.len() * 15);
+            for (p, c) in &points {
+                for v in p {
+                    bytes.extend_from_slice(&v.to_le_bytes());
+                }
+                bytes.extend_from_slice(c);
             }
-            bytes.extend_from_slice(c);
-        }
-        w.write_all(&bytes).map_err(err)?;
-        w.flush().map_err(err)?;
-        drop(w);
-        std::fs::rename(&tmp, path).map_err(err)?;
+            w.write_all(&bytes)
+        })?;
         Ok(points.len())
     }
 }

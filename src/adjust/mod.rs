@@ -38,7 +38,7 @@ use tracing::{info, warn};
 use self::graph::{Edge, EdgeKind, GraphError, PoseGraph, Vertex};
 use self::loop_closure::{LoopCandidate, LoopClosureConfig, Station};
 use self::lum::{LumConfig, LumError};
-use self::map::{FusionStats, MapConfig, MapError};
+use self::map::{FusionStats, MapConfig};
 use self::optimize::{OptimizeError, PoseGraphConfig};
 use self::recover::RecoveryStats;
 use crate::calibration::Calibration;
@@ -117,7 +117,7 @@ pub enum PostSessionError {
     #[error(transparent)]
     Trajectory(#[from] TrajectoryError),
     #[error(transparent)]
-    Map(#[from] MapError),
+    Write(#[from] crate::io::WriteError),
     #[error(transparent)]
     Graph(#[from] GraphError),
     #[error("pose graph: {0}")]

@@ -29,7 +29,6 @@ use crate::frame::DepthImage;
 use crate::geometry::camera::Intrinsics;
 use crate::geometry::se3::opk_from_rotation;
 use crate::geometry::Pose;
-use crate::source::pnm;
 
 /// Why no calibration was written.
 #[derive(Debug, thiserror::Error)]
@@ -44,7 +43,9 @@ pub enum CalibrateError {
     )]
     Implausible { dir: PathBuf, reason: String },
     #[error(transparent)]
-    Write(#[from] pnm::PnmError),
+    Write(#[from] crate::io::WriteError),
+    #[error(transparent)]
+    Json(#[from] crate::io::json::JsonError),
 }
 
 /// A parameter and its standard deviation (`null` where the adjustment
@@ -517,12 +518,8 @@ pub fn calibrate(dir: &Path, board: &Board, out: &Path) -> Result<Report, Calibr
         (&disparity_fit, carried_from_ir),
         depth_status,
     );
-    pnm::write_atomically(out, text.as_bytes())?;
-    let json = serde_json::to_string_pretty(&report).map_err(|e| pnm::PnmError::Write {
-        path: json_path(out),
-        source: std::io::Error::other(e),
-    })?;
-    pnm::write_atomically(&json_path(out), json.as_bytes())?;
+    crate::io::write_atomically(out, text.as_bytes())?;
+    crate::io::json::write_json(&json_path(out), &report)?;
     Ok(report)
 }
 

@@ -27,10 +27,10 @@ use nalgebra::Vector2;
 use super::board::{find_corners, Grey};
 use super::views::write_png;
 use super::zhang::Board;
-use crate::calibration::RAW_DISPARITY_NO_DATA;
+use crate::frame::pnm;
+use crate::frame::RAW_DISPARITY_NO_DATA;
 use crate::frame::{DepthImage, RgbImage};
 use crate::source::acquisition::VideoMode;
-use crate::source::pnm;
 use crate::source::{FrameSource, SourceError};
 
 /// How views are taken.
@@ -78,7 +78,7 @@ pub enum CaptureError {
     #[error("{} already holds calibration views; choose a new directory", dir.display())]
     NotEmpty { dir: PathBuf },
     #[error(transparent)]
-    Write(#[from] pnm::PnmError),
+    Write(#[from] crate::io::WriteError),
 }
 
 /// What was captured.
@@ -231,7 +231,7 @@ pub fn capture_views(
         });
     }
     for f in &folders {
-        std::fs::create_dir_all(f).map_err(|source| pnm::PnmError::Write {
+        std::fs::create_dir_all(f).map_err(|source| crate::io::WriteError {
             path: f.clone(),
             source,
         })?;
@@ -367,7 +367,7 @@ pub fn capture_views(
 
 /// Writes a video image as PNG: RGB, or (IR, kept as grey RGB by the
 /// driver) its first channel as 8-bit grey.
-fn save_png(path: &Path, video: &RgbImage, grey: bool) -> Result<(), pnm::PnmError> {
+fn save_png(path: &Path, video: &RgbImage, grey: bool) -> Result<(), crate::io::WriteError> {
     let size = (video.width, video.height);
     if grey {
         let first: Vec<u8> = video.data.chunks_exact(3).map(|p| p[0]).collect();

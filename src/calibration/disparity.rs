@@ -36,7 +36,8 @@ use nalgebra::{DMatrix, DVector, Matrix2, Point3, Vector2, Vector3};
 use super::lm::{levenberg_marquardt, Blocks};
 
 use super::zhang::Board;
-use crate::calibration::{DisparityModel, RAW_DISPARITY_NO_DATA};
+use crate::calibration::DisparityModel;
+use crate::frame::RAW_DISPARITY_NO_DATA;
 use crate::geometry::camera::Intrinsics;
 use crate::geometry::Pose;
 

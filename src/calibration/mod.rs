@@ -29,11 +29,9 @@ use std::path::{Path, PathBuf};
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion};
 use serde::{Deserialize, Serialize};
 
+use crate::frame::RAW_DISPARITY_NO_DATA;
 use crate::geometry::se3::{opk_from_rotation, rotation_from_opk};
 use crate::geometry::{Distortion, Intrinsics, Pose};
-
-/// The raw 11-bit value the Kinect reports where it has no depth.
-pub const RAW_DISPARITY_NO_DATA: u16 = 2047;
 
 /// Where a calibration came from, for reports.
 #[derive(Debug, Clone, PartialEq, Serialize)]

@@ -21,7 +21,8 @@ use rand_distr::{Distribution, Gamma, Normal};
 
 use super::board::Grey;
 use super::zhang::Board;
-use super::{Calibration, CalibrationOrigin, DisparityModel, RAW_DISPARITY_NO_DATA};
+use super::{Calibration, CalibrationOrigin, DisparityModel};
+use crate::frame::RAW_DISPARITY_NO_DATA;
 use crate::frame::{DepthImage, DepthUnits, RgbImage};
 use crate::geometry::camera::{Distortion, Intrinsics};
 use crate::geometry::Pose;
@@ -422,15 +423,12 @@ pub fn write_views(
             false,
         )?;
         save(ir.join(format!("{stem}.png")), &view.ir, IR_SIZE, true)?;
-        crate::source::pnm::write_disparity_pgm(
-            &depth.join(format!("{stem}.pgm")),
-            &view.disparity,
-        )
-        .map_err(|e| e.to_string())?;
+        crate::frame::pnm::write_disparity_pgm(&depth.join(format!("{stem}.pgm")), &view.disparity)
+            .map_err(|e| e.to_string())?;
     }
     let write = |name: &str, text: String| {
         let path = dir.join(name);
-        std::fs::write(&path, text).map_err(|e| format!("cannot write {}: {e}", path.display()))
+        crate::io::write_atomically(&path, text.as_bytes()).map_err(|e| e.to_string())
     };
     write("truth.toml", renderer.truth.calibration().to_toml())?;
     write("truth.json", renderer.truth.to_json())

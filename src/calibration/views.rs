@@ -14,8 +14,8 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use super::board::Grey;
+use crate::frame::pnm;
 use crate::frame::DepthImage;
-use crate::source::pnm;
 use crate::source::tum::{read_grey_image, read_rgb_image};
 
 /// The three streams of the directory.
@@ -200,7 +200,7 @@ pub fn write_png(
     data: &[u8],
     (width, height): (usize, usize),
     grey: bool,
-) -> Result<(), pnm::PnmError> {
+) -> Result<(), crate::io::WriteError> {
     use image::ImageEncoder;
     let kind = if grey {
         image::ExtendedColorType::L8
@@ -210,11 +210,11 @@ pub fn write_png(
     let mut bytes = Vec::new();
     image::codecs::png::PngEncoder::new(&mut bytes)
         .write_image(data, width as u32, height as u32, kind)
-        .map_err(|e| pnm::PnmError::Write {
+        .map_err(|e| crate::io::WriteError {
             path: path.to_owned(),
             source: std::io::Error::other(e),
         })?;
-    pnm::write_atomically(path, &bytes)
+    crate::io::write_atomically(path, &bytes)
 }
 
 /// An IR view (PNG or PGM, 8- or 16-bit).

@@ -44,11 +44,8 @@ pub enum ReportError {
     },
     #[error("{}: {problem}", path.display())]
     Map { path: PathBuf, problem: String },
-    #[error("cannot write {}: {source}", path.display())]
-    Write {
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    Write(#[from] crate::io::WriteError),
 }
 
 /// What [`write`] made.
@@ -71,12 +68,7 @@ pub fn write(dir: &Path, progress: ProgressMode) -> Result<Written, ReportError>
     let (html, figures) = page::render(&data, &bar);
     bar.finish();
     let path = dir.join(HTML_FILE);
-    crate::source::pnm::write_atomically(&path, html.as_bytes()).map_err(|e| {
-        ReportError::Write {
-            path: path.clone(),
-            source: std::io::Error::other(e.to_string()),
-        }
-    })?;
+    crate::io::write_atomically(&path, html.as_bytes())?;
     Ok(Written {
         path,
         figures,

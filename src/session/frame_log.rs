@@ -52,9 +52,9 @@ impl FrameLog {
         if self.error.is_some() {
             return;
         }
-        if let Err(e) = super::finite::check(report) {
+        if let Err(e) = crate::io::json::check(report) {
             self.error = Some(match e {
-                super::finite::NotFinite::Number { path, value } => {
+                crate::io::json::NotFinite::Number { path, value } => {
                     format!("frames[{n}].{path} is {value}, which JSON cannot hold")
                 }
                 other => format!("frames[{n}]: {other}"),

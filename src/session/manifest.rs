@@ -61,11 +61,13 @@ pub enum ManifestError {
         path: std::path::PathBuf,
         message: String,
     },
-    #[error("cannot write {}: {source}", path.display())]
-    Write {
+    #[error("cannot write {}: the manifest does not encode as TOML: {source}", path.display())]
+    Encode {
         path: std::path::PathBuf,
-        source: std::io::Error,
+        source: toml::ser::Error,
     },
+    #[error(transparent)]
+    Write(#[from] crate::io::WriteError),
 }
 
 fn now_unix_s() -> f64 {
@@ -146,17 +148,12 @@ impl Manifest {
     }
 
     pub fn save(&self, path: &Path) -> Result<(), ManifestError> {
-        let body = toml::to_string(self).map_err(|e| ManifestError::Write {
+        let body = toml::to_string(self).map_err(|source| ManifestError::Encode {
             path: path.to_owned(),
-            source: std::io::Error::other(e.to_string()),
+            source,
         })?;
         let text = format!("# kinectd session manifest\n{body}");
-        crate::source::pnm::write_atomically(path, text.as_bytes()).map_err(|e| {
-            ManifestError::Write {
-                path: path.to_owned(),
-                source: std::io::Error::other(e.to_string()),
-            }
-        })
+        Ok(crate::io::write_atomically(path, text.as_bytes())?)
     }
 }
 

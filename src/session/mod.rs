@@ -6,7 +6,6 @@
 
 use serde::Serialize;
 
-pub mod finite;
 pub mod frame_log;
 pub mod layout;
 pub mod manifest;

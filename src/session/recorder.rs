@@ -33,9 +33,10 @@ use std::time::{Duration, Instant};
 use serde::{Deserialize, Serialize};
 
 use super::layout::INDEX_FILE;
+use crate::frame::pnm;
 use crate::frame::Frame;
+use crate::io::{self, WriteError};
 use crate::source::fakenect::{entry_file_name, EntryKind};
-use crate::source::pnm::{self, PnmError};
 
 #[derive(Debug, thiserror::Error)]
 pub enum RecorderError {
@@ -47,7 +48,7 @@ pub enum RecorderError {
         source: std::io::Error,
     },
     #[error(transparent)]
-    Image(#[from] PnmError),
+    Image(#[from] WriteError),
     #[error("only {free_mb} MB free in {}, under storage.min_free_mb = {reserve_mb}: recording stopped after {frames} frames", dir.display())]
     Reserve {
         dir: PathBuf,
@@ -210,8 +211,7 @@ impl FakenectWriter {
     /// An error writing into the recording: a full disk ends it.
     fn failed(&self, e: RecorderError) -> RecorderError {
         match e {
-            RecorderError::Io { source, .. }
-            | RecorderError::Image(PnmError::Write { source, .. })
+            RecorderError::Io { source, .. } | RecorderError::Image(WriteError { source, .. })
                 if is_disk_full(&source) =>
             {
                 RecorderError::DiskFull {
@@ -240,7 +240,10 @@ impl FakenectWriter {
         let depth_ticks = frame.depth_ticks.map_or(0, |t| t.0);
         let rgb_ticks = frame.rgb_ticks.map_or(0, |t| t.0);
         let depth_name = entry_file_name(EntryKind::Depth, frame.timestamp.0, depth_ticks);
-        let sync_images = self.policy.fsync != Fsync::None;
+        let sync_images = match self.policy.fsync {
+            Fsync::None => io::Sync::Later,
+            Fsync::Frame | Fsync::Interval => io::Sync::Data,
+        };
         pnm::write_disparity_pgm_with(&self.dir.join(&depth_name), &frame.depth, sync_images)?;
         let rgb_name = match &frame.rgb {
             Some(rgb) => {

@@ -16,7 +16,6 @@
 use std::path::{Path, PathBuf};
 
 use super::layout::OutputDir;
-use crate::source::pnm;
 
 #[derive(Debug, thiserror::Error)]
 #[error("cannot repair {}: {source}", path.display())]
@@ -104,9 +103,9 @@ fn read_if_present(path: &Path) -> Result<Option<String>, RepairError> {
 }
 
 fn replace(path: &Path, text: &str) -> Result<(), RepairError> {
-    pnm::write_atomically(path, text.as_bytes()).map_err(|e| RepairError {
-        path: path.to_owned(),
-        source: std::io::Error::other(e.to_string()),
+    crate::io::write_atomically(path, text.as_bytes()).map_err(|e| RepairError {
+        path: e.path,
+        source: e.source,
     })
 }
 

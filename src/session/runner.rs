@@ -72,12 +72,7 @@ pub fn begin_recording(
     calibration: &Calibration,
     manifest: &Manifest,
 ) -> Result<(), AppError> {
-    std::fs::write(out.calibration(), calibration.to_toml()).map_err(|source| {
-        AppError::Output {
-            path: out.calibration(),
-            source,
-        }
-    })?;
+    crate::io::write_atomically(&out.calibration(), calibration.to_toml().as_bytes())?;
     Ok(manifest.save(&out.manifest())?)
 }
 
@@ -315,26 +310,13 @@ fn report_value(
         path: out.report(),
         source: std::io::Error::other(format!("{part}: {problem}")),
     };
-    crate::session::finite::check(value).map_err(|e| bad(e.to_string()))?;
+    crate::io::json::check(value).map_err(|e| bad(e.to_string()))?;
     serde_json::to_value(value).map_err(|e| bad(e.to_string()))
 }
 
-/// Writes `value` as pretty JSON to `path`, atomically; a number JSON
-/// cannot hold is an error naming where it is, not a silent `null`.
+/// Writes `value` as pretty JSON to `path` ([`crate::io::json::write_json`]).
 pub fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<(), AppError> {
-    crate::session::finite::check(value).map_err(|e| AppError::Output {
-        path: path.to_owned(),
-        source: std::io::Error::other(e.to_string()),
-    })?;
-    // Streamed: the frames' lines come from their log, never all in memory.
-    crate::source::pnm::write_atomically_with(path, |w| {
-        serde_json::to_writer_pretty(&mut *w, value).map_err(std::io::Error::from)?;
-        w.write_all(b"\n")
-    })
-    .map_err(|e| AppError::Output {
-        path: path.to_owned(),
-        source: std::io::Error::other(e.to_string()),
-    })
+    Ok(crate::io::json::write_json(path, value)?)
 }
 
 /// The summary a command prints at the end.

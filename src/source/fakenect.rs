@@ -15,8 +15,8 @@ use std::path::{Path, PathBuf};
 use tracing::warn;
 
 use super::pairing::{unwrap_ticks, DEPTH_ONLY_AFTER_S};
-use super::pnm::{self, ByteOrder};
 use super::{FrameSource, SourceError, SourceInfo, SourceKind};
+use crate::frame::pnm::{self, ByteOrder};
 use crate::frame::{DeviceTicks, Frame, Timestamp};
 
 pub const INDEX_FILE: &str = "INDEX.txt";

@@ -11,7 +11,6 @@ pub mod acquisition;
 pub mod fakenect;
 pub mod freenect;
 pub mod pairing;
-pub mod pnm;
 pub mod replay;
 pub mod synthetic;
 pub mod tum;

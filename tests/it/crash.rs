@@ -53,11 +53,11 @@ fn listed_frames_are_whole(dir: &Path) -> Vec<String> {
     for l in &lines {
         let path = dir.join(l);
         if l.starts_with("d-") {
-            let (img, _) = kinectd::source::pnm::read_disparity_pgm(&path)
+            let (img, _) = kinectd::frame::pnm::read_disparity_pgm(&path)
                 .unwrap_or_else(|e| panic!("listed {l} is not whole: {e}"));
             assert_eq!((img.width, img.height), (640, 480), "{l}");
         } else if l.starts_with("r-") {
-            let img = kinectd::source::pnm::read_ppm(&path)
+            let img = kinectd::frame::pnm::read_ppm(&path)
                 .unwrap_or_else(|e| panic!("listed {l} is not whole: {e}"));
             assert_eq!((img.width, img.height), (640, 480), "{l}");
         }

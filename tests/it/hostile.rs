@@ -14,8 +14,8 @@ use std::path::Path;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
-use kinectd::calibration::RAW_DISPARITY_NO_DATA;
 use kinectd::config::Config;
+use kinectd::frame::RAW_DISPARITY_NO_DATA;
 use kinectd::frame::{Frame, Timestamp};
 use kinectd::geometry::Pose;
 use kinectd::session::layout::OutputDir;

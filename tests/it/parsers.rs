@@ -12,8 +12,9 @@ use proptest::prelude::*;
 use kinectd::calibration::Calibration;
 use kinectd::config::Config;
 use kinectd::daemon::protocol::{parse_request, session_name, Request};
+use kinectd::frame::pnm;
 use kinectd::session::manifest::Manifest;
-use kinectd::source::{fakenect, pnm, tum};
+use kinectd::source::{fakenect, tum};
 use kinectd::trajectory::parse_tum;
 
 /// Broken versions of `valid`, and arbitrary bytes.

@@ -28,7 +28,8 @@ use serde::{Deserialize, Serialize};
 
 use self::scene::Scene;
 use super::{FrameSource, SourceError, SourceInfo, SourceKind};
-use crate::calibration::{Calibration, CalibrationOrigin, RAW_DISPARITY_NO_DATA};
+use crate::calibration::{Calibration, CalibrationOrigin};
+use crate::frame::RAW_DISPARITY_NO_DATA;
 use crate::frame::{DepthImage, DepthUnits, DeviceTicks, Frame, RgbImage, Timestamp};
 use crate::geometry::camera::PixelRays;
 use crate::geometry::{Distortion, Pose};

@@ -10,11 +10,10 @@
 //! Headers are written on one line (`P5 640 480 65535\n`) because fakenect
 //! skips exactly one line to find the samples.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use crate::calibration::RAW_DISPARITY_NO_DATA;
-use crate::frame::{DepthImage, DepthUnits, RgbImage};
+use super::{DepthImage, DepthUnits, RgbImage, RAW_DISPARITY_NO_DATA};
+use crate::io::{self, WriteError};
 
 #[derive(Debug, thiserror::Error)]
 pub enum PnmError {
@@ -23,11 +22,8 @@ pub enum PnmError {
         path: PathBuf,
         source: std::io::Error,
     },
-    #[error("cannot write {}: {source}", path.display())]
-    Write {
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    Write(#[from] WriteError),
     #[error("{} at byte {offset}: {expected}", path.display())]
     Format {
         path: PathBuf,
@@ -348,78 +344,31 @@ pub fn encode_disparity_pgm(image: &DepthImage) -> Vec<u8> {
     out
 }
 
-/// Writes `path` through a temporary file that is synced to disk and then
-/// renamed into place, so that after a crash or a power loss the file is
-/// either whole or absent, never partial.
-pub fn write_atomically_with(
-    path: &Path,
-    fill: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
-) -> Result<(), PnmError> {
-    write_through_part(path, true, fill)
-}
-
-/// Writes `path` through `path.part`, renamed into place when whole: after
-/// a crash the file is whole or absent. `sync`: the data is synced to disk
-/// before the rename, so that a power loss cannot leave it partial either.
-/// On an error the `.part` file is removed (a full disk gets its space back).
-fn write_through_part(
-    path: &Path,
-    sync: bool,
-    fill: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
-) -> Result<(), PnmError> {
-    let tmp = path.with_extension("part");
-    let write = || -> std::io::Result<()> {
-        let file = std::fs::File::create(&tmp)?;
-        let mut w = std::io::BufWriter::with_capacity(1 << 16, file);
-        fill(&mut w)?;
-        let file = w
-            .into_inner()
-            .map_err(std::io::IntoInnerError::into_error)?;
-        if sync {
-            file.sync_data()?;
-        }
-        drop(file);
-        std::fs::rename(&tmp, path)
-    };
-    write().map_err(|source| {
-        let _ = std::fs::remove_file(&tmp);
-        PnmError::Write {
-            path: path.to_owned(),
-            source,
-        }
-    })
-}
-
-/// [`write_atomically_with`] for bytes in memory.
-pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), PnmError> {
-    write_atomically_with(path, |w| w.write_all(bytes))
-}
-
 /// Writes an RGB PPM as fakenect-record does, atomically.
-pub fn write_ppm(path: &Path, image: &RgbImage) -> Result<(), PnmError> {
-    write_ppm_with(path, image, true)
+pub fn write_ppm(path: &Path, image: &RgbImage) -> Result<(), WriteError> {
+    write_ppm_with(path, image, io::Sync::Data)
 }
 
-/// [`write_ppm`], synced to disk before its rename only when `sync`.
-pub fn write_ppm_with(path: &Path, image: &RgbImage, sync: bool) -> Result<(), PnmError> {
-    write_through_part(path, sync, |w| {
+/// [`write_ppm`], synced to disk before its rename only with [`io::Sync::Data`].
+pub fn write_ppm_with(path: &Path, image: &RgbImage, sync: io::Sync) -> Result<(), WriteError> {
+    io::write_through_part(path, sync, |w| {
         writeln!(w, "P6 {} {} 255", image.width, image.height)?;
         w.write_all(&image.data)
     })
 }
 
 /// Writes a depth PGM as fakenect-record does (little-endian samples), atomically.
-pub fn write_disparity_pgm(path: &Path, image: &DepthImage) -> Result<(), PnmError> {
-    write_disparity_pgm_with(path, image, true)
+pub fn write_disparity_pgm(path: &Path, image: &DepthImage) -> Result<(), WriteError> {
+    write_disparity_pgm_with(path, image, io::Sync::Data)
 }
 
-/// [`write_disparity_pgm`], synced to disk before its rename only when `sync`.
+/// [`write_disparity_pgm`], synced to disk before its rename only with [`io::Sync::Data`].
 pub fn write_disparity_pgm_with(
     path: &Path,
     image: &DepthImage,
-    sync: bool,
-) -> Result<(), PnmError> {
-    write_through_part(path, sync, |w| {
+    sync: io::Sync,
+) -> Result<(), WriteError> {
+    io::write_through_part(path, sync, |w| {
         writeln!(w, "P5 {} {} 65535", image.width, image.height)?;
         for d in &image.data {
             w.write_all(&d.to_le_bytes())?;
@@ -516,7 +465,8 @@ mod tests {
             std::fs::read(dir.path().join("r.ppm")).unwrap(),
             encode_ppm(&r)
         );
-        assert!(!dir.path().join("d.part").exists());
+        // Nothing else: no `.part` file left behind.
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 2);
     }
 
     #[test]

@@ -1,6 +1,8 @@
 //! Frames as they travel through the pipeline: one RGB image and one depth
 //! image taken (nearly) together, with their time.
 
+pub mod pnm;
+
 use std::fmt;
 use std::ops::{Deref, DerefMut};
 use std::sync::Arc;
@@ -150,6 +152,9 @@ impl RgbImage {
         [self.data[i], self.data[i + 1], self.data[i + 2]]
     }
 }
+
+/// The raw 11-bit value the Kinect reports where it has no depth.
+pub const RAW_DISPARITY_NO_DATA: u16 = 2047;
 
 /// What the samples of a depth image mean.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]

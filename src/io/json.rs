@@ -1,8 +1,10 @@
-//! A check that a value serialises to JSON without losing a number:
-//! `serde_json` writes NaN and ±∞ as `null`, silently, so a report could say
-//! "no value" where the computation failed. [`check`] walks the value as a
-//! serializer and names the first non-finite number by its path
-//! (`frames[12].icp.rmse_m`).
+//! JSON written whole and without losing a number. `serde_json` writes
+//! NaN and ±∞ as `null`, silently, so a report could say "no value" where
+//! the computation failed. [`check`] walks the value as a serializer and
+//! names the first non-finite number by its path (`frames[12].icp.rmse_m`);
+//! [`write_json`] checks, then writes through the atomic writer.
+
+use std::path::{Path, PathBuf};
 
 use serde::ser::{self, Serialize};
 
@@ -19,6 +21,34 @@ impl ser::Error for NotFinite {
     fn custom<T: std::fmt::Display>(msg: T) -> Self {
         NotFinite::Other(msg.to_string())
     }
+}
+
+/// A JSON file that could not be written.
+#[derive(Debug, thiserror::Error)]
+pub enum JsonError {
+    #[error("cannot write {}: {problem}", path.display())]
+    NotFinite {
+        path: PathBuf,
+        #[source]
+        problem: NotFinite,
+    },
+    #[error(transparent)]
+    Write(#[from] super::WriteError),
+}
+
+/// Writes `value` as pretty JSON to `path`, atomically, streamed (a long
+/// session's frames come from their log, never all in memory); a number
+/// JSON cannot hold is an error naming where it is, not a silent `null`.
+pub fn write_json(path: &Path, value: &impl Serialize) -> Result<(), JsonError> {
+    check(value).map_err(|problem| JsonError::NotFinite {
+        path: path.to_owned(),
+        problem,
+    })?;
+    super::write_atomically_with(path, |w| {
+        serde_json::to_writer_pretty(&mut *w, value).map_err(std::io::Error::from)?;
+        w.write_all(b"\n")
+    })?;
+    Ok(())
 }
 
 /// Ok when every number in `value` is finite.
