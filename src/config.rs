@@ -8,9 +8,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::adjust::map::MapConfig;
 use crate::adjust::AdjustConfig;
-use crate::daemon::{ServiceConfig, StorageConfig};
+use crate::daemon::ServiceConfig;
 use crate::pipeline::PipelineConfig;
 use crate::registration::RegistrationConfig;
+use crate::session::recorder::StorageConfig;
 use crate::source::acquisition::AcquisitionConfig;
 use crate::source::replay::ReplayConfig;
 use crate::source::synthetic::SyntheticConfig;

@@ -33,10 +33,10 @@ use std::time::{Duration, Instant, SystemTime};
 use crossbeam_channel::{select, unbounded, Receiver, Sender};
 use tracing::{error, info, warn};
 
-use super::free_mb;
 use super::protocol::{session_name, utc_stamp, SessionEntry, SessionState, State, StatusReply};
 use crate::calibration::Calibration;
 use crate::config::Config;
+use crate::io::disk::free_mb;
 use crate::session::layout::OutputDir;
 use crate::session::manifest::Manifest;
 use crate::session::recorder::FakenectWriter;

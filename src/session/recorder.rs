@@ -81,6 +81,67 @@ pub enum Fsync {
     None,
 }
 
+/// `[storage]`: where the service's sessions go, and how every recording
+/// (the service's, `capture`'s, `demo`'s) is kept safe on disk.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct StorageConfig {
+    /// The service's sessions.
+    pub dir: PathBuf,
+    /// A recording stops when a frame would leave less free space than
+    /// this on its file system (and the service starts no session), so the
+    /// session's outputs still fit.
+    pub min_free_mb: u64,
+    /// When a recording is synced to disk: see the module docs.
+    pub fsync: Fsync,
+    /// `fsync = "interval"`: at most this long between syncs.
+    pub fsync_interval_s: f64,
+}
+
+impl Default for StorageConfig {
+    fn default() -> Self {
+        Self {
+            dir: PathBuf::from("/var/lib/kinectd/sessions"),
+            min_free_mb: 1024,
+            fsync: Fsync::Interval,
+            fsync_interval_s: 1.0,
+        }
+    }
+}
+
+impl StorageConfig {
+    pub fn validate(&self) -> Result<(), String> {
+        if self.dir.as_os_str().is_empty() {
+            return Err("storage.dir must name a directory".into());
+        }
+        if !(self.fsync_interval_s.is_finite()
+            && self.fsync_interval_s > 0.0
+            && self.fsync_interval_s <= 60.0)
+        {
+            return Err(format!(
+                "storage.fsync_interval_s = {} must be in (0, 60]",
+                self.fsync_interval_s
+            ));
+        }
+        if self.min_free_mb > u64::MAX / 1_000_000 {
+            return Err(format!(
+                "storage.min_free_mb = {} is larger than any disk",
+                self.min_free_mb
+            ));
+        }
+        Ok(())
+    }
+
+    /// What the recorder does with these settings.
+    pub fn recording_policy(&self) -> RecordingPolicy {
+        RecordingPolicy {
+            fsync: self.fsync,
+            interval: std::time::Duration::from_secs_f64(self.fsync_interval_s),
+            min_free_bytes: self.min_free_mb * 1_000_000,
+        }
+    }
+}
+
 /// How a recording is made durable and how much disk it leaves free.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RecordingPolicy {
@@ -94,7 +155,7 @@ pub struct RecordingPolicy {
 impl Default for RecordingPolicy {
     /// What `[storage]` defaults to.
     fn default() -> Self {
-        crate::daemon::StorageConfig::default().recording_policy()
+        StorageConfig::default().recording_policy()
     }
 }
 
@@ -193,7 +254,7 @@ impl FakenectWriter {
         if self.policy.min_free_bytes == 0 {
             return Ok(());
         }
-        let free = crate::daemon::free_bytes(&self.dir).map_err(|source| RecorderError::Io {
+        let free = crate::io::disk::free_bytes(&self.dir).map_err(|source| RecorderError::Io {
             path: self.dir.clone(),
             source,
         })?;

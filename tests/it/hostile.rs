@@ -150,7 +150,7 @@ fn hostile_streams_are_flagged_and_the_trajectory_survives_them() {
     let dir = tempfile::tempdir().unwrap();
     let out = OutputDir::new(dir.path());
     let config = Config {
-        storage: kinectd::daemon::StorageConfig {
+        storage: kinectd::session::recorder::StorageConfig {
             min_free_mb: 0,
             ..Default::default()
         },
