@@ -228,6 +228,15 @@ impl Pairs {
     }
 }
 
+/// One weighting's solution of a pair (`compare_weightings`).
+#[derive(Debug, Clone, Copy)]
+pub struct WeightingSolution {
+    pub weights: Weighting,
+    pub ref_from_cur: Pose,
+    /// Unweighted RMS of the keypoint discrepancies under it, metres (Fig. 11).
+    pub rmse_m: f64,
+}
+
 /// A coarse registration.
 #[derive(Debug, Clone)]
 pub struct CoarseResult {
@@ -239,7 +248,7 @@ pub struct CoarseResult {
     pub pairs: Pairs,
     /// With `compare_weightings`: the solution under each weighting and the
     /// unweighted RMS of its discrepancies, metres.
-    pub alternatives: Vec<super::pair::WeightingSolution>,
+    pub alternatives: Vec<WeightingSolution>,
 }
 
 /// Registers `current` to `reference`: `ref_from_cur`.
@@ -349,7 +358,7 @@ pub fn register(
                 } else {
                     solve(mode).ok()?.solution.target_from_source
                 };
-                Some(super::pair::WeightingSolution {
+                Some(WeightingSolution {
                     weights: mode,
                     ref_from_cur: pose,
                     rmse_m: pairs.plain_rms(&pose),

@@ -16,7 +16,9 @@ use nalgebra::Matrix6;
 use serde::Serialize;
 
 use super::cells::Cell;
-use super::coarse::{self, CoarseFailure, CoarseResult, CoarseStats, FrameFeatures, Refinement};
+use super::coarse::{
+    self, CoarseFailure, CoarseResult, CoarseStats, FrameFeatures, Refinement, WeightingSolution,
+};
 use super::icp::{self, IcpFailure, IcpResult, IcpStats};
 use super::nn::{ImageIndex, KdIndex, NearestNeighbour};
 use super::weights::{WeightModel, Weighting};
@@ -139,15 +141,6 @@ pub struct CoarseReport {
     /// ICP's final geometric RMS under the coarse and the ICP pose, metres.
     pub geometric_rms_coarse_m: Option<f64>,
     pub geometric_rms_icp_m: Option<f64>,
-}
-
-/// One weighting's solution of a pair (`compare_weightings`).
-#[derive(Debug, Clone, Copy)]
-pub struct WeightingSolution {
-    pub weights: Weighting,
-    pub ref_from_cur: Pose,
-    /// Unweighted RMS of the keypoint discrepancies under it, metres (Fig. 11).
-    pub rmse_m: f64,
 }
 
 /// The pair's solution under each weighting.
