@@ -25,7 +25,7 @@ use crate::source::freenect::driver::{self, DriverError, FreenectSource};
 use crate::source::replay::{self, Pace, Paced};
 use crate::source::synthetic::SyntheticSource;
 use crate::source::{FrameSource, Limited, SourceKind};
-use crate::trajectory::{write_tum, Stamped};
+use crate::trajectory::{write_tum, Stamped, BENCHMARK_MAX_DT_S};
 
 /// Runs one command.
 pub fn run(command: Command) -> Result<(), AppError> {
@@ -253,7 +253,7 @@ fn replay(
     )?;
     print_summary("replay", &out, &summary);
     if let Some(gt) = groundtruth {
-        match eval::evaluate_files(&gt, &out.trajectory(), 0.02) {
+        match eval::evaluate_files(&gt, &out.trajectory(), BENCHMARK_MAX_DT_S) {
             Ok(ev) => println!("against {}: {}", gt.display(), ev.summary_line()),
             Err(e) => warn!("could not evaluate against {}: {e}", gt.display()),
         }
@@ -373,7 +373,7 @@ fn demo(
     )?;
     print_summary("demo", &out, &summary);
     disk_full(&summary.ending, out_dir)?;
-    let ev = eval::evaluate_files(&out.groundtruth(), &out.trajectory(), 0.02)?;
+    let ev = eval::evaluate_files(&out.groundtruth(), &out.trajectory(), BENCHMARK_MAX_DT_S)?;
     println!(
         "against the synthetic ground truth ({}): {}",
         out.groundtruth().display(),

@@ -141,8 +141,8 @@ pub enum Command {
         gt: PathBuf,
         #[arg(long)]
         est: PathBuf,
-        /// Largest timestamp difference for associating poses.
-        #[arg(long, default_value_t = 20.0)]
+        /// Largest timestamp difference for associating poses (the TUM benchmark's 20 ms).
+        #[arg(long, default_value_t = crate::trajectory::BENCHMARK_MAX_DT_S * 1e3)]
         max_dt_ms: f64,
     },
     /// Write DIR/report.html again from what an output or session directory holds

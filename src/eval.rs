@@ -15,9 +15,8 @@ use std::path::Path;
 
 use nalgebra::{Point3, Vector3};
 
-use crate::registration::wls::kabsch;
-use crate::source::pairing::associate;
-use crate::trajectory::{read_tum, Stamped, TrajectoryError};
+use crate::geometry::rigid::kabsch;
+use crate::trajectory::{associate, read_tum, Stamped, TrajectoryError};
 
 /// Error statistics of one measure.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -15,6 +15,54 @@ pub struct Stamped {
     pub pose: Pose,
 }
 
+/// Timestamps within this of each other are the same frame's: file
+/// names carry microseconds, and frames are at least 16 ms apart.
+pub const SAME_FRAME_S: f64 = 1e-4;
+
+/// The TUM benchmark's largest time difference for pairing (`associate.py`'s
+/// default, 20 ms): RGB with depth images, and poses with the ground truth.
+pub const BENCHMARK_MAX_DT_S: f64 = 0.02;
+
+/// The position of the item of `items` (sorted by `time`) that is at time
+/// `t` within [`SAME_FRAME_S`], if any.
+pub fn at_time<T>(items: &[T], time: impl Fn(&T) -> f64, t: f64) -> Option<usize> {
+    let k = items.partition_point(|x| time(x) < t - SAME_FRAME_S);
+    (k < items.len() && (time(&items[k]) - t).abs() <= SAME_FRAME_S).then_some(k)
+}
+
+/// Index pairs `(a, b)` associated within `tolerance_s` by the TUM
+/// benchmark's `associate.py` rule: every pair whose times differ by at
+/// most the tolerance is a candidate, taken greedily from the smallest
+/// difference up, each index used at most once; sorted by `a`. Both inputs
+/// must be sorted ascending.
+pub fn associate(a_times: &[f64], b_times: &[f64], tolerance_s: f64) -> Vec<(usize, usize)> {
+    let mut candidates: Vec<(f64, usize, usize)> = Vec::new();
+    let mut lo = 0;
+    for (ai, &t) in a_times.iter().enumerate() {
+        while lo < b_times.len() && b_times[lo] < t - tolerance_s {
+            lo += 1;
+        }
+        let mut bi = lo;
+        while bi < b_times.len() && b_times[bi] <= t + tolerance_s {
+            candidates.push(((b_times[bi] - t).abs(), ai, bi));
+            bi += 1;
+        }
+    }
+    candidates.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    let mut a_used = vec![false; a_times.len()];
+    let mut b_used = vec![false; b_times.len()];
+    let mut pairs = Vec::new();
+    for (_, ai, bi) in candidates {
+        if !a_used[ai] && !b_used[bi] {
+            a_used[ai] = true;
+            b_used[bi] = true;
+            pairs.push((ai, bi));
+        }
+    }
+    pairs.sort_unstable();
+    pairs
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum TrajectoryError {
     #[error("cannot read trajectory {}: {source}", path.display())]

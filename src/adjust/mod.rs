@@ -46,7 +46,7 @@ use crate::geometry::Pose;
 use crate::registration::{register_pair, PairOptions, Preparer, RegistrationConfig, StageTimings};
 use crate::session::layout::OutputDir;
 use crate::source::{FrameReader, SourceError};
-use crate::trajectory::{read_tum, write_tum, Stamped, TrajectoryError};
+use crate::trajectory::{at_time, read_tum, write_tum, Stamped, TrajectoryError, SAME_FRAME_S};
 
 /// Which global adjustment the post-session stage runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -267,14 +267,9 @@ pub struct PostSessionInput<'a> {
     pub progress: crate::session::status::ProgressMode,
 }
 
-/// Frames whose times are within this of each other are the same frame
-/// (file names carry microseconds; frames are at least 16 ms apart).
-pub(crate) const SAME_FRAME_S: f64 = 1e-4;
-
-/// The frame of `reader` at time `t`, if any.
+/// The recording's frame at time `t`, if any.
 fn frame_at(times: &[f64], t: f64) -> Option<usize> {
-    let k = times.partition_point(|&x| x < t - SAME_FRAME_S);
-    (k < times.len() && (times[k] - t).abs() <= SAME_FRAME_S).then_some(k)
+    at_time(times, |&x| x, t)
 }
 
 /// Runs the post-session stage and writes its outputs.

@@ -86,7 +86,8 @@ use serde::{Deserialize, Serialize};
 
 use super::cells::{Cell, Flatness};
 use super::nn::{distance_sq, NearestNeighbour};
-use super::wls::{self, kabsch, RigidConfig, RigidError};
+use super::wls::{self, RigidConfig, RigidError};
+use crate::geometry::rigid::kabsch;
 use crate::geometry::se3::{params_from_pose, renormalized, scale_motion, skew};
 use crate::geometry::Pose;
 

@@ -12,17 +12,12 @@ use std::path::{Path, PathBuf};
 use nalgebra::{Point3, Vector3};
 use serde::Deserialize;
 
-use crate::adjust::SAME_FRAME_S;
 use crate::eval::{self, Evaluation};
 use crate::session::layout::OutputDir;
 use crate::session::report::{Totals, WeightingTable};
-use crate::trajectory::{read_tum, Stamped};
+use crate::trajectory::{at_time, read_tum, Stamped, BENCHMARK_MAX_DT_S as MAX_DT_S};
 
 use super::ReportError;
-
-/// Largest timestamp difference for pairing poses with the ground truth,
-/// as `kinectd eval` (the benchmark's 20 ms).
-const MAX_DT_S: f64 = 0.02;
 
 #[derive(Debug, Clone, Default, Deserialize)]
 #[serde(default)]
@@ -378,14 +373,8 @@ impl SessionData {
         let frames = &self.report.frames;
         let f = frames.get(frames.partition_point(|f| f.index < k))?;
         let t = (f.index == k).then_some(f.timestamp)?;
-        let i = track
-            .poses
-            .partition_point(|s| s.timestamp < t - SAME_FRAME_S);
-        track
-            .poses
-            .get(i)
-            .filter(|s| (s.timestamp - t).abs() <= SAME_FRAME_S)
-            .map(|s| s.pose.translation.vector)
+        let i = at_time(&track.poses, |s| s.timestamp, t)?;
+        Some(track.poses[i].pose.translation.vector)
     }
 
     /// The frame index of the `i`-th pose of `track`.
@@ -395,10 +384,7 @@ impl SessionData {
         }
         let t = track.poses.get(i)?.timestamp;
         let frames = &self.report.frames;
-        frames
-            .get(frames.partition_point(|f| f.timestamp < t - SAME_FRAME_S))
-            .filter(|f| (f.timestamp - t).abs() <= SAME_FRAME_S)
-            .map(|f| f.index)
+        at_time(frames, |f| f.timestamp, t).map(|i| frames[i].index)
     }
 }
 

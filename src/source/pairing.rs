@@ -15,6 +15,8 @@
 //! same rule on the same clock, so that a recorded session replays into the
 //! frames it had live.
 
+use crate::trajectory::associate;
+
 /// A depth image further than this from every RGB image is a depth-only
 /// frame: 90 ms, between two and three frame periods at 30 Hz, so that
 /// one or two RGB images missing in a row never make one, and five do
@@ -59,36 +61,6 @@ pub fn frames(
         }
     }
     out
-}
-
-/// Index pairs `(depth, rgb)` associated within `tolerance_s`.
-/// Both inputs must be sorted ascending.
-pub fn associate(depth_times: &[f64], rgb_times: &[f64], tolerance_s: f64) -> Vec<(usize, usize)> {
-    let mut candidates: Vec<(f64, usize, usize)> = Vec::new();
-    let mut lo = 0;
-    for (di, &t) in depth_times.iter().enumerate() {
-        while lo < rgb_times.len() && rgb_times[lo] < t - tolerance_s {
-            lo += 1;
-        }
-        let mut ri = lo;
-        while ri < rgb_times.len() && rgb_times[ri] <= t + tolerance_s {
-            candidates.push(((rgb_times[ri] - t).abs(), di, ri));
-            ri += 1;
-        }
-    }
-    candidates.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-    let mut depth_used = vec![false; depth_times.len()];
-    let mut rgb_used = vec![false; rgb_times.len()];
-    let mut pairs = Vec::new();
-    for (_, di, ri) in candidates {
-        if !depth_used[di] && !rgb_used[ri] {
-            depth_used[di] = true;
-            rgb_used[ri] = true;
-            pairs.push((di, ri));
-        }
-    }
-    pairs.sort_unstable();
-    pairs
 }
 
 /// Unwraps a sequence of 32-bit device tick values taken in arrival order

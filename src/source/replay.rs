@@ -35,7 +35,7 @@ pub struct ReplayConfig {
 impl Default for ReplayConfig {
     fn default() -> Self {
         Self {
-            max_pair_gap_ms: 20.0,
+            max_pair_gap_ms: crate::trajectory::BENCHMARK_MAX_DT_S * 1e3,
             tum_depth_per_metre: super::tum::TUM_DEPTH_PER_METRE,
         }
     }
