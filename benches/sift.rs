@@ -24,13 +24,10 @@ fn image() -> (Plane, Option<PathBuf>) {
         .unwrap_or_default();
     files.sort();
     if let Some(file) = files.first() {
-        let rgb = image::open(file).expect("a readable PNG").to_rgb8();
-        let (w, h) = rgb.dimensions();
+        let rgb = kinectd::frame::image::read_rgb_image(file).expect("a readable PNG");
+        let (w, h) = (rgb.width, rgb.height);
         eprintln!("benchmarking on {}", file.display());
-        return (
-            Plane::from_rgb(w as usize, h as usize, rgb.as_raw()),
-            Some(file.clone()),
-        );
+        return (Plane::from_rgb(w, h, &rgb.data), Some(file.clone()));
     }
     eprintln!("benchmarking on a synthetic frame (real data absent)");
     let rgb = SyntheticSource::new(&SyntheticConfig::default())

@@ -8,8 +8,8 @@
 //! python3 benches/opencv_calibrate.py OUT
 //! ```
 
-use kinectd::calibration::render::{write_views, Renderer, Truth};
-use kinectd::calibration::zhang::Board;
+use kinectd::calibrate::render::{write_views, Renderer, Truth};
+use kinectd::calibrate::zhang::Board;
 
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();

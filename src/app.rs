@@ -121,13 +121,13 @@ pub fn run(command: Command) -> Result<(), AppError> {
             square_mm,
             out,
         } => {
-            let board = crate::calibration::zhang::Board {
+            let board = crate::calibrate::zhang::Board {
                 cols: board.0,
                 rows: board.1,
                 square_m: square_mm / 1000.0,
             };
-            let report = crate::calibration::calibrate::calibrate(&dir, &board, &out)?;
-            print!("{}", crate::calibration::calibrate::summary(&report));
+            let report = crate::calibrate::calibrate(&dir, &board, &out)?;
+            print!("{}", crate::calibrate::report::summary(&report));
             Ok(())
         }
         Command::Run { config } => {
@@ -587,14 +587,14 @@ fn capture_calibration_views(
     views: usize,
     config: Option<&Path>,
 ) -> Result<(), AppError> {
-    use crate::calibration::capture::{capture_views, CaptureOptions};
+    use crate::calibrate::capture::{capture_views, CaptureOptions};
     let config = Config::load_live(config)?;
     let (cols, rows) = board
         .ok_or_else(|| AppError::Usage("--calibration-views needs --board COLSxROWS".into()))?;
     if views == 0 {
         return Err(AppError::Usage("--views must be at least 1".into()));
     }
-    let board = crate::calibration::zhang::Board {
+    let board = crate::calibrate::zhang::Board {
         cols,
         rows,
         // Detection does not need the square's size; `kinectd calibrate` does.

@@ -3,8 +3,8 @@
 use std::path::PathBuf;
 
 use crate::adjust::{self, PostSessionError};
-use crate::calibration::calibrate::CalibrateError;
-use crate::calibration::views::ViewsError;
+use crate::calibrate::views::ViewsError;
+use crate::calibrate::CalibrateError;
 use crate::calibration::CalibrationError;
 use crate::config::ConfigError;
 use crate::eval::EvalError;
@@ -27,7 +27,7 @@ pub enum AppError {
     #[error(transparent)]
     Calibrate(#[from] CalibrateError),
     #[error(transparent)]
-    CaptureViews(#[from] crate::calibration::capture::CaptureError),
+    CaptureViews(#[from] crate::calibrate::capture::CaptureError),
     #[error("the sensor ended after {views} calibration views: {reason}. The views in {} are kept", dir.display())]
     ViewsEnded {
         views: usize,
@@ -96,7 +96,7 @@ impl AppError {
             AppError::Calibrate(CalibrateError::Views(ViewsError::Read { .. })) => 66,
             AppError::Calibrate(CalibrateError::Write(_)) => 73,
             AppError::Calibrate(_) => 65,
-            AppError::CaptureViews(crate::calibration::capture::CaptureError::Open { .. }) => 69,
+            AppError::CaptureViews(crate::calibrate::capture::CaptureError::Open { .. }) => 69,
             AppError::CaptureViews(_) => 73,
             AppError::Source(SourceError::Io { .. })
             | AppError::Trajectory(TrajectoryError::Read { .. }) => 66,

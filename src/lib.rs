@@ -52,6 +52,7 @@
 
 pub mod adjust;
 pub mod app;
+pub mod calibrate;
 pub mod calibration;
 pub mod cli;
 pub mod cloud;

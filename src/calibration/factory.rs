@@ -23,7 +23,22 @@
 
 use super::{Calibration, CalibrationOrigin};
 use crate::geometry::camera::{Distortion, Intrinsics};
-use crate::source::freenect::ffi::FactoryData;
+
+/// The factory calibration a Kinect reports (libfreenect_registration.h's
+/// zero-plane block and constant shift), in libfreenect's units.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FactoryData {
+    /// Distance between the IR camera and the IR emitter, cm.
+    pub dcmos_emitter_dist_cm: f64,
+    /// Distance between the IR camera and the RGB camera, cm.
+    pub dcmos_rcmos_dist_cm: f64,
+    /// Distance of the reference (zero) plane, mm.
+    pub reference_distance_mm: f64,
+    /// Size of one pixel on the zero plane at 1280×1024, mm.
+    pub reference_pixel_size_mm: f64,
+    /// The raw disparity's constant shift.
+    pub const_shift: f64,
+}
 
 /// Why factory data cannot be used.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

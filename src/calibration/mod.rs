@@ -10,18 +10,7 @@
 //! Every value is validated once, when the file is loaded; an error names the
 //! file and the key.
 
-pub mod board;
-pub mod calibrate;
-pub mod capture;
-pub mod disparity;
 pub mod factory;
-mod lm;
-pub mod render;
-pub mod stereo;
-#[cfg(test)]
-mod testkit;
-pub mod views;
-pub mod zhang;
 
 use std::fmt;
 use std::path::{Path, PathBuf};

@@ -1,6 +1,7 @@
 //! Frames as they travel through the pipeline: one RGB image and one depth
 //! image taken (nearly) together, with their time.
 
+pub mod image;
 pub mod pnm;
 
 use std::fmt;

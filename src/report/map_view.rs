@@ -15,6 +15,7 @@
 use nalgebra::{Matrix3, Vector3};
 
 use super::data::MapCloud;
+use crate::frame::image::{encode_png, PngSamples};
 use crate::trajectory::Stamped;
 
 /// Points this far above the sensor's highest position still show from above.
@@ -359,7 +360,7 @@ pub fn render(
     let width = ((h1 - h0) / px).ceil().max(1.0) as u32;
     let height = ((v1 - v0) / px).ceil().max(1.0) as u32;
     let mut nearest = vec![f64::NEG_INFINITY; width as usize * height as usize];
-    let mut img = image::RgbImage::from_pixel(width, height, image::Rgb([255, 255, 255]));
+    let mut img = vec![255u8; 3 * width as usize * height as usize];
     let (mut drawn, mut cut_away) = (0, 0);
     for (p, colour) in map.points.iter().zip(&map.colours) {
         let p = project(p);
@@ -380,13 +381,13 @@ pub fn render(
                 drawn += 1;
             }
             nearest[slot] = near;
-            img.put_pixel(col, row, image::Rgb(*colour));
+            img[3 * slot..3 * slot + 3].copy_from_slice(colour);
         }
     }
-    let mut png = Vec::new();
-    image::DynamicImage::ImageRgb8(img)
-        .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
-        .ok()?;
+    let png = encode_png(PngSamples::Rgb8(&img), width as usize, height as usize);
+    if png.is_empty() {
+        return None;
+    }
     Some(Picture {
         png,
         width,
@@ -402,6 +403,7 @@ pub fn render(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::frame::image::decode_png_rgb;
     use crate::geometry::Pose;
 
     fn level_poses() -> Vec<Stamped> {
@@ -440,8 +442,8 @@ mod tests {
         assert!(top.width > 3 * top.height, "{}×{}", top.width, top.height);
         assert_eq!(top.cut, 0);
         assert!(top.drawn > 1000, "{}", top.drawn);
-        let decoded = image::load_from_memory(&top.png).unwrap().to_rgb8();
-        let red = decoded.pixels().filter(|p| p.0 == [200, 10, 10]).count();
+        let decoded = decode_png_rgb(&top.png).unwrap().data;
+        let red = decoded.chunks(3).filter(|p| *p == [200, 10, 10]).count();
         assert_eq!(red, top.drawn);
     }
 
@@ -502,8 +504,8 @@ mod tests {
             .collect();
         let top = render(&map, &f, &path, View::Top).unwrap();
         assert_eq!(top.cut, 1600);
-        let decoded = image::load_from_memory(&top.png).unwrap().to_rgb8();
-        assert!(decoded.pixels().all(|p| p.0 != [0, 0, 200]));
-        assert!(decoded.pixels().filter(|p| p.0 == [0, 200, 0]).count() > 1000);
+        let decoded = decode_png_rgb(&top.png).unwrap().data;
+        assert!(decoded.chunks(3).all(|p| p != [0, 0, 200]));
+        assert!(decoded.chunks(3).filter(|p| *p == [0, 200, 0]).count() > 1000);
     }
 }

@@ -10,7 +10,8 @@ use std::path::{Path, PathBuf};
 
 use super::pairing::DEPTH_ONLY_AFTER_S;
 use super::{FrameSource, SourceError, SourceInfo, SourceKind};
-use crate::frame::{DepthImage, DepthUnits, Frame, RgbImage, Timestamp};
+use crate::frame::image::{read_depth_png, read_rgb_image};
+use crate::frame::{Frame, Timestamp};
 
 pub const RGB_LIST: &str = "rgb.txt";
 pub const DEPTH_LIST: &str = "depth.txt";
@@ -134,9 +135,9 @@ impl TumSource {
         index: usize,
     ) -> Result<Frame, String> {
         let (dt, dname, r) = &pairs[index];
-        let depth = read_depth_png(&dir.join(dname), depth_per_metre)?;
+        let depth = read_depth_png(&dir.join(dname), depth_per_metre).map_err(|e| e.to_string())?;
         let rgb = match r {
-            Some((_, rname)) => Some(read_rgb_image(&dir.join(rname))?),
+            Some((_, rname)) => Some(read_rgb_image(&dir.join(rname)).map_err(|e| e.to_string())?),
             None => None,
         };
         Ok(Frame {
@@ -148,65 +149,6 @@ impl TumSource {
             rgb,
             depth,
         })
-    }
-}
-
-fn decode(path: &Path) -> Result<image::DynamicImage, String> {
-    image::ImageReader::open(path)
-        .map_err(|e| format!("cannot read {}: {e}", path.display()))?
-        .with_guessed_format()
-        .map_err(|e| format!("cannot read {}: {e}", path.display()))?
-        .decode()
-        .map_err(|e| format!("{} is not a readable image: {e}", path.display()))
-}
-
-/// Reads an 8-bit colour image (PNG, JPEG or PPM) as RGB.
-pub fn read_rgb_image(path: &Path) -> Result<RgbImage, String> {
-    let img = decode(path)?.to_rgb8();
-    let (w, h) = img.dimensions();
-    Ok(RgbImage {
-        width: w as usize,
-        height: h as usize,
-        data: img.into_raw().into(),
-    })
-}
-
-/// Reads a grey image (PNG, 8- or 16-bit) as 16-bit samples, with the
-/// largest value its depth allows.
-pub fn read_grey_image(path: &Path) -> Result<(usize, usize, u32, Vec<u16>), String> {
-    let img = decode(path)?;
-    let maxval = match img.color().bits_per_pixel() / u16::from(img.color().channel_count()) {
-        16 => 65535,
-        _ => 255,
-    };
-    let img = if maxval == 255 {
-        let g = img.to_luma8();
-        let (w, h) = g.dimensions();
-        image::ImageBuffer::from_fn(w, h, |x, y| image::Luma([u16::from(g.get_pixel(x, y)[0])]))
-    } else {
-        img.to_luma16()
-    };
-    let (w, h) = img.dimensions();
-    Ok((w as usize, h as usize, maxval, img.into_raw()))
-}
-
-/// Reads a 16-bit depth PNG in units of `1/per_metre` m.
-pub fn read_depth_png(path: &Path, per_metre: f64) -> Result<DepthImage, String> {
-    match decode(path)? {
-        image::DynamicImage::ImageLuma16(img) => {
-            let (w, h) = img.dimensions();
-            Ok(DepthImage {
-                width: w as usize,
-                height: h as usize,
-                data: img.into_raw().into(),
-                units: DepthUnits::Scaled { per_metre },
-            })
-        }
-        other => Err(format!(
-            "{}: expected a 16-bit greyscale depth PNG (depth_m × {per_metre}), found {:?}",
-            path.display(),
-            other.color()
-        )),
     }
 }
 
@@ -244,6 +186,8 @@ impl FrameSource for TumSource {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::frame::image::{encode_png, PngSamples};
+    use crate::frame::DepthUnits;
 
     fn write_folder(dir: &Path) {
         std::fs::create_dir_all(dir.join("rgb")).unwrap();
@@ -252,14 +196,19 @@ mod tests {
         let mut depth_list = String::from("# depth images\n");
         for k in 0..3 {
             let t = 10.0 + f64::from(k) / 30.0;
-            let d = image::ImageBuffer::<image::Luma<u16>, _>::from_fn(4, 3, |x, _| {
-                image::Luma([5000 + x as u16])
-            });
-            d.save(dir.join(format!("depth/{t:.6}.png"))).unwrap();
-            let r = image::RgbImage::from_fn(4, 3, |x, y| image::Rgb([x as u8, y as u8, 7]));
+            let d: Vec<u16> = (0..12).map(|i| 5000 + i % 4).collect();
+            std::fs::write(
+                dir.join(format!("depth/{t:.6}.png")),
+                encode_png(PngSamples::Grey16(&d), 4, 3),
+            )
+            .unwrap();
+            let r: Vec<u8> = (0..12u8).flat_map(|i| [i % 4, i / 4, 7]).collect();
             // RGB 5 ms later than depth.
-            r.save(dir.join(format!("rgb/{:.6}.png", t + 0.005)))
-                .unwrap();
+            std::fs::write(
+                dir.join(format!("rgb/{:.6}.png", t + 0.005)),
+                encode_png(PngSamples::Rgb8(&r), 4, 3),
+            )
+            .unwrap();
             depth_list.push_str(&format!("{t:.6} depth/{t:.6}.png\n"));
             rgb_list.push_str(&format!("{:.6} rgb/{:.6}.png\n", t + 0.005, t + 0.005));
         }
@@ -303,8 +252,11 @@ mod tests {
     fn eight_bit_depth_is_rejected_with_file_name() {
         let dir = tempfile::tempdir().unwrap();
         write_folder(dir.path());
-        let bad = image::GrayImage::from_pixel(4, 3, image::Luma([3]));
-        bad.save(dir.path().join("depth/10.000000.png")).unwrap();
+        std::fs::write(
+            dir.path().join("depth/10.000000.png"),
+            encode_png(PngSamples::Grey8(&[3; 12]), 4, 3),
+        )
+        .unwrap();
         let mut src = TumSource::open(dir.path(), 0.02, 5000.0).unwrap();
         let err = src.next_frame().unwrap_err();
         assert!(err.is_recoverable());

@@ -4,8 +4,8 @@
 
 use std::path::Path;
 
-use kinectd::calibration::render::{write_views, Renderer, Truth};
-use kinectd::calibration::zhang::Board;
+use kinectd::calibrate::render::{write_views, Renderer, Truth};
+use kinectd::calibrate::zhang::Board;
 use kinectd::calibration::Calibration;
 
 use super::{kinectd, stderr, stdout};
@@ -199,8 +199,12 @@ fn calibrate_refuses_what_it_cannot_use() {
     let blank = dir.path().join("blank");
     std::fs::create_dir_all(blank.join("color")).unwrap();
     for k in 0..3 {
-        let grey = image::GrayImage::from_pixel(640, 480, image::Luma([100]));
-        grey.save(blank.join(format!("color/{k}.png"))).unwrap();
+        let grey = kinectd::frame::image::encode_png(
+            kinectd::frame::image::PngSamples::Grey8(&[100; 640 * 480]),
+            640,
+            480,
+        );
+        std::fs::write(blank.join(format!("color/{k}.png")), grey).unwrap();
     }
     let o = calibrate(&blank, &out);
     assert_eq!(o.status.code(), Some(65));

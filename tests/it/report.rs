@@ -202,13 +202,13 @@ fn report_html_has_every_figure_labelled_with_units_and_report_json_s_numbers() 
         let href = between(fig(id), "href=\"data:image/png;base64,", "\"").unwrap();
         let b64 = &href["href=\"data:image/png;base64,".len()..href.len() - 1];
         let png = engine.decode(b64).unwrap();
-        let img = image::load_from_memory(&png).unwrap().to_rgb8();
-        let coloured = img.pixels().filter(|p| p.0 != [255, 255, 255]).count();
+        let img = kinectd::frame::image::decode_png_rgb(&png).unwrap();
+        let coloured = img.data.chunks(3).filter(|p| *p != [255, 255, 255]).count();
         assert!(
             coloured > 10_000,
             "{id}: {coloured} map pixels in {}×{}",
-            img.width(),
-            img.height()
+            img.width,
+            img.height
         );
     }
 }
@@ -521,10 +521,10 @@ fn report_opens_in_headless_chromium_without_console_errors() {
         .unwrap();
     let path = Path::new(env!("CARGO_TARGET_TMPDIR")).join("report-screenshot.png");
     std::fs::write(&path, &png).unwrap();
-    let img = image::load_from_memory(&png).unwrap().to_rgb8();
-    let inked = img.pixels().filter(|p| p.0 != [255, 255, 255]).count();
+    let img = kinectd::frame::image::decode_png_rgb(&png).unwrap();
+    let inked = img.data.chunks(3).filter(|p| *p != [255, 255, 255]).count();
     assert!(
-        inked as f64 > 0.05 * f64::from(img.width() * img.height()),
+        inked as f64 > 0.05 * (img.width * img.height) as f64,
         "the screenshot ({}) is nearly blank",
         path.display()
     );

@@ -571,7 +571,9 @@ pub fn list_devices() -> Result<Vec<Listing>, DriverError> {
 }
 
 /// The serial and factory data of Kinect `index`.
-pub fn factory_data(index: usize) -> Result<(String, super::ffi::FactoryData), DriverError> {
+pub fn factory_data(
+    index: usize,
+) -> Result<(String, crate::calibration::factory::FactoryData), DriverError> {
     let ctx = Context::new()?;
     let serial = ctx
         .serials()

@@ -20,6 +20,8 @@ use std::marker::PhantomData;
 use std::ptr::NonNull;
 use std::time::Duration;
 
+use crate::calibration::factory::FactoryData;
+
 #[allow(
     non_upper_case_globals,
     non_camel_case_types,
@@ -190,22 +192,6 @@ type EnabledSubdevices =
 type CopyRegistration =
     unsafe extern "C" fn(*mut sys::freenect_device) -> sys::freenect_registration;
 type DestroyRegistration = unsafe extern "C" fn(*mut sys::freenect_registration) -> c_int;
-
-/// The factory calibration a Kinect reports (libfreenect_registration.h's
-/// zero-plane block and constant shift), in libfreenect's units.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct FactoryData {
-    /// Distance between the IR camera and the IR emitter, cm.
-    pub dcmos_emitter_dist_cm: f64,
-    /// Distance between the IR camera and the RGB camera, cm.
-    pub dcmos_rcmos_dist_cm: f64,
-    /// Distance of the reference (zero) plane, mm.
-    pub reference_distance_mm: f64,
-    /// Size of one pixel on the zero plane at 1280×1024, mm.
-    pub reference_pixel_size_mm: f64,
-    /// The raw disparity's constant shift.
-    pub const_shift: f64,
-}
 
 impl Optional {
     fn load() -> Self {

@@ -21,7 +21,7 @@ use rand_distr::{Distribution, Gamma, Normal};
 
 use super::board::Grey;
 use super::zhang::Board;
-use super::{Calibration, CalibrationOrigin, DisparityModel};
+use crate::calibration::{Calibration, CalibrationOrigin, DisparityModel};
 use crate::frame::RAW_DISPARITY_NO_DATA;
 use crate::frame::{DepthImage, DepthUnits, RgbImage};
 use crate::geometry::camera::{Distortion, Intrinsics};

@@ -14,9 +14,9 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use super::board::Grey;
+use crate::frame::image::{encode_png, read_grey_png, read_rgb_image, PngSamples};
 use crate::frame::pnm;
 use crate::frame::DepthImage;
-use crate::source::tum::{read_grey_image, read_rgb_image};
 
 /// The three streams of the directory.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
@@ -190,7 +190,7 @@ fn is_pgm(path: &Path) -> bool {
 
 /// A colour view as grey (PNG or PPM).
 pub fn read_color(path: &Path) -> Result<Grey, String> {
-    let rgb = read_rgb_image(path)?;
+    let rgb = read_rgb_image(path).map_err(|e| e.to_string())?;
     Ok(Grey::from_rgb(rgb.width, rgb.height, &rgb.data))
 }
 
@@ -201,20 +201,12 @@ pub fn write_png(
     (width, height): (usize, usize),
     grey: bool,
 ) -> Result<(), crate::io::WriteError> {
-    use image::ImageEncoder;
-    let kind = if grey {
-        image::ExtendedColorType::L8
+    let samples = if grey {
+        PngSamples::Grey8(data)
     } else {
-        image::ExtendedColorType::Rgb8
+        PngSamples::Rgb8(data)
     };
-    let mut bytes = Vec::new();
-    image::codecs::png::PngEncoder::new(&mut bytes)
-        .write_image(data, width as u32, height as u32, kind)
-        .map_err(|e| crate::io::WriteError {
-            path: path.to_owned(),
-            source: std::io::Error::other(e),
-        })?;
-    crate::io::write_atomically(path, &bytes)
+    crate::io::write_atomically(path, &encode_png(samples, width, height))
 }
 
 /// An IR view (PNG or PGM, 8- or 16-bit).
@@ -223,8 +215,8 @@ pub fn read_ir(path: &Path) -> Result<Grey, String> {
         let pgm = pnm::read_grey_pgm(path).map_err(|e| e.to_string())?;
         (pgm.width, pgm.height, pgm.data)
     } else {
-        let (w, h, _, data) = read_grey_image(path)?;
-        (w, h, data)
+        let g = read_grey_png(path).map_err(|e| e.to_string())?;
+        (g.width, g.height, g.samples)
     };
     Ok(Grey::from_samples(width, height, &data))
 }
@@ -275,19 +267,14 @@ mod tests {
     fn ir_views_read_as_8_and_16_bit_png() {
         let dir = tempfile::tempdir().unwrap();
         let wide = dir.path().join("w.png");
-        image::ImageBuffer::<image::Luma<u16>, _>::from_fn(4, 2, |x, _| {
-            image::Luma([x as u16 * 300])
-        })
-        .save(&wide)
-        .unwrap();
+        let samples: Vec<u16> = (0..8).map(|i| (i % 4) * 300).collect();
+        std::fs::write(&wide, encode_png(PngSamples::Grey16(&samples), 4, 2)).unwrap();
         assert_eq!(
             read_ir(&wide).unwrap().data,
             [0.0, 300.0, 600.0, 900.0, 0.0, 300.0, 600.0, 900.0]
         );
         let narrow = dir.path().join("n.png");
-        image::GrayImage::from_fn(2, 1, |x, _| image::Luma([x as u8 * 200]))
-            .save(&narrow)
-            .unwrap();
+        std::fs::write(&narrow, encode_png(PngSamples::Grey8(&[0, 200]), 2, 1)).unwrap();
         assert_eq!(read_ir(&narrow).unwrap().data, [0.0, 200.0]);
     }
 
