@@ -10,7 +10,7 @@ mod common;
 use std::time::{Duration, Instant};
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use kinectd::session::recorder::{FakenectWriter, Fsync, RecordingPolicy};
+use kinectd::recording::recorder::{FakenectWriter, Fsync, RecordingPolicy};
 
 const FRAMES: usize = 30;
 

@@ -21,11 +21,11 @@ use std::time::{Duration, Instant};
 
 use kinectd::config::Config;
 use kinectd::frame::{Frame, Timestamp};
-use kinectd::session::layout::OutputDir;
-use kinectd::session::manifest::Manifest;
-use kinectd::session::recorder::FakenectWriter;
+use kinectd::progress::NoStatus;
+use kinectd::recording::layout::OutputDir;
+use kinectd::recording::manifest::Manifest;
+use kinectd::recording::recorder::FakenectWriter;
 use kinectd::session::runner::{self, Session};
-use kinectd::session::status::NoStatus;
 use kinectd::source::synthetic::{SyntheticConfig, SyntheticSource};
 use kinectd::source::{FrameSource, SourceError, SourceInfo, SourceKind};
 
@@ -199,7 +199,7 @@ fn main() {
             config: &config,
             out: &out,
             acquisition: None,
-            progress: kinectd::session::status::ProgressMode::Quiet,
+            progress: kinectd::progress::ProgressMode::Quiet,
         },
     )
     .expect("the post-session stage");

@@ -20,7 +20,7 @@ use std::path::PathBuf;
 use kinectd::calibration::Calibration;
 use kinectd::frame::RAW_DISPARITY_NO_DATA;
 use kinectd::frame::{DepthImage, DepthUnits, DeviceTicks, Timestamp};
-use kinectd::session::recorder::FakenectWriter;
+use kinectd::recording::recorder::FakenectWriter;
 use kinectd::source::replay::{open, ReplayConfig};
 
 /// How long after its depth image an RGB image is stamped, as by the

@@ -12,14 +12,14 @@ use crate::cli::{ClientArgs, Command};
 use crate::config::Config;
 use crate::daemon::protocol::Request;
 use crate::eval;
+use crate::progress::TerminalStatus;
+use crate::recording::layout::{OutputDir, CALIBRATION_FILE};
+use crate::recording::manifest::Manifest;
+use crate::recording::recorder::{FakenectWriter, RecorderError};
 use crate::registration::weights::Weighting;
-use crate::session::layout::{OutputDir, CALIBRATION_FILE};
-use crate::session::manifest::Manifest;
-use crate::session::recorder::{FakenectWriter, RecorderError};
 use crate::session::runner::{
     self, print_post_session, print_summary, shutdown_flag, write_json, Session,
 };
-use crate::session::status::TerminalStatus;
 use crate::session::Ending;
 use crate::source::freenect::driver::{self, DriverError, FreenectSource};
 use crate::source::replay::{self, Pace, Paced};
@@ -100,7 +100,7 @@ pub fn run(command: Command) -> Result<(), AppError> {
             }
             let written = crate::report::write(
                 &dir,
-                crate::session::status::ProgressMode::Terminal {
+                crate::progress::ProgressMode::Terminal {
                     interval_s: Config::default().pipeline.status_interval_s,
                 },
             )?;
@@ -433,7 +433,7 @@ fn adjust_dir(
         .iter()
         .map(|c| parse_closure(c))
         .collect::<Result<Vec<_>, _>>()?;
-    let progress = crate::session::status::ProgressMode::Terminal {
+    let progress = crate::progress::ProgressMode::Terminal {
         interval_s: config.pipeline.status_interval_s,
     };
     let done = adjust_session(dir, calibration, &config, &closures, progress)?;
@@ -484,7 +484,7 @@ pub fn adjust_session(
     calibration: Option<&Path>,
     config: &Config,
     closures: &[(usize, usize)],
-    progress: crate::session::status::ProgressMode,
+    progress: crate::progress::ProgressMode,
 ) -> Result<Adjusted, AppError> {
     let out = OutputDir::new(dir);
     // A session that did not end (killed, or the power cut) is repaired to
@@ -494,9 +494,9 @@ pub fn adjust_session(
         false => None,
     };
     let repairs = match &unfinished {
-        Some(_) => crate::session::recovery::repair(&out),
+        Some(_) => crate::recording::recovery::repair(&out),
         // A finished session can still hold an output a kill interrupted.
-        None if out.holds_recording() => crate::session::recovery::remove_parts(&out),
+        None if out.holds_recording() => crate::recording::recovery::remove_parts(&out),
         None => Ok(Vec::new()),
     }
     .map_err(|e| AppError::Output {

@@ -64,6 +64,8 @@ pub mod frame;
 pub mod geometry;
 pub mod io;
 pub mod pipeline;
+pub mod progress;
+pub mod recording;
 pub mod registration;
 pub mod report;
 pub mod session;

@@ -25,17 +25,17 @@ use crate::adjust::loop_closure::{KeyframeCache, LoopClosureConfig};
 use crate::adjust::map::{FrameSamples, MapConfig, SessionSamples};
 use crate::calibration::Calibration;
 use crate::frame::SharedFrame;
+use crate::progress::{Status, StatusSink};
+use crate::recording::layout::OutputDir;
+use crate::recording::recorder::{FrameRecorder, RecorderError};
 use crate::registration::{
     EdgeUncertainty, FrameRegistration, HalfPrepared, Method, PreparedFrame, Preparer, Registrar,
     RegistrationConfig,
 };
 use crate::session::frame_log::{FrameLog, LoggedFrames};
-use crate::session::layout::OutputDir;
-use crate::session::recorder::{FrameRecorder, RecorderError};
 use crate::session::report::{
     BadFrame, Drops, FrameReport, Totals, WeightingTable, WeightingTableBuilder,
 };
-use crate::session::status::{Status, StatusSink};
 use crate::session::Ending;
 use crate::source::{FrameSource, SourceError};
 use crate::trajectory::{Stamped, TrajectoryError, TumWriter};
@@ -734,7 +734,7 @@ mod tests {
             })),
             &OutputDir::new(dir.path()),
             Arc::new(AtomicBool::new(false)),
-            &crate::session::status::NoStatus,
+            &crate::progress::NoStatus,
         );
         (result, written.load(Ordering::Relaxed))
     }

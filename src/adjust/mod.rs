@@ -43,8 +43,8 @@ use self::optimize::{OptimizeError, PoseGraphConfig};
 use self::recover::RecoveryStats;
 use crate::calibration::Calibration;
 use crate::geometry::Pose;
+use crate::recording::layout::OutputDir;
 use crate::registration::{register_pair, PairOptions, Preparer, RegistrationConfig, StageTimings};
-use crate::session::layout::OutputDir;
 use crate::source::{FrameReader, SourceError};
 use crate::trajectory::{at_time, read_tum, write_tum, Stamped, TrajectoryError, SAME_FRAME_S};
 
@@ -264,7 +264,7 @@ pub struct PostSessionInput<'a> {
     /// Where `graph.g2o` and `odometry.tum` are, and the outputs go.
     pub out: &'a OutputDir,
     /// How the long steps (re-registration, loop closure, the map) show progress.
-    pub progress: crate::session::status::ProgressMode,
+    pub progress: crate::progress::ProgressMode,
 }
 
 /// The recording's frame at time `t`, if any.

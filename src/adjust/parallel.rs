@@ -9,7 +9,7 @@ use std::sync::Mutex;
 #[derive(Debug, Clone, Copy)]
 pub struct Workers {
     pub threads: usize,
-    pub progress: crate::session::status::ProgressMode,
+    pub progress: crate::progress::ProgressMode,
 }
 
 /// Threads to use: `configured`, or the machine's cores when 0.

@@ -190,7 +190,7 @@ fn register_all(
     registration: &RegistrationConfig,
     calibration: &Calibration,
     ahead: &mut Prefetched<'_>,
-    progress: &crate::session::status::Progress,
+    progress: &crate::progress::Progress,
 ) -> (Vec<Station>, Vec<Edge>, RecoveryStats) {
     let mut stats = RecoveryStats {
         missing,

@@ -37,11 +37,11 @@ use super::protocol::{session_name, utc_stamp, SessionEntry, SessionState, State
 use crate::calibration::Calibration;
 use crate::config::Config;
 use crate::io::disk::free_mb;
-use crate::session::layout::OutputDir;
-use crate::session::manifest::Manifest;
-use crate::session::recorder::FakenectWriter;
+use crate::progress::{Status, StatusSink};
+use crate::recording::layout::OutputDir;
+use crate::recording::manifest::Manifest;
+use crate::recording::recorder::FakenectWriter;
 use crate::session::runner::{self, Finish, Session};
-use crate::session::status::{Status, StatusSink};
 use crate::session::Ending;
 use crate::source::acquisition::VideoMode;
 use crate::source::freenect::driver::{self, DriverError, FreenectSource};
@@ -508,7 +508,7 @@ impl Supervisor {
                             None,
                             &config,
                             &[],
-                            crate::session::status::ProgressMode::Quiet,
+                            crate::progress::ProgressMode::Quiet,
                         )
                     })
                     .map_err(|_| "the recovery thread panicked".to_owned())
@@ -713,7 +713,7 @@ impl Supervisor {
                                 acquisition: Some(acquisition),
                                 // The journal has the session's own lines;
                                 // `kinectd status` shows the stage.
-                                progress: crate::session::status::ProgressMode::Quiet,
+                                progress: crate::progress::ProgressMode::Quiet,
                             },
                         );
                         let _ = events.send(Event::Adjusted {
@@ -896,7 +896,7 @@ impl Supervisor {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::session::layout::CALIBRATION_FILE;
+    use crate::recording::layout::CALIBRATION_FILE;
 
     /// Sessions of earlier runs are judged from their files.
     #[test]

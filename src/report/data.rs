@@ -13,7 +13,7 @@ use nalgebra::{Point3, Vector3};
 use serde::Deserialize;
 
 use crate::eval::{self, Evaluation};
-use crate::session::layout::OutputDir;
+use crate::recording::layout::OutputDir;
 use crate::session::report::{Totals, WeightingTable};
 use crate::trajectory::{at_time, read_tum, Stamped, BENCHMARK_MAX_DT_S as MAX_DT_S};
 

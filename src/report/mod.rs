@@ -19,12 +19,10 @@ pub mod plot;
 
 use std::path::{Path, PathBuf};
 
-use crate::session::status::ProgressMode;
+use crate::progress::ProgressMode;
+use crate::recording::layout::OutputDir;
 
 pub use data::SessionData;
-
-/// The file name of the page in an output directory.
-pub const HTML_FILE: &str = "report.html";
 
 #[derive(Debug, thiserror::Error)]
 pub enum ReportError {
@@ -67,7 +65,7 @@ pub fn write(dir: &Path, progress: ProgressMode) -> Result<Written, ReportError>
     bar.inc(1);
     let (html, figures) = page::render(&data, &bar);
     bar.finish();
-    let path = dir.join(HTML_FILE);
+    let path = OutputDir::new(dir).report_html();
     crate::io::write_atomically(&path, html.as_bytes())?;
     Ok(Written {
         path,

@@ -5,7 +5,7 @@ use super::data::SessionData;
 use super::figures::{self, Figure};
 use super::map_view::ViewFrame;
 use super::plot::escape_html;
-use crate::session::status::Progress;
+use crate::progress::Progress;
 
 const STYLE: &str = "body{font-family:sans-serif;margin:24px auto;max-width:1040px;color:#111;line-height:1.4}\
 h1{font-size:22px;margin-bottom:4px}h2{font-size:17px;margin-top:28px;border-bottom:1px solid #ccc}\

@@ -1,19 +1,11 @@
-//! Sessions: the directory layout ([`layout`]), the lossless
-//! fakenect-layout recorder ([`recorder`]), the `session.toml` manifest
-//! ([`manifest`]), the run report ([`report`]), where progress goes
-//! ([`status`]), the lifecycle every command shares ([`runner`]) and the
-//! repair of a session that did not end ([`recovery`]).
+//! Sessions: the run report ([`report`]) and the lifecycle every command
+//! shares ([`runner`]).
 
 use serde::Serialize;
 
 pub mod frame_log;
-pub mod layout;
-pub mod manifest;
-pub mod recorder;
-pub mod recovery;
 pub mod report;
 pub mod runner;
-pub mod status;
 
 /// Why the frames stopped.
 #[derive(Debug, Clone, PartialEq, Serialize)]

@@ -9,7 +9,6 @@ use super::fakenect::{FakenectSource, INDEX_FILE};
 use super::tum::{is_tum_folder, TumSource};
 use super::{FrameSource, SourceError, SourceInfo, SourceKind};
 use crate::frame::Frame;
-use crate::session::layout::MANIFEST_FILE;
 
 /// How fast a replay delivers frames.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -20,6 +19,9 @@ pub enum Pace {
     /// As fast as the pipeline takes them.
     Fast,
 }
+
+/// A kinectd session is a fakenect recording with this manifest beside it.
+pub const MANIFEST_FILE: &str = "session.toml";
 
 /// Replay settings (`[replay]` in the config).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

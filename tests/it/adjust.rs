@@ -9,7 +9,7 @@ use kinectd::adjust::graph::{self, Edge, EdgeKind, PoseGraph};
 use kinectd::adjust::optimize::{optimize, PoseGraphConfig};
 use kinectd::geometry::se3::pose_from_params;
 use kinectd::geometry::Pose;
-use kinectd::session::recorder::FakenectWriter;
+use kinectd::recording::recorder::FakenectWriter;
 use kinectd::source::synthetic::{SyntheticConfig, SyntheticSource};
 use kinectd::source::FrameSource;
 use kinectd::trajectory::{read_tum, write_tum};

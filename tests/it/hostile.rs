@@ -18,10 +18,10 @@ use kinectd::config::Config;
 use kinectd::frame::RAW_DISPARITY_NO_DATA;
 use kinectd::frame::{Frame, Timestamp};
 use kinectd::geometry::Pose;
-use kinectd::session::layout::OutputDir;
-use kinectd::session::recorder::FakenectWriter;
+use kinectd::progress::NoStatus;
+use kinectd::recording::layout::OutputDir;
+use kinectd::recording::recorder::FakenectWriter;
 use kinectd::session::runner::{self, Session};
-use kinectd::session::status::NoStatus;
 use kinectd::source::synthetic::{SyntheticConfig, SyntheticSource};
 use kinectd::source::{FrameSource, SourceError, SourceInfo, SourceKind};
 
@@ -150,7 +150,7 @@ fn hostile_streams_are_flagged_and_the_trajectory_survives_them() {
     let dir = tempfile::tempdir().unwrap();
     let out = OutputDir::new(dir.path());
     let config = Config {
-        storage: kinectd::session::recorder::StorageConfig {
+        storage: kinectd::recording::recorder::StorageConfig {
             min_free_mb: 0,
             ..Default::default()
         },
@@ -158,7 +158,7 @@ fn hostile_streams_are_flagged_and_the_trajectory_survives_them() {
     };
     let recorder =
         FakenectWriter::create_with(dir.path(), config.storage.recording_policy()).unwrap();
-    let manifest = kinectd::session::manifest::Manifest::started(
+    let manifest = kinectd::recording::manifest::Manifest::started(
         "synthetic",
         "hostile",
         "rgb",

@@ -61,7 +61,7 @@ pub fn synthetic_recording(frames: usize, seed: u64) -> tempfile::TempDir {
         },
     )
     .unwrap();
-    let mut writer = kinectd::session::recorder::FakenectWriter::create(dir.path()).unwrap();
+    let mut writer = kinectd::recording::recorder::FakenectWriter::create(dir.path()).unwrap();
     while let Some(f) = source.next_frame().unwrap() {
         writer.write(&f).unwrap();
     }

@@ -13,7 +13,7 @@ use kinectd::calibration::Calibration;
 use kinectd::config::Config;
 use kinectd::daemon::protocol::{parse_request, session_name, Request};
 use kinectd::frame::pnm;
-use kinectd::session::manifest::Manifest;
+use kinectd::recording::manifest::Manifest;
 use kinectd::source::{fakenect, tum};
 use kinectd::trajectory::parse_tum;
 

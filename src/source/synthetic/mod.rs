@@ -15,7 +15,7 @@
 //! - a device clock that wraps (32-bit, 60 MHz) during the walk.
 //!
 //! It is the ground truth of the tests and the data of `kinectd demo`, and it
-//! can write itself out as a fakenect recording ([`crate::session::recorder`]).
+//! can write itself out as a fakenect recording ([`crate::recording::recorder`]).
 
 pub mod scene;
 pub mod texture;

@@ -135,7 +135,7 @@ fn listed_whole(text: &str, dir: &Path) -> usize {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::session::layout::INDEX_FILE;
+    use crate::recording::layout::INDEX_FILE;
 
     fn session(index: &str, files: &[&str]) -> (tempfile::TempDir, OutputDir) {
         let dir = tempfile::tempdir().unwrap();

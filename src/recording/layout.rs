@@ -5,14 +5,14 @@ use std::path::{Path, PathBuf};
 
 pub use crate::source::fakenect::INDEX_FILE;
 
-pub const MANIFEST_FILE: &str = "session.toml";
+pub use crate::source::replay::MANIFEST_FILE;
 pub const CALIBRATION_FILE: &str = "calibration.toml";
 pub const GROUNDTRUTH_FILE: &str = "groundtruth.txt";
 pub const ODOMETRY_FILE: &str = "odometry.tum";
 pub const TRAJECTORY_FILE: &str = "trajectory.tum";
 pub const MAP_FILE: &str = "map.ply";
 pub const REPORT_FILE: &str = "report.json";
-pub const REPORT_HTML_FILE: &str = crate::report::HTML_FILE;
+pub const REPORT_HTML_FILE: &str = "report.html";
 pub const GRAPH_FILE: &str = "graph.g2o";
 /// The per-frame lines of report.json while the session runs ([`super::frame_log`]).
 pub const FRAME_LOG_FILE: &str = "report.frames.jsonl";
