@@ -12,6 +12,7 @@ use crate::cli::{ClientArgs, Command};
 use crate::config::Config;
 use crate::daemon::protocol::Request;
 use crate::eval;
+use crate::pipeline::Ending;
 use crate::progress::TerminalStatus;
 use crate::recording::layout::{OutputDir, CALIBRATION_FILE};
 use crate::recording::manifest::Manifest;
@@ -20,7 +21,6 @@ use crate::registration::weights::Weighting;
 use crate::session::runner::{
     self, print_post_session, print_summary, shutdown_flag, write_json, Session,
 };
-use crate::session::Ending;
 use crate::source::freenect::driver::{self, DriverError, FreenectSource};
 use crate::source::replay::{self, Pace, Paced};
 use crate::source::synthetic::SyntheticSource;
@@ -555,7 +555,7 @@ pub fn adjust_session(
         write_json(&out.report(), &r)?;
         // The frame log of a process killed after it wrote report.json,
         // which holds its lines.
-        crate::session::frame_log::remove_log(&out.frame_log()).map_err(|source| {
+        crate::pipeline::frame_log::remove_log(&out.frame_log()).map_err(|source| {
             AppError::Output {
                 path: out.frame_log(),
                 source,

@@ -37,12 +37,12 @@ use super::protocol::{session_name, utc_stamp, SessionEntry, SessionState, State
 use crate::calibration::Calibration;
 use crate::config::Config;
 use crate::io::disk::free_mb;
+use crate::pipeline::Ending;
 use crate::progress::{Status, StatusSink};
 use crate::recording::layout::OutputDir;
 use crate::recording::manifest::Manifest;
 use crate::recording::recorder::FakenectWriter;
 use crate::session::runner::{self, Finish, Session};
-use crate::session::Ending;
 use crate::source::acquisition::VideoMode;
 use crate::source::freenect::driver::{self, DriverError, FreenectSource};
 use crate::source::replay;

@@ -13,8 +13,9 @@ use nalgebra::{Point3, Vector3};
 use serde::Deserialize;
 
 use crate::eval::{self, Evaluation};
+use crate::pipeline::totals::Totals;
+use crate::pipeline::weighting::WeightingTable;
 use crate::recording::layout::OutputDir;
-use crate::session::report::{Totals, WeightingTable};
 use crate::trajectory::{at_time, read_tum, Stamped, BENCHMARK_MAX_DT_S as MAX_DT_S};
 
 use super::ReportError;

@@ -9,8 +9,8 @@ use nalgebra::Vector3;
 use super::data::{Frame, SessionData, Track};
 use super::map_view::{self, View, ViewFrame};
 use super::plot::{range, Chart, ChartSpec, Mark, PALETTE};
+use crate::pipeline::weighting::ModeResult;
 use crate::registration::weights::Weighting;
-use crate::session::report::ModeResult;
 
 /// One figure of the page.
 #[derive(Debug, Clone)]

@@ -21,14 +21,15 @@ use crate::adjust::{self, PostSession, PostSessionInput};
 use crate::calibration::Calibration;
 use crate::config::Config;
 use crate::error::AppError;
+use crate::pipeline::frame_log::LoggedFrames;
+use crate::pipeline::totals::{Phases, Totals};
+use crate::pipeline::Ending;
 use crate::pipeline::{self, PipelineOutcome};
 use crate::progress::{ProgressMode, StatusSink};
 use crate::recording::layout::{OutputDir, CALIBRATION_FILE};
 use crate::recording::manifest::Manifest;
 use crate::recording::recorder::FrameRecorder;
-use crate::session::frame_log::LoggedFrames;
-use crate::session::report::{Phases, Report, Totals};
-use crate::session::Ending;
+use crate::session::report::Report;
 use crate::source::acquisition::AcquisitionConfig;
 use crate::source::freenect::driver::{DeviceInfo, DriverStats};
 use crate::source::{FrameReader, FrameSource, SourceError};
@@ -221,7 +222,7 @@ pub fn finish(recorded: Recorded, with: &Finish<'_>) -> Result<RunSummary, AppEr
 
 /// `report.json` of an unfinished session that `kinectd adjust` finished:
 /// what the files on disk still tell. The per-frame lines are those the
-/// process had logged ([`crate::session::frame_log`]); the live timings and
+/// process had logged ([`crate::pipeline::frame_log`]); the live timings and
 /// the drop counters were the process's and died with it; the totals are
 /// counted from the odometry and the post-session stage.
 pub fn write_recovered_report(

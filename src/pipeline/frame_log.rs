@@ -20,7 +20,7 @@ use std::path::{Path, PathBuf};
 use serde::ser::{Error as _, SerializeSeq};
 use serde::{Serialize, Serializer};
 
-use super::report::FrameReport;
+use super::frame_report::FrameReport;
 
 /// The writer of `report.frames.jsonl`.
 pub struct FrameLog {

@@ -12,10 +12,19 @@
 //!   lose a frame; a frame the recorder cannot write is an ERROR and counted;
 //! - pose queue: lossless; the writer only appends a line per frame.
 
+pub mod frame_log;
+pub mod frame_report;
+pub mod totals;
+pub mod weighting;
+
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use self::frame_log::{FrameLog, LoggedFrames};
+use self::frame_report::FrameReport;
+use self::totals::{BadFrame, Drops, Totals};
+use self::weighting::{WeightingTable, WeightingTableBuilder};
 use crossbeam_channel::{bounded, Receiver, Sender, TrySendError};
 use serde::{Deserialize, Serialize};
 use tracing::{error, warn};
@@ -32,13 +41,29 @@ use crate::registration::{
     EdgeUncertainty, FrameRegistration, HalfPrepared, Method, PreparedFrame, Preparer, Registrar,
     RegistrationConfig,
 };
-use crate::session::frame_log::{FrameLog, LoggedFrames};
-use crate::session::report::{
-    BadFrame, Drops, FrameReport, Totals, WeightingTable, WeightingTableBuilder,
-};
-use crate::session::Ending;
 use crate::source::{FrameSource, SourceError};
 use crate::trajectory::{Stamped, TrajectoryError, TumWriter};
+
+/// Why the frames stopped.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Ending {
+    /// The recording or walk had no more frames.
+    EndOfInput,
+    /// `stop` was set (Ctrl-C, a frame or time limit).
+    Stopped,
+    /// The live device stopped delivering frames.
+    DeviceLost { serial: String, reason: String },
+    /// The recording stopped: its disk was full, or a frame would have left
+    /// less than `storage.min_free_mb`. The frames written are kept.
+    DiskFull {
+        dir: std::path::PathBuf,
+        reason: String,
+    },
+    /// The process was killed or the power cut before the session ended;
+    /// `kinectd adjust` finished it from what was on disk.
+    Interrupted,
+}
 
 /// A frame as the preparer hands it on: whole, or with its features only
 /// (the registrar then makes its cloud and cells).

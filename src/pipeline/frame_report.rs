@@ -1,0 +1,77 @@
+//! One frame's line of `report.json`: what its registration found.
+
+use serde::Serialize;
+
+use crate::geometry::se3::tum_from_pose;
+use crate::registration::{
+    CoarseReport, FrameRegistration, IcpStats, Method, RegistrationFailure, StageTimings,
+};
+
+/// One frame's line in the report.
+#[derive(Debug, Clone, Serialize)]
+pub struct FrameReport {
+    pub index: usize,
+    pub timestamp: f64,
+    pub method: Method,
+    /// No colour image came with the depth image (the colour stream
+    /// stalled): ICP alone registered the frame, and it gives the map no
+    /// points. Absent when false.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub depth_only: bool,
+    /// The frame this one was registered against.
+    pub reference: Option<usize>,
+    pub points: usize,
+    pub centroids: usize,
+    /// The coarse step (§2.2.1): keypoints, matches, RANSAC inliers,
+    /// correspondences with depth; absent for the first frame or when disabled.
+    pub coarse: Option<CoarseReport>,
+    pub icp: Option<IcpStats>,
+    /// Present when registration failed; the pose is then the prediction.
+    pub failure: Option<FailureReport>,
+    /// `reference_from_camera` as TUM numbers `tx ty tz qx qy qz qw`: the
+    /// edge the global adjustment will use.
+    pub relative_pose: Option<[f64; 7]>,
+    /// Its 6×6 covariance, row-major, parameters (ω, φ, κ, tx, ty, tz) in rad and m.
+    pub covariance: Option<Vec<f64>>,
+    /// σ of the relative rotation (rad) and translation (m): the covariance's diagonal.
+    pub sigma_rotation_rad: Option<[f64; 3]>,
+    pub sigma_translation_m: Option<[f64; 3]>,
+    pub timings_ms: StageTimings,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct FailureReport {
+    pub message: String,
+    #[serde(flatten)]
+    pub detail: RegistrationFailure,
+}
+
+impl FrameReport {
+    pub fn from_registration(r: &FrameRegistration) -> Self {
+        let sigma = |c: &nalgebra::Matrix6<f64>, k0: usize| {
+            [0, 1, 2].map(|k| c[(k0 + k, k0 + k)].max(0.0).sqrt())
+        };
+        let sigma_rotation_rad = r.covariance.as_ref().map(|c| sigma(c, 0));
+        let sigma_translation_m = r.covariance.as_ref().map(|c| sigma(c, 3));
+        Self {
+            index: r.index,
+            timestamp: r.timestamp,
+            method: r.method,
+            depth_only: r.depth_only,
+            reference: r.reference,
+            points: r.points,
+            centroids: r.centroids,
+            coarse: r.coarse.clone(),
+            icp: r.icp.clone(),
+            relative_pose: r.ref_from_camera.as_ref().map(tum_from_pose),
+            covariance: r.covariance.map(|c| c.transpose().as_slice().to_vec()),
+            failure: r.failure.clone().map(|f| FailureReport {
+                message: f.to_string(),
+                detail: f,
+            }),
+            sigma_translation_m,
+            sigma_rotation_rad,
+            timings_ms: r.timings.clone(),
+        }
+    }
+}
