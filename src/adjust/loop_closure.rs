@@ -56,6 +56,7 @@ use super::parallel::map_indexed;
 use super::vocabulary::{Database, Vocabulary};
 use super::{FromSession, MemoryBudget};
 use crate::calibration::Calibration;
+use crate::geometry::se3::{MotionGate, MotionSelector};
 use crate::geometry::Pose;
 use crate::registration::coarse::FrameFeatures;
 use crate::registration::{
@@ -285,42 +286,23 @@ impl VerificationCpu {
     }
 }
 
-/// When a station is a new keyframe.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct KeyframeRule {
-    pub translation_m: f64,
-    pub rotation_deg: f64,
-}
-
-impl KeyframeRule {
-    /// True when `pose` has moved or turned far enough from the last keyframe.
-    pub fn is_new(&self, last_keyframe: &Pose, pose: &Pose) -> bool {
-        let rel = last_keyframe.inverse() * pose;
-        rel.translation.vector.norm() >= self.translation_m
-            || rel.rotation.angle().to_degrees() >= self.rotation_deg
-    }
-}
-
 impl LoopClosureConfig {
-    pub fn keyframe_rule(&self) -> KeyframeRule {
-        KeyframeRule {
+    /// When a station is a new keyframe: it moved or turned this far from the last.
+    pub fn keyframe_gate(&self) -> MotionGate {
+        MotionGate {
             translation_m: self.keyframe_translation_m,
             rotation_deg: self.keyframe_rotation_deg,
         }
     }
 }
 
-/// Keyframes among `stations` (positions into it).
-pub fn select_keyframes(stations: &[Station], rule: &KeyframeRule) -> Vec<usize> {
-    let mut out: Vec<usize> = Vec::new();
-    for (k, s) in stations.iter().enumerate() {
-        match out.last() {
-            Some(&last)
-                if !rule.is_new(&stations[last].world_from_camera, &s.world_from_camera) => {}
-            _ => out.push(k),
-        }
-    }
-    out
+/// Keyframes among `stations` (positions into it), by [`LoopClosureConfig::keyframe_gate`];
+/// the session keeps the same ones as it goes ([`KeyframeCache`]).
+pub fn select_keyframes(stations: &[Station], gate: MotionGate) -> Vec<usize> {
+    let mut selector = MotionSelector::new(gate);
+    (0..stations.len())
+        .filter(|&k| selector.offer(&stations[k].world_from_camera))
+        .collect()
 }
 
 /// Keyframes a session has already made ready, by frame index: whole
@@ -402,7 +384,7 @@ pub fn find_loops(
 ) -> LoopClosures {
     let super::parallel::Workers { threads, progress } = workers;
     let mut timings = LoopTimings::default();
-    let keyframes = select_keyframes(stations, &config.keyframe_rule());
+    let keyframes = select_keyframes(stations, config.keyframe_gate());
     let kf_station: Vec<&Station> = keyframes.iter().map(|&k| &stations[k]).collect();
     // 1. SIFT features of every keyframe.
     let t = Instant::now();

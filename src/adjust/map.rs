@@ -34,6 +34,7 @@ use super::MemoryBudget;
 use crate::calibration::Calibration;
 use crate::cloud::{color_of, BackProjector};
 use crate::frame::Frame;
+use crate::geometry::se3::{MotionGate, MotionSelector};
 use crate::geometry::Pose;
 use crate::io::{write_atomically_with, WriteError};
 use crate::source::FrameReader;
@@ -537,27 +538,26 @@ pub struct FusionStats {
 }
 
 impl MapConfig {
-    /// True when a frame at `pose` is fused after the last fused one at `last`.
-    fn moved(&self, last: &Pose, pose: &Pose) -> bool {
-        let d = last.inverse() * pose;
-        d.translation.vector.norm() >= self.min_motion_m
-            || d.rotation.angle().to_degrees() >= self.min_motion_deg
+    /// A frame is fused when it moved `min_motion_m` or turned
+    /// `min_motion_deg` from the last fused one.
+    fn frame_gate(&self) -> MotionGate {
+        MotionGate {
+            translation_m: self.min_motion_m,
+            rotation_deg: self.min_motion_deg,
+        }
     }
 }
 
 /// The frames of `poses` (in time order) that the map fuses: the first, then
-/// each that moved `min_motion_m` or turned `min_motion_deg` from the last
-/// kept. Given the odometry, it picks what [`SessionSamples`] picked live.
+/// each that passes [`MapConfig::frame_gate`] from the last kept. Given the
+/// odometry, it picks what [`SessionSamples`] picked live.
 pub fn select_frames(poses: &[(usize, Pose)], config: &MapConfig) -> Vec<usize> {
-    let mut out = Vec::with_capacity(poses.len());
-    let mut last: Option<Pose> = None;
-    for &(k, p) in poses {
-        if last.is_none_or(|last| config.moved(&last, &p)) {
-            last = Some(p);
-            out.push(k);
-        }
-    }
-    out
+    let mut selector = MotionSelector::new(config.frame_gate());
+    poses
+        .iter()
+        .filter(|(_, p)| selector.offer(p))
+        .map(|&(k, _)| k)
+        .collect()
 }
 
 /// The map's frames picked while a session runs, by the rule of
@@ -567,7 +567,7 @@ pub fn select_frames(poses: &[(usize, Pose)], config: &MapConfig) -> Vec<usize> 
 pub struct SessionSamples {
     config: MapConfig,
     calibration: Calibration,
-    last: Option<Pose>,
+    selector: MotionSelector,
     projector: Option<BackProjector>,
     budget: MemoryBudget,
     /// By the session's frame index.
@@ -579,7 +579,7 @@ impl SessionSamples {
         Self {
             config: config.clone(),
             calibration: calibration.clone(),
-            last: None,
+            selector: MotionSelector::new(config.frame_gate()),
             projector: None,
             budget: MemoryBudget::megabytes(config.session_cache_mb),
             samples: FxHashMap::default(),
@@ -589,13 +589,9 @@ impl SessionSamples {
     /// A frame registered at `world_from_camera` (odometry): kept when it is
     /// one of the map's frames and the budget allows.
     pub fn offer(&mut self, frame: &Frame, world_from_camera: &Pose) {
-        if self
-            .last
-            .is_some_and(|last| !self.config.moved(&last, world_from_camera))
-        {
+        if !self.selector.offer(world_from_camera) {
             return;
         }
-        self.last = Some(*world_from_camera);
         let (w, h) = (frame.depth.width, frame.depth.height);
         if !self
             .budget

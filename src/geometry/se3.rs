@@ -96,6 +96,52 @@ pub fn tum_from_pose(pose: &Pose) -> [f64; 7] {
     [t.x, t.y, t.z, q.i, q.j, q.k, q.w]
 }
 
+/// A threshold on motion: a relative pose passes it when its translation
+/// reaches `translation_m` or its rotation angle `rotation_deg`. One rule
+/// for every "has the sensor moved enough" decision: the registration's
+/// next reference, the loop closure's keyframes, the map's frames.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MotionGate {
+    pub translation_m: f64,
+    pub rotation_deg: f64,
+}
+
+impl MotionGate {
+    /// True when the motion `relative` reaches the gate.
+    pub fn passed_by(&self, relative: &Pose) -> bool {
+        relative.translation.vector.norm() >= self.translation_m
+            || relative.rotation.angle().to_degrees() >= self.rotation_deg
+    }
+
+    /// True when `to` has moved past the gate from `from`.
+    pub fn moved(&self, from: &Pose, to: &Pose) -> bool {
+        self.passed_by(&(from.inverse() * to))
+    }
+}
+
+/// Keeps, of poses offered in time order, the first and then each that
+/// moved past the gate from the last one kept.
+#[derive(Debug, Clone, Copy)]
+pub struct MotionSelector {
+    gate: MotionGate,
+    last: Option<Pose>,
+}
+
+impl MotionSelector {
+    pub fn new(gate: MotionGate) -> Self {
+        Self { gate, last: None }
+    }
+
+    /// True (and `pose` becomes the last kept) when `pose` is kept.
+    pub fn offer(&mut self, pose: &Pose) -> bool {
+        let keep = self.last.is_none_or(|last| self.gate.moved(&last, pose));
+        if keep {
+            self.last = Some(*pose);
+        }
+        keep
+    }
+}
+
 /// Skew-symmetric matrix `[v]×`.
 pub fn skew(v: &Vector3<f64>) -> nalgebra::Matrix3<f64> {
     nalgebra::Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)

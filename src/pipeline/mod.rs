@@ -34,6 +34,7 @@ use crate::adjust::loop_closure::{KeyframeCache, LoopClosureConfig};
 use crate::adjust::map::{FrameSamples, MapConfig, SessionSamples};
 use crate::calibration::Calibration;
 use crate::frame::SharedFrame;
+use crate::geometry::se3::MotionSelector;
 use crate::progress::{Status, StatusSink};
 use crate::recording::layout::OutputDir;
 use crate::recording::recorder::{FrameRecorder, RecorderError};
@@ -450,15 +451,11 @@ pub fn run(
     let mut depth_only = 0usize;
     let mut write_error: Option<PipelineError> = None;
     let mut failed_in_a_row = 0;
-    let keyframes = loop_closure.keyframe_rule();
+    let mut keyframes = MotionSelector::new(loop_closure.keyframe_gate());
     let mut kept = KeyframeCache::new(loop_closure.session_cache_mb);
-    let mut last_keyframe = None;
     for mut r in pose_rx {
         let frame = r.frame.take();
-        if r.method != Method::Failed
-            && last_keyframe.is_none_or(|last| keyframes.is_new(&last, &r.world_from_camera))
-        {
-            last_keyframe = Some(r.world_from_camera);
+        if r.method != Method::Failed && keyframes.offer(&r.world_from_camera) {
             if let Some(f) = frame {
                 kept.insert(r.index, f);
             }

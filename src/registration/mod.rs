@@ -43,7 +43,7 @@ use self::sift::Sift;
 use crate::calibration::Calibration;
 use crate::cloud::BackProjector;
 use crate::frame::Frame;
-use crate::geometry::se3::{renormalized, scale_motion};
+use crate::geometry::se3::{renormalized, scale_motion, MotionGate};
 use crate::geometry::Pose;
 
 /// Where ICP starts when the coarse step gives nothing.
@@ -720,10 +720,11 @@ impl Registrar {
                     self.recent.clear();
                 }
                 self.update_velocity(world_from_camera, t);
-                let moved = ref_from_cur.translation.vector.norm()
-                    >= self.config.keyframe_translation_m
-                    || ref_from_cur.rotation.angle().to_degrees()
-                        >= self.config.keyframe_rotation_deg;
+                let moved = MotionGate {
+                    translation_m: self.config.keyframe_translation_m,
+                    rotation_deg: self.config.keyframe_rotation_deg,
+                }
+                .passed_by(&ref_from_cur);
                 self.reference = if moved {
                     Some(Reference {
                         frame: current,
