@@ -524,18 +524,21 @@ pub fn adjust_session(
     let kind = replay::detect(&recording)?;
     let calibration = resolve_calibration(calibration, Some(&recording), kind)?;
     let reader = replay::open_reader(&recording, &config.replay)?;
-    let post = adjust::run(&PostSessionInput {
-        reader: reader.as_ref(),
-        calibration: &calibration,
-        registration: &config.registration,
-        adjust: &config.adjust,
-        map: &config.map,
-        closures,
-        keyframes: &Default::default(),
-        map_samples: &Default::default(),
-        out: &out,
-        progress,
-    })?;
+    let odometry = crate::adjust::odometry::SessionOdometry::read(&out)
+        .map_err(crate::adjust::PostSessionError::from)?;
+    let post = adjust::run(
+        &PostSessionInput {
+            reader: reader.as_ref(),
+            calibration: &calibration,
+            registration: &config.registration,
+            adjust: &config.adjust,
+            map: &config.map,
+            closures,
+            out: &out,
+            progress,
+        },
+        odometry,
+    )?;
     if let Ok(text) = std::fs::read_to_string(out.report()) {
         // Each top-level section is kept as the text it is on disk, and
         // `post_session` replaced: a 30-minute session's report.json is

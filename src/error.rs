@@ -108,12 +108,11 @@ impl AppError {
             AppError::Pipeline(PipelineError::Source(SourceError::Io { .. })) => 66,
             AppError::Pipeline(PipelineError::Source(_)) => 65,
             AppError::Pipeline(
-                PipelineError::Output(_)
-                | PipelineError::Graph(_)
+                PipelineError::Odometry(_)
                 | PipelineError::Recorder(_)
                 | PipelineError::FrameLog { .. },
             ) => 74,
-            AppError::Pipeline(PipelineError::Panicked(_)) => 70,
+            AppError::Pipeline(PipelineError::Panicked(_) | PipelineError::Spawn { .. }) => 70,
             AppError::PostSession(
                 PostSessionError::Source(_)
                 | PostSessionError::Graph(adjust::graph::GraphError::Format { .. }),

@@ -106,24 +106,7 @@ pub fn parse_tum(bytes: &[u8], path: &Path) -> Result<Vec<Stamped>, TrajectoryEr
         if text.is_empty() || text.starts_with('#') {
             continue;
         }
-        let values: Vec<f64> = text
-            .split_whitespace()
-            .filter_map(|v| v.parse().ok())
-            .collect();
-        if values.len() != 8
-            || text.split_whitespace().count() != 8
-            || values.iter().any(|v| !v.is_finite())
-        {
-            return Err(bad());
-        }
-        let pose = pose_from_tum(&[
-            values[1], values[2], values[3], values[4], values[5], values[6], values[7],
-        ])
-        .ok_or_else(bad)?;
-        out.push(Stamped {
-            timestamp: values[0],
-            pose,
-        });
+        out.push(parse_tum_line(text).ok_or_else(bad)?);
     }
     if out.is_empty() {
         return Err(TrajectoryError::Empty {
@@ -132,6 +115,28 @@ pub fn parse_tum(bytes: &[u8], path: &Path) -> Result<Vec<Stamped>, TrajectoryEr
     }
     out.sort_by(|a, b| a.timestamp.total_cmp(&b.timestamp));
     Ok(out)
+}
+
+/// One pose line (`timestamp tx ty tz qx qy qz qw`, trimmed), if it is
+/// eight finite numbers with a non-zero quaternion.
+fn parse_tum_line(text: &str) -> Option<Stamped> {
+    let values: Vec<f64> = text
+        .split_whitespace()
+        .filter_map(|v| v.parse().ok())
+        .collect();
+    if values.len() != 8
+        || text.split_whitespace().count() != 8
+        || values.iter().any(|v| !v.is_finite())
+    {
+        return None;
+    }
+    let pose = pose_from_tum(&[
+        values[1], values[2], values[3], values[4], values[5], values[6], values[7],
+    ])?;
+    Some(Stamped {
+        timestamp: values[0],
+        pose,
+    })
 }
 
 /// One TUM line.
@@ -148,6 +153,8 @@ pub fn tum_line(s: &Stamped) -> String {
 pub struct TumWriter {
     path: PathBuf,
     out: BufWriter<std::fs::File>,
+    /// Lines in the file so far.
+    lines: usize,
 }
 
 impl TumWriter {
@@ -162,16 +169,29 @@ impl TumWriter {
         Ok(Self {
             path: path.to_owned(),
             out,
+            lines: comment.lines().count().max(1) + 1,
         })
     }
 
-    pub fn push(&mut self, s: &Stamped) -> Result<(), TrajectoryError> {
+    /// Appends `s`; the pose as the file now holds it (six decimals for
+    /// the position, nine for the quaternion), read back by the reader
+    /// [`read_tum`] uses, so that a stage given it in memory computes what
+    /// one reading the file computes. An error when the line does not
+    /// read back (a non-finite pose), as [`read_tum`] would refuse it.
+    pub fn push(&mut self, s: &Stamped) -> Result<Stamped, TrajectoryError> {
         let err = |source| WriteError {
             path: self.path.clone(),
             source,
         };
-        writeln!(self.out, "{}", tum_line(s)).map_err(err)?;
-        Ok(self.out.flush().map_err(err)?)
+        let line = tum_line(s);
+        writeln!(self.out, "{line}").map_err(err)?;
+        self.out.flush().map_err(err)?;
+        self.lines += 1;
+        parse_tum_line(&line).ok_or_else(|| TrajectoryError::Format {
+            path: self.path.clone(),
+            line: self.lines,
+            found: line,
+        })
     }
 
     pub fn finish(mut self) -> Result<(), TrajectoryError> {

@@ -435,18 +435,48 @@ fn pose_of(v: &[f64]) -> Option<Pose> {
 /// vertices without a time get their id as time). `FIX` and comments are
 /// skipped; any other line is an error naming the line.
 pub fn from_g2o(text: &str, path: &Path) -> Result<PoseGraph, GraphError> {
-    let mut graph = PoseGraph::default();
-    let mut times: Vec<(usize, f64)> = Vec::new();
-    let mut next_kind = None;
-    for (i, raw) in text.lines().enumerate() {
+    let mut reader = G2oReader::new(path);
+    for line in text.lines() {
+        reader.line(line)?;
+    }
+    reader.finish()
+}
+
+/// [`from_g2o`] line by line: `kinectd adjust` feeds it a file's lines,
+/// the live [`G2oWriter`] the lines it writes, so that both hand the
+/// post-session stage the same graph.
+#[derive(Debug)]
+pub struct G2oReader {
+    path: PathBuf,
+    graph: PoseGraph,
+    times: Vec<(usize, f64)>,
+    next_kind: Option<EdgeKind>,
+    lines: usize,
+}
+
+impl G2oReader {
+    /// A reader for the file `path` (named in its errors).
+    pub fn new(path: &Path) -> Self {
+        Self {
+            path: path.to_owned(),
+            graph: PoseGraph::default(),
+            times: Vec::new(),
+            next_kind: None,
+            lines: 0,
+        }
+    }
+
+    /// Takes the file's next line (without its newline).
+    pub fn line(&mut self, raw: &str) -> Result<(), GraphError> {
+        self.lines += 1;
         let line = raw.trim();
         let bad = |message: String| GraphError::Format {
-            path: path.to_owned(),
-            line: i + 1,
+            path: self.path.clone(),
+            line: self.lines,
             message,
         };
         if line.is_empty() {
-            continue;
+            return Ok(());
         }
         if let Some(rest) = line.strip_prefix("# kinectd ") {
             let words: Vec<&str> = rest.split_whitespace().collect();
@@ -460,10 +490,10 @@ pub fn from_g2o(text: &str, path: &Path) -> Result<PoseGraph, GraphError> {
                         .ok()
                         .filter(|t: &f64| t.is_finite())
                         .ok_or_else(|| bad(format!("time {t:?} is not a number")))?;
-                    times.push((id, t));
+                    self.times.push((id, t));
                 }
                 ["edge", kind] => {
-                    next_kind = Some(EdgeKind::from_tag(kind).ok_or_else(|| {
+                    self.next_kind = Some(EdgeKind::from_tag(kind).ok_or_else(|| {
                         bad(format!(
                             "edge kind {kind:?} is not odometry, recovered, loop or closure"
                         ))
@@ -471,10 +501,10 @@ pub fn from_g2o(text: &str, path: &Path) -> Result<PoseGraph, GraphError> {
                 }
                 _ => {}
             }
-            continue;
+            return Ok(());
         }
         if line.starts_with('#') {
-            continue;
+            return Ok(());
         }
         let mut words = line.split_whitespace();
         let tag = words.next().unwrap_or_default();
@@ -503,7 +533,7 @@ pub fn from_g2o(text: &str, path: &Path) -> Result<PoseGraph, GraphError> {
             "VERTEX_SE3:QUAT" => {
                 let v = numbers(8, "id x y z qx qy qz qw")?;
                 let pose = pose_of(&v[1..8]).ok_or_else(|| bad("zero quaternion".into()))?;
-                graph.vertices.push(Vertex {
+                self.graph.vertices.push(Vertex {
                     id: id(v[0])?,
                     timestamp: v[0],
                     world_from_camera: pose,
@@ -521,12 +551,13 @@ pub fn from_g2o(text: &str, path: &Path) -> Result<PoseGraph, GraphError> {
                         k += 1;
                     }
                 }
-                graph.edges.push(Edge {
-                    from: id(v[0])?,
-                    to: id(v[1])?,
+                let (from, to) = (id(v[0])?, id(v[1])?);
+                self.graph.edges.push(Edge {
+                    from,
+                    to,
                     from_from_to: pose,
                     information: from_g2o_information(&info),
-                    kind: next_kind.take().unwrap_or(EdgeKind::Odometry),
+                    kind: self.next_kind.take().unwrap_or(EdgeKind::Odometry),
                 });
             }
             "FIX" => {}
@@ -536,37 +567,48 @@ pub fn from_g2o(text: &str, path: &Path) -> Result<PoseGraph, GraphError> {
                 )))
             }
         }
+        Ok(())
     }
-    let mut position = rustc_hash::FxHashMap::default();
-    for (k, v) in graph.vertices.iter().enumerate() {
-        if position.insert(v.id, k).is_some() {
-            return Err(GraphError::Format {
-                path: path.to_owned(),
-                line: 0,
-                message: format!("vertex {} is defined twice", v.id),
-            });
-        }
-    }
-    for (id, t) in times {
-        if let Some(&k) = position.get(&id) {
-            graph.vertices[k].timestamp = t;
-        }
-    }
-    for e in &graph.edges {
-        for end in [e.from, e.to] {
-            if !position.contains_key(&end) {
+
+    /// The graph: each vertex given its time, every edge's ends checked.
+    pub fn finish(self) -> Result<PoseGraph, GraphError> {
+        let Self {
+            path,
+            mut graph,
+            times,
+            ..
+        } = self;
+        let mut position = rustc_hash::FxHashMap::default();
+        for (k, v) in graph.vertices.iter().enumerate() {
+            if position.insert(v.id, k).is_some() {
                 return Err(GraphError::Format {
-                    path: path.to_owned(),
+                    path,
                     line: 0,
-                    message: format!(
-                        "edge {} → {} names vertex {end}, which is not defined",
-                        e.from, e.to
-                    ),
+                    message: format!("vertex {} is defined twice", v.id),
                 });
             }
         }
+        for (id, t) in times {
+            if let Some(&k) = position.get(&id) {
+                graph.vertices[k].timestamp = t;
+            }
+        }
+        for e in &graph.edges {
+            for end in [e.from, e.to] {
+                if !position.contains_key(&end) {
+                    return Err(GraphError::Format {
+                        path,
+                        line: 0,
+                        message: format!(
+                            "edge {} → {} names vertex {end}, which is not defined",
+                            e.from, e.to
+                        ),
+                    });
+                }
+            }
+        }
+        Ok(graph)
     }
-    Ok(graph)
 }
 
 /// σ of the information an edge gets when its registration covariance
@@ -620,10 +662,19 @@ pub fn chain_edge(
 /// each line flushed, so that a session that ends abruptly keeps its graph
 /// up to its last registered frame. (The post-session stage then rewrites
 /// the file whole, atomically, with the loop edges and the adjusted stations.)
+///
+/// It also reads back, with [`G2oReader`], every line it writes: [`Self::finish`]
+/// returns the graph exactly as the file holds it (the information matrix
+/// from its upper triangle), so that the post-session stage, given it in
+/// memory, computes what `kinectd adjust` computes from the file.
 pub struct G2oWriter {
     path: PathBuf,
     out: std::io::BufWriter<std::fs::File>,
     fixed: bool,
+    reader: G2oReader,
+    /// The first line the reader refused, returned by [`Self::finish`]
+    /// (the file is written on, as `kinectd adjust` would then refuse it).
+    unreadable: Option<GraphError>,
 }
 
 impl G2oWriter {
@@ -637,6 +688,8 @@ impl G2oWriter {
             path: path.to_owned(),
             out: std::io::BufWriter::new(file),
             fixed: false,
+            reader: G2oReader::new(path),
+            unreadable: None,
         };
         w.write(G2O_HEADER)?;
         Ok(w)
@@ -653,7 +706,13 @@ impl G2oWriter {
                     path: path.clone(),
                     source,
                 })
-            })
+            })?;
+        for line in text.lines() {
+            if let Err(e) = self.reader.line(line) {
+                self.unreadable.get_or_insert(e);
+            }
+        }
+        Ok(())
     }
 
     /// A station and the edge that reaches it, in one write: killed at any
@@ -667,14 +726,19 @@ impl G2oWriter {
         self.write(&text)
     }
 
-    pub fn finish(mut self) -> Result<(), GraphError> {
+    /// Syncs the file; the graph it holds.
+    pub fn finish(mut self) -> Result<PoseGraph, GraphError> {
         self.write("")?;
         self.out.get_ref().sync_all().map_err(|source| {
             GraphError::from(WriteError {
                 path: self.path.clone(),
                 source,
             })
-        })
+        })?;
+        match self.unreadable {
+            Some(e) => Err(e),
+            None => self.reader.finish(),
+        }
     }
 }
 

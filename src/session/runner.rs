@@ -128,18 +128,18 @@ pub fn record(session: Session<'_>) -> Result<Recorded, AppError> {
         }
     }
     let config = session.config;
-    let outcome = pipeline::run(
-        session.source,
-        session.calibration,
-        session.register.then_some(&config.registration),
-        &config.adjust.loop_closure,
-        &config.map,
-        &config.pipeline,
-        session.recorder,
-        session.out,
-        session.stop,
-        session.status,
-    )?;
+    let outcome = pipeline::run(pipeline::PipelineInput {
+        source: session.source,
+        calibration: session.calibration,
+        registration: session.register.then_some(&config.registration),
+        loop_closure: &config.adjust.loop_closure,
+        map: &config.map,
+        config: &config.pipeline,
+        recorder: session.recorder,
+        out: session.out,
+        stop: session.stop,
+        status: session.status,
+    })?;
     if let (Some(n), Some(manifest)) = (outcome.recorded, session.manifest) {
         manifest.save_finished(n, &session.out.manifest())?;
     }
@@ -178,22 +178,24 @@ pub fn finish(recorded: Recorded, with: &Finish<'_>) -> Result<RunSummary, AppEr
         register,
     } = recorded;
     let config = with.config;
-    let post = if register {
-        let reader = (with.reopen)()?;
-        Some(adjust::run(&PostSessionInput {
-            reader: reader.as_ref(),
-            calibration: with.calibration,
-            registration: &config.registration,
-            adjust: &config.adjust,
-            map: &config.map,
-            closures: &[],
-            keyframes: &outcome.keyframes,
-            map_samples: &outcome.map_samples,
-            out: with.out,
-            progress: with.progress,
-        })?)
-    } else {
-        None
+    let post = match outcome.odometry {
+        Some(odometry) if register => {
+            let reader = (with.reopen)()?;
+            Some(adjust::run(
+                &PostSessionInput {
+                    reader: reader.as_ref(),
+                    calibration: with.calibration,
+                    registration: &config.registration,
+                    adjust: &config.adjust,
+                    map: &config.map,
+                    closures: &[],
+                    out: with.out,
+                    progress: with.progress,
+                },
+                odometry,
+            )?)
+        }
+        _ => None,
     };
     let mut totals = outcome.totals;
     totals.phases_s = Phases::new(totals.wall_s, post.as_ref().map(|p| &p.timings_ms));

@@ -1,0 +1,142 @@
+//! The global adjustment (§2.3) of the stations over the odometry, loop
+//! and named-closure edges, by `adjust.method`: the 6-DoF pose graph
+//! ([`super::optimize`]), the paper's adjustment of the translations
+//! ([`super::lum`], eq. 35), or none. Each loop edge's fate (its χ², kernel
+//! weight, kept or not) is written back to the candidate it came from.
+
+use super::graph::{Edge, PoseGraph, Vertex};
+use super::loop_closure::{LoopCandidate, Station};
+use super::{lum, optimize, AdjustConfig, AdjustMethod, AdjustmentReport, PostSessionError};
+
+/// The loop edges found and the pairs named, with the candidates their
+/// fates go to.
+pub struct Loops<'a> {
+    pub edges: &'a [Edge],
+    /// `edge_candidate[k]` is the candidate of `edges[k]`.
+    pub edge_candidate: &'a [usize],
+    pub candidates: &'a mut [LoopCandidate],
+    pub closure_edges: &'a [Edge],
+    pub closures: &'a mut [LoopCandidate],
+}
+
+/// The adjusted graph and what the adjustment did.
+pub struct Solved {
+    pub graph: PoseGraph,
+    /// The method run: `none` when there is no station to fix.
+    pub method: AdjustMethod,
+    pub adjustment: AdjustmentReport,
+    pub odometry_edges: usize,
+    pub loop_edges_kept: usize,
+}
+
+/// Adjusts `stations` over the odometry `edges` and `loops`, the first
+/// station fixed (the gauge).
+pub fn adjust(
+    config: &AdjustConfig,
+    stations: &[Station],
+    edges: Vec<Edge>,
+    loops: Loops<'_>,
+) -> Result<Solved, PostSessionError> {
+    let odometry_edges = edges.len();
+    let mut graph = PoseGraph {
+        vertices: stations
+            .iter()
+            .map(|s| Vertex {
+                id: s.frame,
+                timestamp: s.timestamp,
+                world_from_camera: s.world_from_camera,
+            })
+            .collect(),
+        edges,
+    };
+    let first_loop = graph.edges.len();
+    graph.edges.extend(loops.edges.iter().copied());
+    let first_closure = graph.edges.len();
+    graph.edges.extend(loops.closure_edges.iter().copied());
+    let fixed = graph.vertices.first().map(|v| v.id);
+    let Loops {
+        edge_candidate,
+        candidates,
+        closures,
+        ..
+    } = loops;
+    let mut fate = |k: usize, chi2: Option<f64>, scale: Option<f64>, kept: bool| {
+        let target = if k >= first_closure {
+            closures.get_mut(k - first_closure)
+        } else {
+            edge_candidate
+                .get(k - first_loop)
+                .and_then(|&c| candidates.get_mut(c))
+        };
+        if let Some(c) = target {
+            c.chi2 = chi2;
+            c.kernel_scale = scale;
+            c.kept = Some(kept);
+        }
+    };
+    let mut adjustment = AdjustmentReport::None;
+    let mut loop_edges_kept = 0;
+    match (config.method, fixed) {
+        (AdjustMethod::PoseGraph, Some(fixed)) => {
+            let r = optimize::optimize(&mut graph, fixed, &config.pose_graph)?;
+            for k in first_loop..graph.edges.len() {
+                let kept =
+                    r.edge_scale[k].is_some_and(|s| s >= config.pose_graph.reject_below_scale);
+                loop_edges_kept += usize::from(kept);
+                fate(k, r.edge_chi2[k], r.edge_scale[k], kept);
+            }
+            adjustment = AdjustmentReport::PoseGraph {
+                iterations: r.iterations,
+                converged: r.converged,
+                initial_cost: r.initial_cost,
+                final_cost: r.final_cost,
+            };
+        }
+        (AdjustMethod::TranslationLum, Some(fixed)) => {
+            let r = lum::adjust_translations(&mut graph, fixed, &config.lum)?;
+            for k in first_loop..graph.edges.len() {
+                let kept = r.loop_statistic[k].is_some() && !r.rejected.contains(&k);
+                loop_edges_kept += usize::from(kept);
+                fate(k, r.loop_statistic[k], None, kept);
+            }
+            adjustment = AdjustmentReport::TranslationLum {
+                rejected_loops: r.rejected.len(),
+                weighted_sum_of_squares: r.weighted_sum_of_squares,
+                redundancy: r.redundancy,
+            };
+        }
+        _ => {}
+    }
+    Ok(Solved {
+        graph,
+        method: if fixed.is_some() {
+            config.method
+        } else {
+            AdjustMethod::None
+        },
+        adjustment,
+        odometry_edges,
+        loop_edges_kept,
+    })
+}
+
+impl Solved {
+    /// What trajectory.tum is, for its header and the report.
+    pub fn note(&self) -> String {
+        let loops = self.graph.edges.len() - self.odometry_edges;
+        match self.method {
+            AdjustMethod::None => {
+                "trajectory.tum equals odometry.tum: no global adjustment (adjust.method = \"none\")".to_owned()
+            }
+            AdjustMethod::TranslationLum => format!(
+                "trajectory.tum: the paper's adjustment of the translations (eq. 35) over {} odometry and {loops} loop edges; rotations from the odometry",
+                self.odometry_edges,
+            ),
+            AdjustMethod::PoseGraph => format!(
+                "trajectory.tum: 6-DoF pose graph over {} odometry and {loops} loop edges ({} kept by the robust kernel)",
+                self.odometry_edges,
+                self.loop_edges_kept
+            ),
+        }
+    }
+}
