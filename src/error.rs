@@ -121,7 +121,8 @@ impl AppError {
             AppError::PostSession(_) => 74,
             AppError::Report(crate::report::ReportError::NoReport { .. }) => 66,
             AppError::Report(
-                crate::report::ReportError::Json { .. } | crate::report::ReportError::Map { .. },
+                crate::report::ReportError::Read(crate::report::json::ReadError::Json { .. })
+                | crate::report::ReportError::Map { .. },
             ) => 65,
             AppError::Report(_) => 74,
             AppError::Recorder(RecorderError::Exists { .. }) => 73,

@@ -205,7 +205,7 @@ pub struct Station {
 }
 
 /// How a candidate was found.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum CandidateSource {
     Local,
@@ -214,7 +214,7 @@ pub enum CandidateSource {
 }
 
 /// One candidate pair and what its verification found (report.json).
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct LoopCandidate {
     /// The earlier keyframe (reference) and the later one, frame indices.
     pub from: usize,
@@ -224,18 +224,26 @@ pub struct LoopCandidate {
     pub odometry_distance_m: f64,
     pub odometry_angle_deg: f64,
     pub verified: bool,
+    #[serde(deserialize_with = "crate::io::json::required")]
     pub failure: Option<String>,
     pub method: Method,
     pub coarse_correspondences: usize,
+    #[serde(deserialize_with = "crate::io::json::required")]
     pub icp_rmse_m: Option<f64>,
+    #[serde(deserialize_with = "crate::io::json::required")]
     pub icp_iterations: Option<usize>,
     /// How far the verified pose is from the odometry's relative pose.
+    #[serde(deserialize_with = "crate::io::json::required")]
     pub correction_m: Option<f64>,
+    #[serde(deserialize_with = "crate::io::json::required")]
     pub correction_deg: Option<f64>,
     /// Filled after the adjustment: the edge's χ² there, the robust kernel's
     /// weight, and whether it shaped the solution.
+    #[serde(deserialize_with = "crate::io::json::required")]
     pub chi2: Option<f64>,
+    #[serde(deserialize_with = "crate::io::json::required")]
     pub kernel_scale: Option<f64>,
+    #[serde(deserialize_with = "crate::io::json::required")]
     pub kept: Option<bool>,
 }
 
@@ -255,7 +263,7 @@ pub struct LoopClosures {
 }
 
 /// Wall time of each step, milliseconds.
-#[derive(Debug, Clone, Default, Serialize)]
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct LoopTimings {
     pub features_ms: f64,
     pub vocabulary_ms: f64,
@@ -266,7 +274,7 @@ pub struct LoopTimings {
 }
 
 /// Thread time of the verification's parts, milliseconds.
-#[derive(Debug, Clone, Default, Serialize)]
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct VerificationCpu {
     /// Reading and decoding keyframes.
     pub read_ms: f64,

@@ -527,7 +527,7 @@ impl VoxelMap {
 }
 
 /// What the fusion did.
-#[derive(Debug, Clone, Default, Serialize)]
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct FusionStats {
     pub frames: usize,
     /// Of them, fused from the samples the session kept (not read again).

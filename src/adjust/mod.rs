@@ -137,7 +137,7 @@ pub enum PostSessionError {
 }
 
 /// Wall time of each step, milliseconds.
-#[derive(Debug, Clone, Default, Serialize)]
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct PostTimings {
     /// Registering the frames the live queue dropped or that failed.
     pub recovery_ms: f64,
@@ -161,7 +161,7 @@ impl PostTimings {
 }
 
 /// The adjustment's own figures.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(tag = "method", rename_all = "snake_case")]
 pub enum AdjustmentReport {
     None,
@@ -179,7 +179,7 @@ pub enum AdjustmentReport {
 }
 
 /// What the post-session stage did (report.json `post_session`).
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct PostSession {
     pub method: AdjustMethod,
     /// True when trajectory.tum differs from the odometry by an adjustment.
@@ -213,7 +213,7 @@ pub struct PostSession {
 
 /// Keyframes whose SIFT features, and whose whole registration frames,
 /// came from the session instead of being read again.
-#[derive(Debug, Clone, Copy, Default, Serialize)]
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
 pub struct FromSession {
     pub features: usize,
     pub frames: usize,

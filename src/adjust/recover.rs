@@ -12,7 +12,7 @@
 
 use std::collections::BTreeMap;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use tracing::{info, warn};
 
 use super::graph::{chain_edge, Edge, EdgeKind};
@@ -25,7 +25,7 @@ use crate::registration::{
 use crate::source::FrameReader;
 
 /// What the recovery did.
-#[derive(Debug, Clone, Default, Serialize)]
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct RecoveryStats {
     /// Recorded frames the odometry had no pose for (the live queue dropped them).
     pub missing: usize,
@@ -42,7 +42,7 @@ pub struct RecoveryStats {
     pub substituted_information: usize,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct RecoveryFailure {
     pub frame: usize,
     pub reason: String,

@@ -51,6 +51,18 @@ pub fn write_json(path: &Path, value: &impl Serialize) -> Result<(), JsonError> 
     Ok(())
 }
 
+/// For an `Option` field of a file kinectd reads back (`#[serde(deserialize_with =
+/// "crate::io::json::required")]`): the field must be there, `null` or a
+/// value. serde would otherwise read a missing `Option` field, or one
+/// renamed, as `None`, silently.
+pub fn required<'de, D, T>(deserializer: D) -> Result<Option<T>, D::Error>
+where
+    D: serde::Deserializer<'de>,
+    T: serde::Deserialize<'de>,
+{
+    <Option<T> as serde::Deserialize>::deserialize(deserializer)
+}
+
 /// Ok when every number in `value` is finite.
 pub fn check<T: Serialize + ?Sized>(value: &T) -> Result<(), NotFinite> {
     value.serialize(&mut Walker { path: Vec::new() })

@@ -1,6 +1,6 @@
 //! One frame's line of `report.json`: what its registration found.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::geometry::se3::tum_from_pose;
 use crate::registration::{
@@ -8,7 +8,7 @@ use crate::registration::{
 };
 
 /// One frame's line in the report.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct FrameReport {
     pub index: usize,
     pub timestamp: f64,
@@ -16,30 +16,38 @@ pub struct FrameReport {
     /// No colour image came with the depth image (the colour stream
     /// stalled): ICP alone registered the frame, and it gives the map no
     /// points. Absent when false.
-    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub depth_only: bool,
     /// The frame this one was registered against.
+    #[serde(deserialize_with = "crate::io::json::required")]
     pub reference: Option<usize>,
     pub points: usize,
     pub centroids: usize,
     /// The coarse step (§2.2.1): keypoints, matches, RANSAC inliers,
     /// correspondences with depth; absent for the first frame or when disabled.
+    #[serde(deserialize_with = "crate::io::json::required")]
     pub coarse: Option<CoarseReport>,
+    #[serde(deserialize_with = "crate::io::json::required")]
     pub icp: Option<IcpStats>,
     /// Present when registration failed; the pose is then the prediction.
+    #[serde(deserialize_with = "crate::io::json::required")]
     pub failure: Option<FailureReport>,
     /// `reference_from_camera` as TUM numbers `tx ty tz qx qy qz qw`: the
     /// edge the global adjustment will use.
+    #[serde(deserialize_with = "crate::io::json::required")]
     pub relative_pose: Option<[f64; 7]>,
     /// Its 6×6 covariance, row-major, parameters (ω, φ, κ, tx, ty, tz) in rad and m.
+    #[serde(deserialize_with = "crate::io::json::required")]
     pub covariance: Option<Vec<f64>>,
     /// σ of the relative rotation (rad) and translation (m): the covariance's diagonal.
+    #[serde(deserialize_with = "crate::io::json::required")]
     pub sigma_rotation_rad: Option<[f64; 3]>,
+    #[serde(deserialize_with = "crate::io::json::required")]
     pub sigma_translation_m: Option<[f64; 3]>,
     pub timings_ms: StageTimings,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct FailureReport {
     pub message: String,
     #[serde(flatten)]
@@ -72,6 +80,37 @@ impl FrameReport {
             sigma_translation_m,
             sigma_rotation_rad,
             timings_ms: r.timings.clone(),
+        }
+    }
+}
+
+#[cfg(test)]
+impl FrameReport {
+    /// A frame `index` kept from `method`, with nothing else measured; a
+    /// failed one fails with "ICP: diverged".
+    pub(crate) fn example(index: usize, method: Method) -> Self {
+        Self {
+            index,
+            timestamp: 0.0,
+            method,
+            depth_only: false,
+            reference: None,
+            points: 0,
+            centroids: 0,
+            coarse: None,
+            icp: None,
+            failure: (method == Method::Failed).then(|| FailureReport {
+                message: "ICP: diverged".into(),
+                detail: RegistrationFailure::RmseTooHigh {
+                    rmse_m: 0.1,
+                    limit_m: 0.05,
+                },
+            }),
+            relative_pose: None,
+            covariance: None,
+            sigma_rotation_rad: None,
+            sigma_translation_m: None,
+            timings_ms: StageTimings::default(),
         }
     }
 }

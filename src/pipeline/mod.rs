@@ -46,7 +46,7 @@ use crate::registration::{FrameRegistration, Method, RegistrationConfig};
 use crate::source::{FrameSource, SourceError, SourceInfo};
 
 /// Why the frames stopped.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum Ending {
     /// The recording or walk had no more frames.
@@ -64,6 +64,19 @@ pub enum Ending {
     /// The process was killed or the power cut before the session ended;
     /// `kinectd adjust` finished it from what was on disk.
     Interrupted,
+}
+
+impl Ending {
+    /// The name report.json gives it (`kind`).
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Ending::EndOfInput => "end_of_input",
+            Ending::Stopped => "stopped",
+            Ending::DeviceLost { .. } => "device_lost",
+            Ending::DiskFull { .. } => "disk_full",
+            Ending::Interrupted => "interrupted",
+        }
+    }
 }
 
 /// What the source does when the frame queue is full.

@@ -5,7 +5,6 @@ use serde::{Deserialize, Serialize};
 
 /// Frames the pipeline could not take, by cause.
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
-#[serde(default)]
 pub struct Drops {
     /// Dropped (oldest first) because the registration queue was full.
     pub registration_queue: u64,
@@ -21,7 +20,7 @@ pub struct Drops {
 }
 
 /// A frame the source could not read.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct BadFrame {
     pub index: usize,
     pub error: String,
@@ -29,7 +28,6 @@ pub struct BadFrame {
 
 /// Whole-run figures.
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
-#[serde(default)]
 pub struct Totals {
     /// Frames registered (each has a line in odometry.tum and trajectory.tum).
     pub frames: usize,
@@ -62,7 +60,6 @@ pub struct Totals {
 /// Where a command's wall time went, seconds: the live registration, then
 /// the post-session stage's steps one after another.
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
-#[serde(default)]
 pub struct Phases {
     pub registration: f64,
     pub re_registration: f64,

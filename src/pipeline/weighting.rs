@@ -22,6 +22,7 @@ pub struct ModeResult {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct WeightingRow {
     pub index: usize,
+    #[serde(deserialize_with = "crate::io::json::required")]
     pub reference: Option<usize>,
     /// RANSAC inliers (Fig. 12) and those with depth in both frames.
     pub ransac_inliers: usize,
@@ -48,6 +49,7 @@ pub struct ModeSummary {
 /// step solved (the trajectory itself uses `used`).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct WeightingTable {
+    #[serde(deserialize_with = "crate::io::json::required")]
     pub used: Option<Weighting>,
     pub pairs: usize,
     pub summary: Vec<ModeSummary>,

@@ -141,7 +141,7 @@ impl FrameFeatures {
 }
 
 /// How the coarse step went, for the report.
-#[derive(Debug, Clone, Default, Serialize)]
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct CoarseStats {
     pub keypoints: usize,
     /// The first octave of the frame's SIFT pyramid: the configured one, or
@@ -156,14 +156,17 @@ pub struct CoarseStats {
     pub correspondences: usize,
     /// Of those, dropped as gross errors in 3D (data snooping).
     pub rejected_3d: usize,
+    #[serde(deserialize_with = "crate::io::json::required")]
     pub weights: Option<Weighting>,
     /// Weighted RMS of the pairs' residuals at the solution, metres.
+    #[serde(deserialize_with = "crate::io::json::required")]
     pub rmse_m: Option<f64>,
+    #[serde(deserialize_with = "crate::io::json::required")]
     pub variance_factor: Option<f64>,
 }
 
 /// Why the coarse step gave no pose.
-#[derive(Debug, Clone, PartialEq, thiserror::Error, Serialize)]
+#[derive(Debug, Clone, PartialEq, thiserror::Error, Serialize, Deserialize)]
 #[serde(tag = "reason", rename_all = "snake_case")]
 pub enum CoarseFailure {
     #[error("{found} matches, at least 8 are needed for the fundamental matrix")]

@@ -302,7 +302,7 @@ impl IcpResult {
 }
 
 /// How an ICP run went, for the report.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct IcpStats {
     pub iterations: usize,
     /// RMSE_MP of the final correspondences, metres.
@@ -322,7 +322,7 @@ pub struct IcpStats {
 /// Why ICP gave up. In report.json it sits inside a frame's failure, whose
 /// own tag is `reason` (`"icp"`): its tag is `icp_reason`, so that the
 /// object does not hold the key twice.
-#[derive(Debug, Clone, PartialEq, thiserror::Error, Serialize)]
+#[derive(Debug, Clone, PartialEq, thiserror::Error, Serialize, Deserialize)]
 #[serde(tag = "icp_reason", rename_all = "snake_case")]
 pub enum IcpFailure {
     #[error("{found} reference centroids or search points, at least {needed} needed")]

@@ -234,7 +234,7 @@ impl RegistrationConfig {
 }
 
 /// How a frame's pose was obtained.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Method {
     /// The first frame: the world origin.
@@ -249,8 +249,27 @@ pub enum Method {
     Failed,
 }
 
+impl std::fmt::Display for Method {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl Method {
+    /// The name report.json gives it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::First => "first",
+            Method::Icp => "icp",
+            Method::Coarse => "coarse",
+            Method::CoarseIcp => "coarse_icp",
+            Method::Failed => "failed",
+        }
+    }
+}
+
 /// Per-stage wall time of one frame, milliseconds.
-#[derive(Debug, Clone, Default, Serialize)]
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct StageTimings {
     pub cloud_ms: f64,
     pub cells_ms: f64,
@@ -262,6 +281,24 @@ pub struct StageTimings {
     pub wls_ms: f64,
     pub icp_ms: f64,
     pub total_ms: f64,
+}
+
+impl StageTimings {
+    /// The stages in pipeline order, by their report.json names, without
+    /// the total.
+    pub fn stages(&self) -> [(&'static str, f64); 9] {
+        [
+            ("cloud_ms", self.cloud_ms),
+            ("cells_ms", self.cells_ms),
+            ("kdtree_ms", self.kdtree_ms),
+            ("sift_ms", self.sift_ms),
+            ("association_ms", self.association_ms),
+            ("match_ms", self.match_ms),
+            ("ransac_ms", self.ransac_ms),
+            ("wls_ms", self.wls_ms),
+            ("icp_ms", self.icp_ms),
+        ]
+    }
 }
 
 /// The registration of one frame.

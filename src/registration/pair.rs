@@ -13,7 +13,7 @@
 use std::time::Instant;
 
 use nalgebra::Matrix6;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::cells::Cell;
 use super::coarse::{
@@ -102,7 +102,7 @@ impl std::fmt::Debug for RegistrationFrame {
 }
 
 /// Why a frame did not register.
-#[derive(Debug, Clone, PartialEq, thiserror::Error, Serialize)]
+#[derive(Debug, Clone, PartialEq, thiserror::Error, Serialize, Deserialize)]
 #[serde(tag = "reason", rename_all = "snake_case")]
 pub enum RegistrationFailure {
     #[error("ICP: {0}")]
@@ -121,25 +121,32 @@ pub enum RegistrationFailure {
     CoarseRequired {
         correspondences: usize,
         needed: usize,
+        #[serde(deserialize_with = "crate::io::json::required")]
         failure: Option<CoarseFailure>,
     },
 }
 
 /// The coarse step of one pair, for the report.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct CoarseReport {
     #[serde(flatten)]
     pub stats: CoarseStats,
     /// Why it gave no pose, when it did not.
+    #[serde(deserialize_with = "crate::io::json::required")]
     pub failure: Option<CoarseFailure>,
     /// Weighted keypoint RMS under the coarse and the ICP pose, metres.
+    #[serde(deserialize_with = "crate::io::json::required")]
     pub keypoint_rms_coarse_m: Option<f64>,
+    #[serde(deserialize_with = "crate::io::json::required")]
     pub keypoint_rms_icp_m: Option<f64>,
     /// Squared Mahalanobis distance of the ICP pose from the coarse one
     /// under the coarse covariance (6 degrees of freedom).
+    #[serde(deserialize_with = "crate::io::json::required")]
     pub icp_mahalanobis2: Option<f64>,
     /// ICP's final geometric RMS under the coarse and the ICP pose, metres.
+    #[serde(deserialize_with = "crate::io::json::required")]
     pub geometric_rms_coarse_m: Option<f64>,
+    #[serde(deserialize_with = "crate::io::json::required")]
     pub geometric_rms_icp_m: Option<f64>,
 }
 

@@ -1,109 +1,22 @@
 //! What the page is drawn from, read back from an output directory alone:
-//! `report.json` (its totals and weighting comparison as the session wrote
-//! them, its frames and post-session stage through typed views of the
-//! parts the figures use),
+//! `report.json` (through the types that wrote it, [`super::json`]),
 //! `odometry.tum`, `trajectory.tum`, the ground truth when there is one, and
 //! `map.ply`.
 
-use std::collections::BTreeMap;
 use std::io::Read;
 use std::path::{Path, PathBuf};
 
-use nalgebra::{Point3, Vector3};
-use serde::Deserialize;
-
 use crate::eval::{self, Evaluation};
-use crate::pipeline::totals::Totals;
-use crate::pipeline::weighting::WeightingTable;
+use crate::pipeline::frame_report::FrameReport;
 use crate::recording::layout::OutputDir;
 use crate::trajectory::{at_time, read_tum, Stamped, BENCHMARK_MAX_DT_S as MAX_DT_S};
+use nalgebra::{Point3, Vector3};
 
+use super::json::{self, ReadReport};
 use super::ReportError;
 
-#[derive(Debug, Clone, Default, Deserialize)]
-#[serde(default)]
-pub struct Coarse {
-    pub keypoints: usize,
-    pub matches: usize,
-    pub ransac_inliers: usize,
-    pub correspondences: usize,
-    pub rmse_m: Option<f64>,
-}
-
-#[derive(Debug, Clone, Default, Deserialize)]
-#[serde(default)]
-pub struct Icp {
-    pub iterations: usize,
-    pub rmse_m: f64,
-}
-
-#[derive(Debug, Clone, Default, Deserialize)]
-#[serde(default)]
-pub struct Failure {
-    pub message: String,
-}
-
 /// One frame's line of `report.json`.
-#[derive(Debug, Clone, Default, Deserialize)]
-#[serde(default)]
-pub struct Frame {
-    pub index: usize,
-    pub timestamp: f64,
-    pub method: String,
-    /// No colour image: registered by ICP alone, no points in the map.
-    pub depth_only: bool,
-    pub coarse: Option<Coarse>,
-    pub icp: Option<Icp>,
-    pub failure: Option<Failure>,
-    /// Stage name (`cloud_ms`, …, `total_ms`) to milliseconds.
-    pub timings_ms: BTreeMap<String, f64>,
-}
-
-#[derive(Debug, Clone, Default, Deserialize)]
-#[serde(default)]
-pub struct LoopCandidate {
-    pub from: usize,
-    pub to: usize,
-    pub verified: bool,
-    pub failure: Option<String>,
-    pub correction_m: Option<f64>,
-    pub correction_deg: Option<f64>,
-    pub kept: Option<bool>,
-}
-
-#[derive(Debug, Clone, Default, Deserialize)]
-#[serde(default)]
-pub struct Post {
-    pub method: String,
-    pub adjusted: bool,
-    pub note: String,
-    pub frames: usize,
-    pub stations: usize,
-    pub interpolated_frames: usize,
-    pub keyframes: usize,
-    pub odometry_edges: usize,
-    pub loop_edges: usize,
-    pub loop_edges_kept: usize,
-    pub largest_correction_m: f64,
-    pub largest_correction_deg: f64,
-    pub loop_candidates: Vec<LoopCandidate>,
-    pub closures: Vec<LoopCandidate>,
-    pub map_points: usize,
-    pub map_voxel_m: f64,
-}
-
-/// The parts of `report.json` the page shows.
-#[derive(Debug, Clone, Default, Deserialize)]
-#[serde(default)]
-pub struct ReportJson {
-    pub software: String,
-    pub input: serde_json::Value,
-    pub ending: serde_json::Value,
-    pub totals: Totals,
-    pub post_session: Option<Post>,
-    pub weighting_comparison: Option<WeightingTable>,
-    pub frames: Vec<Frame>,
-}
+pub type Frame = FrameReport;
 
 /// A trajectory and where it came from.
 #[derive(Debug, Clone)]
@@ -134,7 +47,7 @@ pub struct MapCloud {
 #[derive(Debug, Clone)]
 pub struct SessionData {
     pub dir: PathBuf,
-    pub report: ReportJson,
+    pub report: ReadReport,
     pub odometry: Option<Track>,
     pub trajectory: Option<Track>,
     pub truth: Option<Truth>,
@@ -308,24 +221,14 @@ impl SessionData {
     /// with a note saying why.
     pub fn load(dir: &Path) -> Result<Self, ReportError> {
         let out = OutputDir::new(dir);
-        let path = out.report();
-        let text = std::fs::read_to_string(&path).map_err(|source| {
-            if source.kind() == std::io::ErrorKind::NotFound {
+        let report = json::read(&out.report()).map_err(|e| {
+            if e.is_missing() {
                 ReportError::NoReport {
                     dir: dir.to_owned(),
                 }
             } else {
-                ReportError::Read {
-                    path: path.clone(),
-                    source,
-                }
+                ReportError::Read(e)
             }
-        })?;
-        let report: ReportJson = serde_json::from_str(&text).map_err(|e| ReportError::Json {
-            path: path.clone(),
-            line: e.line(),
-            column: e.column(),
-            problem: e.to_string(),
         })?;
         let mut notes = Vec::new();
         let odometry = read_track(&out.odometry(), &mut notes);

@@ -11,6 +11,7 @@ use super::map_view::{self, View, ViewFrame};
 use super::plot::{range, Chart, ChartSpec, Mark, PALETTE};
 use crate::pipeline::weighting::ModeResult;
 use crate::registration::weights::Weighting;
+use crate::registration::Method;
 
 /// One figure of the page.
 #[derive(Debug, Clone)]
@@ -116,7 +117,7 @@ pub fn stretches(frames: &[Frame]) -> Vec<Stretch> {
                 );
             }
         }
-        if f.method == "failed" {
+        if f.method == Method::Failed {
             let reason = f
                 .failure
                 .as_ref()
@@ -277,7 +278,10 @@ pub fn inliers(data: &SessionData) -> Option<Figure> {
             let c = f
                 .coarse
                 .as_ref()
-                .map(|c| (c.ransac_inliers, c.correspondences, c.matches, c.keypoints))
+                .map(|c| {
+                    let s = &c.stats;
+                    (s.ransac_inliers, s.correspondences, s.matches, s.keypoints)
+                })
                 .unwrap_or_default();
             (
                 f.index,
@@ -292,7 +296,7 @@ pub fn inliers(data: &SessionData) -> Option<Figure> {
     let corr: Vec<(usize, f64, String)> = with
         .iter()
         .map(|f| {
-            let c = f.coarse.as_ref().map_or(0, |c| c.correspondences);
+            let c = f.coarse.as_ref().map_or(0, |c| c.stats.correspondences);
             (
                 f.index,
                 c as f64,
@@ -375,12 +379,12 @@ pub fn icp_rmse(data: &SessionData) -> Option<Figure> {
 }
 
 /// The methods a frame's pose can come from, in the order drawn.
-const METHODS: [(&str, &str); 5] = [
-    ("failed", "failed"),
-    ("icp", "ICP only"),
-    ("coarse", "coarse"),
-    ("coarse_icp", "coarse+ICP"),
-    ("first", "first"),
+const METHODS: [(Method, &str); 5] = [
+    (Method::Failed, "failed"),
+    (Method::Icp, "ICP only"),
+    (Method::Coarse, "coarse"),
+    (Method::CoarseIcp, "coarse+ICP"),
+    (Method::First, "first"),
 ];
 
 /// Which method each frame's pose was kept from.
@@ -421,7 +425,7 @@ pub fn methods(data: &SessionData) -> Option<Figure> {
         if values.is_empty() {
             continue;
         }
-        let colour = if *name == "failed" {
+        let colour = if *name == Method::Failed {
             "#c0392b"
         } else {
             PALETTE[k % PALETTE.len()]
@@ -443,18 +447,17 @@ pub fn methods(data: &SessionData) -> Option<Figure> {
     })
 }
 
-/// Stage names in `timings_ms` and how the figure calls them, in
-/// pipeline order.
-const STAGES: [(&str, &str); 9] = [
-    ("cloud_ms", "cloud"),
-    ("cells_ms", "cells"),
-    ("kdtree_ms", "k-d tree"),
-    ("sift_ms", "SIFT"),
-    ("association_ms", "association"),
-    ("match_ms", "matching"),
-    ("ransac_ms", "RANSAC"),
-    ("wls_ms", "WLS"),
-    ("icp_ms", "ICP"),
+/// How the figure calls the stages of [`StageTimings::stages`], in its order.
+const STAGES: [&str; 9] = [
+    "cloud",
+    "cells",
+    "nearest-neighbour index",
+    "SIFT",
+    "association",
+    "matching",
+    "RANSAC",
+    "WLS",
+    "ICP",
 ];
 
 const STAGE_COLOURS: [&str; 10] = [
@@ -467,7 +470,7 @@ pub fn timings(data: &SessionData) -> Option<Figure> {
     let frames = &data.report.frames;
     let timed: Vec<&Frame> = frames
         .iter()
-        .filter(|f| f.timings_ms.get("total_ms").is_some_and(|t| *t > 0.0))
+        .filter(|f| f.timings_ms.total_ms > 0.0)
         .collect();
     if timed.is_empty() {
         return None;
@@ -478,16 +481,10 @@ pub fn timings(data: &SessionData) -> Option<Figure> {
         .chunks(per_bin)
         .map(|bin| {
             let n = bin.len() as f64;
-            let mut v: Vec<f64> = STAGES
-                .iter()
-                .map(|(key, _)| {
-                    bin.iter()
-                        .map(|f| f.timings_ms.get(*key).copied().unwrap_or(0.0))
-                        .sum::<f64>()
-                        / n
-                })
+            let mut v: Vec<f64> = (0..STAGES.len())
+                .map(|s| bin.iter().map(|f| f.timings_ms.stages()[s].1).sum::<f64>() / n)
                 .collect();
-            let total = bin.iter().map(|f| f.timings_ms["total_ms"]).sum::<f64>() / n;
+            let total = bin.iter().map(|f| f.timings_ms.total_ms).sum::<f64>() / n;
             v.push((total - v.iter().sum::<f64>()).max(0.0));
             (bin[0].index, bin[bin.len() - 1].index, v)
         })
@@ -504,7 +501,7 @@ pub fn timings(data: &SessionData) -> Option<Figure> {
         (0.0, top * 1.08),
     ));
     shade(&mut chart, &stretches(frames));
-    let names: Vec<&str> = STAGES.iter().map(|s| s.1).chain(["other"]).collect();
+    let names: Vec<&str> = STAGES.iter().copied().chain(["other"]).collect();
     for (first, last, v) in &bins {
         let frames_text = if first == last {
             format!("frame {first}")
@@ -1024,18 +1021,21 @@ pub fn weighting_angle(data: &SessionData) -> Option<Figure> {
 
 #[cfg(test)]
 mod tests {
-    use super::super::data::Failure;
     use super::*;
+    use crate::pipeline::frame_report::FrameReport;
 
     fn frame(index: usize, method: &str) -> Frame {
-        Frame {
-            index,
-            method: method.into(),
-            failure: (method == "failed").then(|| Failure {
-                message: "ICP: diverged".into(),
-            }),
-            ..Default::default()
-        }
+        let method = [
+            Method::First,
+            Method::Icp,
+            Method::Coarse,
+            Method::CoarseIcp,
+            Method::Failed,
+        ]
+        .into_iter()
+        .find(|m| m.name() == method)
+        .unwrap();
+        FrameReport::example(index, method)
     }
 
     #[test]

@@ -13,6 +13,7 @@
 
 pub mod data;
 pub mod figures;
+pub mod json;
 pub mod map_view;
 pub mod page;
 pub mod plot;
@@ -28,18 +29,8 @@ pub use data::SessionData;
 pub enum ReportError {
     #[error("{} has no report.json: run `kinectd replay`, `capture`, `demo` or `adjust` into it first", dir.display())]
     NoReport { dir: PathBuf },
-    #[error("cannot read {}: {source}", path.display())]
-    Read {
-        path: PathBuf,
-        source: std::io::Error,
-    },
-    #[error("{} is not a kinectd report (line {line}, column {column}): {problem}", path.display())]
-    Json {
-        path: PathBuf,
-        line: usize,
-        column: usize,
-        problem: String,
-    },
+    #[error(transparent)]
+    Read(#[from] json::ReadError),
     #[error("{}: {problem}", path.display())]
     Map { path: PathBuf, problem: String },
     #[error(transparent)]

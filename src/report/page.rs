@@ -5,6 +5,7 @@ use super::data::SessionData;
 use super::figures::{self, Figure};
 use super::map_view::ViewFrame;
 use super::plot::escape_html;
+use crate::pipeline::Ending;
 use crate::progress::Progress;
 
 const STYLE: &str = "body{font-family:sans-serif;margin:24px auto;max-width:1040px;color:#111;line-height:1.4}\
@@ -109,7 +110,7 @@ fn session_table(data: &SessionData) -> String {
     };
     rows.push(row(&["input".into(), source], false));
     rows.push(row(
-        &["ended".into(), text(&r.ending["kind"]).replace('_', " ")],
+        &["ended".into(), r.ending.kind().replace('_', " ")],
         false,
     ));
     rows.push(row(&["software".into(), r.software.clone()], false));
@@ -276,7 +277,7 @@ pub fn render(data: &SessionData, progress: &Progress) -> (String, Vec<&'static 
         false,
     );
     let mut notes: Vec<String> = data.notes.clone();
-    if data.report.ending["kind"] == "interrupted" {
+    if data.report.ending == Ending::Interrupted {
         notes.push(
             "the session did not end (the process was killed, or the power cut): `kinectd adjust` \
              finished it from the files on disk; the per-frame statistics, live timings and drop \

@@ -1,5 +1,3 @@
-//! Sessions: the run report ([`report`]) and the lifecycle every command
-//! shares ([`runner`]).
+//! Sessions: the lifecycle every command shares ([`runner`]).
 
-pub mod report;
 pub mod runner;

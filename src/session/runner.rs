@@ -29,7 +29,7 @@ use crate::progress::{ProgressMode, StatusSink};
 use crate::recording::layout::{OutputDir, CALIBRATION_FILE};
 use crate::recording::manifest::Manifest;
 use crate::recording::recorder::FrameRecorder;
-use crate::session::report::Report;
+use crate::report::json::Report;
 use crate::source::acquisition::AcquisitionConfig;
 use crate::source::freenect::driver::{DeviceInfo, DriverStats};
 use crate::source::{FrameReader, FrameSource, SourceError};
