@@ -8,7 +8,6 @@ use serde::{Deserialize, Serialize};
 
 use crate::adjust::map::MapConfig;
 use crate::adjust::AdjustConfig;
-use crate::daemon::ServiceConfig;
 use crate::pipeline::PipelineConfig;
 use crate::recording::recorder::StorageConfig;
 use crate::registration::RegistrationConfig;
@@ -28,6 +27,57 @@ pub struct Config {
     pub synthetic: SyntheticConfig,
     pub service: ServiceConfig,
     pub storage: StorageConfig,
+}
+
+/// `[service]`: the control socket and how sessions start and stop (the
+/// service, `daemon/`, sits above the sessions and the config, so its
+/// section is defined here).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ServiceConfig {
+    /// The control socket (`kinectd status --socket` overrides it for clients).
+    pub socket: PathBuf,
+    /// Start a session as soon as a Kinect appears.
+    pub auto_start: bool,
+    /// On SIGTERM, how long the running session may take to finish its
+    /// recording and its post-session stage before the service exits.
+    pub stop_grace_s: f64,
+    /// calibration.toml of the sensor, copied into every session; empty:
+    /// the Kinect v1 defaults.
+    pub calibration: String,
+}
+
+impl Default for ServiceConfig {
+    fn default() -> Self {
+        Self {
+            socket: PathBuf::from("/run/kinectd/control.sock"),
+            auto_start: false,
+            stop_grace_s: 60.0,
+            calibration: String::new(),
+        }
+    }
+}
+
+impl ServiceConfig {
+    pub fn validate(&self) -> Result<(), String> {
+        if self.socket.as_os_str().is_empty() {
+            return Err("service.socket must name a path".into());
+        }
+        // sockaddr_un holds 108 bytes with the terminating NUL.
+        if self.socket.as_os_str().len() > 107 {
+            return Err(format!(
+                "service.socket = {} is longer than a Unix socket path can be (107 bytes)",
+                self.socket.display()
+            ));
+        }
+        if !(self.stop_grace_s.is_finite() && self.stop_grace_s > 0.0) {
+            return Err(format!(
+                "service.stop_grace_s = {} must be positive",
+                self.stop_grace_s
+            ));
+        }
+        Ok(())
+    }
 }
 
 #[derive(Debug, thiserror::Error)]
