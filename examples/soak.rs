@@ -25,7 +25,7 @@ use kinectd::progress::NoStatus;
 use kinectd::recording::layout::OutputDir;
 use kinectd::recording::manifest::Manifest;
 use kinectd::recording::recorder::FakenectWriter;
-use kinectd::session::runner::{self, Session};
+use kinectd::session::run::{self as runner, Session};
 use kinectd::source::synthetic::{SyntheticConfig, SyntheticSource};
 use kinectd::source::{FrameSource, SourceError, SourceInfo, SourceKind};
 

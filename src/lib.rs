@@ -51,11 +51,10 @@
 //! - [`calibration`], [`geometry`], [`cloud`]: the sensor model (§2.1, §2.2.1.3).
 
 pub mod adjust;
-pub mod app;
 pub mod calibrate;
 pub mod calibration;
-pub mod cli;
 pub mod cloud;
+pub mod commands;
 pub mod config;
 pub mod daemon;
 pub mod error;

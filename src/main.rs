@@ -53,7 +53,7 @@ fn init_logging() {
 }
 
 fn main() {
-    let cli = match kinectd::cli::Cli::try_parse() {
+    let cli = match kinectd::commands::cli::Cli::try_parse() {
         Ok(cli) => cli,
         Err(e) => {
             let code = if e.use_stderr() { 64 } else { 0 };
@@ -62,7 +62,7 @@ fn main() {
         }
     };
     init_logging();
-    if let Err(e) = kinectd::app::run(cli.command) {
+    if let Err(e) = kinectd::commands::run(cli.command) {
         eprintln!("kinectd: error: {e}");
         std::process::exit(e.exit_code());
     }

@@ -334,8 +334,24 @@ impl Calibration {
 
     /// The calibration in the `calibration.toml` format (round-trips through [`Self::from_toml_str`]).
     pub fn to_toml(&self) -> String {
+        // A struct of numbers, arrays and tables of them: TOML holds any such.
+        let body =
+            toml::to_string(&self.file()).expect("the calibration's sections encode as TOML");
+        format!(
+            "# kinectd calibration (from {}).\n# distortion: k1 k2 p1 p2 k3 (OpenCV order); rotation_rad: omega phi kappa, R = Rz(kappa)*Ry(phi)*Rx(omega); X_color = R*X_depth + t\n# disparity: 1/Z[m] = c2*d' + c3\n{body}",
+            self.origin
+        )
+    }
+
+    /// The file's sections as [`Self::to_toml`] writes them (report.json's
+    /// `calibration.values`).
+    pub fn sections(&self) -> impl Serialize {
+        self.file()
+    }
+
+    fn file(&self) -> CalibrationFile {
         let t = self.color_from_depth.translation.vector;
-        let file = CalibrationFile {
+        CalibrationFile {
             depth_registered_to_color: self.depth_registered_to_color,
             depth: CameraSection::from_intrinsics(&self.depth),
             color: CameraSection::from_intrinsics(&self.color),
@@ -350,12 +366,7 @@ impl Calibration {
                 c3: self.disparity.c3,
                 sigma: self.disparity.sigma,
             },
-        };
-        let body = toml::to_string(&file).unwrap_or_default();
-        format!(
-            "# kinectd calibration (from {}).\n# distortion: k1 k2 p1 p2 k3 (OpenCV order); rotation_rad: omega phi kappa, R = Rz(kappa)*Ry(phi)*Rx(omega); X_color = R*X_depth + t\n# disparity: 1/Z[m] = c2*d' + c3\n{body}",
-            self.origin
-        )
+        }
     }
 
     /// The colour pixel of a point given in the depth camera's frame.

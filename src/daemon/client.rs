@@ -33,7 +33,8 @@ pub fn request(socket: &Path, request: &Request) -> Result<serde_json::Value, Ap
     stream
         .set_read_timeout(Some(Duration::from_secs(30)))
         .map_err(unavailable)?;
-    let mut line = serde_json::to_string(request).map_err(|e| AppError::Usage(e.to_string()))?;
+    // A request is an enum of strings and options: it always encodes.
+    let mut line = serde_json::to_string(request).expect("a request encodes as JSON");
     line.push('\n');
     stream.write_all(line.as_bytes()).map_err(unavailable)?;
     let mut reply = String::new();

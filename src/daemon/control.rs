@@ -35,7 +35,10 @@ pub fn run(config: Config, config_path: Option<PathBuf>) -> Result<(), AppError>
         .enable_io()
         .enable_time()
         .build()
-        .map_err(|e| AppError::Usage(format!("cannot start the control plane: {e}")))?;
+        .map_err(|source| AppError::System {
+            what: "the control plane (tokio)",
+            source,
+        })?;
     runtime.block_on(serve(config, config_path))
 }
 
@@ -47,10 +50,15 @@ async fn serve(config: Config, config_path: Option<PathBuf>) -> Result<(), AppEr
         Duration::from_secs_f64(config.pipeline.status_interval_s),
     );
     let grace = Duration::from_secs_f64(config.service.stop_grace_s);
-    let (commands, supervisor) = supervisor::spawn(config, Arc::clone(&shared))
-        .map_err(|e| AppError::Usage(format!("cannot start the supervisor thread: {e}")))?;
-    let signal_error =
-        |e: std::io::Error| AppError::Usage(format!("cannot watch for signals: {e}"));
+    let (commands, supervisor) =
+        supervisor::spawn(config, Arc::clone(&shared)).map_err(|source| AppError::System {
+            what: "the supervisor thread",
+            source,
+        })?;
+    let signal_error = |source: std::io::Error| AppError::System {
+        what: "watching for signals",
+        source,
+    };
     let mut sigterm = signal(SignalKind::terminate()).map_err(signal_error)?;
     let mut sigint = signal(SignalKind::interrupt()).map_err(signal_error)?;
     let mut sighup = signal(SignalKind::hangup()).map_err(signal_error)?;
@@ -111,7 +119,7 @@ async fn serve(config: Config, config_path: Option<PathBuf>) -> Result<(), AppEr
 /// Binds the socket: mode 0660, group `kinect` where it exists. A stale
 /// socket file (no service answers on it) is replaced; a live one is an error.
 async fn bind(socket: &Path) -> Result<UnixListener, AppError> {
-    let fail = |message: String| AppError::Usage(message);
+    let fail = |message: String| AppError::Taken(message);
     if let Some(dir) = socket.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|source| AppError::Output {
             path: dir.to_owned(),
@@ -170,7 +178,7 @@ fn check_socket_dir(dir: &Path) -> Result<(), AppError> {
     })?;
     let mode = meta.mode();
     if mode & 0o002 != 0 && mode & 0o1000 == 0 {
-        return Err(AppError::Usage(format!(
+        return Err(AppError::Unsafe(format!(
             "the control socket's directory {} (mode {:o}) may be written by anyone and is not sticky: \
              another user could replace the socket. Use a directory of kinectd's own \
              (the unit's RuntimeDirectory, /run/kinectd) or chmod o-w it",
@@ -193,7 +201,7 @@ fn check_socket(socket: &Path) -> Result<(), AppError> {
     let uid = nix::unistd::geteuid().as_raw();
     let mode = meta.mode() & 0o7777;
     if meta.uid() != uid || mode != 0o660 {
-        return Err(AppError::Usage(format!(
+        return Err(AppError::Unsafe(format!(
             "the control socket {} is owned by uid {} with mode {mode:o}, not this service's (uid {uid}, mode 660): refusing to serve on it",
             socket.display(),
             meta.uid()

@@ -19,7 +19,7 @@
 //! At start-up, the sessions an earlier run left unfinished (killed, or the
 //! power cut, while recording or while adjusting) are finished one after
 //! another by a thread of their own, as `kinectd adjust DIR` would
-//! ([`crate::app::adjust_session`]): repaired to their last whole frame,
+//! ([`crate::session::adjust::adjust_session`]): repaired to their last whole frame,
 //! adjusted, mapped, reported and marked recovered. Before each, it waits
 //! while a session records, so that the live registration keeps the cores.
 
@@ -34,7 +34,6 @@ use crossbeam_channel::{select, unbounded, Receiver, Sender};
 use tracing::{error, info, warn};
 
 use super::protocol::{session_name, utc_stamp, SessionEntry, SessionState, State, StatusReply};
-use crate::calibration::Calibration;
 use crate::config::Config;
 use crate::io::disk::free_mb;
 use crate::pipeline::Ending;
@@ -42,10 +41,10 @@ use crate::progress::{Status, StatusSink};
 use crate::recording::layout::OutputDir;
 use crate::recording::manifest::Manifest;
 use crate::recording::recorder::FakenectWriter;
-use crate::session::runner::{self, Finish, Session};
+use crate::session::run::{self as runner, Finish, Session};
 use crate::source::acquisition::VideoMode;
 use crate::source::freenect::driver::{self, DriverError, FreenectSource};
-use crate::source::replay;
+use crate::source::{replay, SourceKind};
 
 /// What clients can ask the supervisor; each carries where its answer goes.
 pub enum Command {
@@ -503,7 +502,7 @@ impl Supervisor {
                     }
                     info!(session = %path.display(), "finishing a session an earlier run left unfinished");
                     let result = std::panic::catch_unwind(|| {
-                        crate::app::adjust_session(
+                        crate::session::adjust::adjust_session(
                             &path,
                             None,
                             &config,
@@ -614,12 +613,12 @@ impl Supervisor {
             }
             path = storage.join(format!("{name}-{n}"));
         }
-        let calibration = match self.config.service.calibration.as_str() {
-            "" => Calibration::kinect_default(),
-            file => match Calibration::load(Path::new(file)) {
-                Ok(c) => c,
-                Err(e) => return self.fail(format!("service.calibration: {e}")),
-            },
+        let file =
+            Some(Path::new(&self.config.service.calibration)).filter(|f| !f.as_os_str().is_empty());
+        let calibration = match crate::session::calibration::resolve(file, None, SourceKind::Device)
+        {
+            Ok(c) => c,
+            Err(e) => return self.fail(format!("service.calibration: {e}")),
         };
         let recorder =
             match FakenectWriter::create_with(&path, self.config.storage.recording_policy()) {

@@ -17,6 +17,25 @@ pub enum NotFinite {
     Other(String),
 }
 
+impl NotFinite {
+    /// The same problem, found inside `part` (its path prefixed).
+    pub fn within(self, part: &str) -> Self {
+        match self {
+            NotFinite::Number { path, value } => NotFinite::Number {
+                path: if path == "the value" {
+                    part.to_owned()
+                } else if path.starts_with('[') {
+                    format!("{part}{path}")
+                } else {
+                    format!("{part}.{path}")
+                },
+                value,
+            },
+            NotFinite::Other(problem) => NotFinite::Other(format!("{part}: {problem}")),
+        }
+    }
+}
+
 impl ser::Error for NotFinite {
     fn custom<T: std::fmt::Display>(msg: T) -> Self {
         NotFinite::Other(msg.to_string())

@@ -1,3 +1,15 @@
-//! Sessions: the lifecycle every command shares ([`runner`]).
+//! Session-level operations, below the commands and the service, which
+//! both call them: the lifecycle of a session ([`run`]: record, register,
+//! finish), its report ([`report`]), where its calibration comes from
+//! ([`calibration`]), and the whole jobs: replay a recording
+//! ([`replay`]), render and run the demo ([`demo`]), capture from the
+//! Kinect ([`capture`]), and finish or adjust a session already on disk
+//! ([`adjust`]).
 
-pub mod runner;
+pub mod adjust;
+pub mod calibration;
+pub mod capture;
+pub mod demo;
+pub mod replay;
+pub mod report;
+pub mod run;

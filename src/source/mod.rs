@@ -91,6 +91,8 @@ pub enum SourceError {
         line: usize,
         file: PathBuf,
     },
+    #[error("{} does not exist: name a fakenect recording, a TUM RGB-D folder or a kinectd session", path.display())]
+    NoInput { path: PathBuf },
     #[error("{} is not a recording kinectd can replay: {reason}", path.display())]
     NotARecording { path: PathBuf, reason: String },
     /// One frame could not be read; the source can go on with the next.

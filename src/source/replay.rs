@@ -45,15 +45,15 @@ impl Default for ReplayConfig {
 
 /// What layout a directory holds, if any kinectd can replay.
 pub fn detect(input: &Path) -> Result<SourceKind, SourceError> {
+    if !input.exists() {
+        return Err(SourceError::NoInput {
+            path: input.to_owned(),
+        });
+    }
     if !input.is_dir() {
-        let reason = if input.exists() {
-            "it is not a directory"
-        } else {
-            "it does not exist"
-        };
         return Err(SourceError::NotARecording {
             path: input.to_owned(),
-            reason: reason.into(),
+            reason: "it is not a directory".into(),
         });
     }
     if input.join(INDEX_FILE).is_file() {

@@ -26,7 +26,8 @@ fn bad_calibration_names_the_file_and_the_key() {
         "--calibration",
         calib.to_str().unwrap(),
     ]);
-    assert_eq!(o.status.code(), Some(64));
+    // A calibration file is input data: a wrong key is EX_DATAERR.
+    assert_eq!(o.status.code(), Some(65));
     let e = stderr(&o);
     assert!(e.contains("bad.toml") && e.contains("c2_typo"), "{e}");
 }
@@ -89,7 +90,7 @@ fn missing_input_and_an_absent_service_say_so() {
         "--out",
         dir.path().join("o").to_str().unwrap(),
     ]);
-    assert_eq!(o.status.code(), Some(65));
+    assert_eq!(o.status.code(), Some(66));
     assert!(stderr(&o).contains("does not exist"), "{}", stderr(&o));
     let o = kinectd(&[
         "replay",
@@ -163,7 +164,8 @@ fn settings_a_command_cannot_apply_are_refused_with_their_key() {
         let mut args = args;
         args.push(block.to_str().unwrap());
         let o = kinectd(&args);
-        assert_eq!(o.status.code(), Some(64), "{args:?}: {}", stderr(&o));
+        // EX_CONFIG: a setting, not the command line, is wrong.
+        assert_eq!(o.status.code(), Some(78), "{args:?}: {}", stderr(&o));
         let e = stderr(&o);
         assert!(
             e.contains("block.toml") && e.contains("pipeline.overflow"),
@@ -181,7 +183,7 @@ fn settings_a_command_cannot_apply_are_refused_with_their_key() {
         "--config",
         pool.to_str().unwrap(),
     ]);
-    assert_eq!(o.status.code(), Some(64), "{}", stderr(&o));
+    assert_eq!(o.status.code(), Some(78), "{}", stderr(&o));
     assert!(
         stderr(&o).contains("acquisition.buffer_pool = 0"),
         "{}",
@@ -207,7 +209,8 @@ fn the_service_refuses_a_socket_directory_anyone_may_write() {
     )
     .unwrap();
     let o = kinectd(&["run", "--config", config.to_str().unwrap()]);
-    assert_eq!(o.status.code(), Some(64), "{}", stderr(&o));
+    // EX_NOPERM: the place it would serve from is not safe.
+    assert_eq!(o.status.code(), Some(77), "{}", stderr(&o));
     let e = stderr(&o);
     assert!(
         e.contains(&open.display().to_string()) && e.contains("may be written by anyone"),

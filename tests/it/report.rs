@@ -304,7 +304,7 @@ fn kinectd_report_regenerates_the_page_from_the_directory_alone() {
 #[test]
 fn kinectd_report_names_what_is_missing_or_broken() {
     let o = kinectd(&["report", "/nonexistent/kinectd-session"]);
-    assert_eq!(o.status.code(), Some(64), "{}", stderr(&o));
+    assert_eq!(o.status.code(), Some(66), "{}", stderr(&o));
     assert!(stderr(&o).contains("/nonexistent/kinectd-session"));
     let empty = tempfile::tempdir().unwrap();
     let o = kinectd(&["report", empty.path().to_str().unwrap()]);

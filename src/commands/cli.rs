@@ -1,4 +1,5 @@
-//! The command line (DESIGN.md, "Interfaces other tools rely on").
+//! The command line: every subcommand and its flags (a contract; README.md
+//! and ARCHITECTURE.md list them).
 
 use std::path::PathBuf;
 
