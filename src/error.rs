@@ -16,6 +16,7 @@ use crate::config::ConfigError;
 use crate::eval::EvalError;
 use crate::io::json::JsonError;
 use crate::io::WriteError;
+use crate::panicked::Panicked;
 use crate::pipeline::PipelineError;
 use crate::recording::manifest::ManifestError;
 use crate::recording::recorder::RecorderError;
@@ -106,6 +107,8 @@ pub enum AppError {
     Write(#[from] WriteError),
     #[error(transparent)]
     Json(#[from] JsonError),
+    #[error(transparent)]
+    Panicked(#[from] Panicked),
     #[error("cannot write {}: {source}", path.display())]
     Output {
         path: PathBuf,
@@ -196,6 +199,7 @@ impl AppError {
                 reading(source)
             }
             AppError::Calibrate(CalibrateError::Write(_) | CalibrateError::Json(_)) => exit::IO,
+            AppError::Calibrate(CalibrateError::Panicked(_)) => exit::SOFTWARE,
             AppError::Calibrate(_) => exit::DATA,
             AppError::CaptureViews(CaptureError::Open { .. }) => exit::UNAVAILABLE,
             AppError::CaptureViews(CaptureError::NotEmpty { .. }) => exit::CANT_CREATE,
@@ -234,7 +238,7 @@ impl AppError {
                 ReportError::Read(ReadError::Json { .. }) | ReportError::Map { .. },
             ) => exit::DATA,
             AppError::Report(ReportError::Write(_)) => exit::IO,
-            AppError::Json(JsonError::NotFinite { .. }) => exit::SOFTWARE,
+            AppError::Json(JsonError::NotFinite { .. }) | AppError::Panicked(_) => exit::SOFTWARE,
             AppError::Json(JsonError::Write(_))
             | AppError::Write(_)
             | AppError::Output { .. }

@@ -62,6 +62,8 @@ pub mod eval;
 pub mod frame;
 pub mod geometry;
 pub mod io;
+pub mod panicked;
+pub mod parallel;
 pub mod pipeline;
 pub mod progress;
 pub mod recording;

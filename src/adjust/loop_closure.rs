@@ -52,12 +52,12 @@ use serde::{Deserialize, Serialize};
 use tracing::{debug, warn};
 
 use super::graph::{information_from_registration, Edge, EdgeKind};
-use super::parallel::map_indexed;
 use super::vocabulary::{Database, Vocabulary};
 use super::{FromSession, MemoryBudget};
 use crate::calibration::Calibration;
 use crate::geometry::se3::{MotionGate, MotionSelector};
 use crate::geometry::Pose;
+use crate::parallel::map_indexed;
 use crate::registration::coarse::FrameFeatures;
 use crate::registration::{
     register_pair, CoarseStep, Method, PairOptions, Preparer, RegistrationConfig,
@@ -388,9 +388,9 @@ pub fn find_loops(
     registration: &RegistrationConfig,
     calibration: &Calibration,
     config: &LoopClosureConfig,
-    workers: super::parallel::Workers,
+    workers: crate::parallel::Workers,
 ) -> LoopClosures {
-    let super::parallel::Workers { threads, progress } = workers;
+    let crate::parallel::Workers { threads, progress } = workers;
     let mut timings = LoopTimings::default();
     let keyframes = select_keyframes(stations, config.keyframe_gate());
     let kf_station: Vec<&Station> = keyframes.iter().map(|&k| &stations[k]).collect();

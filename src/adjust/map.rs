@@ -29,7 +29,6 @@ use rustc_hash::FxHashMap;
 use serde::{Deserialize, Serialize};
 use tracing::warn;
 
-use super::parallel::map_indexed;
 use super::MemoryBudget;
 use crate::calibration::Calibration;
 use crate::cloud::{color_of, BackProjector};
@@ -37,6 +36,7 @@ use crate::frame::Frame;
 use crate::geometry::se3::{MotionGate, MotionSelector};
 use crate::geometry::Pose;
 use crate::io::{write_atomically_with, WriteError};
+use crate::parallel::map_indexed;
 use crate::source::FrameReader;
 
 /// Map settings (`[map]` in the config).
@@ -727,9 +727,9 @@ pub fn fuse(
     cached: &FxHashMap<usize, Arc<FrameSamples>>,
     calibration: &Calibration,
     config: &MapConfig,
-    workers: super::parallel::Workers,
+    workers: crate::parallel::Workers,
 ) -> (VoxelMap, FusionStats) {
-    let super::parallel::Workers { threads, progress } = workers;
+    let crate::parallel::Workers { threads, progress } = workers;
     let t = Instant::now();
     let parts = threads.max(1);
     let mut maps: Vec<VoxelMap> = (0..parts).map(|_| VoxelMap::new(config.voxel_m)).collect();

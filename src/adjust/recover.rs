@@ -85,9 +85,9 @@ pub fn recover(
     stations: &BTreeMap<usize, Station>,
     registration: &RegistrationConfig,
     calibration: &Calibration,
-    workers: super::parallel::Workers,
+    workers: crate::parallel::Workers,
 ) -> (Vec<Station>, Vec<Edge>, RecoveryStats) {
-    let super::parallel::Workers { threads, progress } = workers;
+    let crate::parallel::Workers { threads, progress } = workers;
     let mut frames: Vec<usize> = missing.iter().chain(retry).copied().collect();
     frames.sort_unstable();
     // The order registrations will ask for frames, if each registers

@@ -38,6 +38,7 @@ use crate::calibration::{Calibration, CalibrationOrigin};
 use crate::frame::DepthImage;
 use crate::geometry::camera::Intrinsics;
 use crate::geometry::Pose;
+use crate::panicked::Panicked;
 
 #[derive(Debug, thiserror::Error)]
 pub enum CalibrateError {
@@ -54,6 +55,8 @@ pub enum CalibrateError {
     Write(#[from] crate::io::WriteError),
     #[error(transparent)]
     Json(#[from] crate::io::json::JsonError),
+    #[error(transparent)]
+    Panicked(#[from] Panicked),
 }
 
 /// One view's board corners per camera, or what stopped them.
@@ -120,39 +123,20 @@ fn detect_all(listing: &ViewsDir, board: &Board) -> Vec<[Corners; 2]> {
         size_of(Stream::Color, read_color),
         size_of(Stream::Ir, read_ir),
     ];
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    let threads = std::thread::available_parallelism()
-        .map_or(1, std::num::NonZero::get)
-        .min(4);
-    let mut results: Vec<(usize, [Corners; 2])> = std::thread::scope(|scope| {
-        let workers: Vec<_> = (0..threads)
-            .map(|_| {
-                scope.spawn(|| {
-                    let mut out = Vec::new();
-                    loop {
-                        let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                        let Some(view) = listing.views.get(k) else {
-                            break;
-                        };
-                        out.push((
-                            k,
-                            [
-                                detect(view.color.as_deref(), read_color, sizes[0], board),
-                                detect(view.ir.as_deref(), read_ir, sizes[1], board),
-                            ],
-                        ));
-                    }
-                    out
-                })
-            })
-            .collect();
-        workers
-            .into_iter()
-            .flat_map(|w| w.join().unwrap_or_default())
-            .collect()
-    });
-    results.sort_by_key(|(k, _)| *k);
-    results.into_iter().map(|(_, c)| c).collect()
+    let threads = crate::parallel::threads(0).min(4);
+    let (corners, _) = crate::parallel::map_indexed(
+        listing.views.len(),
+        threads,
+        || (),
+        |(), k| {
+            let view = &listing.views[k];
+            [
+                detect(view.color.as_deref(), read_color, sizes[0], board),
+                detect(view.ir.as_deref(), read_ir, sizes[1], board),
+            ]
+        },
+    );
+    corners
 }
 
 struct Fitted {
@@ -248,7 +232,10 @@ fn fit_cameras(
 /// returns the report.
 pub fn calibrate(dir: &Path, board: &Board, out: &Path) -> Result<Report, CalibrateError> {
     let listing = ViewsDir::scan(dir)?;
-    let corners = detect_all(&listing, board);
+    // A detector's panic is an error of this stage, never views left out.
+    let corners =
+        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| detect_all(&listing, board)))
+            .map_err(|p| Panicked::new("board detection", p.as_ref()))?;
     let fitted = fit_cameras(&listing, &corners, board).map_err(|reason| CalibrateError::Fit {
         dir: dir.to_owned(),
         reason,

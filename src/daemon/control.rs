@@ -277,10 +277,10 @@ async fn answer(line: &[u8], shared: &Shared, commands: &Sender<Command>) -> ser
     };
     match request {
         Request::Status {} => value(shared.status()),
-        Request::Sessions {} => value(SessionsReply {
-            ok: true,
-            sessions: shared.sessions(),
-        }),
+        Request::Sessions {} => match shared.sessions() {
+            Ok(sessions) => value(SessionsReply { ok: true, sessions }),
+            Err(e) => value(ErrorReply::new(e)),
+        },
         Request::Start { label, video } => {
             let (tx, rx) = tokio::sync::oneshot::channel();
             let command = Command::Start {

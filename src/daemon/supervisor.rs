@@ -39,7 +39,7 @@ use crate::io::disk::free_mb;
 use crate::pipeline::Ending;
 use crate::progress::{Status, StatusSink};
 use crate::recording::layout::OutputDir;
-use crate::recording::manifest::Manifest;
+use crate::recording::manifest::{Manifest, ManifestError};
 use crate::recording::recorder::FakenectWriter;
 use crate::session::run::{self as runner, Finish, Session};
 use crate::source::acquisition::VideoMode;
@@ -233,27 +233,23 @@ impl Shared {
 
     /// Every session in the storage folder, newest last: this process's
     /// from memory, earlier ones from their files.
-    pub fn sessions(&self) -> Vec<SessionEntry> {
+    /// An error when the storage directory cannot be listed; a session
+    /// whose manifest cannot be read is listed with the reason.
+    pub fn sessions(&self) -> Result<Vec<SessionEntry>, String> {
         let (storage, known) = {
             let inner = self.lock();
             (inner.storage.clone(), inner.sessions.clone())
         };
-        let mut dirs: Vec<PathBuf> = std::fs::read_dir(&storage)
-            .map(|rd| {
-                rd.flatten()
-                    .map(|e| e.path())
-                    .filter(|p| p.is_dir())
-                    .collect()
-            })
-            .unwrap_or_default();
+        let mut dirs = session_dirs(&storage)?;
         dirs.sort();
-        dirs.into_iter()
+        Ok(dirs
+            .into_iter()
             .map(|path| {
                 let out = OutputDir::new(&path);
-                let manifest = Manifest::load(&out.manifest()).ok();
+                let (manifest, unreadable) = read_manifest(&out);
                 let (state, error) = match known.get(&path) {
-                    Some((s, e)) => (*s, e.clone()),
-                    None => (on_disk_state(&out, manifest.as_ref()), None),
+                    Some((s, e)) => (*s, e.clone().or(unreadable)),
+                    None => (on_disk_state(&out, manifest.as_ref()), unreadable),
                 };
                 let outputs = [
                     out.trajectory(),
@@ -282,7 +278,35 @@ impl Shared {
                     error,
                 }
             })
-            .collect()
+            .collect())
+    }
+}
+
+/// The directories in `storage`, or why it cannot be listed.
+fn session_dirs(storage: &Path) -> Result<Vec<PathBuf>, String> {
+    let listing =
+        |e: std::io::Error| format!("cannot list the sessions in {}: {e}", storage.display());
+    let mut dirs = Vec::new();
+    for entry in std::fs::read_dir(storage).map_err(listing)? {
+        let path = entry.map_err(listing)?.path();
+        if path.is_dir() {
+            dirs.push(path);
+        }
+    }
+    Ok(dirs)
+}
+
+/// A session's manifest, none when it has none (not a session of this
+/// service's), or why it cannot be read.
+fn read_manifest(out: &OutputDir) -> (Option<Manifest>, Option<String>) {
+    match Manifest::load(&out.manifest()) {
+        Ok(m) => (Some(m), None),
+        Err(ManifestError::Read { source, .. })
+            if source.kind() == std::io::ErrorKind::NotFound =>
+        {
+            (None, None)
+        }
+        Err(e) => (None, Some(e.to_string())),
     }
 }
 
@@ -445,16 +469,27 @@ impl Supervisor {
     /// (while adjusting). They are listed as `adjusting` until finished.
     fn finish_unfinished(&mut self) {
         let storage = self.config.storage.dir.clone();
-        let Ok(entries) = std::fs::read_dir(&storage) else {
-            return;
+        let dirs = match session_dirs(&storage) {
+            Ok(d) => d,
+            Err(e) => {
+                error!("{e}: the sessions an earlier run left unfinished are not finished");
+                self.shared.lock().last_error = Some(e);
+                return;
+            }
         };
-        let mut todo: Vec<(PathBuf, SessionState)> = entries
-            .flatten()
-            .map(|e| e.path())
+        let mut todo: Vec<(PathBuf, SessionState)> = dirs
+            .into_iter()
             .filter_map(|path| {
                 let out = OutputDir::new(&path);
                 // Only this service's sessions: a recording with its manifest.
-                let manifest = Manifest::load(&out.manifest()).ok()?;
+                let manifest = match read_manifest(&out) {
+                    (Some(m), _) => m,
+                    (None, None) => return None,
+                    (None, Some(e)) => {
+                        error!("{e}: the session is not finished");
+                        return None;
+                    }
+                };
                 let state = on_disk_state(&out, Some(&manifest));
                 (out.holds_recording()
                     && matches!(state, SessionState::Incomplete | SessionState::Recorded))
@@ -936,7 +971,7 @@ mod tests {
             .unwrap();
         std::fs::write(storage.path().join("not-a-session.txt"), "").unwrap();
         let shared = Shared::new(storage.path(), Duration::from_secs(2));
-        let list = shared.sessions();
+        let list = shared.sessions().unwrap();
         let states: Vec<(&str, SessionState, Option<u64>)> = list
             .iter()
             .map(|e| (e.name.as_str(), e.state, e.frames))
@@ -965,6 +1000,29 @@ mod tests {
             .lock()
             .sessions
             .insert(killed, (SessionState::Recording, None));
-        assert_eq!(shared.sessions()[2].state, SessionState::Recording);
+        assert_eq!(shared.sessions().unwrap()[2].state, SessionState::Recording);
+        // A manifest that cannot be read is listed with why; storage that
+        // cannot be listed is an error, never an empty list.
+        std::fs::write(
+            storage.path().join("20261216T100000Z-done/session.toml"),
+            "complete = \"yes\"",
+        )
+        .unwrap();
+        let list = shared.sessions().unwrap();
+        assert_eq!(list[0].state, SessionState::Incomplete);
+        assert!(
+            list[0]
+                .error
+                .as_ref()
+                .is_some_and(|e| e.contains("session.toml")),
+            "{:?}",
+            list[0].error
+        );
+        let gone = Shared::new(&storage.path().join("missing"), Duration::from_secs(2));
+        let e = gone.sessions().unwrap_err();
+        assert!(
+            e.contains("cannot list the sessions") && e.contains("missing"),
+            "{e}"
+        );
     }
 }

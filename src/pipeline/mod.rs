@@ -39,6 +39,7 @@ use crate::adjust::map::MapConfig;
 use crate::adjust::odometry::{OdometryError, OdometryLog, SessionOdometry};
 use crate::calibration::Calibration;
 use crate::frame::SharedFrame;
+use crate::panicked::Panicked;
 use crate::progress::{Status, StatusSink};
 use crate::recording::layout::OutputDir;
 use crate::recording::recorder::{FrameRecorder, RecorderError};
@@ -165,8 +166,8 @@ pub enum PipelineError {
         thread: &'static str,
         source: std::io::Error,
     },
-    #[error("the {0} thread panicked")]
-    Panicked(&'static str),
+    #[error(transparent)]
+    Panicked(#[from] Panicked),
     #[error("the recording could not be finished: {0}. The frames INDEX.txt lists are on disk; the session is left unfinished")]
     Recorder(#[from] RecorderError),
 }
@@ -283,9 +284,12 @@ pub fn run(input: PipelineInput<'_>) -> Result<PipelineOutcome, PipelineError> {
     }
     let ending = source
         .join()
-        .map_err(|_| PipelineError::Panicked("source"))?;
+        .map_err(|p| Panicked::new("the source thread", p.as_ref()))?;
     let recorded = recorder
-        .map(|t| t.join().map_err(|_| PipelineError::Panicked("recorder")))
+        .map(|t| {
+            t.join()
+                .map_err(|p| Panicked::new("the recorder thread", p.as_ref()))
+        })
         .transpose()?;
     finish(out, &info, &counters, wall_s, written, ending, recorded)
 }

@@ -17,6 +17,7 @@ use super::intake::{spawn, Counters};
 use super::PipelineError;
 use crate::calibration::Calibration;
 use crate::frame::SharedFrame;
+use crate::panicked::Panicked;
 use crate::registration::{
     FrameRegistration, HalfPrepared, PreparedFrame, Preparer, Registrar, RegistrationConfig,
 };
@@ -39,8 +40,19 @@ impl Workers {
     pub fn join(self) -> Result<(), PipelineError> {
         let prepared = self.prepare.join();
         let registered = self.register.join();
-        prepared.map_err(|_| PipelineError::Panicked("prepare"))?;
-        registered.map_err(|_| PipelineError::Panicked("registration"))
+        prepared.map_err(|p| {
+            Panicked::new(
+                "the prepare thread (SIFT, the keypoints' 3D points)",
+                p.as_ref(),
+            )
+        })?;
+        registered.map_err(|p| {
+            Panicked::new(
+                "the registration thread (matching, RANSAC, WLS, ICP)",
+                p.as_ref(),
+            )
+        })?;
+        Ok(())
     }
 }
 

@@ -10,7 +10,7 @@ use tracing::warn;
 
 use super::report::{replace_post_session, write_recovered_report};
 use crate::adjust::odometry::SessionOdometry;
-use crate::adjust::{self, PostSession, PostSessionError, PostSessionInput};
+use crate::adjust::{PostSession, PostSessionError, PostSessionInput};
 use crate::config::Config;
 use crate::error::AppError;
 use crate::progress::ProgressMode;
@@ -75,7 +75,7 @@ pub fn adjust_session(
     let calibration = super::calibration::resolve(calibration, Some(&recording), kind)?;
     let reader = replay::open_reader(&recording, &config.replay)?;
     let odometry = SessionOdometry::read(&out).map_err(PostSessionError::from)?;
-    let post = adjust::run(
+    let post = super::run::post_session(
         &PostSessionInput {
             reader: reader.as_ref(),
             calibration: &calibration,

@@ -16,10 +16,12 @@ use std::sync::{Arc, Mutex};
 use serde_json::json;
 
 use super::report::{input_json, write_session_report, ReportParts};
+use crate::adjust::odometry::SessionOdometry;
 use crate::adjust::{self, PostSession, PostSessionInput};
 use crate::calibration::Calibration;
 use crate::config::Config;
 use crate::error::AppError;
+use crate::panicked::Panicked;
 use crate::pipeline::totals::{Phases, Totals};
 use crate::pipeline::Ending;
 use crate::pipeline::{self, PipelineOutcome};
@@ -152,7 +154,7 @@ pub fn finish(recorded: Recorded, with: &Finish<'_>) -> Result<RunSummary, AppEr
     let post = match outcome.odometry.take() {
         Some(odometry) if register => {
             let reader = (with.reopen)()?;
-            Some(adjust::run(
+            Some(post_session(
                 &PostSessionInput {
                     reader: reader.as_ref(),
                     calibration: with.calibration,
@@ -190,6 +192,19 @@ pub fn finish(recorded: Recorded, with: &Finish<'_>) -> Result<RunSummary, AppEr
         post,
         ending,
     })
+}
+
+/// The post-session stage (§2.3) on `odometry`; a panic in it is an
+/// error naming the stage, with the panic's message.
+pub(super) fn post_session(
+    input: &PostSessionInput<'_>,
+    odometry: SessionOdometry,
+) -> Result<PostSession, AppError> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        adjust::run(input, odometry)
+    }))
+    .map_err(|p| Panicked::new("the post-session stage", p.as_ref()))?
+    .map_err(AppError::from)
 }
 
 /// [`record`], then [`finish`]: a command's whole session. `acquisition` is

@@ -1,4 +1,5 @@
 pub mod adjust;
+pub mod architecture;
 pub mod calibrate;
 pub mod cli_errors;
 pub mod crash;

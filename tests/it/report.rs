@@ -266,7 +266,14 @@ fn kinectd_report_regenerates_the_page_from_the_directory_alone() {
         .filter(|f| (10..=12).contains(&f["index"].as_u64().unwrap()))
     {
         f["method"] = "failed".into();
-        f["failure"] = serde_json::json!({"message": "ICP: too few correspondences"});
+        // As the writer has it: the message and the typed reason.
+        f["failure"] = serde_json::json!({
+            "message": "ICP: 10 reference centroids or search points, at least 50 needed",
+            "reason": "icp",
+            "icp_reason": "too_few_points",
+            "found": 10,
+            "needed": 50,
+        });
     }
     frames.retain(|f| !(20..=22).contains(&f["index"].as_u64().unwrap()));
     report["input"]["groundtruth"] = serde_json::Value::Null;
@@ -290,7 +297,7 @@ fn kinectd_report_regenerates_the_page_from_the_directory_alone() {
         .unwrap()
         .1;
     assert!(inl.contains(
-        "<title>frames 10–12: registration failed (tracking lost): ICP: too few correspondences</title>"
+        "<title>frames 10–12: registration failed (tracking lost): ICP: 10 reference centroids or search points, at least 50 needed</title>"
     ));
     assert!(inl.contains("class=\"band-missing\""));
     assert!(inl.contains("<title>frames 20–22: no registration"));

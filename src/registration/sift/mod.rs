@@ -230,9 +230,11 @@ impl Sift {
                     .chunks(per)
                     .map(|c| s.spawn(move || describe_range(c)))
                     .collect();
+                // A worker's panic goes on in this thread, whose stage then
+                // reports it: never an empty part in its place.
                 handles
                     .into_iter()
-                    .map(|h| h.join().unwrap_or_default())
+                    .map(|h| h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
                     .collect()
             });
             let mut out = Features::default();

@@ -1,4 +1,4 @@
-//! The post-session stage's work is independent per frame or per pair:
+//! Work independent per item (a frame, a pair, a view) on a few threads:
 //! a few scoped threads take the next item from a shared counter, each with
 //! its own state (a SIFT detector, a back-projector, a partial map).
 
