@@ -3,7 +3,7 @@
 //! - pose-graph optimisation of 1,000 and 10,000 stations with 5 % loop
 //!   edges (the goal: 10,000 under a second, growth close to linear),
 //!   and the paper's adjustment of the translations on the same graphs;
-//! - map fusion of one real 640×480 frame (`../shared/data/7scenes-…`, or a
+//! - map fusion of one real 640×480 frame (7-Scenes redkitchen, `KINECTD_DATA`, or a
 //!   synthetic frame where that data is absent; the bench says which).
 //!
 //! The graphs: a walk of laps of 250 stations around a 10 m ring, each lap

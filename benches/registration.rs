@@ -1,9 +1,9 @@
 //! One frame's registration against the previous one: the whole of it
-//! (cloud, cells, k-d tree, SIFT, association, matching, RANSAC, WLS, ICP),
+//! (cloud, cells, nearest-neighbour index, SIFT, association, matching, RANSAC, WLS, ICP),
 //! its two pipeline stages apart (the preparer's and the registrar's, which
 //! `kinectd replay` runs on two threads), and ICP alone (coarse step off),
 //! on two real 640×480 Kinect frames of
-//! `../shared/data/7scenes-redkitchen-150-199`, or on synthetic frames where
+//! 7-Scenes redkitchen 150–199 (`KINECTD_DATA`), or on synthetic frames where
 //! that data is absent (the bench says which). Then OpenCV's SIFT on the
 //! second frame's colour image in the same run (`benches/opencv_sift.py`,
 //! one thread, when python3 has cv2): each time above reads as a ratio of

@@ -1,10 +1,10 @@
 //! Our SIFT (§2.2.1.1) on a real 640×480 Kinect colour frame of
-//! `../shared/data/7scenes-redkitchen-150-199` (a synthetic frame where
-//! that data is absent), with and without the doubled first octave, on one
+//! 7-Scenes redkitchen 150–199 among the development recordings
+//! (`KINECTD_DATA`; a synthetic frame where they are absent), with and without the doubled first octave, on one
 //! and two threads; descriptor matching at 1000 × 1000; then OpenCV's SIFT on the same file in the same run
 //! (`benches/opencv_sift.py`, one thread) when python3 has cv2.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 mod common;
 
@@ -17,9 +17,8 @@ use kinectd::source::synthetic::{SyntheticConfig, SyntheticSource};
 
 /// The image, and its file when it is a real frame.
 fn image() -> (Plane, Option<PathBuf>) {
-    let dir =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/7scenes-redkitchen-150-199/rgb");
-    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+    let mut files: Vec<PathBuf> = common::redkitchen()
+        .and_then(|real| std::fs::read_dir(real.join("rgb")).ok())
         .map(|d| d.filter_map(|e| e.ok().map(|e| e.path())).collect())
         .unwrap_or_default();
     files.sort();

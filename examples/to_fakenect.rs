@@ -1,7 +1,7 @@
 //! Writes a recording kinectd replays (a TUM RGB-D folder, a fakenect
 //! recording or a session) as a fakenect recording, re-timed to a steady
 //! rate, so that `fakenect` can play it behind the real libfreenect API at
-//! the sensor's rate (issue 10's live measurements on `../shared/data`):
+//! the sensor's rate (the live measurements on the development recordings):
 //!
 //! ```sh
 //! cargo run --release --example to_fakenect -- IN OUT [FPS]

@@ -66,6 +66,22 @@ impl BackProjector {
         self.rays.width == depth.width && self.rays.height == depth.height
     }
 
+    /// The back-projector in `slot` when it is for `width` × `height`
+    /// images, else a new one put there (a ray per pixel: costly to make,
+    /// so every stage keeps one between frames).
+    pub fn reuse<'a>(
+        slot: &'a mut Option<BackProjector>,
+        calibration: &Calibration,
+        width: usize,
+        height: usize,
+    ) -> &'a BackProjector {
+        let fits = |p: &BackProjector| p.rays.width == width && p.rays.height == height;
+        if !slot.as_ref().is_some_and(fits) {
+            *slot = Some(BackProjector::new(calibration, width, height));
+        }
+        slot.as_ref().expect("set just above")
+    }
+
     /// Depth in metres of pixel `i`, 0 where there is none.
     #[inline]
     pub fn depth_m(&self, depth: &DepthImage, i: usize) -> f32 {

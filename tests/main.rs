@@ -1,4 +1,4 @@
 //! Integration tests: the real `kinectd` binary, end to end. One test binary
-//! with modules (STYLE.md).
+//! with modules.
 
 mod it;

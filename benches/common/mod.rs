@@ -1,7 +1,8 @@
-//! Frames the benches run on: real ones from `../shared/data` when present,
-//! rendered synthetic ones otherwise (the label says which).
+//! Frames the benches run on: real ones from the development recordings
+//! when `KINECTD_DATA` names their directory, rendered synthetic ones
+//! otherwise (the label says which).
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use kinectd::calibration::Calibration;
 use kinectd::frame::Frame;
@@ -13,10 +14,8 @@ use kinectd::source::FrameSource;
 /// from 10 on; with a label naming them and the calibration they need.
 #[allow(dead_code)]
 pub fn frames(n: usize) -> (String, Calibration, Vec<Frame>) {
-    let real =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/7scenes-redkitchen-150-199");
     let last = n.saturating_sub(1);
-    if real.is_dir() {
+    if let Some(real) = redkitchen() {
         let calibration =
             Calibration::load(&real.join("calibration.toml")).expect("shipped calibration");
         let mut source = replay::open(&real, &ReplayConfig::default()).expect("readable data");
@@ -37,8 +36,7 @@ pub fn frames(n: usize) -> (String, Calibration, Vec<Frame>) {
 /// the data is present.
 #[allow(dead_code)]
 pub fn real_rgb_file(k: usize) -> Option<std::path::PathBuf> {
-    let real =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/7scenes-redkitchen-150-199");
+    let real = redkitchen()?;
     let list = std::fs::read_to_string(real.join("rgb.txt")).ok()?;
     let name = list
         .lines()
@@ -71,4 +69,12 @@ pub fn opencv_reference(file: &Path) {
         ),
         Err(e) => eprintln!("OpenCV comparison not run: python3: {e}"),
     }
+}
+
+/// 7-Scenes redkitchen 150–199 among the development recordings, when
+/// `KINECTD_DATA` names their directory and it holds it.
+#[allow(dead_code)]
+pub fn redkitchen() -> Option<PathBuf> {
+    let dir = PathBuf::from(std::env::var_os("KINECTD_DATA")?).join("7scenes-redkitchen-150-199");
+    dir.is_dir().then_some(dir)
 }

@@ -183,7 +183,7 @@ impl FrameSamples {
                 color: vec![[0; 3]; n],
             };
         };
-        let p = projector_for(projector, calibration, w, h);
+        let p = BackProjector::reuse(projector, calibration, w, h);
         let (min_m, max_m) = (config.min_depth_m as f32, config.max_depth_m as f32);
         let mut z = Vec::with_capacity(n);
         let mut color = Vec::with_capacity(n);
@@ -200,7 +200,6 @@ impl FrameSamples {
                 color.push(c);
             }
         }
-        *projector = Some(p);
         Self {
             width: w,
             height: h,
@@ -373,7 +372,7 @@ impl VoxelMap {
         calibration: &Calibration,
         config: &MapConfig,
     ) {
-        let projector = projector_for(
+        let projector = BackProjector::reuse(
             &mut self.projector,
             calibration,
             samples.width,
@@ -381,13 +380,12 @@ impl VoxelMap {
         );
         let placed = place_samples(
             self.voxel_m,
-            &projector,
+            projector,
             samples,
             world_from_camera,
             config,
             1,
         );
-        self.projector = Some(projector);
         self.add_placed(&placed[0]);
     }
 
@@ -647,20 +645,6 @@ impl Placed {
     }
 }
 
-/// `slot`'s back-projector when it is for `width` × `height` images, else
-/// a new one (a ray per pixel: costly to make).
-fn projector_for(
-    slot: &mut Option<BackProjector>,
-    calibration: &Calibration,
-    width: usize,
-    height: usize,
-) -> BackProjector {
-    match slot.take() {
-        Some(p) if p.rays().width == width && p.rays().height == height => p,
-        _ => BackProjector::new(calibration, width, height),
-    }
-}
-
 /// A frame's samples moved to the world by `world_from_camera` and placed
 /// in the grid of `voxel_m`, grouped by the part of `parts` that owns their
 /// block (see [`owner`]), each group in sample order. Compiled for SSE4.1
@@ -759,10 +743,15 @@ pub fn fuse(
                         }
                     },
                 };
-                let p = projector_for(projector, calibration, samples.width, samples.height);
-                let placed = place_samples(config.voxel_m, &p, &samples, pose, config, parts);
-                *projector = Some(p);
-                Some(placed)
+                let p = BackProjector::reuse(projector, calibration, samples.width, samples.height);
+                Some(place_samples(
+                    config.voxel_m,
+                    p,
+                    &samples,
+                    pose,
+                    config,
+                    parts,
+                ))
             },
         );
         if let Ok(mut p) = projectors.lock() {

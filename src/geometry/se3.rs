@@ -57,11 +57,6 @@ pub fn renormalized(pose: &Pose) -> Pose {
     p
 }
 
-/// Rotation angle of a pose, radians, in [0, π].
-pub fn rotation_angle(pose: &Pose) -> f64 {
-    pose.rotation.angle()
-}
-
 /// The motion `pose` scaled by `s` along its screw-free approximation:
 /// rotation vector and translation both multiplied by `s`. Used to stretch a
 /// constant-velocity prediction to an unequal frame interval.

@@ -401,7 +401,12 @@ impl Preparer {
         timings: &mut StageTimings,
     ) -> (Vec<cells::Cell>, crate::cloud::Cloud) {
         let t = Instant::now();
-        let projector = projector_for(&mut self.projector, &self.calibration, &frame.depth);
+        let projector = BackProjector::reuse(
+            &mut self.projector,
+            &self.calibration,
+            frame.depth.width,
+            frame.depth.height,
+        );
         let range = (
             self.config.min_depth_m as f32,
             self.config.max_depth_m as f32,
@@ -444,7 +449,12 @@ impl Preparer {
         hurry: bool,
     ) -> Option<FrameFeatures> {
         let rgb = frame.rgb.as_ref().filter(|_| self.config.coarse.enabled)?;
-        let projector = projector_for(&mut self.projector, &self.calibration, &frame.depth);
+        let projector = BackProjector::reuse(
+            &mut self.projector,
+            &self.calibration,
+            frame.depth.width,
+            frame.depth.height,
+        );
         let range = (
             self.config.min_depth_m as f32,
             self.config.max_depth_m as f32,
@@ -574,18 +584,6 @@ pub struct HalfPrepared {
     index: usize,
     features: Option<std::sync::Arc<FrameFeatures>>,
     timings: StageTimings,
-}
-
-/// The back-projector in `slot`, made anew when the depth size changed.
-fn projector_for<'a>(
-    slot: &'a mut Option<BackProjector>,
-    calibration: &Calibration,
-    depth: &crate::frame::DepthImage,
-) -> &'a BackProjector {
-    if !slot.as_ref().is_some_and(|p| p.fits(depth)) {
-        *slot = Some(BackProjector::new(calibration, depth.width, depth.height));
-    }
-    slot.as_ref().expect("set just above")
 }
 
 impl Registrar {

@@ -41,12 +41,25 @@ pub fn metric(text: &str, key: &str) -> Option<f64> {
     })
 }
 
-/// `../shared/data/NAME` next to the repository, when present.
-pub fn shared_data(name: &str) -> Option<PathBuf> {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/data")
-        .join(name);
-    p.is_dir().then_some(p)
+/// The development recording `NAME` in the directory `KINECTD_DATA` names
+/// (they are not committed: their licences differ). The tests that use it
+/// are `#[ignore]`d, so that `cargo test` passes on any clone; they run with
+/// `--include-ignored`, and then a missing variable or recording fails the
+/// test loudly: it never passes untested.
+pub fn dev_data(name: &str) -> PathBuf {
+    let Some(root) = std::env::var_os("KINECTD_DATA") else {
+        panic!(
+            "KINECTD_DATA is not set: this test needs the development recordings \
+             (KINECTD_DATA=DIR cargo test --release -- --include-ignored, DIR holding {name}/)"
+        );
+    };
+    let p = Path::new(&root).join(name);
+    assert!(
+        p.is_dir(),
+        "KINECTD_DATA={} has no {name}/: this test needs that recording",
+        Path::new(&root).display()
+    );
+    p
 }
 
 /// A fakenect recording of the seeded synthetic walk (`frames` frames) in

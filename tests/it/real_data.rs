@@ -1,17 +1,11 @@
-//! Real Kinect data from `../shared/data` (not committed; licences differ).
-//! CI always has it: a missing folder fails the test rather than skipping it.
+//! Real Kinect data: the development recordings in the directory
+//! `KINECTD_DATA` names ([`super::dev_data`]; not committed, licences
+//! differ). Ignored unless asked for (`--include-ignored`), and then a
+//! missing recording fails the test rather than skipping it.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-use super::{kinectd, metric, poses, shared_data, stderr, stdout};
-
-fn data(name: &str) -> PathBuf {
-    shared_data(name).unwrap_or_else(|| {
-        panic!(
-            "../shared/data/{name} is missing: the real-data tests need it next to the repository"
-        )
-    })
-}
+use super::{dev_data as data, kinectd, metric, poses, stderr, stdout};
 
 fn replay(input: &Path, out: &Path) {
     let o = kinectd(&[
@@ -37,6 +31,7 @@ fn ate(input: &Path, trajectory: &Path) -> f64 {
 }
 
 #[test]
+#[ignore = "needs the development recordings: set KINECTD_DATA and pass --include-ignored"]
 fn redkitchen_replay_is_within_2cm_ate() {
     let input = data("7scenes-redkitchen-150-199");
     let dir = tempfile::tempdir().unwrap();
@@ -50,6 +45,7 @@ fn redkitchen_replay_is_within_2cm_ate() {
 }
 
 #[test]
+#[ignore = "needs the development recordings: set KINECTD_DATA and pass --include-ignored"]
 fn revisited_views_close_loops_and_the_adjustment_halves_the_ate() {
     // TUM fr1/rpy comes back to the views it saw 10–20 s earlier.
     let input = data("tum-fr1-rpy-10hz");

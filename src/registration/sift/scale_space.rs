@@ -57,14 +57,7 @@ impl Plane {
         }
     }
 
-    /// Twice the size, bilinear (Lowe's doubled first octave).
-    pub fn upsampled(&self) -> Plane {
-        let mut out = Plane::new(0, 0);
-        self.upsample_into(&mut out);
-        out
-    }
-
-    /// [`Self::upsampled`] into an existing plane. Bilinear with pixel
+    /// Twice the size into `out`, bilinear (Lowe's doubled first octave), with pixel
     /// centres aligned (OpenCV's `INTER_LINEAR_EXACT`, edges replicated):
     /// output pixel 2x samples the input at x − ¼ and 2x + 1 at x + ¼, so
     /// the weights are ¼ and ¾ in each direction.

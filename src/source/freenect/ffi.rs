@@ -538,16 +538,6 @@ impl Device<'_> {
         })
     }
 
-    /// Tilts the sensor (the motor's range is about ±27°).
-    pub fn set_tilt_deg(&self, angle_deg: f64) -> Result<(), FreenectError> {
-        // SAFETY: the device is live.
-        let code = unsafe { sys::freenect_set_tilt_degs(self.ptr.as_ptr(), angle_deg) };
-        (code >= 0).then_some(()).ok_or(FreenectError::Call {
-            what: "the tilt",
-            code,
-        })
-    }
-
     /// Reads the tilt motor and accelerometer.
     pub fn tilt_state(&self) -> Result<TiltState, FreenectError> {
         // SAFETY: the device is live; libfreenect returns a pointer into the
