@@ -12,43 +12,48 @@
 //!                        pair depth+video by device ticks, decimate to target fps
 //!                                  │ (bounded, counted drops)
 //!                                  ▼
-//!  FrameSource (source thread)           prepare thread           registration thread         session writer (caller's thread)
-//!  ─────────────────────────             ──────────────           ───────────────────         ────────────────────────────────
-//!  live: FreenectSource          frame   cloud (eqs. 12–14)       k-d tree (kiddo)     pose   odometry.tum line per frame
-//!  replay: fakenect / TUM / ────▶ queue ─▶ cells + centroids (29) ─▶ SIFT matches, RANSAC ─queue─▶ report entries, progress/status
-//!    session                (bounded,    SIFT (§2.2.1.1)          on F, WLS (§2.2.1)  (bounded,
-//!  synthetic: rendered room  block, or   keypoints → 3D           ICP (§2.2.2) from    lossless)
-//!                         │  drop-oldest (§2.2.1.4)               the coarse pose
-//!                         │  when live,
-//!                         │  counted)
-//!                         └──▶ record queue ──▶ recorder thread: fakenect layout, INDEX.txt
-//!                              (replay waits for it; live counts any overflow as an ERROR)
+//!  FrameSource (source thread)      prepare thread            registration thread        writer (caller's thread)
+//!  ───────────────────────────      ──────────────            ───────────────────        ────────────────────────
+//!  live: FreenectSource     frame   cloud (eqs. 12–14)        image-grid NN index  pose  OdometryLog: odometry.tum,
+//!  replay: fakenect / TUM / ─queue─▶ cells + centroids (29) ─▶ SIFT matches, RANSAC ─queue▶ graph.g2o, keyframes and
+//!    session               (bounded, SIFT (§2.2.1.1)          on F, WLS (§2.2.1)   (bounded map samples kept; the
+//!  synthetic: rendered room block or keypoints → 3D            ICP (§2.2.2) from    lossless) frame log; the status
+//!                        │ drop-oldest (§2.2.1.4)              the coarse pose
+//!                        │ when live,
+//!                        │ counted)
+//!                        └──▶ record queue ──▶ recorder thread: fakenect layout, INDEX.txt
+//!                             (replay waits for it; live counts any overflow as an ERROR)
 //!
-//!  (the registration thread also appends each station and odometry edge to graph.g2o,
-//!   and keeps for the stage below, up to a memory budget each, the keyframes made ready
-//!   for registration and the map's samples of the frames the map will fuse)
-//!
-//!  post-session (after the threads end; reads graph.g2o, odometry.tum and the recording,
-//!  so `kinectd adjust DIR` reruns it, reading again what a session kept; loop checks and
+//!  post-session (after the threads end), on the SessionOdometry handed over in memory
+//!  (`kinectd adjust DIR` reads the same from graph.g2o and odometry.tum; loop checks and
 //!  the map on every core):
-//!      dropped / failed frames ─register_pair─▶ stations      (adjust::recover)
+//!      dropped / failed frames ─register_pair─▶ stations      (adjust::stations, adjust::recover)
 //!      keyframes ─vocabulary + pose─▶ candidates ─register_pair─▶ loop edges (adjust::loop_closure)
 //!      pose graph, sparse LM + DCS (adjust::optimize) | translations, eq. 35 (adjust::lum)
 //!          → trajectory.tum, graph.g2o → map.ply (1/Z⁴-weighted voxels, §2.3.1) → report.json
 //! ```
 //!
+//! The rooms, bottom up, and what each may import: ARCHITECTURE.md (a test
+//! holds the code to it). In short:
+//!
+//! - [`geometry`], [`io`], [`progress`], [`panicked`], [`parallel`]: the ground floor.
+//! - [`frame`], [`trajectory`], [`calibration`], [`cloud`], [`eval`]: frames and
+//!   their files, trajectories and time, the sensor model (§2.1, §2.2.1.3), ATE/RPE.
 //! - [`source`]: the [`source::FrameSource`] trait and its implementations;
 //!   all `unsafe` is in [`source::freenect::ffi`], beside the bindings.
 //! - [`registration`]: pairwise registration ([`registration::register_pair`]):
 //!   the coarse SIFT + weighted least squares step (§2.2.1) and the ICP
 //!   refinement (§2.2.2).
-//! - [`adjust`]: the post-session stage: recovery, loop closure, the global
-//!   adjustment (§2.3) and the map.
-//! - [`session`]: directory layout, recorder, manifest, report.
-//! - [`pipeline`]: the threads and queues above.
+//! - [`recording`]: a session on disk: layout, recorder, manifest, repair.
+//! - [`calibrate`]: the checkerboard calibration, `kinectd calibrate`.
+//! - [`adjust`]: the post-session stage: the hand-over, recovery, loop
+//!   closure, the global adjustment (§2.3) and the map.
+//! - [`pipeline`]: the live stage: the threads and queues above.
+//! - [`report`]: report.json's types and report.html.
+//! - [`config`], [`error`]: every stage's settings and errors.
+//! - [`session`]: the session-level jobs the commands and the service share.
 //! - [`daemon`]: the service (`kinectd run`): supervisor, control socket, systemd.
-//! - [`eval`]: ATE/RPE as the TUM benchmark defines them.
-//! - [`calibration`], [`geometry`], [`cloud`]: the sensor model (§2.1, §2.2.1.3).
+//! - [`commands`]: one file per subcommand.
 
 pub mod adjust;
 pub mod calibrate;

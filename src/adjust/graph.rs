@@ -242,7 +242,7 @@ fn opk_right_jacobian(omega: f64, phi: f64) -> Matrix3<f64> {
 /// The covariance of an edge's error `(e_t, e_θ)` from the registration's
 /// covariance of `(ω, φ, κ, tx, ty, tz)` of `from_from_to`: to first order
 /// the measurement's noise enters the error as `e_t = −R_zᵀ δt` and
-/// `e_θ = −J δ(ω, φ, κ)` ([`opk_right_jacobian`]), so the error covariance is
+/// `e_θ = −J δ(ω, φ, κ)` (`opk_right_jacobian`), so the error covariance is
 /// `M Σ Mᵀ` with `M = [[0, −R_zᵀ], [−J, 0]]`.
 pub fn error_covariance(from_from_to: &Pose, covariance: &Matrix6<f64>) -> Matrix6<f64> {
     let [omega, phi, _] =

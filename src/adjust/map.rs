@@ -538,7 +538,7 @@ pub struct FusionStats {
 impl MapConfig {
     /// A frame is fused when it moved `min_motion_m` or turned
     /// `min_motion_deg` from the last fused one.
-    fn frame_gate(&self) -> MotionGate {
+    pub fn frame_gate(&self) -> MotionGate {
         MotionGate {
             translation_m: self.min_motion_m,
             rotation_deg: self.min_motion_deg,

@@ -7,7 +7,7 @@
 //! 1. [`stations`]: the odometry put on the recording's frames; the frames
 //!    the live queue dropped, or whose registration failed, registered
 //!    ([`recover`]);
-//! 2. [`loop_closure`]: keyframes ([`keyframes`]), the place index
+//! 2. [`loop_closure`]: keyframes, the place index
 //!    ([`vocabulary`]), candidates, verification by pairwise registration;
 //!    and the pairs the user names ([`closure`], `--close A:B`);
 //! 3. [`solve`]: the adjustment by `adjust.method`: none, the paper's

@@ -1,14 +1,14 @@
-//! `kinectd calibrate`: a calibration-views directory ([`super::views`]) to
+//! `kinectd calibrate`: a calibration-views directory ([`views`]) to
 //! a `calibration.toml`, a `.json` beside it with every parameter's
 //! standard deviation and every view's fate, and a summary like the paper's
 //! Table 1.
 //!
-//! The board is found in each colour and IR view ([`super::board`]); views
+//! The board is found in each colour and IR view ([`board`]); views
 //! where it is not found completely are reported and left out. Both cameras
 //! and the pair are adjusted together when both folders exist
-//! ([`super::stereo`]), a camera alone otherwise ([`super::zhang`]); the
+//! ([`stereo`]), a camera alone otherwise ([`zhang`]); the
 //! disparity normalisation and the depth image's offset come from the depth
-//! views with the IR poses ([`super::disparity`]), the offset folded into the
+//! views with the IR poses ([`disparity`]), the offset folded into the
 //! depth camera's principal point. What was not calibrated keeps the Kinect
 //! defaults, and the summary and the `.json` say so.
 

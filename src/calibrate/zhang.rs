@@ -21,7 +21,7 @@
 //! `m − n`): the corners are taken as equally precise and independent, as
 //! in eq. 1.
 //!
-//! The least-squares solver is [`super::lm`]'s, the Jacobian by central
+//! The least-squares solver is `lm.rs`'s, the Jacobian by central
 //! differences per view.
 
 use nalgebra::{DMatrix, DVector, Matrix3, Point2, Point3, Rotation3, SMatrix, Vector2, Vector3};

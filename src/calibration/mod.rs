@@ -1,6 +1,6 @@
 //! The calibration model (paper §2.1, Table 1) and its file, `calibration.toml`.
 //!
-//! The file format is a contract (DESIGN.md): `depth_registered_to_color`, the
+//! The file format is a contract (docs/formats.md): `depth_registered_to_color`, the
 //! `[depth]` and `[color]` pinhole intrinsics with OpenCV-ordered distortion
 //! `k1 k2 p1 p2 k3`, the `[color_from_depth]` rigid transform
 //! (`X_color = R·X_depth + t`, `R = Rz(κ)·Ry(φ)·Rx(ω)`), and the `[disparity]`
@@ -262,7 +262,7 @@ impl Calibration {
         })
     }
 
-    /// Kinect v1 defaults (DESIGN.md; OpenKinect's disparity fit).
+    /// Kinect v1 defaults (OpenKinect's disparity fit; docs/formats.md).
     pub fn kinect_default() -> Self {
         let file = CalibrationFile {
             depth_registered_to_color: false,

@@ -1,7 +1,7 @@
 //! The per-frame lines of `report.json`, streamed to disk as frames come.
 //!
 //! A session of any length keeps none of its per-frame lines in memory:
-//! each frame's line is checked ([`super::finite`]), serialised and
+//! each frame's line is checked ([`crate::io::json::check`]), serialised and
 //! appended to `report.frames.jsonl` in the output directory, one JSON
 //! object a line, in one `write` (so a `kill -9` leaves whole lines only).
 //! `report.json` is then written from that file ([`LoggedFrames`] streams

@@ -1,10 +1,10 @@
-//! The live stage (§2.2), frame by frame: source thread ([`intake`]) →
-//! bounded frame queue → registration threads ([`register`]) → bounded pose
+//! The live stage (§2.2), frame by frame: source thread (`intake.rs`) →
+//! bounded frame queue → registration threads (`register.rs`) → bounded pose
 //! queue → the writer (this thread: the odometry log handed to the
 //! post-session stage, the frame log of report.json, the status); and,
 //! when recording, source thread → record queue → recorder thread.
 //!
-//! Queue policies (DESIGN.md):
+//! Queue policies (ARCHITECTURE.md):
 //! - frame queue: `overflow = "block"` (replay: every frame is processed) or
 //!   `"drop_oldest"` (live: the worker may fall behind; the oldest waiting
 //!   frame is dropped and counted). With `drop_oldest` and `catch_up`, a

@@ -1,5 +1,5 @@
-//! File names of a session or output directory (DESIGN.md, "Output
-//! directory" and "Recording layout").
+//! File names of a session or output directory (docs/formats.md: "A
+//! recording, and a kinectd session" and "The outputs").
 
 use std::path::{Path, PathBuf};
 
@@ -14,7 +14,7 @@ pub const MAP_FILE: &str = "map.ply";
 pub const REPORT_FILE: &str = "report.json";
 pub const REPORT_HTML_FILE: &str = "report.html";
 pub const GRAPH_FILE: &str = "graph.g2o";
-/// The per-frame lines of report.json while the session runs ([`super::frame_log`]).
+/// The per-frame lines of report.json while the session runs ([`crate::pipeline::frame_log`]).
 pub const FRAME_LOG_FILE: &str = "report.frames.jsonl";
 
 /// The paths of one output directory.

@@ -21,14 +21,15 @@ use crate::geometry::Pose;
 pub enum Refinement {
     /// Always the ICP refinement (the paper).
     Icp,
-    /// Whichever of the two explains both kinds of data better (DESIGN.md:
-    /// ICP is not automatically an improvement on real data). Each pose is
+    /// Whichever of the two explains both kinds of data better (ICP is not
+    /// automatically an improvement on real data: on 7-Scenes, plain ICP
+    /// after SIFT + weighted Kabsch made the ATE 1.9–2.8× worse). Each pose is
     /// judged by the data the other was fitted to, relative to its own fit:
     /// ICP is kept when `rms_kp(icp) / rms_kp(coarse)`, how much worse ICP
     /// explains the keypoint pairs, is at most `acceptance_ratio ×
     /// rms_geo(coarse) / rms_geo(icp)`, how much worse the coarse pose
     /// explains ICP's final point-to-plane pairs. (Judging by the keypoints
-    /// alone, as DESIGN.md suggests, is biased: WLS minimises exactly that
+    /// alone, the obvious test, is biased: WLS minimises exactly that
     /// RMS, so the coarse pose wins precisely where the keypoints are poor —
     /// measured on 7-Scenes, where the frames it kept had three times the
     /// usual variance factor and up to 0.8° of rotation error while ICP's

@@ -5,8 +5,8 @@
 //! the nearest-neighbour index of [`nn`]) refines it. With fewer than 3 keypoint
 //! correspondences the frame falls back to ICP alone from the motion
 //! prediction (paper, results). When both succeed, `refinement` decides
-//! which pose the frame keeps (DESIGN.md: ICP is not automatically an
-//! improvement on real data).
+//! which pose the frame keeps (ICP is not automatically an improvement on
+//! real data; see [`coarse::Refinement`]).
 //!
 //! [`Registrar`] holds the state between frames: the reference (the last
 //! frame that registered), the chained `world_from_camera` (odometry) and the
@@ -551,7 +551,7 @@ impl Preparer {
         self.features_of_with(frame, false)
     }
 
-    /// [`Self::features_of`], in a hurry or not (see [`Self::features_with`]).
+    /// [`Self::features_of`], in a hurry or not (see `Self::features_with`).
     pub fn features_of_with(&mut self, frame: &Frame, hurry: bool) -> HalfPrepared {
         let start = Instant::now();
         let mut timings = StageTimings::default();

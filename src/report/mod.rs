@@ -37,7 +37,7 @@ pub enum ReportError {
     Write(#[from] crate::io::WriteError),
 }
 
-/// What [`write`] made.
+/// What [`write()`] made.
 #[derive(Debug, Clone)]
 pub struct Written {
     pub path: PathBuf,

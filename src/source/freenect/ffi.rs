@@ -6,7 +6,7 @@
 //! binary binds all its symbols at start-up and would die at once under
 //! fakenect otherwise. The functions fakenect lacks (device serials,
 //! enabled subdevices, flags) are looked up at run time with `dlsym`
-//! ([`Optional`]) and their absence is reported, not fatal.
+//! (`Optional`) and their absence is reported, not fatal.
 //!
 //! Threads: a [`Context`] and its [`Device`]s are not `Send`; the driver
 //! thread creates, uses and drops them. libfreenect calls the frame
