@@ -85,7 +85,7 @@ fn sample() -> (u64, u64, usize) {
 
 fn main() {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::new("warn"))
+        .with_max_level(tracing::Level::WARN)
         .with_writer(std::io::stderr)
         .init();
     let args: Vec<String> = std::env::args().collect();

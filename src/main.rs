@@ -4,9 +4,9 @@
 use std::io::IsTerminal;
 
 use clap::Parser;
+use tracing_subscriber::filter::Targets;
 use tracing_subscriber::layer::SubscriberExt;
 use tracing_subscriber::util::SubscriberInitExt;
-use tracing_subscriber::EnvFilter;
 
 /// Is stderr the journal? systemd sets `JOURNAL_STREAM=dev:inode` of the
 /// stream it connects; a child whose stderr was redirected does not match.
@@ -23,10 +23,30 @@ fn stderr_is_journal() -> bool {
     dev == stat.st_dev.to_string() && ino == stat.st_ino.to_string()
 }
 
+/// The levels `KINECTD_LOG` asks for (`warn`, `debug`, `kinectd=trace,info`:
+/// a default level and levels by target), `info` when unset; a value that
+/// is not one says so and logs at `info`.
+fn log_filter() -> Targets {
+    let info = || Targets::new().with_default(tracing::Level::INFO);
+    match std::env::var("KINECTD_LOG") {
+        Err(std::env::VarError::NotPresent) => info(),
+        Ok(text) => text.parse().unwrap_or_else(|e| {
+            eprintln!(
+                "kinectd: KINECTD_LOG={text:?} is not a log filter ({e}; e.g. `warn` or `kinectd=debug,info`): logging at info"
+            );
+            info()
+        }),
+        Err(e) => {
+            eprintln!("kinectd: KINECTD_LOG is not text ({e}): logging at info");
+            info()
+        }
+    }
+}
+
 /// Logs to the journal (structured fields, its own timestamps) under
 /// systemd; to stderr otherwise, with colour only on a terminal.
 fn init_logging() {
-    let filter = EnvFilter::try_from_env("KINECTD_LOG").unwrap_or_else(|_| EnvFilter::new("info"));
+    let filter = log_filter();
     let registry = tracing_subscriber::registry().with(filter);
     if stderr_is_journal() {
         match tracing_journald::layer() {

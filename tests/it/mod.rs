@@ -64,28 +64,78 @@ pub fn dev_data(name: &str) -> PathBuf {
 
 /// A fakenect recording of the seeded synthetic walk (`frames` frames) in
 /// a new temporary directory, with its calibration.toml.
+///
+/// Rendering is most of the suite's work (0.13 s a frame on two cores), and
+/// frame k of a seed's walk is the same whatever the walk's length: each
+/// seed's frames are rendered once, into a recording that grows as longer
+/// walks are asked for, and every caller gets its own copy of the first
+/// `frames` (byte for byte what recording those frames alone writes).
 pub fn synthetic_recording(frames: usize, seed: u64) -> tempfile::TempDir {
-    use kinectd::source::FrameSource;
-    let dir = tempfile::tempdir().unwrap();
-    let mut source = kinectd::source::synthetic::SyntheticSource::new(
-        &kinectd::source::synthetic::SyntheticConfig {
-            frames,
-            seed,
-            ..Default::default()
-        },
-    )
-    .unwrap();
-    let mut writer = kinectd::recording::recorder::FakenectWriter::create(dir.path()).unwrap();
-    while let Some(f) = source.next_frame().unwrap() {
-        writer.write(&f).unwrap();
+    use std::collections::BTreeMap;
+    use std::sync::Mutex;
+    static RENDERED: Mutex<BTreeMap<u64, (tempfile::TempDir, usize)>> = Mutex::new(BTreeMap::new());
+    let mut rendered = RENDERED
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    let have = rendered.get(&seed).map_or(0, |r| r.1);
+    if have < frames {
+        let master = match rendered.remove(&seed) {
+            Some((dir, _)) => dir,
+            None => tempfile::tempdir().unwrap(),
+        };
+        render_frames(master.path(), seed, have, frames);
+        rendered.insert(seed, (master, frames));
     }
-    writer.finish().unwrap();
-    std::fs::write(
+    let master = rendered[&seed].0.path().to_owned();
+    drop(rendered);
+    let dir = tempfile::tempdir().unwrap();
+    let index = std::fs::read_to_string(master.join("INDEX.txt")).unwrap();
+    let mut listed = String::new();
+    let mut depth_images = 0;
+    for line in index.lines() {
+        if line.starts_with("d-") {
+            depth_images += 1;
+            if depth_images > frames {
+                break;
+            }
+        }
+        std::fs::copy(master.join(line), dir.path().join(line)).unwrap();
+        listed.push_str(line);
+        listed.push('\n');
+    }
+    std::fs::write(dir.path().join("INDEX.txt"), listed).unwrap();
+    std::fs::copy(
+        master.join("calibration.toml"),
         dir.path().join("calibration.toml"),
-        source.calibration().to_toml(),
     )
     .unwrap();
     dir
+}
+
+/// Renders frames `from..to` of `seed`'s walk into the recording `dir`
+/// (creating it when `from` is 0), as the recorder writes them.
+fn render_frames(dir: &Path, seed: u64, from: usize, to: usize) {
+    use kinectd::source::synthetic::{SyntheticConfig, SyntheticSource};
+    let source = SyntheticSource::new(&SyntheticConfig {
+        frames: to,
+        seed,
+        ..Default::default()
+    })
+    .unwrap();
+    let part = tempfile::tempdir().unwrap();
+    let mut writer = kinectd::recording::recorder::FakenectWriter::create(part.path()).unwrap();
+    for k in from..to {
+        writer.write(&source.render(k)).unwrap();
+    }
+    writer.finish().unwrap();
+    let index = std::fs::read_to_string(part.path().join("INDEX.txt")).unwrap();
+    for line in index.lines() {
+        std::fs::rename(part.path().join(line), dir.join(line)).unwrap();
+    }
+    let mut all = std::fs::read_to_string(dir.join("INDEX.txt")).unwrap_or_default();
+    all.push_str(&index);
+    std::fs::write(dir.join("INDEX.txt"), all).unwrap();
+    std::fs::write(dir.join("calibration.toml"), source.calibration().to_toml()).unwrap();
 }
 
 /// Non-comment lines of a TUM trajectory.
