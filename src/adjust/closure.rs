@@ -8,7 +8,8 @@ use std::collections::BTreeMap;
 use tracing::warn;
 
 use super::graph::{self, Edge, EdgeKind};
-use super::loop_closure::{LoopCandidate, Station};
+use super::loop_closure::LoopCandidate;
+use super::Station;
 use super::{PostSessionError, PostSessionInput};
 use crate::registration::{register_pair, PairOptions, Preparer, StageTimings};
 

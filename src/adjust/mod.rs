@@ -22,6 +22,7 @@
 pub mod closure;
 pub mod graph;
 pub mod initialize;
+pub mod keyframes;
 pub mod loop_closure;
 pub mod lum;
 pub mod map;
@@ -40,7 +41,7 @@ use serde::{Deserialize, Serialize};
 use tracing::info;
 
 use self::graph::{GraphError, PoseGraph};
-use self::loop_closure::{LoopCandidate, LoopClosureConfig, Station};
+use self::loop_closure::{LoopCandidate, LoopClosureConfig};
 use self::lum::{LumConfig, LumError};
 use self::map::{FusionStats, MapConfig};
 use self::odometry::{OdometryError, SessionOdometry};
@@ -252,6 +253,16 @@ impl MemoryBudget {
     pub fn used(&self) -> usize {
         self.used
     }
+}
+
+/// A station of the pose graph, a registered frame the odometry placed:
+/// the keyframe choice, the loop guesses and the adjustment use these.
+#[derive(Debug, Clone, Copy)]
+pub struct Station {
+    /// Frame index in the recording (= vertex id).
+    pub frame: usize,
+    pub timestamp: f64,
+    pub world_from_camera: Pose,
 }
 
 /// What the post-session stage reads besides the session's odometry.

@@ -23,7 +23,8 @@ use rustc_hash::FxHashMap;
 use tracing::warn;
 
 use super::graph::{chain_edge, read_g2o, EdgeKind, G2oWriter, GraphError, PoseGraph, Vertex};
-use super::loop_closure::{KeyframeCache, LoopClosureConfig};
+use super::keyframes::KeyframeCache;
+use super::loop_closure::LoopClosureConfig;
 use super::map::{FrameSamples, MapConfig, SessionSamples};
 use crate::calibration::Calibration;
 use crate::frame::Frame;

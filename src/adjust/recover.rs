@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 use tracing::{info, warn};
 
 use super::graph::{chain_edge, Edge, EdgeKind};
-use super::loop_closure::Station;
+use super::Station;
 use crate::calibration::Calibration;
 use crate::geometry::Pose;
 use crate::registration::{

@@ -5,7 +5,8 @@
 //! weight, kept or not) is written back to the candidate it came from.
 
 use super::graph::{Edge, PoseGraph, Vertex};
-use super::loop_closure::{LoopCandidate, Station};
+use super::loop_closure::LoopCandidate;
+use super::Station;
 use super::{lum, optimize, AdjustConfig, AdjustMethod, AdjustmentReport, PostSessionError};
 
 /// The loop edges found and the pairs named, with the candidates their

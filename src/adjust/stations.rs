@@ -12,10 +12,11 @@ use rustc_hash::FxHashMap;
 use tracing::warn;
 
 use super::graph::{Edge, PoseGraph};
-use super::loop_closure::{KeyframeCache, Station};
+use super::keyframes::KeyframeCache;
 use super::map::FrameSamples;
 use super::odometry::SessionOdometry;
 use super::recover::{self, RecoveryStats};
+use super::Station;
 use super::{PostSessionError, PostSessionInput};
 use crate::geometry::Pose;
 use crate::parallel::Workers;
