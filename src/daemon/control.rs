@@ -16,7 +16,8 @@ use tokio::signal::unix::{signal, SignalKind};
 use tracing::{error, info, warn};
 
 use super::protocol::{ErrorReply, Request, SessionReply, SessionsReply, State, MAX_REQUEST_BYTES};
-use super::supervisor::{self, Command, Shared};
+use super::shared::Shared;
+use super::supervisor::{self, Command};
 use super::systemd;
 use crate::config::Config;
 use crate::error::AppError;

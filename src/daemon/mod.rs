@@ -14,5 +14,6 @@
 pub mod client;
 pub mod control;
 pub mod protocol;
+pub mod shared;
 pub mod supervisor;
 pub mod systemd;
