@@ -170,138 +170,37 @@ fn kill_9_at_20_instants_loses_no_listed_frame_and_adjust_finishes_each_session(
     let work = tempfile::tempdir().unwrap();
     let cfg = config(work.path(), "");
     let mut rng = Rng(0x9e37_79b9_7f4a_7c15);
-    let mut killed_while_recording = 0;
-    let mut logged_lines = 0;
-    for trial in 0..20 {
-        let session = work.path().join(format!("s{trial}"));
-        let child = start_capture(&session, &cfg);
-        // From the first recorded frame to a little past the recording's
-        // end: the kill lands while frames are written, registered, or the
-        // session is being adjusted and mapped.
-        let deadline = Instant::now() + Duration::from_secs(30);
-        while index_lines(&session).is_empty() && Instant::now() < deadline {
-            std::thread::sleep(Duration::from_millis(5));
-        }
-        let wait = Duration::from_secs_f64(0.05 + 1.4 * rng.next_unit());
-        std::thread::sleep(wait);
-        kill_capture(child);
-
-        let listed = listed_frames_are_whole(&session);
-        assert!(
-            !listed.is_empty(),
-            "trial {trial}: a frame was listed before the kill"
-        );
-        let complete = manifest(&session)["complete"].as_bool().unwrap();
-        if !complete {
-            killed_while_recording += 1;
-        }
-        let parts = |dir: &Path| -> Vec<String> {
-            std::fs::read_dir(dir)
-                .unwrap()
-                .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-                .filter(|n| n.ends_with(".part"))
-                .collect()
-        };
-        // A finished recording left no image half-written (an output being
-        // replaced by the post-session stage may be).
-        assert!(
-            !complete
-                || !parts(&session)
-                    .iter()
-                    .any(|n| n.starts_with("d-") || n.starts_with("r-")),
-            "trial {trial}: {:?}",
-            parts(&session)
-        );
-
-        // fakenect reads it to its last listed frame, byte for byte.
-        let again = work.path().join(format!("again{trial}"));
-        let o = replay_under_fakenect(&session, listed.len(), &again, &cfg);
-        assert!(o.status.success(), "trial {trial}: {}", stderr(&o));
-        assert_eq!(images(&again, 'd'), images(&session, 'd'), "trial {trial}");
-        assert_eq!(images(&again, 'r'), images(&session, 'r'), "trial {trial}");
-
-        // The live registration's poses, each written with its report line.
-        let live_poses = match session.join("odometry.tum").is_file() {
-            true => poses(&session.join("odometry.tum")),
-            false => 0,
-        };
-
-        // `kinectd adjust` finishes it: trajectory, map, report, and marks
-        // an unfinished one recovered.
-        let o = kinectd(&[
-            "adjust",
-            session.to_str().unwrap(),
-            "--config",
-            cfg.to_str().unwrap(),
-        ]);
-        assert!(
-            o.status.success(),
-            "trial {trial} (killed {wait:?} after the first frame, {} listed): {}\n{}",
-            listed.len(),
-            stdout(&o),
-            stderr(&o)
-        );
-        assert_eq!(
-            poses(&session.join("trajectory.tum")),
-            listed.len(),
-            "trial {trial}: a pose for every listed frame"
-        );
-        assert!(session.join("map.ply").is_file() && session.join("report.html").is_file());
-        assert!(
-            parts(&session).is_empty(),
-            "trial {trial}: {:?}",
-            parts(&session)
-        );
-        assert!(
-            !session.join("report.frames.jsonl").exists(),
-            "trial {trial}: report.json took the frame log's lines"
-        );
-        let m = manifest(&session);
-        if complete {
-            assert!(m.get("recovered").is_none(), "trial {trial}: {m}");
-        } else {
-            let recovered = &m["recovered"];
-            assert_eq!(
-                recovered["frames"].as_integer(),
-                Some(listed.len() as i64),
-                "trial {trial}: {m}"
-            );
-            // SIGKILL leaves nothing torn: the only repair is removing the
-            // image that was being written, never listed.
-            let repairs = recovered["repairs"].as_str().unwrap();
-            assert!(
-                repairs.is_empty()
-                    || repairs.split("; ").all(|r| r.starts_with("removed ")
-                        && r.contains(".part, an ")
-                        && r.ends_with(" never listed")),
-                "trial {trial}: {repairs}"
-            );
-            let report = json(&session.join("report.json"));
-            assert_eq!(report["ending"]["kind"], "interrupted", "trial {trial}");
-            assert_eq!(
-                report["post_session"]["frames"].as_u64(),
-                Some(listed.len() as u64)
-            );
-            // The per-frame lines the process logged survive it: one per
-            // live pose (the kill may fall between a pose and its line).
-            let frames = report["frames"].as_array().unwrap();
-            assert!(
-                frames.len() <= live_poses && frames.len() + 1 >= live_poses,
-                "trial {trial}: {} report lines for {live_poses} live poses",
-                frames.len()
-            );
-            let indices: Vec<u64> = frames
-                .iter()
-                .map(|f| f["index"].as_u64().unwrap())
-                .collect();
-            assert!(
-                indices.windows(2).all(|w| w[0] < w[1]),
-                "trial {trial}: {indices:?}"
-            );
-            logged_lines += frames.len();
-        }
-        std::fs::remove_dir_all(&again).unwrap();
-    }
+    // From the first recorded frame to a little past the recording's end:
+    // the kill lands while frames are written, registered, or the session
+    // is being adjusted and mapped.
+    let waits: Vec<Duration> = (0..20)
+        .map(|_| Duration::from_secs_f64(0.05 + 1.4 * rng.next_unit()))
+        .collect();
+    // Two trials at a time: most of a trial is waiting for fakenect's
+    // real-time playback, and the trials share nothing but the config.
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let results: Vec<(bool, usize)> = std::thread::scope(|scope| {
+        let workers: Vec<_> = (0..2)
+            .map(|_| {
+                scope.spawn(|| {
+                    let mut out = Vec::new();
+                    loop {
+                        let trial = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        let Some(&wait) = waits.get(trial) else {
+                            return out;
+                        };
+                        out.push(kill_and_finish(work.path(), &cfg, trial, wait));
+                    }
+                })
+            })
+            .collect();
+        workers
+            .into_iter()
+            .flat_map(|w| w.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
+            .collect()
+    });
+    let killed_while_recording = results.iter().filter(|(complete, _)| !complete).count();
+    let logged_lines: usize = results.iter().map(|(_, lines)| lines).sum();
     eprintln!(
         "{killed_while_recording} of 20 kills landed while recording; \
          their reports kept {logged_lines} per-frame lines"
@@ -312,6 +211,139 @@ fn kill_9_at_20_instants_loses_no_listed_frame_and_adjust_finishes_each_session(
         killed_while_recording >= 10,
         "only {killed_while_recording} of 20 kills landed while recording"
     );
+}
+
+/// One trial of the kill test: a capture killed `wait` after its first
+/// recorded frame, then checked, replayed under fakenect and finished by
+/// `kinectd adjust`. Whether the recording was complete, and the report
+/// lines a killed session kept.
+fn kill_and_finish(work: &Path, cfg: &Path, trial: usize, wait: Duration) -> (bool, usize) {
+    let mut logged_lines = 0;
+    let session = work.join(format!("s{trial}"));
+    let child = start_capture(&session, cfg);
+    // From the first recorded frame to a little past the recording's
+    // end: the kill lands while frames are written, registered, or the
+    // session is being adjusted and mapped.
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while index_lines(&session).is_empty() && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    std::thread::sleep(wait);
+    kill_capture(child);
+
+    let listed = listed_frames_are_whole(&session);
+    assert!(
+        !listed.is_empty(),
+        "trial {trial}: a frame was listed before the kill"
+    );
+    let complete = manifest(&session)["complete"].as_bool().unwrap();
+    let parts = |dir: &Path| -> Vec<String> {
+        std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .filter(|n| n.ends_with(".part"))
+            .collect()
+    };
+    // A finished recording left no image half-written (an output being
+    // replaced by the post-session stage may be).
+    assert!(
+        !complete
+            || !parts(&session)
+                .iter()
+                .any(|n| n.starts_with("d-") || n.starts_with("r-")),
+        "trial {trial}: {:?}",
+        parts(&session)
+    );
+
+    // fakenect reads it to its last listed frame, byte for byte.
+    let again = work.join(format!("again{trial}"));
+    let o = replay_under_fakenect(&session, listed.len(), &again, cfg);
+    assert!(o.status.success(), "trial {trial}: {}", stderr(&o));
+    assert_eq!(images(&again, 'd'), images(&session, 'd'), "trial {trial}");
+    assert_eq!(images(&again, 'r'), images(&session, 'r'), "trial {trial}");
+
+    // The live registration's poses, each written with its report line.
+    let live_poses = match session.join("odometry.tum").is_file() {
+        true => poses(&session.join("odometry.tum")),
+        false => 0,
+    };
+
+    // `kinectd adjust` finishes it: trajectory, map, report, and marks
+    // an unfinished one recovered.
+    let o = kinectd(&[
+        "adjust",
+        session.to_str().unwrap(),
+        "--config",
+        cfg.to_str().unwrap(),
+    ]);
+    assert!(
+        o.status.success(),
+        "trial {trial} (killed {wait:?} after the first frame, {} listed): {}\n{}",
+        listed.len(),
+        stdout(&o),
+        stderr(&o)
+    );
+    assert_eq!(
+        poses(&session.join("trajectory.tum")),
+        listed.len(),
+        "trial {trial}: a pose for every listed frame"
+    );
+    assert!(session.join("map.ply").is_file() && session.join("report.html").is_file());
+    assert!(
+        parts(&session).is_empty(),
+        "trial {trial}: {:?}",
+        parts(&session)
+    );
+    assert!(
+        !session.join("report.frames.jsonl").exists(),
+        "trial {trial}: report.json took the frame log's lines"
+    );
+    let m = manifest(&session);
+    if complete {
+        assert!(m.get("recovered").is_none(), "trial {trial}: {m}");
+    } else {
+        let recovered = &m["recovered"];
+        assert_eq!(
+            recovered["frames"].as_integer(),
+            Some(listed.len() as i64),
+            "trial {trial}: {m}"
+        );
+        // SIGKILL leaves nothing torn: the only repair is removing the
+        // image that was being written, never listed.
+        let repairs = recovered["repairs"].as_str().unwrap();
+        assert!(
+            repairs.is_empty()
+                || repairs.split("; ").all(|r| r.starts_with("removed ")
+                    && r.contains(".part, an ")
+                    && r.ends_with(" never listed")),
+            "trial {trial}: {repairs}"
+        );
+        let report = json(&session.join("report.json"));
+        assert_eq!(report["ending"]["kind"], "interrupted", "trial {trial}");
+        assert_eq!(
+            report["post_session"]["frames"].as_u64(),
+            Some(listed.len() as u64)
+        );
+        // The per-frame lines the process logged survive it: one per
+        // live pose (the kill may fall between a pose and its line).
+        let frames = report["frames"].as_array().unwrap();
+        assert!(
+            frames.len() <= live_poses && frames.len() + 1 >= live_poses,
+            "trial {trial}: {} report lines for {live_poses} live poses",
+            frames.len()
+        );
+        let indices: Vec<u64> = frames
+            .iter()
+            .map(|f| f["index"].as_u64().unwrap())
+            .collect();
+        assert!(
+            indices.windows(2).all(|w| w[0] < w[1]),
+            "trial {trial}: {indices:?}"
+        );
+        logged_lines = frames.len();
+    }
+    std::fs::remove_dir_all(&again).unwrap();
+    (complete, logged_lines)
 }
 
 /// Runs `script` (sh) in a new mount namespace with a `size`-limited tmpfs
