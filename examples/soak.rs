@@ -12,7 +12,10 @@
 //! adjusts and maps it, as `kinectd capture` does. Every 10 s a line gives
 //! the process's resident memory, its peak so far, the open file
 //! descriptors and the frames in and registered; the last lines give the
-//! peaks of the live part and of the post-session stage.
+//! peaks of the live part and of the post-session stage. The live view's
+//! events are built and kept for late joiners as in the service (the
+//! keyframe points within `[view] points_budget`); the last line gives
+//! the points held.
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -21,7 +24,6 @@ use std::time::{Duration, Instant};
 
 use kinectd::config::Config;
 use kinectd::frame::{Frame, Timestamp};
-use kinectd::progress::NoStatus;
 use kinectd::recording::layout::OutputDir;
 use kinectd::recording::manifest::Manifest;
 use kinectd::recording::recorder::FakenectWriter;
@@ -177,6 +179,10 @@ fn main() {
         })
     };
     let reopen = || kinectd::source::replay::open_reader(&out_dir, &config.replay);
+    // The live view's events are built and kept, as the service always does.
+    let view = kinectd::view::ViewSink {
+        hub: kinectd::view::hub::Hub::new(config.view.limits()),
+    };
     let recorded = runner::record(Session {
         source: Box::new(source),
         calibration: &calibration,
@@ -186,7 +192,7 @@ fn main() {
         manifest: Some(&manifest),
         out: &out,
         stop: Arc::new(AtomicBool::new(false)),
-        status: &NoStatus,
+        status: &view,
     })
     .expect("the live part");
     let live_s = start.elapsed().as_secs_f64();
@@ -200,6 +206,7 @@ fn main() {
             out: &out,
             acquisition: None,
             progress: kinectd::progress::ProgressMode::Quiet,
+            status: &view,
         },
     )
     .expect("the post-session stage");
@@ -219,6 +226,11 @@ fn main() {
     if let Some(p) = &summary.post {
         println!("map: {} points", p.map_points);
     }
+    println!(
+        "live view: {} keyframe points held for late joiners (budget {})",
+        view.hub.points_held(),
+        config.view.points_budget
+    );
     println!(
         "peak resident memory: live {} MB, post-session {} MB (VmHWM {} MB); \
          file descriptors: {fds_at_start} at start, at most {fds_max}, {fds_end} at the end",

@@ -14,6 +14,7 @@ use crate::registration::RegistrationConfig;
 use crate::source::acquisition::AcquisitionConfig;
 use crate::source::replay::ReplayConfig;
 use crate::source::synthetic::SyntheticConfig;
+use crate::view::ViewConfig;
 
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -27,6 +28,7 @@ pub struct Config {
     pub synthetic: SyntheticConfig,
     pub service: ServiceConfig,
     pub storage: StorageConfig,
+    pub view: ViewConfig,
 }
 
 /// `[service]`: the control socket and how sessions start and stop (the
@@ -124,6 +126,7 @@ impl Config {
         self.registration.validate()?;
         self.adjust.validate()?;
         self.map.validate()?;
+        self.view.validate()?;
         if !(self.replay.max_pair_gap_ms > 0.0 && self.replay.max_pair_gap_ms <= 1000.0) {
             return Err(format!(
                 "replay.max_pair_gap_ms = {} must be in (0, 1000]",

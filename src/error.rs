@@ -25,6 +25,7 @@ use crate::report::ReportError;
 use crate::source::freenect::driver::DriverError;
 use crate::source::SourceError;
 use crate::trajectory::TrajectoryError;
+use crate::view::ViewError;
 
 /// Exit codes (sysexits.h), and 1 for a request the service refused.
 pub mod exit {
@@ -125,6 +126,8 @@ pub enum AppError {
     ServiceUnavailable { socket: PathBuf, reason: String },
     #[error("the service refused: {0}")]
     Refused(String),
+    #[error(transparent)]
+    View(#[from] ViewError),
     #[error("the Kinect (serial {serial}) was lost: {reason}. The session in {} is finalized: every frame recorded before the loss is there, with the outputs", out.display())]
     DeviceLost {
         serial: String,
@@ -246,6 +249,10 @@ impl AppError {
             AppError::System { .. } => exit::OS,
             AppError::Driver(_) | AppError::ServiceUnavailable { .. } => exit::UNAVAILABLE,
             AppError::Refused(_) => exit::REFUSED,
+            AppError::View(ViewError::Address(_)) => exit::USAGE,
+            // The address is taken, or not this machine's.
+            AppError::View(ViewError::Bind { .. }) => exit::UNAVAILABLE,
+            AppError::View(ViewError::Runtime(_)) => exit::OS,
         }
     }
 }

@@ -9,6 +9,8 @@ use std::time::{Duration, Instant};
 
 use tracing::info;
 
+use crate::events::Event;
+
 /// A session's progress at one moment.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Status {
@@ -68,6 +70,38 @@ pub trait StatusSink: Sync {
     fn update(&self, status: &Status);
     /// The frames have stopped.
     fn finish(&self);
+    /// Someone may watch the session's live events: the pipeline builds
+    /// them ([`Event`]) only then.
+    fn watching(&self) -> bool {
+        false
+    }
+    /// A live event, when [`StatusSink::watching`].
+    fn event(&self, _event: &Event) {}
+}
+
+/// Two sinks at once (the terminal and the live view).
+pub struct Tee<'a>(pub &'a dyn StatusSink, pub &'a dyn StatusSink);
+
+impl StatusSink for Tee<'_> {
+    fn begin(&self, frames: Option<usize>, live: bool) {
+        self.0.begin(frames, live);
+        self.1.begin(frames, live);
+    }
+    fn update(&self, status: &Status) {
+        self.0.update(status);
+        self.1.update(status);
+    }
+    fn finish(&self) {
+        self.0.finish();
+        self.1.finish();
+    }
+    fn watching(&self) -> bool {
+        self.0.watching() || self.1.watching()
+    }
+    fn event(&self, event: &Event) {
+        self.0.event(event);
+        self.1.event(event);
+    }
 }
 
 /// A sink that keeps nothing.

@@ -210,6 +210,10 @@ pub struct PostSession {
     pub map_voxel_m: f64,
     pub map: FusionStats,
     pub timings_ms: PostTimings,
+    /// Every frame's pose as trajectory.tum holds it, by frame index, with
+    /// its timestamp: for the live view's `adjusted` event, not the report.
+    #[serde(skip)]
+    pub trajectory: Vec<(usize, f64, Pose)>,
 }
 
 /// Keyframes whose SIFT features, and whose whole registration frames,
@@ -373,6 +377,11 @@ pub fn run(
             writing_ms,
             total_ms: ms_since(start),
         },
+        trajectory: poses
+            .trajectory
+            .iter()
+            .filter_map(|(&k, p)| times.get(k).map(|&t| (k, t, *p)))
+            .collect(),
     })
 }
 

@@ -83,6 +83,15 @@ impl SessionOdometry {
     }
 }
 
+/// What [`OdometryLog::push`] made of a frame, for the live view.
+#[derive(Debug, Default)]
+pub struct Pushed {
+    /// The frame is a keyframe (loop closure's rule, `keyframe_gate`).
+    pub keyframe: bool,
+    /// Its map samples, when it is one of the map's frames and they were kept.
+    pub samples: Option<Arc<FrameSamples>>,
+}
+
 /// Takes a session's registrations one by one; see the module docs.
 pub struct OdometryLog {
     tum: TumWriter,
@@ -123,17 +132,24 @@ impl OdometryLog {
     /// station and edge in graph.g2o (a failed frame, its pose only a
     /// prediction, is no station), and, when it is a keyframe or one of
     /// the map's frames, what the post-session stage would read again.
-    pub fn push(&mut self, frame: &Frame, r: &mut FrameRegistration) -> Result<(), OdometryError> {
+    pub fn push(
+        &mut self,
+        frame: &Frame,
+        r: &mut FrameRegistration,
+    ) -> Result<Pushed, OdometryError> {
         let prepared = r.frame.take();
         let registered = r.method != Method::Failed;
-        if registered && self.keyframes.offer(&r.world_from_camera) {
+        let keyframe = registered && self.keyframes.offer(&r.world_from_camera);
+        if keyframe {
             if let Some(f) = prepared {
                 self.kept.insert(r.index, f);
             }
         }
-        if registered {
-            self.samples.offer(frame, &r.world_from_camera);
-        }
+        let samples = if registered {
+            self.samples.offer(frame, &r.world_from_camera)
+        } else {
+            None
+        };
         let recorded = self.tum.push(&Stamped {
             timestamp: r.timestamp,
             pose: r.world_from_camera,
@@ -142,7 +158,7 @@ impl OdometryLog {
         if registered {
             self.push_station(r)?;
         }
-        Ok(())
+        Ok(Pushed { keyframe, samples })
     }
 
     /// The frame's station and the odometry edge that reaches it; an edge

@@ -1,5 +1,5 @@
 //! `kinectd capture --out DIR [--frames N] [--seconds S] [--no-register]
-//! [--calibration FILE] [--config FILE]`, and `kinectd capture
+//! [--calibration FILE] [--config FILE] [--view [ADDR]]`, and `kinectd capture
 //! --calibration-views DIR --board COLSxROWS [--views N]`.
 
 use std::path::{Path, PathBuf};
@@ -24,6 +24,8 @@ pub struct SessionArgs {
     pub seconds: Option<f64>,
     pub no_register: bool,
     pub config: Option<PathBuf>,
+    /// `--view [ADDR]`.
+    pub view: Option<String>,
 }
 
 pub fn session(args: SessionArgs) -> Result<(), AppError> {
@@ -42,6 +44,10 @@ pub fn session(args: SessionArgs) -> Result<(), AppError> {
         SourceKind::Device,
     )?;
     let out_dir = args.out.as_path();
+    let terminal = super::terminal_status(&config);
+    let view = super::view::InProcess::start(args.view.as_deref(), &config, &args.out)?;
+    let mut tee = None;
+    let status = super::view::with_view(&terminal, &view, &mut tee);
     let summary = capture(
         Capture {
             out: out_dir,
@@ -51,9 +57,12 @@ pub fn session(args: SessionArgs) -> Result<(), AppError> {
             duration: args.seconds.map(std::time::Duration::from_secs_f64),
             register: !args.no_register,
             stop: super::shutdown_flag(),
-            status: &super::terminal_status(&config),
+            status,
         },
         &|device| {
+            if let Some(v) = &view {
+                v.set_device(&device.serial);
+            }
             println!(
                 "kinectd capture: recording Kinect {} into {} at {} fps{}; Ctrl-C to stop",
                 device.serial,
@@ -67,6 +76,7 @@ pub fn session(args: SessionArgs) -> Result<(), AppError> {
             );
         },
     )?;
+    drop(view);
     print_summary("capture", &OutputDir::new(out_dir), &summary);
     if args.no_register {
         println!(

@@ -9,6 +9,9 @@ use crate::registration::weights::Weighting;
 
 use crate::source::replay::Pace;
 
+/// The live view's address unless one is given (`crate::view::DEFAULT_ADDR`).
+const VIEW_ADDR: &str = "127.0.0.1:8077";
+
 #[derive(Debug, Parser)]
 #[command(
     name = "kinectd",
@@ -51,6 +54,10 @@ pub enum Command {
         weights: Option<Weighting>,
         #[arg(long)]
         config: Option<PathBuf>,
+        /// Serve the live view while it runs (default 127.0.0.1:8077; any
+        /// address not loopback needs the token printed in the URL).
+        #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = VIEW_ADDR)]
+        view: Option<String>,
     },
     /// Live: open the Kinect, record and register until Ctrl-C or a limit.
     Capture {
@@ -81,6 +88,23 @@ pub enum Command {
         /// Record only; register later with `kinectd replay`.
         #[arg(long)]
         no_register: bool,
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Serve the live view while it records (default 127.0.0.1:8077; any
+        /// address not loopback needs the token printed in the URL).
+        #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = VIEW_ADDR, conflicts_with = "calibration_views")]
+        view: Option<String>,
+    },
+    /// Serve the live view of the service's current and later sessions
+    /// (read through the control socket; the service itself listens on no IP address).
+    View {
+        /// The service's control socket (else KINECTD_SOCKET, else service.socket).
+        #[arg(long)]
+        socket: Option<PathBuf>,
+        /// Where the page is served; any address not loopback needs the
+        /// token printed in the URL.
+        #[arg(long, value_name = "ADDR", default_value = VIEW_ADDR)]
+        listen: String,
         #[arg(long)]
         config: Option<PathBuf>,
     },

@@ -14,6 +14,7 @@ mod print;
 mod replay;
 mod report;
 mod service;
+mod view;
 
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
@@ -41,6 +42,7 @@ pub fn run(command: Command) -> Result<(), AppError> {
             calibration,
             weights,
             config,
+            view,
         } => replay::run(
             &input,
             &out,
@@ -48,6 +50,7 @@ pub fn run(command: Command) -> Result<(), AppError> {
             calibration.as_deref(),
             weights,
             config.as_deref(),
+            view.as_deref(),
         ),
         Command::Eval { gt, est, max_dt_ms } => eval::run(&gt, &est, max_dt_ms),
         Command::Adjust {
@@ -70,6 +73,7 @@ pub fn run(command: Command) -> Result<(), AppError> {
             seconds,
             no_register,
             config,
+            view,
             ..
         } => capture::session(capture::SessionArgs {
             out: out.ok_or_else(|| AppError::Usage("capture needs --out DIR".into()))?,
@@ -78,7 +82,13 @@ pub fn run(command: Command) -> Result<(), AppError> {
             seconds,
             no_register,
             config,
+            view,
         }),
+        Command::View {
+            socket,
+            listen,
+            config,
+        } => view::run(socket.as_deref(), &listen, config.as_deref()),
         Command::Devices { calibration } => devices::run(calibration.as_deref()),
         Command::Report { dir } => report::run(&dir),
         Command::Calibrate {

@@ -1,4 +1,4 @@
-//! `kinectd replay INPUT --out DIR [--pace recorded|fast] [--calibration FILE] [--weights none|z|xyz] [--config FILE]`.
+//! `kinectd replay INPUT --out DIR [--pace recorded|fast] [--calibration FILE] [--weights none|z|xyz] [--config FILE] [--view [ADDR]]`.
 
 use std::path::Path;
 
@@ -20,11 +20,16 @@ pub fn run(
     calibration: Option<&Path>,
     weights: Option<Weighting>,
     config: Option<&Path>,
+    view: Option<&str>,
 ) -> Result<(), AppError> {
     let mut config = super::load_config(config)?;
     if let Some(weights) = weights {
         config.registration.coarse.weights = weights;
     }
+    let terminal = super::terminal_status(&config);
+    let view = super::view::InProcess::start(view, &config, out_dir)?;
+    let mut tee = None;
+    let status = super::view::with_view(&terminal, &view, &mut tee);
     let done = replay(Replay {
         input,
         out: out_dir,
@@ -32,8 +37,10 @@ pub fn run(
         calibration,
         config: &config,
         stop: super::shutdown_flag(),
-        status: &super::terminal_status(&config),
+        status,
     })?;
+    // Every client gets the session's last events before the page's server stops.
+    drop(view);
     let out = OutputDir::new(out_dir);
     print_summary("replay", &out, &done.summary);
     if let Some(gt) = done.groundtruth {

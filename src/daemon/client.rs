@@ -7,8 +7,11 @@ use std::os::unix::net::UnixStream;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
+use std::sync::atomic::{AtomicBool, Ordering};
+
 use super::protocol::{Request, SessionsReply, StatusReply};
 use crate::error::AppError;
+use crate::events::Event;
 
 /// The socket a client uses: `--socket`, else `KINECTD_SOCKET`, else the config's.
 pub fn socket_path(explicit: Option<&Path>, configured: &Path) -> PathBuf {
@@ -45,6 +48,71 @@ pub fn request(socket: &Path, request: &Request) -> Result<serde_json::Value, Ap
         socket: socket.to_owned(),
         reason: format!("the reply is not JSON ({e}): {:?}", reply.trim()),
     })
+}
+
+/// `watch`: every event the service streams goes to `on_event`, until
+/// `stop` is set (checked every second) or the service hangs up. An error
+/// when the service cannot be reached or refuses; `Ok` when it hung up.
+pub fn watch(
+    socket: &Path,
+    stop: &AtomicBool,
+    on_event: &mut dyn FnMut(Event),
+) -> Result<(), AppError> {
+    let unavailable = |e: std::io::Error| AppError::ServiceUnavailable {
+        socket: socket.to_owned(),
+        reason: e.to_string(),
+    };
+    let mut stream = UnixStream::connect(socket).map_err(unavailable)?;
+    stream
+        .set_read_timeout(Some(Duration::from_secs(1)))
+        .map_err(unavailable)?;
+    let mut line = serde_json::to_string(&Request::Watch {}).expect("a request encodes as JSON");
+    line.push('\n');
+    stream.write_all(line.as_bytes()).map_err(unavailable)?;
+    let mut reader = BufReader::new(&stream);
+    let mut first = true;
+    let mut buf = Vec::new();
+    while !stop.load(Ordering::Relaxed) {
+        // A timeout leaves the part of a line read so far in `buf`.
+        match reader.read_until(b'\n', &mut buf) {
+            Ok(0) => return Ok(()),
+            Ok(_) if buf.last() != Some(&b'\n') => return Ok(()),
+            Ok(_) => {}
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                ) =>
+            {
+                continue
+            }
+            Err(e) => return Err(unavailable(e)),
+        }
+        let text = String::from_utf8_lossy(&buf).into_owned();
+        buf.clear();
+        if first {
+            first = false;
+            let reply: serde_json::Value =
+                serde_json::from_str(text.trim()).map_err(|e| AppError::ServiceUnavailable {
+                    socket: socket.to_owned(),
+                    reason: format!("the reply is not JSON ({e}): {:?}", text.trim()),
+                })?;
+            if reply["ok"].as_bool() != Some(true) {
+                return Err(AppError::Refused(
+                    reply["error"]
+                        .as_str()
+                        .unwrap_or("the service refused to stream its events (an older kinectd?)")
+                        .to_owned(),
+                ));
+            }
+            continue;
+        }
+        match serde_json::from_str::<Event>(text.trim()) {
+            Ok(event) => on_event(event),
+            Err(e) => tracing::warn!("an event from the service that does not read ({e}): skipped"),
+        }
+    }
+    Ok(())
 }
 
 /// Runs one client command: prints the reply, and fails when the service
@@ -118,6 +186,7 @@ fn summary(req: &Request, reply: &serde_json::Value) -> String {
             "recording into {}",
             reply["session"].as_str().unwrap_or("?")
         ),
+        Request::Watch {} => "watching".into(),
         Request::Stop {} => format!(
             "stopping {}; it is adjusted next (kinectd sessions shows when it is done)",
             reply["session"].as_str().unwrap_or("?")

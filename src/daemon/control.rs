@@ -49,7 +49,9 @@ async fn serve(config: Config, config_path: Option<PathBuf>) -> Result<(), AppEr
     let shared = Shared::new(
         &config.storage.dir,
         Duration::from_secs_f64(config.pipeline.status_interval_s),
+        config.view.limits(),
     );
+    let watch_timeout = Duration::from_secs_f64(config.view.write_timeout_s);
     let grace = Duration::from_secs_f64(config.service.stop_grace_s);
     let (commands, supervisor) =
         supervisor::spawn(config, Arc::clone(&shared)).map_err(|source| AppError::System {
@@ -69,13 +71,14 @@ async fn serve(config: Config, config_path: Option<PathBuf>) -> Result<(), AppEr
     let watchdog = systemd::watchdog_interval();
     let mut watchdog_tick = tokio::time::interval(watchdog.unwrap_or(Duration::from_secs(3600)));
     let mut last_status = String::new();
+    let mut last_event = None;
     loop {
         tokio::select! {
             accepted = listener.accept() => match accepted {
                 Ok((stream, _)) => {
                     let (shared, commands) = (Arc::clone(&shared), commands.clone());
                     tokio::spawn(async move {
-                        if let Err(e) = connection(stream, &shared, &commands).await {
+                        if let Err(e) = connection(stream, &shared, &commands, watch_timeout).await {
                             warn!("control connection: {e}");
                         }
                     });
@@ -90,6 +93,12 @@ async fn serve(config: Config, config_path: Option<PathBuf>) -> Result<(), AppEr
                 if line != last_status {
                     systemd::status(&line);
                     last_status = line;
+                }
+                // The live view's status, when it changed.
+                let event = shared.status_event();
+                if last_event.as_ref() != Some(&event) {
+                    shared.live.hub.publish(&crate::events::Event::Status(event.clone()));
+                    last_event = Some(event);
                 }
             }
             _ = watchdog_tick.tick(), if watchdog.is_some() => {
@@ -225,11 +234,13 @@ fn reload(config_path: Option<&Path>, commands: &Sender<Command>) {
     }
 }
 
-/// Serves one client: a reply per request line, until it hangs up.
+/// Serves one client: a reply per request line, until it hangs up; after
+/// `watch`, the live view's events until it hangs up.
 async fn connection(
     stream: UnixStream,
     shared: &Shared,
     commands: &Sender<Command>,
+    watch_timeout: Duration,
 ) -> std::io::Result<()> {
     let (read, mut write) = stream.into_split();
     let mut reader = BufReader::new(read);
@@ -250,8 +261,53 @@ async fn connection(
             send(&mut write, &serde_json::to_value(reply).unwrap_or_default()).await?;
             return Ok(());
         }
+        if matches!(super::protocol::parse_request(&line), Ok(Request::Watch {})) {
+            return watch(write, shared, watch_timeout).await;
+        }
         let reply = answer(&line, shared, commands).await;
         send(&mut write, &reply).await?;
+    }
+}
+
+/// `watch`: `{"ok": true}`, then the hub's snapshot and every later event,
+/// one JSON line each. A watcher that does not take a line within
+/// `timeout`, or falls the hub's whole queue behind, is dropped (it
+/// reconnects and gets a new snapshot); the session never waits for it.
+async fn watch(
+    mut write: tokio::net::unix::OwnedWriteHalf,
+    shared: &Shared,
+    timeout: Duration,
+) -> std::io::Result<()> {
+    let (snapshot, mut later) = shared.live.hub.subscribe();
+    let mut out = String::from("{\"ok\":true}\n");
+    for m in &snapshot {
+        out.push_str(&m.line());
+    }
+    let slow = || {
+        std::io::Error::new(
+            std::io::ErrorKind::TimedOut,
+            "a watcher did not take its events: dropped",
+        )
+    };
+    tokio::time::timeout(timeout, write.write_all(out.as_bytes()))
+        .await
+        .map_err(|_| slow())??;
+    loop {
+        let m = match later.recv().await {
+            Ok(m) => m,
+            Err(tokio::sync::broadcast::error::RecvError::Lagged(n)) => {
+                info!("a watcher fell {n} events behind: dropped");
+                return Ok(());
+            }
+            Err(tokio::sync::broadcast::error::RecvError::Closed) => return Ok(()),
+        };
+        let mut batch = m.line();
+        while let Ok(m) = later.try_recv() {
+            batch.push_str(&m.line());
+        }
+        tokio::time::timeout(timeout, write.write_all(batch.as_bytes()))
+            .await
+            .map_err(|_| slow())??;
     }
 }
 
@@ -278,6 +334,10 @@ async fn answer(line: &[u8], shared: &Shared, commands: &Sender<Command>) -> ser
     };
     match request {
         Request::Status {} => value(shared.status()),
+        // Answered by `connection`, which streams instead of replying once.
+        Request::Watch {} => value(ErrorReply::new(
+            "watch streams events: send it first on a connection",
+        )),
         Request::Sessions {} => match shared.sessions() {
             Ok(sessions) => value(SessionsReply { ok: true, sessions }),
             Err(e) => value(ErrorReply::new(e)),

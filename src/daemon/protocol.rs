@@ -1,7 +1,9 @@
 //! The control socket's protocol: one JSON object per line each way.
 //!
 //! Requests: `{"cmd": "status"}`, `{"cmd": "start", "label": "kitchen"}`
-//! (label optional), `{"cmd": "stop"}`, `{"cmd": "sessions"}`. Every reply
+//! (label optional), `{"cmd": "stop"}`, `{"cmd": "sessions"}`, and
+//! `{"cmd": "watch"}`, after which the connection carries the live view's
+//! events, one JSON line each (ARCHITECTURE.md lists them). Every reply
 //! has `"ok"`; a failed one has `"error"` with the reason. A request longer
 //! than [`MAX_REQUEST_BYTES`] is answered with an error and the connection
 //! closed.
@@ -28,6 +30,10 @@ pub enum Request {
     },
     Stop {},
     Sessions {},
+    /// The live view's events: `{"ok": true}`, then a snapshot and every
+    /// later event, one `{"event": ..., "data": ...}` line each, until the
+    /// client hangs up (what `kinectd view` reads).
+    Watch {},
 }
 
 /// The service's state.

@@ -11,10 +11,12 @@ use std::time::{Duration, Instant};
 use tracing::info;
 
 use super::protocol::{SessionEntry, SessionState, State, StatusReply};
+use crate::events::{Event, StatusEvent};
 use crate::io::disk::free_mb;
 use crate::progress::{Status, StatusSink};
 use crate::recording::layout::OutputDir;
 use crate::recording::manifest::{Manifest, ManifestError};
+use crate::view::hub::{Hub, HubLimits};
 
 /// A running session's progress, as the pipeline reports it: read by the
 /// control socket, and logged every `pipeline.status_interval_s` with the
@@ -22,6 +24,8 @@ use crate::recording::manifest::{Manifest, ManifestError};
 pub struct LiveStatus {
     inner: Mutex<Live>,
     interval: Duration,
+    /// The live view's events, for `watch` requests.
+    pub hub: Arc<Hub>,
 }
 
 pub(super) struct Live {
@@ -33,7 +37,7 @@ pub(super) struct Live {
 }
 
 impl LiveStatus {
-    pub(super) fn new(interval: Duration) -> Self {
+    pub(super) fn new(interval: Duration, limits: HubLimits) -> Self {
         Self {
             inner: Mutex::new(Live {
                 status: Status::default(),
@@ -42,6 +46,7 @@ impl LiveStatus {
                 logged: Instant::now(),
             }),
             interval,
+            hub: Hub::new(limits),
         }
     }
 
@@ -87,6 +92,15 @@ impl StatusSink for LiveStatus {
     }
 
     fn finish(&self) {}
+
+    /// Always: a viewer may join at any moment and needs the snapshot.
+    fn watching(&self) -> bool {
+        true
+    }
+
+    fn event(&self, event: &Event) {
+        self.hub.publish(event);
+    }
 }
 
 /// What the control plane reads.
@@ -110,7 +124,7 @@ pub(super) struct Inner {
 }
 
 impl Shared {
-    pub fn new(storage: &Path, status_interval: Duration) -> Arc<Self> {
+    pub fn new(storage: &Path, status_interval: Duration, limits: HubLimits) -> Arc<Self> {
         Arc::new(Self {
             inner: Mutex::new(Inner {
                 state: State::WaitingForDevice,
@@ -121,7 +135,7 @@ impl Shared {
                 disk_free_mb: free_mb(storage).ok(),
                 sessions: BTreeMap::new(),
             }),
-            live: LiveStatus::new(status_interval),
+            live: LiveStatus::new(status_interval, limits),
             heartbeat_ms: AtomicU64::new(0),
             started: Instant::now(),
         })
@@ -176,6 +190,22 @@ impl Shared {
             fps_in: live.fps_in(),
             fps_registered: live.fps_registered(),
             drops: live.drops,
+            disk_free_mb: inner.disk_free_mb,
+            last_error: inner.last_error.clone(),
+        }
+    }
+
+    /// The live view's `status` event: the session, the device, disk, last error.
+    pub fn status_event(&self) -> StatusEvent {
+        let inner = self.lock();
+        StatusEvent {
+            session: inner
+                .session
+                .as_ref()
+                .and_then(|p| p.file_name())
+                .map(|n| n.to_string_lossy().into_owned()),
+            state: inner.state.name().to_owned(),
+            device: inner.device_serial.clone(),
             disk_free_mb: inner.disk_free_mb,
             last_error: inner.last_error.clone(),
         }
@@ -318,7 +348,7 @@ mod tests {
             .save_recovered(9, String::new(), &recovered.manifest())
             .unwrap();
         std::fs::write(storage.path().join("not-a-session.txt"), "").unwrap();
-        let shared = Shared::new(storage.path(), Duration::from_secs(2));
+        let shared = Shared::new(storage.path(), Duration::from_secs(2), HubLimits::default());
         let list = shared.sessions().unwrap();
         let states: Vec<(&str, SessionState, Option<u64>)> = list
             .iter()
@@ -366,7 +396,11 @@ mod tests {
             "{:?}",
             list[0].error
         );
-        let gone = Shared::new(&storage.path().join("missing"), Duration::from_secs(2));
+        let gone = Shared::new(
+            &storage.path().join("missing"),
+            Duration::from_secs(2),
+            HubLimits::default(),
+        );
         let e = gone.sessions().unwrap_err();
         assert!(
             e.contains("cannot list the sessions") && e.contains("missing"),

@@ -488,6 +488,7 @@ impl Supervisor {
                                 // The journal has the session's own lines;
                                 // `kinectd status` shows the stage.
                                 progress: crate::progress::ProgressMode::Quiet,
+                                status: &shared.live,
                             },
                         );
                         let _ = events.send(Event::Adjusted {

@@ -17,6 +17,7 @@
 pub mod frame_log;
 pub mod frame_report;
 mod intake;
+pub mod live;
 mod register;
 pub mod totals;
 pub mod weighting;
@@ -32,11 +33,12 @@ use tracing::{error, warn};
 use self::frame_log::{FrameLog, LoggedFrames};
 use self::frame_report::FrameReport;
 use self::intake::{Counters, Outlets, RecorderEnd};
+use self::live::{LiveEvents, TrackingThresholds};
 use self::totals::{BadFrame, Drops, Totals};
 use self::weighting::{WeightingTable, WeightingTableBuilder};
 use crate::adjust::loop_closure::LoopClosureConfig;
 use crate::adjust::map::MapConfig;
-use crate::adjust::odometry::{OdometryError, OdometryLog, SessionOdometry};
+use crate::adjust::odometry::{OdometryError, OdometryLog, Pushed, SessionOdometry};
 use crate::calibration::Calibration;
 use crate::frame::SharedFrame;
 use crate::panicked::Panicked;
@@ -114,6 +116,18 @@ pub struct PipelineConfig {
     pub catch_up: bool,
     /// Seconds between status lines when stderr is not a terminal.
     pub status_interval_s: f64,
+    /// The live view's tracking state: a registered frame with fewer RANSAC
+    /// inliers than this, or an ICP RMSE above `weak_icp_rmse_mm`, or
+    /// registered by ICP alone, is `weak` (amber); a failed one `lost`
+    /// (red). On the development recordings a frame that tracks well has
+    /// 100–200 inliers and 3–6 mm.
+    pub weak_inliers: usize,
+    pub weak_icp_rmse_mm: f64,
+    /// The live view's keyframe points: every n-th depth pixel in both
+    /// directions (8: 80 × 60 at most per keyframe).
+    pub view_points_stride_px: usize,
+    /// Seconds between the live view's small colour and depth pictures.
+    pub view_image_interval_s: f64,
 }
 
 impl Default for PipelineConfig {
@@ -125,6 +139,10 @@ impl Default for PipelineConfig {
             overflow: None,
             catch_up: true,
             status_interval_s: 2.0,
+            weak_inliers: 30,
+            weak_icp_rmse_mm: 15.0,
+            view_points_stride_px: 8,
+            view_image_interval_s: 0.5,
         }
     }
 }
@@ -146,7 +164,33 @@ impl PipelineConfig {
                 self.status_interval_s
             ));
         }
+        if !(self.weak_icp_rmse_mm.is_finite() && self.weak_icp_rmse_mm > 0.0) {
+            return Err(format!(
+                "pipeline.weak_icp_rmse_mm = {} must be positive",
+                self.weak_icp_rmse_mm
+            ));
+        }
+        if !(1..=64).contains(&self.view_points_stride_px) {
+            return Err(format!(
+                "pipeline.view_points_stride_px = {} must be 1..=64",
+                self.view_points_stride_px
+            ));
+        }
+        if !(self.view_image_interval_s.is_finite() && self.view_image_interval_s >= 0.05) {
+            return Err(format!(
+                "pipeline.view_image_interval_s = {} must be at least 0.05",
+                self.view_image_interval_s
+            ));
+        }
         Ok(())
+    }
+
+    /// The live view's tracking thresholds.
+    pub fn tracking(&self) -> TrackingThresholds {
+        TrackingThresholds {
+            weak_inliers: self.weak_inliers,
+            weak_icp_rmse_mm: self.weak_icp_rmse_mm,
+        }
     }
 }
 
@@ -270,7 +314,15 @@ pub fn run(input: PipelineInput<'_>) -> Result<PipelineOutcome, PipelineError> {
     status.begin(info.frames, info.live);
     let written = match (log, frame_log) {
         (Some(log), Some(frame_log)) => Some(write_registrations(
-            pose_rx, log, frame_log, &counters, started, status,
+            pose_rx,
+            log,
+            frame_log,
+            &counters,
+            started,
+            status,
+            status
+                .watching()
+                .then(|| LiveEvents::new(config, calibration, map)),
         )),
         _ => {
             show_recording(&source, &counters, started, status);
@@ -337,16 +389,21 @@ fn write_registrations(
     counters: &Counters,
     started: Instant,
     status: &dyn StatusSink,
+    mut live: Option<LiveEvents>,
 ) -> Written {
     let mut weighting = WeightingTableBuilder::default();
     let (mut frames, mut registered, mut depth_only, mut registration_ms) = (0, 0, 0, 0.0);
     let mut write_error: Option<PipelineError> = None;
     let mut failed_in_a_row = 0;
     for (frame, mut r) in poses {
+        let mut pushed = Pushed::default();
         if write_error.is_none() {
-            if let Err(e) = log.push(&frame, &mut r) {
-                error!("{e}");
-                write_error = Some(e.into());
+            match log.push(&frame, &mut r) {
+                Ok(p) => pushed = p,
+                Err(e) => {
+                    error!("{e}");
+                    write_error = Some(e.into());
+                }
             }
         }
         if let Some(f) = &r.failure {
@@ -361,14 +418,18 @@ fn write_registrations(
         registered += usize::from(r.method != Method::Failed);
         depth_only += usize::from(r.depth_only);
         registration_ms += r.timings.total_ms;
-        status.update(&Status {
+        let now = Status {
             frames_in: Counters::get(&counters.frames_in),
             registered: frames,
             elapsed: started.elapsed(),
             drops: Counters::get(&counters.registration_drops)
                 + Counters::get(&counters.record_drops),
             failed_in_a_row,
-        });
+        };
+        if let Some(live) = live.as_mut() {
+            live.send(&frame, &r, &pushed, &now, status);
+        }
+        status.update(&now);
     }
     let substituted_information = log.substituted_information();
     Written {

@@ -21,6 +21,7 @@ use crate::adjust::{self, PostSession, PostSessionInput};
 use crate::calibration::Calibration;
 use crate::config::Config;
 use crate::error::AppError;
+use crate::events::{AdjustedEvent, AdjustedPose, Begin, EndEvent, Event, Placed};
 use crate::panicked::Panicked;
 use crate::pipeline::totals::{Phases, Totals};
 use crate::pipeline::Ending;
@@ -101,6 +102,14 @@ impl Recorded {
 pub fn record(session: Session<'_>) -> Result<Recorded, AppError> {
     let input = input_json(session.out, session.source.info())?;
     let config = session.config;
+    if session.status.watching() {
+        let info = session.source.info();
+        session.status.event(&Event::Begin(Begin {
+            session: session_name(session.out),
+            live: info.live,
+            frames: info.frames,
+        }));
+    }
     let outcome = pipeline::run(pipeline::PipelineInput {
         source: session.source,
         calibration: session.calibration,
@@ -141,10 +150,64 @@ pub struct Finish<'a> {
     pub acquisition: Option<serde_json::Value>,
     /// How the post-session stage shows its progress.
     pub progress: ProgressMode,
+    /// Where the live view's `adjusted` and `end` go.
+    pub status: &'a dyn StatusSink,
 }
 
-/// The post-session stage (when the session registered) and `report.json`.
+/// The post-session stage (when the session registered) and `report.json`;
+/// the live view is told the adjusted poses and the end, or the failure.
 pub fn finish(recorded: Recorded, with: &Finish<'_>) -> Result<RunSummary, AppError> {
+    let frames = recorded.outcome.totals.frames;
+    let finished = finish_session(recorded, with);
+    if with.status.watching() {
+        let (ending, error) = match &finished {
+            Ok(s) => (s.ending.kind().to_owned(), None),
+            Err(e) => ("failed".to_owned(), Some(e.to_string())),
+        };
+        with.status.event(&Event::End(EndEvent {
+            session: session_name(with.out),
+            frames,
+            ending,
+            error,
+        }));
+    }
+    finished
+}
+
+/// The name the live view gives a session: its directory's.
+fn session_name(out: &OutputDir) -> String {
+    out.root
+        .file_name()
+        .unwrap_or(out.root.as_os_str())
+        .to_string_lossy()
+        .into_owned()
+}
+
+/// The live view's `adjusted`: every frame's pose, and the loop edges kept.
+fn adjusted_event(out: &OutputDir, post: &PostSession) -> Event {
+    let loops = post
+        .loop_candidates
+        .iter()
+        .chain(&post.closures)
+        .filter(|c| c.kept == Some(true))
+        .map(|c| [c.from, c.to])
+        .collect();
+    Event::Adjusted(AdjustedEvent {
+        session: session_name(out),
+        poses: post
+            .trajectory
+            .iter()
+            .map(|(index, time, pose)| AdjustedPose {
+                index: *index,
+                time: *time,
+                pose: Placed::of(pose),
+            })
+            .collect(),
+        loops,
+    })
+}
+
+fn finish_session(recorded: Recorded, with: &Finish<'_>) -> Result<RunSummary, AppError> {
     let Recorded {
         mut outcome,
         input,
@@ -170,6 +233,9 @@ pub fn finish(recorded: Recorded, with: &Finish<'_>) -> Result<RunSummary, AppEr
         }
         _ => None,
     };
+    if let Some(post) = post.as_ref().filter(|_| with.status.watching()) {
+        with.status.event(&adjusted_event(with.out, post));
+    }
     let mut totals = outcome.totals.clone();
     totals.phases_s = Phases::new(totals.wall_s, post.as_ref().map(|p| &p.timings_ms));
     let ending = outcome.ending.clone();
@@ -214,7 +280,12 @@ pub fn run(
     reopen: &dyn Fn() -> Result<Box<dyn FrameReader>, SourceError>,
     acquisition: &dyn Fn() -> Option<serde_json::Value>,
 ) -> Result<RunSummary, AppError> {
-    let (calibration, config, out) = (session.calibration, session.config, session.out);
+    let (calibration, config, out, status) = (
+        session.calibration,
+        session.config,
+        session.out,
+        session.status,
+    );
     let recorded = record(session)?;
     finish(
         recorded,
@@ -227,6 +298,7 @@ pub fn run(
             progress: ProgressMode::Terminal {
                 interval_s: config.pipeline.status_interval_s,
             },
+            status,
         },
     )
 }

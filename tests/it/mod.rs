@@ -1,5 +1,6 @@
 pub mod adjust;
 pub mod architecture;
+pub mod browser;
 pub mod calibrate;
 pub mod cli_errors;
 pub mod crash;
@@ -11,6 +12,7 @@ pub mod parsers;
 pub mod real_data;
 pub mod report;
 pub mod service;
+pub mod view;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

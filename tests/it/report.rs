@@ -331,78 +331,6 @@ fn kinectd_report_names_what_is_missing_or_broken() {
     );
 }
 
-/// A minimal HTTP/1.1 client for chromedriver's W3C WebDriver API: one
-/// request per connection, JSON in and out.
-fn webdriver(
-    port: u16,
-    method: &str,
-    path: &str,
-    body: Option<serde_json::Value>,
-) -> serde_json::Value {
-    use std::io::{BufRead, Read, Write};
-    let body = body.map(|b| b.to_string()).unwrap_or_default();
-    let mut s = std::net::TcpStream::connect(("127.0.0.1", port)).expect("chromedriver listens");
-    write!(
-        s,
-        "{method} {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
-        body.len()
-    )
-    .unwrap();
-    // Headers, then the body by its Content-Length (chromedriver may keep
-    // the connection open) or its chunks.
-    let mut reader = std::io::BufReader::new(s);
-    let mut head = String::new();
-    loop {
-        let mut line = String::new();
-        if reader.read_line(&mut line).unwrap() == 0 || line == "\r\n" {
-            break;
-        }
-        head.push_str(&line);
-    }
-    let lower = head.to_ascii_lowercase();
-    let mut body = Vec::new();
-    if let Some(len) = lower
-        .lines()
-        .find_map(|l| l.strip_prefix("content-length:"))
-        .and_then(|v| v.trim().parse::<usize>().ok())
-    {
-        body.resize(len, 0);
-        reader.read_exact(&mut body).unwrap();
-    } else if lower.contains("transfer-encoding: chunked") {
-        loop {
-            let mut size = String::new();
-            reader.read_line(&mut size).unwrap();
-            let n = usize::from_str_radix(size.trim(), 16).unwrap_or(0);
-            let mut chunk = vec![0; n + 2];
-            reader.read_exact(&mut chunk).unwrap();
-            if n == 0 {
-                break;
-            }
-            body.extend_from_slice(&chunk[..n]);
-        }
-    } else {
-        reader.read_to_end(&mut body).unwrap();
-    }
-    let payload = String::from_utf8_lossy(&body).into_owned();
-    let v: serde_json::Value = serde_json::from_str(&payload)
-        .unwrap_or_else(|e| panic!("{method} {path}: not JSON ({e}): {head}\n{payload}"));
-    assert!(
-        head.starts_with("HTTP/1.1 200"),
-        "{method} {path}: {head}\n{v}"
-    );
-    v["value"].clone()
-}
-
-/// chromedriver, stopped when dropped.
-struct Driver(std::process::Child);
-
-impl Drop for Driver {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
 /// The report opened from disk in headless Chromium through chromedriver
 /// (Debian's chromium and chromium-driver, which .ci/run installs): no
 /// console message of level SEVERE, every figure laid out, both map
@@ -410,78 +338,18 @@ impl Drop for Driver {
 /// `$CARGO_TARGET_TMPDIR/report-screenshot.png`.
 #[test]
 fn report_opens_in_headless_chromium_without_console_errors() {
-    use std::io::BufRead;
-    let (chromium, chromedriver) = ("/usr/bin/chromium", "/usr/bin/chromedriver");
-    assert!(
-        Path::new(chromium).is_file() && Path::new(chromedriver).is_file(),
-        "this test needs Debian's chromium and chromium-driver: apt-get install chromium chromium-driver (as .ci/run does)"
-    );
     let page = session().join("report.html");
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
-    let mut child = std::process::Command::new(chromedriver)
-        .arg(format!("--port={port}"))
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .expect("chromedriver starts");
-    let out = child.stdout.take().unwrap();
-    let _driver = Driver(child);
-    // chromedriver says when it listens.
-    let mut lines = std::io::BufReader::new(out).lines();
-    assert!(
-        lines.any(|l| l.is_ok_and(|l| l.contains("started successfully"))),
-        "chromedriver did not start"
-    );
-    let profile = tempfile::tempdir().unwrap();
-    // The flags a closed network needs (background fetches off) and a
-    // container needs (no sandbox as root, no /dev/shm limits).
-    let args = [
-        "--headless=new",
-        "--no-sandbox",
-        "--disable-gpu",
-        "--disable-dev-shm-usage",
-        "--disable-quic",
-        "--no-first-run",
-        "--disable-background-networking",
-        "--disable-component-update",
-        "--disable-sync",
-        "--window-size=1100,1000",
-        &format!("--user-data-dir={}", profile.path().display()),
-    ];
-    let session = webdriver(
-        port,
-        "POST",
-        "/session",
-        Some(serde_json::json!({"capabilities": {"alwaysMatch": {
-            "browserName": "chrome",
-            "goog:chromeOptions": {"binary": chromium, "args": args},
-            "goog:loggingPrefs": {"browser": "ALL"}
-        }}})),
-    );
-    let id = session["sessionId"].as_str().unwrap().to_owned();
-    let at = |p: &str| format!("/session/{id}{p}");
+    let browser = super::browser::Browser::start(1100, 1000);
     let url = format!("file://{}", page.canonicalize().unwrap().display());
-    webdriver(
-        port,
-        "POST",
-        &at("/url"),
-        Some(serde_json::json!({ "url": url })),
-    );
-    let layout = webdriver(
-        port,
-        "POST",
-        &at("/execute/sync"),
-        Some(serde_json::json!({"script": "
+    browser.open(&url);
+    let layout = browser.eval(
+        "
             const figs = [...document.querySelectorAll('svg.figure')];
             return {
                 figures: figs.map(f => [f.id, f.getBoundingClientRect().width, f.getBoundingClientRect().height]),
                 resources: performance.getEntriesByType('resource').map(e => e.name),
                 height: document.documentElement.scrollHeight,
-            };", "args": []})),
+            };",
     );
     let figs = layout["figures"].as_array().unwrap();
     assert_eq!(figs.len(), ALL_FIGURES.len(), "{layout}");
@@ -496,18 +364,14 @@ fn report_opens_in_headless_chromium_without_console_errors() {
         serde_json::json!([]),
         "nothing fetched"
     );
-    let decoded = webdriver(
-        port,
-        "POST",
-        &at("/execute/async"),
-        Some(serde_json::json!({"script": "
+    let decoded = browser.eval_async(
+        "
             const done = arguments[arguments.length - 1];
             Promise.all([...document.querySelectorAll('svg image')].map(i => {
                 const im = new Image();
                 im.src = i.getAttribute('href');
                 return im.decode().then(() => [im.naturalWidth, im.naturalHeight]);
             })).then(r => done({ok: r})).catch(e => done({error: String(e)}));",
-            "args": []})),
     );
     let pictures = decoded["ok"]
         .as_array()
@@ -516,16 +380,8 @@ fn report_opens_in_headless_chromium_without_console_errors() {
     assert!(pictures.iter().all(|p| p[0].as_u64().unwrap() > 100));
     // The whole page in one screenshot.
     let height = layout["height"].as_u64().unwrap().min(12_000);
-    webdriver(
-        port,
-        "POST",
-        &at("/window/rect"),
-        Some(serde_json::json!({"width": 1100, "height": height})),
-    );
-    let shot = webdriver(port, "GET", &at("/screenshot"), None);
-    let png = base64::engine::general_purpose::STANDARD
-        .decode(shot.as_str().unwrap())
-        .unwrap();
+    browser.resize(1100, height);
+    let png = browser.screenshot();
     let path = Path::new(env!("CARGO_TARGET_TMPDIR")).join("report-screenshot.png");
     std::fs::write(&path, &png).unwrap();
     let img = kinectd::frame::image::decode_png_rgb(&png).unwrap();
@@ -535,19 +391,7 @@ fn report_opens_in_headless_chromium_without_console_errors() {
         "the screenshot ({}) is nearly blank",
         path.display()
     );
-    let log = webdriver(
-        port,
-        "POST",
-        &at("/se/log"),
-        Some(serde_json::json!({"type": "browser"})),
-    );
-    let severe: Vec<&serde_json::Value> = log
-        .as_array()
-        .unwrap()
-        .iter()
-        .filter(|e| e["level"] == "SEVERE")
-        .collect();
+    let severe = browser.severe_console_entries();
     assert!(severe.is_empty(), "console errors: {severe:?}");
-    webdriver(port, "DELETE", &at(""), None);
     println!("screenshot: {}", path.display());
 }

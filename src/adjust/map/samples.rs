@@ -3,6 +3,7 @@
 //! ([`SessionSamples`]), so that the map after it need not read them again.
 
 use super::*;
+use crate::geometry::camera::PixelRays;
 
 /// What the map takes from one frame: every `stride_px`-th depth pixel in
 /// both directions, its depth in metres within `[min_depth_m, max_depth_m]`
@@ -67,6 +68,35 @@ impl FrameSamples {
         }
     }
 
+    /// The grid's pixels with depth as points in the depth camera's frame
+    /// (metres) with their colours, every `every`-th sample in both
+    /// directions: the samples at `every` times the stride, with no pass
+    /// over the image. `rays` are the depth camera's, for this image size.
+    pub fn camera_points(&self, every: usize, rays: &PixelRays) -> Vec<([f32; 3], [u8; 3])> {
+        let every = every.max(1);
+        let columns = self.width.div_ceil(self.stride);
+        let rows = self.height.div_ceil(self.stride);
+        let mut points = Vec::new();
+        for r in (0..rows).step_by(every) {
+            for c in (0..columns).step_by(every) {
+                let k = r * columns + c;
+                let z = self.z[k];
+                if z <= 0.0 {
+                    continue;
+                }
+                let i = r * self.stride * self.width + c * self.stride;
+                let p = rays.point(i, z);
+                points.push(([p.x, p.y, p.z], self.color[k]));
+            }
+        }
+        points
+    }
+
+    /// The pixel grid's stride.
+    pub fn stride(&self) -> usize {
+        self.stride
+    }
+
     pub fn heap_bytes(&self) -> usize {
         Self::bytes_for(self.width, self.height, self.stride)
     }
@@ -103,20 +133,26 @@ impl SessionSamples {
         }
     }
 
-    /// A frame registered at `world_from_camera` (odometry): kept when it is
-    /// one of the map's frames and the budget allows.
-    pub fn offer(&mut self, frame: &Frame, world_from_camera: &Pose) {
+    /// A frame registered at `world_from_camera` (odometry): kept, and
+    /// given back, when it is one of the map's frames and the budget allows.
+    pub fn offer(&mut self, frame: &Frame, world_from_camera: &Pose) -> Option<Arc<FrameSamples>> {
         if !self.selector.offer(world_from_camera) {
-            return;
+            return None;
         }
         let (w, h) = (frame.depth.width, frame.depth.height);
         if !self
             .budget
             .spend(FrameSamples::bytes_for(w, h, self.config.stride_px.max(1)))
         {
-            return;
+            return None;
         }
-        let s = FrameSamples::of(frame, &self.calibration, &self.config, &mut self.projector);
-        self.samples.insert(frame.index, Arc::new(s));
+        let s = Arc::new(FrameSamples::of(
+            frame,
+            &self.calibration,
+            &self.config,
+            &mut self.projector,
+        ));
+        self.samples.insert(frame.index, Arc::clone(&s));
+        Some(s)
     }
 }
