@@ -637,3 +637,91 @@ fn the_sessions_an_earlier_run_left_unfinished_are_finished_at_the_next_start() 
         "{whole_manifest}"
     );
 }
+
+/// `kinectd view` serves the service's sessions, read through the control
+/// socket's `watch`: the service's status with its device, a session's
+/// frames from its start, its adjusted poses and its end; the service
+/// itself still holds only Unix sockets; and when the service goes away
+/// and comes back, the view says so and follows it again.
+#[test]
+fn kinectd_view_follows_the_service_s_sessions_through_watch_and_across_a_restart() {
+    use super::view::{EventStream, Serving};
+    let service = Service::start(false);
+    service.wait_for_state("idle", Duration::from_secs(30));
+    let mut view = Command::new(env!("CARGO_BIN_EXE_kinectd"));
+    view.arg("view")
+        .arg("--socket")
+        .arg(&service.socket)
+        .args(["--listen", "127.0.0.1:0"]);
+    let serving = Serving::start(view);
+    let mut events = EventStream::open(serving.port, "");
+    let mut until = |what: &str, done: &mut dyn FnMut(&super::view::Sse) -> bool| {
+        let t = Instant::now();
+        loop {
+            let e = events
+                .next_event()
+                .unwrap_or_else(|| panic!("the stream ended before {what}"));
+            if done(&e) {
+                return e;
+            }
+            assert!(t.elapsed() < Duration::from_secs(120), "no {what}");
+        }
+    };
+    let idle = until("the idle status", &mut |e| {
+        e.kind == "status" && e.data["state"] == "idle"
+    });
+    assert!(idle.data["disk_free_mb"].is_u64(), "{:?}", idle.data);
+    let started = service.request("{\"cmd\":\"start\",\"label\":\"watched\"}");
+    assert_eq!(started["ok"], true, "{started}");
+    let begin = until("the session's begin", &mut |e| e.kind == "begin");
+    assert!(
+        begin.data["session"]
+            .as_str()
+            .unwrap()
+            .ends_with("-watched"),
+        "{:?}",
+        begin.data
+    );
+    assert_eq!(begin.data["live"], true);
+    let recording = until("the recording status", &mut |e| {
+        e.kind == "status" && e.data["state"] == "recording"
+    });
+    assert!(recording.data["device"].is_string(), "{:?}", recording.data);
+    assert!(recording.data["session"]
+        .as_str()
+        .is_some_and(|s| s.ends_with("-watched")));
+    let mut frames = Vec::new();
+    until("20 frames", &mut |e| {
+        if e.kind == "frame" {
+            frames.push(e.data["index"].as_u64().unwrap());
+        }
+        frames.len() >= 20
+    });
+    assert!(frames.windows(2).all(|w| w[0] < w[1]), "{frames:?}");
+    unix_sockets_only(service.child.id());
+    let stopped = service.request("{\"cmd\":\"stop\"}");
+    assert_eq!(stopped["ok"], true, "{stopped}");
+    let mut adjusted = false;
+    let end = until("the end", &mut |e| {
+        adjusted |= e.kind == "adjusted";
+        e.kind == "end"
+    });
+    assert!(adjusted, "the adjusted poses before the end");
+    assert_eq!(end.data["error"], Value::Null, "{:?}", end.data);
+    // The service goes away: the view says so; it comes back: followed again.
+    let dir = service.kill_keeping_dir();
+    until("unreachable", &mut |e| {
+        e.kind == "status" && e.data["state"] == "unreachable"
+    });
+    let service = Service::start_in(dir, false);
+    until("the idle status again", &mut |e| {
+        e.kind == "status" && e.data["state"] == "idle"
+    });
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(serving.child.id() as i32),
+        nix::sys::signal::Signal::SIGINT,
+    )
+    .unwrap();
+    assert_eq!(serving.wait(Duration::from_secs(30)), 0);
+    drop(service);
+}

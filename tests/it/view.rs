@@ -129,10 +129,19 @@ impl Serving {
                 return status.code().unwrap_or(-1);
             }
             if start.elapsed() > limit {
-                let _ = self.child.kill();
                 panic!("the command did not end within {limit:?}");
             }
             std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+}
+
+impl Drop for Serving {
+    /// A test that failed leaves no server behind.
+    fn drop(&mut self) {
+        if matches!(self.child.try_wait(), Ok(None)) {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
         }
     }
 }
