@@ -55,7 +55,8 @@
 
   // ---- WebGL ----
   const canvas = $('map');
-  const gl = canvas.getContext('webgl', { antialias: true, preserveDrawingBuffer: true });
+  // No multisampling: with software GL it costs more than the rest of the page.
+  const gl = canvas.getContext('webgl', { antialias: false });
   const view = {
     frames: 0, keyframes: 0, points: 0, draws: 0, state: 'waiting', adjusted: false, ended: false,
     webgl: !!gl, session: null, events: 0,
@@ -215,19 +216,36 @@
       orbit.yaw -= dx * 0.005;
       orbit.pitch = Math.max(-1.5, Math.min(1.5, orbit.pitch + dy * 0.005));
     }
-    dirty = true;
+    invalidate(true);
   });
   canvas.addEventListener('wheel', (e) => {
     e.preventDefault();
     orbit.distance = Math.max(0.2, Math.min(200, orbit.distance * Math.exp(e.deltaY * 0.001)));
-    follow = false; dirty = true;
+    follow = false; invalidate(true);
   }, { passive: false });
-  canvas.addEventListener('dblclick', () => { follow = true; dirty = true; });
+  canvas.addEventListener('dblclick', () => { follow = true; invalidate(true); });
 
-  function draw() {
-    requestAnimationFrame(draw);
+  // Drawing on demand: at most every REDRAW_MS for what the events change
+  // (a session's frames come 30 times a second; the eye needs far fewer,
+  // and a browser on the capture laptop shares its cores with
+  // registration), at once while the view is dragged.
+  const REDRAW_MS = 200;
+  let lastDraw = 0, pending = null;
+  function invalidate(now) {
+    dirty = true;
+    if (pending) return;
+    const wait = now ? 0 : Math.max(0, REDRAW_MS - (performance.now() - lastDraw));
+    pending = setTimeout(() => requestAnimationFrame(() => { pending = null; render(); }), wait);
+  }
+  function render() {
+    lastDraw = performance.now();
+    if (numbersDirty) showNumbers();
+    if (pathDirty) { pathDirty = false; rebuildPath(); }
     if (!gl || !dirty) return;
     dirty = false;
+    draw();
+  }
+  function draw() {
     const dpr = window.devicePixelRatio || 1;
     const w = Math.max(1, Math.floor(canvas.clientWidth * dpr)), h = Math.max(1, Math.floor(canvas.clientHeight * dpr));
     if (canvas.width !== w || canvas.height !== h) { canvas.width = w; canvas.height = h; }
@@ -255,7 +273,7 @@
     if (adjusted && adjusted.poses.has(index)) return adjusted.poses.get(index);
     return live.matrix || (live.matrix = M.pose(live.t, live.q));
   }
-  requestAnimationFrame(draw);
+  window.addEventListener('resize', () => invalidate(true));
 
   // ---- sparklines and numbers ----
   const spark = { inliers: [], rmse: [] };
@@ -298,31 +316,29 @@
       view.session = d.session;
       $('session').textContent = d.session + (d.live ? ' (live)' : ' (recording)');
       banner('waiting', 'starting');
-      rebuildPath();
+      pathDirty = true;
+      numbersDirty = true;
+      invalidate(true);
     },
     frame(d) {
       latest = d;
       path.push({ index: d.index, time: d.time, state: d.state, t: d.t, q: d.q });
       view.frames = path.length;
+      view.state = d.state;
       frustumBuf = null;
-      if (!view.ended && !view.adjusted) banner(d.state, stateText[d.state] || d.state);
-      $('frames').textContent = view.frames;
-      $('fps').textContent = d.fps.toFixed(1);
-      $('drops').textContent = d.drops;
-      $('elapsed').textContent = clock(d.elapsed_s);
-      $('method').textContent = d.method;
       pushSpark(spark.inliers, d.elapsed_s, d.inliers);
       pushSpark(spark.rmse, d.elapsed_s, d.icp_rmse_mm);
-      schedulePath();
+      pathDirty = true;
+      numbersDirty = true;
+      invalidate();
     },
     points(d) {
       keyframes.set(d.index, { t: d.t, q: d.q, xyz: d.xyz_mm, rgb: d.rgb });
       keyframeBuffer(keyframes.get(d.index));
       view.keyframes = keyframes.size;
       thinToBudget();
-      $('keyframes').textContent = view.keyframes;
-      $('points').textContent = view.points.toLocaleString('en');
-      dirty = true;
+      numbersDirty = true;
+      invalidate();
     },
     image(d) {
       $(d.kind === 'colour' ? 'colour' : 'depth').src = 'data:image/png;base64,' + d.png;
@@ -336,9 +352,10 @@
     path(d) {
       path = d.frames;
       view.frames = path.length;
-      $('frames').textContent = view.frames;
       if (path.length && !latest) latest = path[path.length - 1];
-      rebuildPath();
+      pathDirty = true;
+      numbersDirty = true;
+      invalidate();
     },
     adjusted(d) {
       const poses = new Map();
@@ -346,7 +363,8 @@
       adjusted = { poses, path: d.poses, loops: d.loops };
       view.adjusted = true;
       banner('adjusted', 'ADJUSTED: ' + d.loops.length + ' loop edge' + (d.loops.length === 1 ? '' : 's'));
-      rebuildPath();
+      pathDirty = true;
+      invalidate(true);
     },
     end(d) {
       view.ended = true;
@@ -357,14 +375,26 @@
         banner('ended', 'ENDED (' + d.ending + ')');
       }
       $('state').textContent += ' · ' + d.frames + ' frames';
-      dirty = true;
+      numbersDirty = true;
+      invalidate(true);
     },
   };
-  // The path is rebuilt at most ten times a second.
-  let pathTimer = null;
-  function schedulePath() {
-    if (pathTimer) return;
-    pathTimer = setTimeout(() => { pathTimer = null; rebuildPath(); sparkline('inliers', spark.inliers, '#3fbf5f'); sparkline('rmse', spark.rmse, '#f0b429'); }, 100);
+  // The numbers, the banner, the sparklines and the path, redrawn with the map.
+  let numbersDirty = false, pathDirty = false;
+  function showNumbers() {
+    numbersDirty = false;
+    if (latest && latest.fps !== undefined) {
+      if (!view.ended && !view.adjusted) banner(latest.state, stateText[latest.state] || latest.state);
+      $('fps').textContent = latest.fps.toFixed(1);
+      $('drops').textContent = latest.drops;
+      $('elapsed').textContent = clock(latest.elapsed_s);
+      $('method').textContent = latest.method;
+    }
+    $('frames').textContent = view.frames;
+    $('keyframes').textContent = view.keyframes;
+    $('points').textContent = view.points.toLocaleString('en');
+    sparkline('inliers', spark.inliers, '#3fbf5f');
+    sparkline('rmse', spark.rmse, '#f0b429');
   }
 
   function connect() {
@@ -386,9 +416,12 @@
   }
   connect();
 
-  // For checks: pixels that are not the background colour.
+  // For checks: pixels that are not the background colour, drawn afresh
+  // (the drawing buffer is not kept between frames).
   view.drawnPixels = function () {
     if (!gl) return 0;
+    if (pathDirty) { pathDirty = false; rebuildPath(); }
+    draw();
     const w = canvas.width, h = canvas.height, px = new Uint8Array(w * h * 4);
     gl.readPixels(0, 0, w, h, gl.RGBA, gl.UNSIGNED_BYTE, px);
     let n = 0;
