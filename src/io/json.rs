@@ -82,6 +82,44 @@ where
     <Option<T> as serde::Deserialize>::deserialize(deserializer)
 }
 
+/// For an `f64` field that may rightly be infinite (`#[serde(with =
+/// "crate::io::json::unbounded")]`), such as the condition number of a
+/// singular matrix: a finite value is written as a number, +∞ as the
+/// string `"inf"` (−∞ `"-inf"`, NaN `"nan"`), and both read back. The
+/// field's documentation says it may be a string.
+pub mod unbounded {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+        match *v {
+            v if v.is_finite() => s.serialize_f64(v),
+            v if v.is_nan() => s.serialize_str("nan"),
+            v if v > 0.0 => s.serialize_str("inf"),
+            _ => s.serialize_str("-inf"),
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Number {
+            Finite(f64),
+            Named(String),
+        }
+        match Number::deserialize(d)? {
+            Number::Finite(v) => Ok(v),
+            Number::Named(name) => match name.as_str() {
+                "inf" => Ok(f64::INFINITY),
+                "-inf" => Ok(f64::NEG_INFINITY),
+                "nan" => Ok(f64::NAN),
+                other => Err(serde::de::Error::custom(format!(
+                    "{other:?} is neither a number nor \"inf\", \"-inf\" or \"nan\""
+                ))),
+            },
+        }
+    }
+}
+
 /// Ok when every number in `value` is finite.
 pub fn check<T: Serialize + ?Sized>(value: &T) -> Result<(), NotFinite> {
     value.serialize(&mut Walker { path: Vec::new() })

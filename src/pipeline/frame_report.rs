@@ -114,3 +114,38 @@ impl FrameReport {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::registration::coarse::CoarseFailure;
+
+    /// A frame whose coarse step was degenerate (a singular normal matrix,
+    /// condition ∞), in both places a report line carries it: its line
+    /// passes the check that guards report.json and reads back the same.
+    #[test]
+    fn a_line_with_an_infinite_condition_number_is_written_and_read_back() {
+        let degenerate = CoarseFailure::Degenerate {
+            condition: f64::INFINITY,
+        };
+        let mut line = FrameReport::example(7, Method::Failed);
+        line.failure = Some(FailureReport {
+            message: "coarse required".into(),
+            detail: RegistrationFailure::CoarseRequired {
+                correspondences: 3,
+                needed: 3,
+                failure: Some(degenerate.clone()),
+            },
+        });
+        crate::io::json::check(&line).expect("nothing JSON cannot hold");
+        let text = serde_json::to_string(&line).unwrap();
+        assert!(text.contains(r#""condition":"inf""#), "{text}");
+        let back: FrameReport = serde_json::from_str(&text).unwrap();
+        match back.failure.map(|f| f.detail) {
+            Some(RegistrationFailure::CoarseRequired {
+                failure: Some(f), ..
+            }) => assert_eq!(f, degenerate),
+            other => panic!("{other:?}"),
+        }
+    }
+}

@@ -176,8 +176,15 @@ pub enum CoarseFailure {
     NoModel,
     #[error("{found} inlier matches with depth in both frames, at least {needed} needed")]
     TooFewCorrespondences { found: usize, needed: usize },
+    /// `condition`: the normal matrix's condition number, the string
+    /// `"inf"` in report.json when the matrix is singular (the
+    /// correspondences fix fewer than six parameters: too few, all on a
+    /// line, or all the same point).
     #[error("the correspondences do not fix the rigid body (condition {condition:.1e})")]
-    Degenerate { condition: f64 },
+    Degenerate {
+        #[serde(with = "crate::io::json::unbounded")]
+        condition: f64,
+    },
     #[error(
         "the keypoints fit the coarse pose to {rmse_m:.3} m RMS, beyond {limit_m} m: \
          RANSAC kept matches that do not agree in 3D"
@@ -446,5 +453,36 @@ fn robust_solve(
                 })
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A degenerate coarse step, as a frame's report line carries it: an
+    /// infinite condition number is written (as `"inf"`), passes the check
+    /// and reads back as infinite, where it used to stop report.json.
+    #[test]
+    fn an_infinite_condition_number_is_written_as_inf_and_read_back() {
+        for condition in [f64::INFINITY, 3.5e13] {
+            let failure = CoarseFailure::Degenerate { condition };
+            assert_eq!(crate::io::json::check(&failure), Ok(()));
+            let text = serde_json::to_string(&failure).unwrap();
+            let back: CoarseFailure = serde_json::from_str(&text).unwrap();
+            assert_eq!(back, failure, "{text}");
+        }
+        let text = serde_json::to_string(&CoarseFailure::Degenerate {
+            condition: f64::INFINITY,
+        })
+        .unwrap();
+        assert_eq!(text, r#"{"reason":"degenerate","condition":"inf"}"#);
+        let wrong =
+            serde_json::from_str::<CoarseFailure>(r#"{"reason":"degenerate","condition":"huge"}"#);
+        assert!(wrong.is_err());
+        assert!(matches!(
+            serde_json::from_str::<CoarseFailure>(r#"{"reason":"degenerate","condition":"nan"}"#),
+            Ok(CoarseFailure::Degenerate { condition }) if condition.is_nan()
+        ));
     }
 }

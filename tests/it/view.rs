@@ -561,3 +561,41 @@ fn the_page_draws_a_replay_and_a_fakenect_capture_in_headless_chromium() {
     // (benches/live_view_cpu.py), not asserted beside the other tests.
     assert_page_saw(&state, &captured);
 }
+
+/// A `--view` or `--listen` address that is not one is a usage error; one
+/// that is taken is unavailable; either way nothing is written.
+#[test]
+fn a_bad_or_taken_view_address_is_refused_before_anything_runs() {
+    let rec = super::synthetic_recording(5, 3);
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let o = super::kinectd(&[
+        "replay",
+        rec.path().to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--view",
+        "kitchen:80",
+    ]);
+    assert_eq!(o.status.code(), Some(64), "{}", super::stderr(&o));
+    assert!(
+        super::stderr(&o).contains("IP:PORT"),
+        "{}",
+        super::stderr(&o)
+    );
+    let o = super::kinectd(&["view", "--listen", "8077"]);
+    assert_eq!(o.status.code(), Some(64), "{}", super::stderr(&o));
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = taken.local_addr().unwrap().to_string();
+    let o = super::kinectd(&[
+        "replay",
+        rec.path().to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--view",
+        &addr,
+    ]);
+    assert_eq!(o.status.code(), Some(69), "{}", super::stderr(&o));
+    assert!(super::stderr(&o).contains(&addr), "{}", super::stderr(&o));
+    assert!(!out.exists(), "nothing written");
+}
