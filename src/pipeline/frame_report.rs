@@ -148,4 +148,48 @@ mod tests {
             other => panic!("{other:?}"),
         }
     }
+
+    /// Degenerate frames after a normal one, registered as the live stage
+    /// does: no texture (uniform grey), one plane (every pixel at the same
+    /// disparity, textured), no depth at all, and a black plane. Every
+    /// report line holds only what JSON can hold, and reads back.
+    #[test]
+    fn degenerate_frames_give_report_lines_json_can_hold() {
+        use crate::frame::RAW_DISPARITY_NO_DATA;
+        use crate::registration::{Registrar, RegistrationConfig};
+        use crate::source::synthetic::{SyntheticConfig, SyntheticSource};
+        let source = SyntheticSource::new(&SyntheticConfig {
+            frames: 9,
+            width: 320,
+            height: 240,
+            ..Default::default()
+        })
+        .unwrap();
+        let mut registrar =
+            Registrar::new(RegistrationConfig::default(), source.calibration().clone());
+        let mut methods = Vec::new();
+        for k in 0..9 {
+            let mut f = source.render(k);
+            let rgb = f.rgb.as_mut().unwrap();
+            match k {
+                1 | 2 => rgb.data.fill(128),
+                3 | 4 => f.depth.data.fill(700),
+                5 | 6 => f.depth.data.fill(RAW_DISPARITY_NO_DATA),
+                7 => {
+                    rgb.data.fill(0);
+                    f.depth.data.fill(700);
+                }
+                _ => {}
+            }
+            let r = registrar.process(&f);
+            methods.push(r.method);
+            let line = FrameReport::from_registration(&r);
+            crate::io::json::check(&line).unwrap_or_else(|e| panic!("frame {k}: {e}"));
+            let text = serde_json::to_string(&line).unwrap();
+            let back: FrameReport = serde_json::from_str(&text).unwrap();
+            assert_eq!(back.index, k);
+        }
+        // The frames with no depth cannot register.
+        assert_eq!(methods[5], Method::Failed, "{methods:?}");
+    }
 }
