@@ -33,6 +33,11 @@ pub struct Preparer {
     hurried: Option<Sift>,
 }
 
+/// The depths registration uses, metres.
+fn depth_range(config: &RegistrationConfig) -> (f32, f32) {
+    (config.min_depth_m as f32, config.max_depth_m as f32)
+}
+
 impl Preparer {
     pub fn new(config: RegistrationConfig, calibration: Calibration) -> Self {
         let sift = Sift::new(config.coarse.sift.clone());
@@ -59,10 +64,7 @@ impl Preparer {
             frame.depth.width,
             frame.depth.height,
         );
-        let range = (
-            self.config.min_depth_m as f32,
-            self.config.max_depth_m as f32,
-        );
+        let range = depth_range(&self.config);
         let cloud = projector.smoothed_cloud(
             &frame.depth,
             self.config.cloud_stride_px,
@@ -107,10 +109,7 @@ impl Preparer {
             frame.depth.width,
             frame.depth.height,
         );
-        let range = (
-            self.config.min_depth_m as f32,
-            self.config.max_depth_m as f32,
-        );
+        let range = depth_range(&self.config);
         let t = Instant::now();
         let grey = Plane::from_rgb(rgb.width, rgb.height, &rgb.data);
         let configured = &self.config.coarse.sift;

@@ -569,14 +569,17 @@ fn a_bad_or_taken_view_address_is_refused_before_anything_runs() {
     let rec = super::synthetic_recording(5, 3);
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("out");
-    let o = super::kinectd(&[
-        "replay",
-        rec.path().to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--view",
-        "kitchen:80",
-    ]);
+    let replay = |addr: &str| {
+        super::kinectd(&[
+            "replay",
+            rec.path().to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--view",
+            addr,
+        ])
+    };
+    let o = replay("kitchen:80");
     assert_eq!(o.status.code(), Some(64), "{}", super::stderr(&o));
     assert!(
         super::stderr(&o).contains("IP:PORT"),
@@ -587,14 +590,7 @@ fn a_bad_or_taken_view_address_is_refused_before_anything_runs() {
     assert_eq!(o.status.code(), Some(64), "{}", super::stderr(&o));
     let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
     let addr = taken.local_addr().unwrap().to_string();
-    let o = super::kinectd(&[
-        "replay",
-        rec.path().to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--view",
-        &addr,
-    ]);
+    let o = replay(&addr);
     assert_eq!(o.status.code(), Some(69), "{}", super::stderr(&o));
     assert!(super::stderr(&o).contains(&addr), "{}", super::stderr(&o));
     assert!(!out.exists(), "nothing written");
