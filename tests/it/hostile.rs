@@ -460,3 +460,37 @@ fn a_second_without_rgb_becomes_depth_only_frames_tracked_by_icp() {
         across.translation.vector.norm()
     );
 }
+
+/// The sensor covered (no depth, black colour) for five seconds while the
+/// camera moves, as on the kitchen recording of #29: the session still
+/// ends with exit 0, a report.json that reads back with every frame, and
+/// report.html.
+#[test]
+fn five_seconds_covered_while_moving_still_end_with_a_whole_report() {
+    let rec = super::synthetic_recording(200, 8);
+    super::cover(rec.path(), 30..=179);
+    let out = tempfile::tempdir().unwrap();
+    let o = super::kinectd(&[
+        "replay",
+        rec.path().to_str().unwrap(),
+        "--out",
+        out.path().to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", super::stderr(&o));
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.path().join("report.json")).unwrap())
+            .unwrap();
+    assert_eq!(report["totals"]["frames"], 200);
+    let frames = report["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), 200);
+    let failed = frames.iter().filter(|f| f["method"] == "failed").count();
+    assert!(
+        failed >= 150,
+        "the covered frames cannot register: {failed}"
+    );
+    let html = std::fs::read_to_string(out.path().join("report.html")).unwrap();
+    assert!(html.contains("</html>"));
+    // kinectd reads its own report back (as `kinectd report` does).
+    let again = super::kinectd(&["report", out.path().to_str().unwrap()]);
+    assert_eq!(again.status.code(), Some(0), "{}", super::stderr(&again));
+}

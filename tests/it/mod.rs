@@ -148,3 +148,41 @@ pub fn poses(path: &Path) -> usize {
         .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
         .count()
 }
+
+/// Covers the sensor for `frames`: depth with no data, a black colour image
+/// (the fakenect files rewritten in place, their headers kept).
+pub fn cover(rec: &Path, frames: std::ops::RangeInclusive<usize>) {
+    let index = std::fs::read_to_string(rec.join("INDEX.txt")).unwrap();
+    for kind in ["d-", "r-"] {
+        for name in index
+            .lines()
+            .filter(|l| l.starts_with(kind))
+            .skip(*frames.start())
+            .take(frames.clone().count())
+        {
+            let path = rec.join(name);
+            let bytes = std::fs::read(&path).unwrap();
+            // The header ends after its fourth whitespace-separated field.
+            let (mut fields, mut at) = (0, 0);
+            while fields < 4 {
+                while bytes[at].is_ascii_whitespace() {
+                    at += 1;
+                }
+                while !bytes[at].is_ascii_whitespace() {
+                    at += 1;
+                }
+                fields += 1;
+            }
+            at += 1;
+            let mut covered = bytes[..at].to_vec();
+            let body = bytes.len() - at;
+            if kind == "d-" {
+                // 2047: the Kinect's "no data", little-endian as fakenect writes it.
+                covered.extend(std::iter::repeat_n([0xff, 0x07], body / 2).flatten());
+            } else {
+                covered.extend(std::iter::repeat_n(0u8, body));
+            }
+            std::fs::write(&path, covered).unwrap();
+        }
+    }
+}

@@ -164,44 +164,6 @@ fn report(out: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap()
 }
 
-/// Covers the sensor for `frames`: depth with no data, a black colour image
-/// (the fakenect files rewritten in place, their headers kept).
-fn cover(rec: &Path, frames: std::ops::RangeInclusive<usize>) {
-    let index = std::fs::read_to_string(rec.join("INDEX.txt")).unwrap();
-    for kind in ["d-", "r-"] {
-        for name in index
-            .lines()
-            .filter(|l| l.starts_with(kind))
-            .skip(*frames.start())
-            .take(frames.clone().count())
-        {
-            let path = rec.join(name);
-            let bytes = std::fs::read(&path).unwrap();
-            // The header ends after its fourth whitespace-separated field.
-            let (mut fields, mut at) = (0, 0);
-            while fields < 4 {
-                while bytes[at].is_ascii_whitespace() {
-                    at += 1;
-                }
-                while !bytes[at].is_ascii_whitespace() {
-                    at += 1;
-                }
-                fields += 1;
-            }
-            at += 1;
-            let mut covered = bytes[..at].to_vec();
-            let body = bytes.len() - at;
-            if kind == "d-" {
-                // 2047: the Kinect's "no data", little-endian as fakenect writes it.
-                covered.extend(std::iter::repeat_n([0xff, 0x07], body / 2).flatten());
-            } else {
-                covered.extend(std::iter::repeat_n(0u8, body));
-            }
-            std::fs::write(&path, covered).unwrap();
-        }
-    }
-}
-
 fn valid_pose(data: &serde_json::Value) -> bool {
     let t: Vec<f64> = serde_json::from_value(data["t"].clone()).unwrap();
     let q: Vec<f64> = serde_json::from_value(data["q"].clone()).unwrap();
@@ -237,7 +199,7 @@ const COVERED: std::ops::RangeInclusive<usize> = 24..=33;
 #[test]
 fn a_replay_s_event_stream_has_every_frame_in_order_and_a_late_joiner_gets_the_snapshot() {
     let rec = super::synthetic_recording(60, 8);
-    cover(rec.path(), COVERED);
+    super::cover(rec.path(), COVERED);
     let out = tempfile::tempdir().unwrap();
     let serving = replay_with_view(rec.path(), &out.path().join("out"), "127.0.0.1:0", None);
     assert!(
