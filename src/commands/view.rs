@@ -91,7 +91,7 @@ impl InProcess {
         let server = ViewServer::start(parse_listen(listen)?, Arc::clone(&hub), &config.view)?;
         println!("live view: {}", server.url());
         let status = Arc::new(Mutex::new(StatusEvent {
-            session: out.file_name().map(|n| n.to_string_lossy().into_owned()),
+            session: Some(crate::recording::layout::OutputDir::new(out).name()),
             state: "running".into(),
             device: None,
             disk_free_mb: None,

@@ -25,29 +25,46 @@ pub fn socket_path(explicit: Option<&Path>, configured: &Path) -> PathBuf {
         .unwrap_or_else(|| configured.to_owned())
 }
 
-/// Sends `request` and returns the reply line, parsed.
-pub fn request(socket: &Path, request: &Request) -> Result<serde_json::Value, AppError> {
-    let unavailable = |e: std::io::Error| AppError::ServiceUnavailable {
-        socket: socket.to_owned(),
-        reason: e.to_string(),
-    };
-    let mut stream = UnixStream::connect(socket).map_err(unavailable)?;
-    // `start` opens the device, which takes a few seconds on real hardware.
+/// Connects to `socket` and sends `request` as one line; reads on the
+/// stream time out after `timeout`.
+fn send(socket: &Path, request: &Request, timeout: Duration) -> Result<UnixStream, AppError> {
+    let mut stream = UnixStream::connect(socket).map_err(|e| unavailable(socket, e))?;
     stream
-        .set_read_timeout(Some(Duration::from_secs(30)))
-        .map_err(unavailable)?;
+        .set_read_timeout(Some(timeout))
+        .map_err(|e| unavailable(socket, e))?;
     // A request is an enum of strings and options: it always encodes.
     let mut line = serde_json::to_string(request).expect("a request encodes as JSON");
     line.push('\n');
-    stream.write_all(line.as_bytes()).map_err(unavailable)?;
-    let mut reply = String::new();
-    BufReader::new(&stream)
-        .read_line(&mut reply)
-        .map_err(unavailable)?;
+    stream
+        .write_all(line.as_bytes())
+        .map_err(|e| unavailable(socket, e))?;
+    Ok(stream)
+}
+
+fn unavailable(socket: &Path, e: std::io::Error) -> AppError {
+    AppError::ServiceUnavailable {
+        socket: socket.to_owned(),
+        reason: e.to_string(),
+    }
+}
+
+/// A reply line, parsed.
+fn parse_reply(socket: &Path, reply: &str) -> Result<serde_json::Value, AppError> {
     serde_json::from_str(reply.trim()).map_err(|e| AppError::ServiceUnavailable {
         socket: socket.to_owned(),
         reason: format!("the reply is not JSON ({e}): {:?}", reply.trim()),
     })
+}
+
+/// Sends `request` and returns the reply line, parsed.
+pub fn request(socket: &Path, request: &Request) -> Result<serde_json::Value, AppError> {
+    // `start` opens the device, which takes a few seconds on real hardware.
+    let stream = send(socket, request, Duration::from_secs(30))?;
+    let mut reply = String::new();
+    BufReader::new(&stream)
+        .read_line(&mut reply)
+        .map_err(|e| unavailable(socket, e))?;
+    parse_reply(socket, &reply)
 }
 
 /// `watch`: every event the service streams goes to `on_event`, until
@@ -58,17 +75,8 @@ pub fn watch(
     stop: &AtomicBool,
     on_event: &mut dyn FnMut(Event),
 ) -> Result<(), AppError> {
-    let unavailable = |e: std::io::Error| AppError::ServiceUnavailable {
-        socket: socket.to_owned(),
-        reason: e.to_string(),
-    };
-    let mut stream = UnixStream::connect(socket).map_err(unavailable)?;
-    stream
-        .set_read_timeout(Some(Duration::from_secs(1)))
-        .map_err(unavailable)?;
-    let mut line = serde_json::to_string(&Request::Watch {}).expect("a request encodes as JSON");
-    line.push('\n');
-    stream.write_all(line.as_bytes()).map_err(unavailable)?;
+    // Reads time out each second, to look at `stop`.
+    let stream = send(socket, &Request::Watch {}, Duration::from_secs(1))?;
     let mut reader = BufReader::new(&stream);
     let mut first = true;
     let mut buf = Vec::new();
@@ -86,17 +94,13 @@ pub fn watch(
             {
                 continue
             }
-            Err(e) => return Err(unavailable(e)),
+            Err(e) => return Err(unavailable(socket, e)),
         }
         let text = String::from_utf8_lossy(&buf).into_owned();
         buf.clear();
         if first {
             first = false;
-            let reply: serde_json::Value =
-                serde_json::from_str(text.trim()).map_err(|e| AppError::ServiceUnavailable {
-                    socket: socket.to_owned(),
-                    reason: format!("the reply is not JSON ({e}): {:?}", text.trim()),
-                })?;
+            let reply = parse_reply(socket, &text)?;
             if reply["ok"].as_bool() != Some(true) {
                 return Err(AppError::Refused(
                     reply["error"]

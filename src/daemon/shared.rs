@@ -199,11 +199,7 @@ impl Shared {
     pub fn status_event(&self) -> StatusEvent {
         let inner = self.lock();
         StatusEvent {
-            session: inner
-                .session
-                .as_ref()
-                .and_then(|p| p.file_name())
-                .map(|n| n.to_string_lossy().into_owned()),
+            session: inner.session.as_deref().map(|p| OutputDir::new(p).name()),
             state: inner.state.name().to_owned(),
             device: inner.device_serial.clone(),
             disk_free_mb: inner.disk_free_mb,

@@ -30,6 +30,16 @@ impl OutputDir {
         }
     }
 
+    /// The directory's own name: what the service, the report and the
+    /// live view call the session.
+    pub fn name(&self) -> String {
+        self.root
+            .file_name()
+            .unwrap_or(self.root.as_os_str())
+            .to_string_lossy()
+            .into_owned()
+    }
+
     pub fn odometry(&self) -> PathBuf {
         self.root.join(ODOMETRY_FILE)
     }

@@ -105,7 +105,7 @@ pub fn record(session: Session<'_>) -> Result<Recorded, AppError> {
     if session.status.watching() {
         let info = session.source.info();
         session.status.event(&Event::Begin(Begin {
-            session: session_name(session.out),
+            session: session.out.name(),
             live: info.live,
             frames: info.frames,
         }));
@@ -165,22 +165,13 @@ pub fn finish(recorded: Recorded, with: &Finish<'_>) -> Result<RunSummary, AppEr
             Err(e) => ("failed".to_owned(), Some(e.to_string())),
         };
         with.status.event(&Event::End(EndEvent {
-            session: session_name(with.out),
+            session: with.out.name(),
             frames,
             ending,
             error,
         }));
     }
     finished
-}
-
-/// The name the live view gives a session: its directory's.
-fn session_name(out: &OutputDir) -> String {
-    out.root
-        .file_name()
-        .unwrap_or(out.root.as_os_str())
-        .to_string_lossy()
-        .into_owned()
 }
 
 /// The live view's `adjusted`: every frame's pose, and the loop edges kept.
@@ -193,7 +184,7 @@ fn adjusted_event(out: &OutputDir, post: &PostSession) -> Event {
         .map(|c| [c.from, c.to])
         .collect();
     Event::Adjusted(AdjustedEvent {
-        session: session_name(out),
+        session: out.name(),
         poses: post
             .trajectory
             .iter()
