@@ -71,16 +71,21 @@ impl Event {
 }
 
 /// How registration is doing, by its last frame.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum TrackingState {
     /// Registered, with enough RANSAC inliers and a small ICP residual.
+    #[default]
     Tracking,
     /// Registered, but on few inliers, a large ICP residual, or ICP alone
     /// (thresholds: `[pipeline] weak_inliers`, `weak_icp_rmse_mm`).
     Weak,
     /// Registration failed: the pose is the last one held.
     Lost,
+    /// Tracking came back at this frame against an earlier keyframe found
+    /// through the place index (live relocalisation): the pose is in the
+    /// session's world frame again.
+    Relocalised,
 }
 
 impl TrackingState {
@@ -89,6 +94,7 @@ impl TrackingState {
             TrackingState::Tracking => "tracking",
             TrackingState::Weak => "weak",
             TrackingState::Lost => "lost",
+            TrackingState::Relocalised => "relocalised",
         }
     }
 }

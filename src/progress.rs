@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use tracing::info;
 
-use crate::events::Event;
+use crate::events::{Event, TrackingState};
 
 /// A session's progress at one moment.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -23,6 +23,9 @@ pub struct Status {
     pub drops: u64,
     /// Frames whose registration failed since the last one that worked.
     pub failed_in_a_row: usize,
+    /// The last frame's tracking state, and the frames relocalised so far.
+    pub tracking: TrackingState,
+    pub relocalised: usize,
 }
 
 impl Status {
@@ -38,10 +41,14 @@ impl Status {
 
     /// One line for a person: rates, drops and tracking.
     pub fn line(&self, live: bool) -> String {
-        let tracking = match self.failed_in_a_row {
-            0 => "tracking".to_owned(),
-            n => format!("LOST tracking ({n} frames)"),
+        let mut tracking = match (self.failed_in_a_row, self.tracking) {
+            (0, TrackingState::Relocalised) => "RELOCALISED".to_owned(),
+            (0, _) => "tracking".to_owned(),
+            (n, _) => format!("LOST tracking ({n} frames)"),
         };
+        if self.relocalised > 0 {
+            tracking += &format!(", relocalised {}×", self.relocalised);
+        }
         if live {
             format!(
                 "{} in ({:.1} fps), {} registered ({:.1} fps), {} dropped, {tracking}",
@@ -353,6 +360,7 @@ mod tests {
             elapsed: Duration::from_secs(2),
             drops: 3,
             failed_in_a_row: 2,
+            ..Status::default()
         };
         assert_eq!(
             s.line(true),
@@ -361,6 +369,16 @@ mod tests {
         assert_eq!(
             s.line(false),
             "20.0 fps  3 dropped  LOST tracking (2 frames)"
+        );
+        let back = Status {
+            failed_in_a_row: 0,
+            tracking: TrackingState::Relocalised,
+            relocalised: 1,
+            ..s.clone()
+        };
+        assert_eq!(
+            back.line(false),
+            "20.0 fps  3 dropped  RELOCALISED, relocalised 1×"
         );
     }
 }

@@ -57,6 +57,7 @@ use super::vocabulary::{Database, Vocabulary};
 use super::{FromSession, Station};
 use crate::calibration::Calibration;
 use crate::geometry::se3::MotionGate;
+use crate::geometry::Pose;
 use crate::parallel::map_indexed;
 use crate::registration::coarse::FrameFeatures;
 use crate::registration::{
@@ -690,8 +691,67 @@ fn verify(
     config: &LoopClosureConfig,
 ) -> Verified {
     let guess = a.world_from_camera.inverse() * b.world_from_camera;
+    let check = check_place(
+        (reference, current),
+        &guess,
+        b.frame.saturating_sub(a.frame),
+        coarse,
+        (registration, calibration, config),
+    );
+    Verified {
+        method: check.method,
+        correspondences: check.correspondences,
+        icp_rmse_m: check.icp_rmse_m,
+        icp_iterations: check.icp_iterations,
+        edge: check.outcome.map(|p| Edge {
+            from: a.frame,
+            to: b.frame,
+            from_from_to: p.ref_from_cur,
+            information: p.information,
+            kind: EdgeKind::Loop,
+        }),
+        cpu: VerificationCpu {
+            icp_ms: check.icp_ms,
+            ..VerificationCpu::default()
+        },
+    }
+}
+
+/// A place seen again, verified: where the current frame is in the
+/// reference's frame, with its covariance and the information the pose
+/// graph gives it.
+#[derive(Debug, Clone)]
+pub struct VerifiedPose {
+    pub ref_from_cur: Pose,
+    pub covariance: nalgebra::Matrix6<f64>,
+    pub information: nalgebra::Matrix6<f64>,
+}
+
+/// What the verification of one place found.
+pub struct PlaceCheck {
+    pub method: Method,
+    pub correspondences: usize,
+    pub icp_rmse_m: Option<f64>,
+    pub icp_iterations: Option<usize>,
+    pub icp_ms: f64,
+    pub outcome: Result<VerifiedPose, String>,
+}
+
+/// The verification of loop closure, shared with live relocalisation: the
+/// pair `(reference, current)` registered by [`register_pair`] from `guess`
+/// (`reference_from_current`), its coarse step already run and passed,
+/// with the coarse result required with at least `min_correspondences`
+/// correspondences after data snooping, and an information of condition
+/// below `max_information_condition`. `frames_apart` sets the motion gate.
+pub fn check_place(
+    (reference, current): (&RegistrationFrame, &RegistrationFrame),
+    guess: &Pose,
+    frames_apart: usize,
+    coarse: CoarseStep,
+    (registration, calibration, config): (&RegistrationConfig, &Calibration, &LoopClosureConfig),
+) -> PlaceCheck {
     let options = PairOptions {
-        frames_apart: b.frame.saturating_sub(a.frame),
+        frames_apart,
         min_coarse_correspondences: Some(config.min_correspondences),
         coarse: Some(coarse),
     };
@@ -699,16 +759,14 @@ fn verify(
     let pair = register_pair(
         reference,
         current,
-        &guess,
+        guess,
         options,
         registration,
         calibration,
         &mut timings,
     );
     let correspondences = pair.coarse_correspondences();
-    let icp_rmse_m = pair.icp.as_ref().map(|s| s.rmse_m);
-    let icp_iterations = pair.icp.as_ref().map(|s| s.iterations);
-    let edge = match pair.outcome {
+    let outcome = match pair.outcome {
         Err(f) => Err(f.to_string()),
         Ok(_) if correspondences < config.min_correspondences => Err(format!(
             "{correspondences} coarse correspondences after data snooping, at least {} needed",
@@ -720,25 +778,20 @@ fn verify(
             &registration.uncertainty,
             config.max_information_condition,
         )
-        .map(|information| Edge {
-            from: a.frame,
-            to: b.frame,
-            from_from_to: rel.ref_from_cur,
+        .map(|information| VerifiedPose {
+            ref_from_cur: rel.ref_from_cur,
+            covariance: rel.covariance,
             information,
-            kind: EdgeKind::Loop,
         })
         .map_err(|e| format!("information: {e}")),
     };
-    Verified {
+    PlaceCheck {
         method: pair.method,
         correspondences,
-        icp_rmse_m,
-        icp_iterations,
-        edge,
-        cpu: VerificationCpu {
-            icp_ms: timings.icp_ms,
-            ..VerificationCpu::default()
-        },
+        icp_rmse_m: pair.icp.as_ref().map(|s| s.rmse_m),
+        icp_iterations: pair.icp.as_ref().map(|s| s.iterations),
+        icp_ms: timings.icp_ms,
+        outcome,
     }
 }
 

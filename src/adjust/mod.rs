@@ -14,8 +14,10 @@
 //!    adjustment of translations ([`lum`], eq. 35), or the 6-DoF pose graph
 //!    ([`optimize`]); both on the sparse normal equations of [`sparse`], the
 //!    graph in [`graph`];
-//! 4. frames outside the graph (registration failed) follow their nearest
-//!    station; frames that could not be registered at all are interpolated;
+//! 4. every frame's pose: the stations as adjusted; frames whose
+//!    registration failed live and again here are lost and get none (a
+//!    covered sensor: any pose would be a guess); frames never tried (the
+//!    queue dropped them, recovery off) are interpolated;
 //! 5. outputs: `graph.g2o`, `trajectory.tum`, `odometry.tum` (now with the
 //!    recovered frames), and the map ([`map`], fused on all cores).
 
@@ -29,6 +31,7 @@ pub mod map;
 pub mod odometry;
 pub mod optimize;
 pub mod recover;
+pub mod relocalise;
 pub mod solve;
 pub mod sparse;
 pub mod stations;
@@ -191,6 +194,13 @@ pub struct PostSession {
     pub stations: usize,
     /// Frames posed without registration (interpolated between neighbours).
     pub interpolated_frames: usize,
+    /// Frames whose registration failed live and after the session: no
+    /// pose, left out of trajectory.tum and odometry.tum; as `[first, last]`
+    /// runs of frame indices.
+    #[serde(default)]
+    pub lost_frames: usize,
+    #[serde(default)]
+    pub lost: Vec<[usize; 2]>,
     pub recovery: RecoveryStats,
     pub keyframes: usize,
     pub keyframes_from_session: FromSession,
@@ -324,7 +334,8 @@ pub fn run(
     )?;
     let adjustment_ms = ms_since(t);
     // 4. Every frame's pose.
-    let poses = stations::every_frame(&times, &session, &solved.graph);
+    let recovery_failed: Vec<usize> = recovery.failed.iter().map(|f| f.frame).collect();
+    let poses = stations::every_frame(&times, &session, &solved.graph, &recovery_failed);
     // 5. The outputs: the trajectories and the graph, then the map (§2.3.1).
     let t = Instant::now();
     let note = solved.note();
@@ -343,9 +354,12 @@ pub fn run(
         input.map.voxel_m,
         input.out.map().display()
     );
-    let failed_stations = poses.odometry.len() - session.stations.len() - poses.interpolated.len();
-    if failed_stations > 0 {
-        info!("{failed_stations} frames whose registration failed follow their nearest station and stay out of the map");
+    if !poses.lost.is_empty() {
+        info!(
+            "{} frames whose registration failed, live and after the session, are lost: no pose in {}",
+            poses.lost.len(),
+            input.out.trajectory().display()
+        );
     }
     Ok(PostSession {
         method: solved.method,
@@ -354,6 +368,8 @@ pub fn run(
         frames: times.len(),
         stations: session.stations.len(),
         interpolated_frames: poses.interpolated.len(),
+        lost_frames: poses.lost.len(),
+        lost: runs(&poses.lost),
         recovery,
         keyframes: loops.keyframes,
         keyframes_from_session: loops.from_session,
@@ -383,6 +399,18 @@ pub fn run(
             .filter_map(|(&k, p)| times.get(k).map(|&t| (k, t, *p)))
             .collect(),
     })
+}
+
+/// Sorted frame indices as `[first, last]` runs.
+fn runs(frames: &[usize]) -> Vec<[usize; 2]> {
+    let mut out: Vec<[usize; 2]> = Vec::new();
+    for &k in frames {
+        match out.last_mut() {
+            Some(run) if run[1] + 1 == k => run[1] = k,
+            _ => out.push([k, k]),
+        }
+    }
+    out
 }
 
 /// What loop closure found, or nothing when it is off (or there is no
@@ -436,7 +464,7 @@ fn find_loops(
 }
 
 /// Writes trajectory.tum and graph.g2o, and odometry.tum again when frames
-/// were registered or interpolated after the session.
+/// were registered or interpolated after the session, or are lost.
 fn write_trajectories(
     out: &OutputDir,
     times: &[f64],
@@ -454,10 +482,13 @@ fn write_trajectories(
             })
             .collect()
     };
-    if recovery.registered + recovery.retried_registered > 0 || !poses.interpolated.is_empty() {
+    if recovery.registered + recovery.retried_registered > 0
+        || !poses.interpolated.is_empty()
+        || !poses.lost.is_empty()
+    {
         write_tum(
             &out.odometry(),
-            "kinectd odometry: chained pairwise registrations, world_from_camera (frames the live queue dropped registered after the session)",
+            "kinectd odometry: chained pairwise registrations, world_from_camera (frames the live queue dropped registered after the session; lost frames left out)",
             &stamped(&poses.odometry),
         )?;
     }

@@ -35,8 +35,8 @@ pub struct RecoveryStats {
     pub retried: usize,
     /// Of those, registered this time.
     pub retried_registered: usize,
-    /// The frames of either kind that did not register, with why: a dropped
-    /// one's pose is interpolated, a failed one keeps its odometry pose.
+    /// The frames of either kind that did not register, with why: neither
+    /// gets a pose (they are lost, and trajectory.tum leaves them out).
     pub failed: Vec<RecoveryFailure>,
     /// Recovered edges whose covariance had to be replaced (see `graph::fallback_information`).
     pub substituted_information: usize,
@@ -245,6 +245,15 @@ fn register_all(
             }
         };
         let current = match ready(k, &mut preparer, &mut cached) {
+            Ok(f) if !f.has_usable_data(registration) => {
+                stats.failed.push(RecoveryFailure {
+                    frame: k,
+                    reason: "no usable data (no depth and no keypoints: the sensor covered?)"
+                        .into(),
+                });
+                cached = Some(f);
+                continue;
+            }
             Ok(f) => f,
             Err(reason) => {
                 stats.failed.push(RecoveryFailure { frame: k, reason });

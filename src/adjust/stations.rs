@@ -227,16 +227,26 @@ pub struct FramePoses {
     pub odometry: BTreeMap<usize, Pose>,
     /// Frames posed without registration, between their neighbours.
     pub interpolated: Vec<usize>,
+    /// Frames whose registration was tried and failed, live and after the
+    /// session: they get no pose.
+    pub lost: Vec<usize>,
     /// The largest move of a station by the adjustment.
     pub largest_correction_m: f64,
     pub largest_correction_deg: f64,
 }
 
-/// Stations as adjusted; other frames with an odometry pose follow the
-/// station before them (or after, at the start); frames with none are
+/// Stations as adjusted. A frame whose registration failed, live and
+/// again after the session (`recovery_failed`, or never retried), is lost:
+/// it has no pose, since any pose would be a guess with nothing measured
+/// behind it (a covered sensor, a blank or blurred frame). Frames never
+/// tried (dropped by the live queue with `adjust.recover_dropped` off) are
 /// interpolated between their neighbours.
-pub fn every_frame(times: &[f64], session: &OnRecording, graph: &PoseGraph) -> FramePoses {
-    let mut odo_pose = session.odometry.clone();
+pub fn every_frame(
+    times: &[f64],
+    session: &OnRecording,
+    graph: &PoseGraph,
+    recovery_failed: &[usize],
+) -> FramePoses {
     let adjusted: BTreeMap<usize, Pose> = graph
         .vertices
         .iter()
@@ -244,29 +254,26 @@ pub fn every_frame(times: &[f64], session: &OnRecording, graph: &PoseGraph) -> F
         .collect();
     let (mut largest_m, mut largest_deg) = (0.0f64, 0.0f64);
     for (k, p) in &adjusted {
-        let d = odo_pose[k].inverse() * p;
+        let d = session.odometry[k].inverse() * p;
         largest_m = largest_m.max(d.translation.vector.norm());
         largest_deg = largest_deg.max(d.rotation.angle().to_degrees());
     }
-    let follow = |k: usize, pose: &Pose| -> Pose {
-        let anchor = adjusted
-            .range(..k)
-            .next_back()
-            .or_else(|| adjusted.range(k..).next());
-        match anchor {
-            Some((a, adj)) => {
-                crate::geometry::se3::renormalized(&(adj * odo_pose[a].inverse() * pose))
-            }
-            None => *pose,
-        }
-    };
-    let mut trajectory: BTreeMap<usize, Pose> = BTreeMap::new();
-    for (&k, pose) in &odo_pose {
-        let p = adjusted.get(&k).copied().unwrap_or_else(|| follow(k, pose));
-        trajectory.insert(k, p);
-    }
+    let mut lost: Vec<usize> = session
+        .odometry
+        .keys()
+        .filter(|k| !adjusted.contains_key(k))
+        .chain(recovery_failed)
+        .copied()
+        .collect();
+    lost.sort_unstable();
+    lost.dedup();
+    let mut trajectory = adjusted;
+    let mut odo_pose: BTreeMap<usize, Pose> = trajectory
+        .keys()
+        .map(|k| (*k, session.odometry[k]))
+        .collect();
     let interpolated: Vec<usize> = (0..times.len())
-        .filter(|k| !trajectory.contains_key(k))
+        .filter(|k| !trajectory.contains_key(k) && lost.binary_search(k).is_err())
         .collect();
     for &k in &interpolated {
         let fill = |poses: &BTreeMap<usize, Pose>| -> Option<Pose> {
@@ -289,6 +296,7 @@ pub fn every_frame(times: &[f64], session: &OnRecording, graph: &PoseGraph) -> F
         trajectory,
         odometry: odo_pose,
         interpolated,
+        lost,
         largest_correction_m: largest_m,
         largest_correction_deg: largest_deg,
     }

@@ -251,6 +251,8 @@ pub struct Database {
     vectors: Vec<BowVector>,
     /// Per word: (document, weight) of every document that has it.
     inverted: Vec<Vec<(u32, f32)>>,
+    /// Per word, its inverse document frequency over the documents.
+    idf: Vec<f64>,
 }
 
 impl Database {
@@ -268,31 +270,37 @@ impl Database {
             .iter()
             .map(|&c| if c > 0 { (n / f64::from(c)).ln() } else { 0.0 })
             .collect();
-        let mut inverted = vec![Vec::new(); words];
-        let vectors: Vec<BowVector> = histograms
+        let mut db = Self {
+            vectors: Vec::with_capacity(histograms.len()),
+            inverted: vec![Vec::new(); words],
+            idf,
+        };
+        for (doc, h) in histograms.iter().enumerate() {
+            let v = db.vector(h);
+            for &(w, x) in &v {
+                db.inverted[w as usize].push((doc as u32, x));
+            }
+            db.vectors.push(v);
+        }
+        db
+    }
+
+    /// The TF-IDF vector of a word histogram, by this database's idf.
+    fn vector(&self, histogram: &[(u32, u32)]) -> BowVector {
+        let total: u32 = histogram.iter().map(|(_, c)| c).sum();
+        let mut v: BowVector = histogram
             .iter()
-            .enumerate()
-            .map(|(doc, h)| {
-                let total: u32 = h.iter().map(|(_, c)| c).sum();
-                let mut v: BowVector = h
-                    .iter()
-                    .map(|&(w, c)| {
-                        let tf = f64::from(c) / f64::from(total.max(1));
-                        (w, (tf * idf[w as usize]) as f32)
-                    })
-                    .filter(|(_, x)| *x > 0.0)
-                    .collect();
-                let norm: f32 = v.iter().map(|(_, x)| x).sum();
-                if norm > 0.0 {
-                    v.iter_mut().for_each(|(_, x)| *x /= norm);
-                }
-                for &(w, x) in &v {
-                    inverted[w as usize].push((doc as u32, x));
-                }
-                v
+            .map(|&(w, c)| {
+                let tf = f64::from(c) / f64::from(total.max(1));
+                (w, (tf * self.idf[w as usize]) as f32)
             })
+            .filter(|(_, x)| *x > 0.0)
             .collect();
-        Self { vectors, inverted }
+        let norm: f32 = v.iter().map(|(_, x)| x).sum();
+        if norm > 0.0 {
+            v.iter_mut().for_each(|(_, x)| *x /= norm);
+        }
+        v
     }
 
     pub fn len(&self) -> usize {
@@ -325,10 +333,25 @@ impl Database {
     /// Scores of document `query` against every document `allowed` admits
     /// that shares a word with it, best first.
     pub fn query(&self, query: usize, allowed: impl Fn(usize) -> bool) -> Vec<(usize, f32)> {
+        self.scores(&self.vectors[query], |d| d != query && allowed(d))
+    }
+
+    /// Scores of an image outside the database, by its word histogram,
+    /// against every document `allowed` admits, best first (live
+    /// relocalisation's query).
+    pub fn query_histogram(
+        &self,
+        histogram: &[(u32, u32)],
+        allowed: impl Fn(usize) -> bool,
+    ) -> Vec<(usize, f32)> {
+        self.scores(&self.vector(histogram), allowed)
+    }
+
+    fn scores(&self, vector: &BowVector, allowed: impl Fn(usize) -> bool) -> Vec<(usize, f32)> {
         let mut scores: rustc_hash::FxHashMap<u32, f32> = rustc_hash::FxHashMap::default();
-        for &(w, x) in &self.vectors[query] {
+        for &(w, x) in vector {
             for &(doc, y) in &self.inverted[w as usize] {
-                if doc as usize != query && allowed(doc as usize) {
+                if allowed(doc as usize) {
                     *scores.entry(doc).or_default() += x + y - (x - y).abs();
                 }
             }
@@ -394,6 +417,10 @@ mod tests {
             );
             assert!((db.score(q, best[0].0) - best[0].1).abs() < 1e-5);
         }
+        // An image outside the database finds the same place by its histogram.
+        let outside = db.query_histogram(&histograms[places + 4], |d| d < places);
+        assert_eq!(place_of[outside[0].0], place_of[places + 4]);
+        assert!((outside[0].1 - db.score(places + 4, outside[0].0)).abs() < 1e-5);
         // A document scores 1 with itself, and training is deterministic.
         assert!((db.score(3, 3) - 1.0).abs() < 1e-5);
         let again = Vocabulary::train(&images, 8, 3, 8, 20_000, 1);

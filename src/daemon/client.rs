@@ -150,9 +150,13 @@ fn summary(req: &Request, reply: &serde_json::Value) -> String {
                 }
                 if let Some(session) = &s.session {
                     out += &format!(
-                        "\nsession: {session}\n  {} frames recorded ({:.1} fps), {} registered ({:.1} fps), {} dropped",
-                        s.frames_recorded, s.fps_in, s.frames_registered, s.fps_registered, s.drops
+                        "\nsession: {session}\n  {} frames recorded ({:.1} fps), {} registered ({:.1} fps), {} dropped, {}",
+                        s.frames_recorded, s.fps_in, s.frames_registered, s.fps_registered, s.drops,
+                        s.tracking.name()
                     );
+                    if s.relocalised > 0 {
+                        out += &format!(" (relocalised {}×)", s.relocalised);
+                    }
                 }
                 if let Some(free) = s.disk_free_mb {
                     out += &format!("\ndisk free: {free} MB");

@@ -10,6 +10,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::events::TrackingState;
 use crate::source::acquisition::VideoMode;
 
 /// The longest request line the service reads.
@@ -73,6 +74,12 @@ pub struct StatusReply {
     pub fps_in: f64,
     pub fps_registered: f64,
     pub drops: u64,
+    /// The last frame's tracking state (`tracking`, `weak`, `lost`,
+    /// `relocalised`), and the frames relocalised in the session so far.
+    #[serde(default)]
+    pub tracking: TrackingState,
+    #[serde(default)]
+    pub relocalised: u64,
     pub disk_free_mb: Option<u64>,
     pub last_error: Option<String>,
 }

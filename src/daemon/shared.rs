@@ -190,6 +190,8 @@ impl Shared {
             fps_in: live.fps_in(),
             fps_registered: live.fps_registered(),
             drops: live.drops,
+            tracking: live.tracking,
+            relocalised: live.relocalised as u64,
             disk_free_mb: inner.disk_free_mb,
             last_error: inner.last_error.clone(),
         }

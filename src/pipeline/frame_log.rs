@@ -215,6 +215,7 @@ mod tests {
             sigma_rotation_rad: None,
             sigma_translation_m: None,
             timings_ms: StageTimings::default(),
+            relocalisation: None,
         }
     }
 

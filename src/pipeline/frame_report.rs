@@ -4,7 +4,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::geometry::se3::tum_from_pose;
 use crate::registration::{
-    CoarseReport, FrameRegistration, IcpStats, Method, RegistrationFailure, StageTimings,
+    CoarseReport, FrameRegistration, IcpStats, Method, RegistrationFailure, Relocalisation,
+    StageTimings,
 };
 
 /// One frame's line in the report.
@@ -45,6 +46,11 @@ pub struct FrameReport {
     #[serde(deserialize_with = "crate::io::json::required")]
     pub sigma_translation_m: Option<[f64; 3]>,
     pub timings_ms: StageTimings,
+    /// How tracking came back at this frame after it was lost: relocalised
+    /// against an earlier keyframe, or restarted in the odometry's own
+    /// frame. Absent for a frame tracked as usual.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub relocalisation: Option<Relocalisation>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -80,6 +86,7 @@ impl FrameReport {
             sigma_translation_m,
             sigma_rotation_rad,
             timings_ms: r.timings.clone(),
+            relocalisation: r.relocalisation.clone(),
         }
     }
 }
@@ -111,6 +118,7 @@ impl FrameReport {
             sigma_rotation_rad: None,
             sigma_translation_m: None,
             timings_ms: StageTimings::default(),
+            relocalisation: None,
         }
     }
 }

@@ -24,7 +24,7 @@ use crate::events::{
 use crate::frame::image::{encode_png, PngSamples};
 use crate::frame::Frame;
 use crate::progress::{Status, StatusSink};
-use crate::registration::{FrameRegistration, Method};
+use crate::registration::{FrameRegistration, Method, Relocalisation};
 
 /// When a registered frame counts as weak rather than tracking.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -36,10 +36,17 @@ pub struct TrackingThresholds {
 }
 
 impl TrackingThresholds {
-    /// The state `r` leaves tracking in: lost when registration failed;
+    /// The state `r` leaves tracking in: relocalised when it came back
+    /// against an earlier keyframe; lost when registration failed (or the
+    /// odometry restarted at it);
     /// weak on few inliers, a large ICP residual, or ICP alone (no coarse
     /// pose: SIFT found too little); tracking otherwise.
     pub fn state(&self, r: &FrameRegistration) -> TrackingState {
+        match r.relocalisation {
+            Some(Relocalisation::Relocalised { .. }) => return TrackingState::Relocalised,
+            Some(Relocalisation::Restarted { .. }) => return TrackingState::Lost,
+            None => {}
+        }
         if r.method == Method::Failed {
             return TrackingState::Lost;
         }
@@ -275,5 +282,30 @@ mod tests {
             let info = decoder.read_info().unwrap();
             assert_eq!((info.info().width, info.info().height), (160, 120));
         }
+    }
+
+    #[test]
+    fn a_frame_back_at_an_earlier_keyframe_is_relocalised_and_a_restart_is_lost() {
+        let (frame, calibration) = synthetic_frame();
+        let mut r = crate::registration::Registrar::new(
+            crate::registration::RegistrationConfig::default(),
+            calibration,
+        )
+        .process(&frame);
+        let thresholds = super::super::PipelineConfig::default().tracking();
+        assert_eq!(thresholds.state(&r), TrackingState::Tracking);
+        r.relocalisation = Some(Relocalisation::Relocalised {
+            keyframe: 3,
+            lost_s: 2.0,
+            checks: 1,
+        });
+        assert_eq!(thresholds.state(&r), TrackingState::Relocalised);
+        r.relocalisation = Some(Relocalisation::Restarted { lost_s: 1.0 });
+        assert_eq!(thresholds.state(&r), TrackingState::Lost);
+        // The frame event's name for it, as the page colours it.
+        assert_eq!(
+            serde_json::to_string(&TrackingState::Relocalised).unwrap(),
+            "\"relocalised\""
+        );
     }
 }

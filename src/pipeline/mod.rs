@@ -20,6 +20,7 @@ mod intake;
 pub mod live;
 mod register;
 pub mod totals;
+mod tracking;
 pub mod weighting;
 
 use std::sync::atomic::AtomicBool;
@@ -39,7 +40,9 @@ use self::weighting::{WeightingTable, WeightingTableBuilder};
 use crate::adjust::loop_closure::LoopClosureConfig;
 use crate::adjust::map::MapConfig;
 use crate::adjust::odometry::{OdometryError, OdometryLog, Pushed, SessionOdometry};
+use crate::adjust::relocalise::RelocaliseConfig;
 use crate::calibration::Calibration;
+use crate::events::TrackingState;
 use crate::frame::SharedFrame;
 use crate::panicked::Panicked;
 use crate::progress::{Status, StatusSink};
@@ -128,6 +131,8 @@ pub struct PipelineConfig {
     pub view_points_stride_px: usize,
     /// Seconds between the live view's small colour and depth pictures.
     pub view_image_interval_s: f64,
+    /// Live relocalisation: where lost tracking looks for its place.
+    pub relocalise: RelocaliseConfig,
 }
 
 impl Default for PipelineConfig {
@@ -143,6 +148,7 @@ impl Default for PipelineConfig {
             weak_icp_rmse_mm: 15.0,
             view_points_stride_px: 8,
             view_image_interval_s: 0.5,
+            relocalise: RelocaliseConfig::default(),
         }
     }
 }
@@ -182,7 +188,7 @@ impl PipelineConfig {
                 self.view_image_interval_s
             ));
         }
-        Ok(())
+        self.relocalise.validate()
     }
 
     /// The live view's tracking thresholds.
@@ -300,6 +306,11 @@ pub fn run(input: PipelineInput<'_>) -> Result<PipelineOutcome, PipelineError> {
         Some(r) => Some(register::spawn_workers(
             r,
             calibration,
+            &tracking::TrackingSettings {
+                relocalise: &config.relocalise,
+                loop_closure,
+                thresholds: config.tracking(),
+            },
             frame_rx,
             pose_tx,
             catch_up(config, overflow, r),
@@ -320,9 +331,12 @@ pub fn run(input: PipelineInput<'_>) -> Result<PipelineOutcome, PipelineError> {
             &counters,
             started,
             status,
-            status
-                .watching()
-                .then(|| LiveEvents::new(config, calibration, map)),
+            (
+                config.tracking(),
+                status
+                    .watching()
+                    .then(|| LiveEvents::new(config, calibration, map)),
+            ),
         )),
         _ => {
             show_recording(&source, &counters, started, status);
@@ -389,12 +403,13 @@ fn write_registrations(
     counters: &Counters,
     started: Instant,
     status: &dyn StatusSink,
-    mut live: Option<LiveEvents>,
+    (thresholds, mut live): (TrackingThresholds, Option<LiveEvents>),
 ) -> Written {
     let mut weighting = WeightingTableBuilder::default();
     let (mut frames, mut registered, mut depth_only, mut registration_ms) = (0, 0, 0, 0.0);
     let mut write_error: Option<PipelineError> = None;
     let mut failed_in_a_row = 0;
+    let mut relocalised = 0;
     for (frame, mut r) in poses {
         let mut pushed = Pushed::default();
         if write_error.is_none() {
@@ -418,6 +433,8 @@ fn write_registrations(
         registered += usize::from(r.method != Method::Failed);
         depth_only += usize::from(r.depth_only);
         registration_ms += r.timings.total_ms;
+        let tracking = thresholds.state(&r);
+        relocalised += usize::from(tracking == TrackingState::Relocalised);
         let now = Status {
             frames_in: Counters::get(&counters.frames_in),
             registered: frames,
@@ -425,6 +442,8 @@ fn write_registrations(
             drops: Counters::get(&counters.registration_drops)
                 + Counters::get(&counters.record_drops),
             failed_in_a_row,
+            tracking,
+            relocalised,
         };
         if let Some(live) = live.as_mut() {
             live.send(&frame, &r, &pushed, &now, status);
@@ -460,7 +479,7 @@ fn show_recording<T>(
             registered: 0,
             elapsed: started.elapsed(),
             drops: Counters::get(&counters.record_drops),
-            failed_in_a_row: 0,
+            ..Status::default()
         });
         std::thread::park_timeout(Duration::from_millis(200));
     }

@@ -14,12 +14,13 @@ use std::thread::JoinHandle;
 use crossbeam_channel::{bounded, Receiver, Sender};
 
 use super::intake::{spawn, Counters};
+use super::tracking::{Tracker, TrackingSettings};
 use super::PipelineError;
 use crate::calibration::Calibration;
 use crate::frame::SharedFrame;
 use crate::panicked::Panicked;
 use crate::registration::{
-    FrameRegistration, HalfPrepared, PreparedFrame, Preparer, Registrar, RegistrationConfig,
+    FrameRegistration, HalfPrepared, PreparedFrame, Preparer, RegistrationConfig,
 };
 
 /// A frame as the preparer hands it on: whole, or with its features only
@@ -57,11 +58,13 @@ impl Workers {
 }
 
 /// Starts the threads: frames from `frames`, each frame with its
-/// registration to `poses`, in order. With `catch_up`, a frame taken while
-/// others wait behind it gets SIFT one octave up (counted).
+/// registration to `poses`, in order (by the [`Tracker`]: the odometry and
+/// its relocalisation). With `catch_up`, a frame taken while others wait
+/// behind it gets SIFT one octave up (counted).
 pub(super) fn spawn_workers(
     registration: &RegistrationConfig,
     calibration: &Calibration,
+    tracking: &TrackingSettings<'_>,
     frames: Receiver<SharedFrame>,
     poses: Sender<(SharedFrame, FrameRegistration)>,
     catch_up: bool,
@@ -91,7 +94,7 @@ pub(super) fn spawn_workers(
             }
         })?
     };
-    let mut registrar = Registrar::new(registration.clone(), calibration.clone());
+    let mut registrar = Tracker::new(registration, calibration, tracking);
     let register = spawn("registration", move || loop {
         registrar_waiting.store(true, Ordering::Release);
         let Ok((frame, readied)) = prepared_rx.recv() else {

@@ -335,4 +335,27 @@ pub struct FrameRegistration {
     /// features; shared with the registrar, not copied), for the
     /// post-session stage's loop closure.
     pub frame: Option<std::sync::Arc<RegistrationFrame>>,
+    /// How tracking found its way back at this frame, after it was lost
+    /// (live relocalisation); `None` for a frame tracked as usual.
+    pub relocalisation: Option<Relocalisation>,
+}
+
+/// How the live tracking came back at a frame after it was lost (or weak
+/// for too long): report.json's `relocalisation`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Relocalisation {
+    /// Registered against an earlier keyframe found through the place
+    /// index and verified as loop closure verifies: the pose is in the
+    /// session's world frame again. `lost_s`: since the first frame that
+    /// failed (or went weak); `checks`: candidate keyframes verified until then.
+    Relocalised {
+        keyframe: usize,
+        lost_s: f64,
+        checks: usize,
+    },
+    /// Lost for `lost_s` on frames with data and no known place found: the
+    /// odometry starts again from this frame, in its own frame (its pose the
+    /// last one held), until a known place joins it to the session's.
+    Restarted { lost_s: f64 },
 }

@@ -75,6 +75,20 @@ impl RegistrationFrame {
         self.features.as_deref()
     }
 
+    /// Keypoints with a 3D point behind them.
+    pub fn keypoints_with_depth(&self) -> usize {
+        self.features()
+            .map_or(0, |f| f.points.iter().filter(|p| p.is_some()).count())
+    }
+
+    /// Whether the frame holds enough to register at all: the points ICP
+    /// needs (`icp.min_correspondences`), or the keypoints with depth the
+    /// coarse step needs (3). A covered sensor (no depth, a black image)
+    /// gives neither.
+    pub fn has_usable_data(&self, config: &RegistrationConfig) -> bool {
+        self.points >= config.icp.min_correspondences || self.keypoints_with_depth() >= 3
+    }
+
     /// The shared features, for a cache that outlives the frame.
     pub fn shared_features(&self) -> Option<std::sync::Arc<FrameFeatures>> {
         self.features.clone()

@@ -107,6 +107,31 @@ impl Registrar {
         self.preparer.complete(frame, half)
     }
 
+    /// Tracking continues from `current`, placed at `world_from_camera` at
+    /// time `t`, as if it had just registered there: it becomes the
+    /// reference, and the motion before it is forgotten (after a
+    /// relocalisation, or a restart in the odometry's own frame).
+    pub fn resume_at(
+        &mut self,
+        current: std::sync::Arc<RegistrationFrame>,
+        world_from_camera: Pose,
+        t: f64,
+    ) {
+        self.reference = Some(Reference {
+            frame: current,
+            world_from_ref: world_from_camera,
+        });
+        self.last = Some((world_from_camera, t));
+        self.last_registered_t = Some(t);
+        self.recent.clear();
+        self.update_velocity(world_from_camera, t);
+    }
+
+    /// The frame the next one is registered against.
+    pub fn reference_index(&self) -> Option<usize> {
+        self.reference.as_ref().map(|r| r.frame.index)
+    }
+
     /// Prepares and registers one frame.
     pub fn process(&mut self, frame: &Frame) -> FrameRegistration {
         let prepared = self.preparer.prepare(frame);
@@ -142,6 +167,7 @@ impl Registrar {
             centroids: current.centroids(),
             timings: StageTimings::default(),
             frame: Some(std::sync::Arc::clone(&current)),
+            relocalisation: None,
         };
         let Some(reference) = self.reference.take() else {
             self.last = Some((Pose::identity(), t));
@@ -277,5 +303,29 @@ mod tests {
         r.update_velocity(Pose::identity(), 1.0);
         r.update_velocity(Pose::identity(), 1.0);
         assert!(r.velocity().is_none() && r.recent.len() == 1);
+    }
+
+    #[test]
+    fn a_lost_track_extrapolates_for_max_prediction_s_then_holds_the_pose() {
+        let config = RegistrationConfig::default();
+        let horizon = config.max_prediction_s;
+        let mut r = Registrar::new(config, Calibration::kinect_default());
+        let dt = 1.0 / 30.0;
+        for k in 0..=5u8 {
+            // 1 cm a frame along x: 0.3 m/s.
+            let pose = Pose::from_parts(
+                Vector3::new(0.01 * f64::from(k), 0.0, 0.0).into(),
+                UnitQuaternion::identity(),
+            );
+            let t = f64::from(k) * dt;
+            r.update_velocity(pose, t);
+            r.last = Some((pose, t));
+            r.last_registered_t = Some(t);
+        }
+        let t5 = 5.0 * dt;
+        let x = |t: f64| r.predict(t).translation.vector.x;
+        assert!((x(t5 + horizon) - (0.05 + 0.3 * horizon)).abs() < 1e-9);
+        // Ten seconds covered: no flight along the last velocity.
+        assert!((x(t5 + 10.0) - x(t5 + horizon)).abs() < 1e-12);
     }
 }

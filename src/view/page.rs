@@ -33,4 +33,29 @@ mod tests {
             assert!(!page.contains(outside), "the page refers to {outside}");
         }
     }
+
+    #[test]
+    fn the_page_colours_and_names_every_tracking_state() {
+        use crate::events::TrackingState;
+        for state in [
+            TrackingState::Tracking,
+            TrackingState::Weak,
+            TrackingState::Lost,
+            TrackingState::Relocalised,
+        ] {
+            let name = state.name();
+            assert!(
+                SCRIPT.contains(&format!(" {name}: [")),
+                "no colour for {name}"
+            );
+            assert!(
+                SCRIPT.contains(&format!(" {name}: '")),
+                "no banner for {name}"
+            );
+            assert!(
+                STYLE.contains(&format!("header.{name} ")),
+                "no style for {name}"
+            );
+        }
+    }
 }

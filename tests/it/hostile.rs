@@ -205,25 +205,39 @@ fn hostile_streams_are_flagged_and_the_trajectory_survives_them() {
         serde_json::from_str(&std::fs::read_to_string(out.report()).unwrap()).unwrap();
     let frames = report["frames"].as_array().unwrap();
     assert_eq!(frames.len(), n);
+    // The frames without depth (no depth, covered) are lost: no pose in
+    // odometry.tum or trajectory.tum; every other frame has one.
+    let lost = kinds
+        .iter()
+        .filter(|(k, _)| matches!(k, Kind::NoDepth | Kind::Covered))
+        .count();
     let poses = kinectd::trajectory::read_tum(&out.odometry()).unwrap();
-    assert_eq!(poses.len(), n, "odometry.tum has every frame");
-    let pose_of = |i: usize| {
+    assert_eq!(
+        poses.len(),
+        n - lost,
+        "odometry.tum has every frame with data"
+    );
+    assert_eq!(
+        report["post_session"]["lost_frames"].as_u64(),
+        Some(lost as u64)
+    );
+    let find_pose = |i: usize| {
         let t = frames[i]["timestamp"].as_f64().unwrap();
         poses
             .iter()
             .find(|p| (p.timestamp - t).abs() < 1e-6)
             .map(|p| p.pose)
-            .unwrap()
     };
+    let pose_of = |i: usize| find_pose(i).unwrap();
     let method = |i: usize| frames[i]["method"].as_str().unwrap().to_owned();
     let failure = |i: usize| frames[i]["failure"].clone();
 
     if std::env::var_os("KINECTD_HOSTILE_TABLE").is_some() {
         for (i, (kind, walk_k)) in kinds.iter().enumerate() {
             eprintln!(
-                "{i:4} {kind:?} walk {walk_k} {} err {:.3} ref {} {} icp {}",
+                "{i:4} {kind:?} walk {walk_k} {} err {:?} ref {} {} icp {}",
                 method(i),
-                distance(&pose_of(i), &true_pose(*walk_k)),
+                find_pose(i).map(|p| distance(&p, &true_pose(*walk_k))),
                 frames[i]["reference"],
                 failure(i)["message"],
                 frames[i]["icp"]
@@ -273,23 +287,11 @@ fn hostile_streams_are_flagged_and_the_trajectory_survives_them() {
         drift < 0.15,
         "ICP alone drifted {drift:.3} m over the textureless frames {from}–{to}"
     );
-    // While covered, the motion is extrapolated for max_prediction_s (0.5 s,
-    // 16 cm at this walk's 0.32 m/s), then the pose holds: no flight along
-    // the last velocity for ten seconds.
+    // While covered, no frame has a pose (the live view shows the last one
+    // held: the registrar's own test).
     let covered: Vec<usize> = (0..n).filter(|&i| kinds[i].0 == Kind::Covered).collect();
     let before = covered[0] - 1;
-    let held = covered[16];
-    for &i in &covered {
-        let e = distance(&pose_of(i), &pose_of(before));
-        assert!(
-            e < 0.2,
-            "covered frame {i} drifted {e:.3} m from the last seen pose"
-        );
-        if i > held {
-            let moved = distance(&pose_of(i), &pose_of(held));
-            assert!(moved < 1e-3, "covered frame {i} still moving: {moved:.4} m");
-        }
-    }
+    assert!(covered.iter().all(|&i| find_pose(i).is_none()));
     // When the view comes back the track is found again against what was
     // seen before, within two frames, and stays within 3 cm of the truth.
     let back = covered.last().unwrap() + 1;
@@ -322,6 +324,7 @@ fn hostile_streams_are_flagged_and_the_trajectory_survives_them() {
         kinectd::source::replay::open_reader(dir.path(), &config.replay)
             .unwrap()
             .len()
+            - lost
     );
     // The report shows the lost stretches: the covered ten seconds is one.
     let html = std::fs::read_to_string(out.report_html()).unwrap();
@@ -493,4 +496,93 @@ fn five_seconds_covered_while_moving_still_end_with_a_whole_report() {
     // kinectd reads its own report back (as `kinectd report` does).
     let again = super::kinectd(&["report", out.path().to_str().unwrap()]);
     assert_eq!(again.status.code(), Some(0), "{}", super::stderr(&again));
+}
+
+/// The walk's frames 0..=119, the sensor covered for 45 frames (1.5 s)
+/// while the camera goes back, then frames 30..=149: after the cover the
+/// camera is where it was 3 s before, which the last reference does not
+/// see.
+fn back_at_an_earlier_place() -> Vec<Option<usize>> {
+    (0..=119)
+        .map(Some)
+        .chain(std::iter::repeat_n(None, 45))
+        .chain((30..=149).map(Some))
+        .collect()
+}
+
+#[test]
+fn back_at_an_earlier_place_after_a_cover_the_live_pose_relocalises_against_that_keyframe() {
+    let order = back_at_an_earlier_place();
+    let (rec, truth) = super::revisiting_recording(8, &order);
+    let out = tempfile::tempdir().unwrap();
+    let o = super::kinectd(&[
+        "replay",
+        rec.path().to_str().unwrap(),
+        "--out",
+        out.path().to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", super::stderr(&o));
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.path().join("report.json")).unwrap())
+            .unwrap();
+    let frames = report["frames"].as_array().unwrap();
+    let back: Vec<&serde_json::Value> = frames
+        .iter()
+        .filter(|f| f["relocalisation"]["kind"] == "relocalised")
+        .collect();
+    assert!(!back.is_empty(), "no frame relocalised");
+    let first = back[0];
+    let at = first["index"].as_u64().unwrap() as usize;
+    assert!(
+        (165..=170).contains(&at),
+        "relocalised at frame {at}, not within the first frames after the cover (165)"
+    );
+    // Against the place it is back at, not the last keyframe before the cover.
+    let keyframe = first["relocalisation"]["keyframe"].as_u64().unwrap() as usize;
+    assert!(
+        (15..=60).contains(&keyframe),
+        "relocalised against keyframe {keyframe}"
+    );
+    assert_eq!(first["reference"].as_u64(), Some(keyframe as u64));
+    let lost_s = first["relocalisation"]["lost_s"].as_f64().unwrap();
+    assert!((lost_s - 1.5).abs() < 0.1, "lost for {lost_s} s");
+    // The live odometry goes on in the session's world frame: each pose
+    // after the cover within 2 cm of the truth.
+    let odometry = kinectd::trajectory::read_tum(&out.path().join("odometry.tum")).unwrap();
+    let near = |t: f64| {
+        truth
+            .iter()
+            .find(|(s, _)| (s - t).abs() < 1e-3)
+            .map(|p| p.1)
+    };
+    let worst = odometry
+        .iter()
+        .filter(|p| p.timestamp >= truth[120].0)
+        .map(|p| {
+            let true_pose = near(p.timestamp).expect("a frame with data");
+            (p.pose.translation.vector - true_pose.translation.vector).norm()
+        })
+        .fold(0.0, f64::max);
+    assert!(
+        worst < 0.02,
+        "live pose {worst:.3} m from the truth after the cover"
+    );
+    // The covered frames are lost: no pose, listed in report.json.
+    let trajectory = kinectd::trajectory::read_tum(&out.path().join("trajectory.tum")).unwrap();
+    assert_eq!(trajectory.len(), truth.len());
+    assert_eq!(odometry.len(), truth.len());
+    assert_eq!(
+        report["post_session"]["lost"],
+        serde_json::json!([[120, 164]])
+    );
+    // kinectd reads it back, and report.html marks the frame.
+    let again = super::kinectd(&["report", out.path().to_str().unwrap()]);
+    assert_eq!(again.status.code(), Some(0), "{}", super::stderr(&again));
+    let html = std::fs::read_to_string(out.path().join("report.html")).unwrap();
+    assert!(
+        html.contains(&format!(
+            "frame {at}: relocalised against keyframe {keyframe}"
+        )),
+        "report.html does not mark the relocalised frame"
+    );
 }

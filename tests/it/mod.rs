@@ -140,6 +140,78 @@ fn render_frames(dir: &Path, seed: u64, from: usize, to: usize) {
     std::fs::write(dir.join("calibration.toml"), source.calibration().to_toml()).unwrap();
 }
 
+/// A recording of `seed`'s walk whose positions show the walk's frames in
+/// `order` (`None`: the sensor covered), each at the time and device clock
+/// of its position, as if the camera had gone back to an earlier place
+/// while it was covered; with the true `world_from_depth` of each position
+/// that shows a frame (by its time), the walk's first frame the origin, as
+/// kinectd's world.
+pub fn revisiting_recording(
+    seed: u64,
+    order: &[Option<usize>],
+) -> (tempfile::TempDir, Vec<(f64, kinectd::geometry::Pose)>) {
+    use kinectd::source::synthetic::{SyntheticConfig, SyntheticSource};
+    let frames = order.iter().flatten().max().map_or(2, |&m| m + 1).max(2);
+    let master = synthetic_recording(frames, seed);
+    let index = std::fs::read_to_string(master.path().join("INDEX.txt")).unwrap();
+    let names = |kind: &str| -> Vec<String> {
+        index
+            .lines()
+            .filter(|l| l.starts_with(kind))
+            .map(str::to_owned)
+            .collect()
+    };
+    // `d-SECONDS-TICKS.pgm`: position k at the walk's k-th time and clock.
+    let stamp = |name: &str| -> (f64, u32) {
+        let mut fields = name[2..name.len() - 4].split('-');
+        let t = fields.next().unwrap().parse().unwrap();
+        (t, fields.next().unwrap().parse().unwrap())
+    };
+    let (depth, rgb) = (names("d-"), names("r-"));
+    let (t0, k0) = stamp(&depth[0]);
+    let (t1, k1) = stamp(&depth[1]);
+    let (r0, rk0) = stamp(&rgb[0]);
+    let dir = tempfile::tempdir().unwrap();
+    let mut listed = String::new();
+    let mut truth = Vec::new();
+    let walk = SyntheticSource::new(&SyntheticConfig {
+        frames,
+        seed,
+        ..Default::default()
+    })
+    .unwrap();
+    for (k, shown) in order.iter().enumerate() {
+        let s = shown.unwrap_or(0);
+        let steps = k as u32;
+        let t = t0 + k as f64 * (t1 - t0);
+        let ticks = k0.wrapping_add(steps.wrapping_mul(k1.wrapping_sub(k0)));
+        let d = format!("d-{t:.6}-{ticks}.pgm");
+        let r = format!(
+            "r-{:.6}-{}.ppm",
+            t + (r0 - t0),
+            ticks.wrapping_add(rk0.wrapping_sub(k0))
+        );
+        std::fs::copy(master.path().join(&depth[s]), dir.path().join(&d)).unwrap();
+        std::fs::copy(master.path().join(&rgb[s]), dir.path().join(&r)).unwrap();
+        listed += &format!("{d}\n{r}\n");
+        if shown.is_some() {
+            truth.push((t, walk.pose(0).inverse() * walk.pose(s)));
+        }
+    }
+    std::fs::write(dir.path().join("INDEX.txt"), listed).unwrap();
+    std::fs::copy(
+        master.path().join("calibration.toml"),
+        dir.path().join("calibration.toml"),
+    )
+    .unwrap();
+    for (k, shown) in order.iter().enumerate() {
+        if shown.is_none() {
+            cover(dir.path(), k..=k);
+        }
+    }
+    (dir, truth)
+}
+
 /// Non-comment lines of a TUM trajectory.
 pub fn poses(path: &Path) -> usize {
     std::fs::read_to_string(path)

@@ -238,19 +238,12 @@ impl Drop for Service {
     }
 }
 
-/// Frames listed in a session's INDEX.txt (each a depth or an RGB image).
-/// Every socket the process `pid` holds is a Unix socket: none is in the
-/// kernel's TCP or UDP tables (no listener, no connection).
+/// Every socket the process `pid` holds is a Unix socket (or libusb's
+/// netlink one): none is in the kernel's TCP or UDP tables (no listener, no
+/// connection). The fd list and the tables are read at different moments:
+/// a socket closed in between (a client's connection just served) is in
+/// the first and not the others, so a stray is looked at again.
 fn unix_sockets_only(pid: u32) {
-    let inodes: Vec<String> = std::fs::read_dir(format!("/proc/{pid}/fd"))
-        .unwrap()
-        .filter_map(|e| std::fs::read_link(e.ok()?.path()).ok())
-        .filter_map(|l| {
-            let l = l.to_string_lossy().into_owned();
-            Some(l.strip_prefix("socket:[")?.strip_suffix(']')?.to_owned())
-        })
-        .collect();
-    assert!(!inodes.is_empty(), "the service holds its control socket");
     let table = |name: &str, column: usize| -> Vec<String> {
         std::fs::read_to_string(format!("/proc/{pid}/net/{name}"))
             .unwrap_or_default()
@@ -259,20 +252,40 @@ fn unix_sockets_only(pid: u32) {
             .filter_map(|l| l.split_whitespace().nth(column).map(str::to_owned))
             .collect()
     };
-    let unix = table("unix", 6);
-    for name in ["tcp", "tcp6", "udp", "udp6"] {
-        let inet = table(name, 9);
-        assert!(
-            !inodes.iter().any(|i| inet.contains(i)),
-            "the service holds a {name} socket"
-        );
+    let mut strays = Vec::new();
+    for _ in 0..20 {
+        let inodes: Vec<String> = std::fs::read_dir(format!("/proc/{pid}/fd"))
+            .unwrap()
+            .filter_map(|e| std::fs::read_link(e.ok()?.path()).ok())
+            .filter_map(|l| {
+                let l = l.to_string_lossy().into_owned();
+                Some(l.strip_prefix("socket:[")?.strip_suffix(']')?.to_owned())
+            })
+            .collect();
+        assert!(!inodes.is_empty(), "the service holds its control socket");
+        for name in ["tcp", "tcp6", "udp", "udp6"] {
+            let inet = table(name, 9);
+            assert!(
+                !inodes.iter().any(|i| inet.contains(i)),
+                "the service holds a {name} socket"
+            );
+        }
+        // libusb's hotplug monitor (under libfreenect) may hold a netlink
+        // socket: a kernel channel, not a network one.
+        let (unix, netlink) = (table("unix", 6), table("netlink", 9));
+        strays = inodes
+            .into_iter()
+            .filter(|i| !unix.contains(i) && !netlink.contains(i))
+            .collect();
+        if strays.is_empty() {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(100));
     }
-    assert!(
-        inodes.iter().all(|i| unix.contains(i)),
-        "every socket of the service is a Unix socket: {inodes:?}"
-    );
+    panic!("sockets of the service in no Unix or netlink table: {strays:?}");
 }
 
+/// Frames listed in a session's INDEX.txt (each a depth or an RGB image).
 fn listed_frames(session: &Path) -> usize {
     std::fs::read_to_string(session.join("INDEX.txt"))
         .unwrap()

@@ -127,6 +127,11 @@ const METHODS: [(Method, &str); 5] = [
     (Method::First, "first"),
 ];
 
+/// The rows after [`METHODS`]: how tracking came back (report.json's
+/// `relocalisation`), drawn in [`RELOCALISED`].
+const TRACKING_BACK: [&str; 2] = ["restarted", "relocalised"];
+const RELOCALISED: &str = "#8e44ad";
+
 /// Which method each frame's pose was kept from.
 pub fn methods(data: &SessionData) -> Option<Figure> {
     let frames = &data.report.frames;
@@ -140,8 +145,13 @@ pub fn methods(data: &SessionData) -> Option<Figure> {
         frames,
         (-0.6, METHODS.len() as f64 - 0.4),
     );
-    spec.height = 130.0;
-    spec.y_categories = METHODS.iter().map(|m| m.1.to_owned()).collect();
+    spec.height = 150.0;
+    spec.y_categories = METHODS
+        .iter()
+        .map(|m| m.1.to_owned())
+        .chain(TRACKING_BACK.iter().map(|t| (*t).to_owned()))
+        .collect();
+    spec.y_range.1 += TRACKING_BACK.len() as f64;
     let mut chart = Chart::new(spec);
     shade(&mut chart, &stretches(frames));
     let mut counts = Vec::new();
@@ -175,13 +185,45 @@ pub fn methods(data: &SessionData) -> Option<Figure> {
         let dots: Vec<_> = values.into_iter().step_by(step).collect();
         chart.dots(&dots, colour, &format!("method-{name}"), 2.2);
     }
+    // How tracking came back after it was lost (live relocalisation).
+    for (k, label) in TRACKING_BACK.iter().enumerate() {
+        let row = (METHODS.len() + k) as f64;
+        let values: Vec<(f64, f64, String)> = frames
+            .iter()
+            .filter_map(|f| {
+                let text = match (&f.relocalisation, k) {
+                    (Some(Relocalisation::Restarted { lost_s }), 0) => format!(
+                        "frame {}: the odometry restarted in its own frame after {lost_s:.1} s lost",
+                        f.index
+                    ),
+                    (
+                        Some(Relocalisation::Relocalised {
+                            keyframe,
+                            lost_s,
+                            checks,
+                        }),
+                        1,
+                    ) => format!(
+                        "frame {}: relocalised against keyframe {keyframe} after {lost_s:.1} s ({checks} places checked)",
+                        f.index
+                    ),
+                    _ => return None,
+                };
+                Some((f.index as f64, row, text))
+            })
+            .collect();
+        if !values.is_empty() {
+            counts.push(format!("{label} {}", values.len()));
+            chart.dots(&values, RELOCALISED, &format!("tracking-{label}"), 3.0);
+        }
+    }
     let (svg, width) = drawn(chart);
     Some(Figure {
         id: "fig-methods",
         svg,
         width,
         caption: format!(
-            "Where each frame's pose came from: the coarse SIFT + WLS step, ICP refined from it, ICP alone from the motion prediction, or the prediction itself when registration failed. Frames: {}.",
+            "Where each frame's pose came from: the coarse SIFT + WLS step, ICP refined from it, ICP alone from the motion prediction, or the prediction itself when registration failed; and where tracking came back after it was lost: relocalised against an earlier keyframe found through the place index, or restarted in the odometry's own frame. Frames: {}.",
             counts.join(", ")
         ),
     })

@@ -25,7 +25,7 @@ use super::map_view::{self, View, ViewFrame};
 use super::plot::{range, Chart, ChartSpec, Mark, PALETTE};
 use crate::pipeline::weighting::ModeResult;
 use crate::registration::weights::Weighting;
-use crate::registration::Method;
+use crate::registration::{Method, Relocalisation};
 
 /// One figure of the page.
 #[derive(Debug, Clone)]

@@ -6,7 +6,7 @@
 (function () {
   const PAGE_POINTS = Number('__PAGE_POINTS__');
   const SPARK_SECONDS = 10;
-  const COLOURS = { tracking: [0.25, 0.75, 0.37], weak: [0.94, 0.71, 0.16], lost: [0.9, 0.28, 0.3] };
+  const COLOURS = { tracking: [0.25, 0.75, 0.37], weak: [0.94, 0.71, 0.16], lost: [0.9, 0.28, 0.3], relocalised: [0.64, 0.43, 0.91] };
   const token = new URLSearchParams(location.search).get('token');
   const $ = (id) => document.getElementById(id);
 
@@ -303,7 +303,7 @@
     $('state').textContent = text;
     view.state = state;
   }
-  const stateText = { tracking: 'TRACKING', weak: 'WEAK TRACKING', lost: 'TRACKING LOST' };
+  const stateText = { tracking: 'TRACKING', weak: 'WEAK TRACKING', lost: 'TRACKING LOST', relocalised: 'RELOCALISED' };
   function clock(s) {
     const m = Math.floor(s / 60), r = Math.floor(s % 60);
     return m + ':' + String(r).padStart(2, '0');
