@@ -127,7 +127,12 @@ impl Tracker {
                 || (self.restarted.is_some() && t - self.last_look >= config.restarted_interval_s));
         if looking {
             self.last_look = t;
-            if let Some(found) = places.find(&current, &r.world_from_camera, exclude) {
+            let started = std::time::Instant::now();
+            let found = places.find(&current, &r.world_from_camera, exclude);
+            let ms = started.elapsed().as_secs_f64() * 1e3;
+            r.timings.relocalise_ms = ms;
+            r.timings.total_ms += ms;
+            if let Some(found) = found {
                 let since = [self.failed_since, self.weak_since, self.restarted]
                     .into_iter()
                     .flatten()

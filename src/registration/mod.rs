@@ -289,13 +289,17 @@ pub struct StageTimings {
     pub ransac_ms: f64,
     pub wls_ms: f64,
     pub icp_ms: f64,
+    /// Live relocalisation: the place index and the candidate places
+    /// verified for this frame while tracking was lost (0 otherwise).
+    #[serde(default)]
+    pub relocalise_ms: f64,
     pub total_ms: f64,
 }
 
 impl StageTimings {
     /// The stages in pipeline order, by their report.json names, without
     /// the total.
-    pub fn stages(&self) -> [(&'static str, f64); 9] {
+    pub fn stages(&self) -> [(&'static str, f64); 10] {
         [
             ("cloud_ms", self.cloud_ms),
             ("cells_ms", self.cells_ms),
@@ -306,6 +310,7 @@ impl StageTimings {
             ("ransac_ms", self.ransac_ms),
             ("wls_ms", self.wls_ms),
             ("icp_ms", self.icp_ms),
+            ("relocalise_ms", self.relocalise_ms),
         ]
     }
 }

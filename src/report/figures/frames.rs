@@ -230,7 +230,7 @@ pub fn methods(data: &SessionData) -> Option<Figure> {
 }
 
 /// How the figure calls the stages of [`StageTimings::stages`], in its order.
-const STAGES: [&str; 9] = [
+const STAGES: [&str; 10] = [
     "cloud",
     "cells",
     "nearest-neighbour index",
@@ -240,11 +240,12 @@ const STAGES: [&str; 9] = [
     "RANSAC",
     "WLS",
     "ICP",
+    "relocalisation",
 ];
 
-const STAGE_COLOURS: [&str; 10] = [
+const STAGE_COLOURS: [&str; 11] = [
     "#56B4E9", "#0072B2", "#009E73", "#E69F00", "#F0E442", "#CC79A7", "#D55E00", "#882255",
-    "#332288", "#BBBBBB",
+    "#332288", "#8e44ad", "#BBBBBB",
 ];
 
 /// Per-frame stage timings, stacked.
