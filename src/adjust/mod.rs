@@ -41,7 +41,7 @@ use std::collections::BTreeMap;
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
-use tracing::info;
+use tracing::{info, warn};
 
 use self::graph::{GraphError, PoseGraph};
 use self::loop_closure::{LoopCandidate, LoopClosureConfig};
@@ -201,6 +201,17 @@ pub struct PostSession {
     pub lost_frames: usize,
     #[serde(default)]
     pub lost: Vec<[usize; 2]>,
+    /// Stations no edge links to the world origin: after tracking was lost
+    /// and no known place was found, the odometry restarted in its own
+    /// frame, and neither live relocalisation nor loop closure joined it
+    /// back. trajectory.tum keeps them at their own odometry's poses (from
+    /// the pose held when it restarted, so they are off by however far the
+    /// camera moved while lost); the map leaves them out. As
+    /// `[first, last]` runs of frame indices.
+    #[serde(default)]
+    pub unjoined_frames: usize,
+    #[serde(default)]
+    pub unjoined: Vec<[usize; 2]>,
     pub recovery: RecoveryStats,
     pub keyframes: usize,
     pub keyframes_from_session: FromSession,
@@ -342,7 +353,20 @@ pub fn run(
     write_trajectories(input.out, &times, &recovery, &poses, &note, &solved.graph)?;
     let mut writing_ms = ms_since(t);
     let t = Instant::now();
-    let (voxels, fusion) = fuse_map(input, &session, &poses, workers);
+    let joined = solved.graph.joined();
+    let unjoined: Vec<usize> = session
+        .stations
+        .keys()
+        .filter(|k| !joined.contains(k))
+        .copied()
+        .collect();
+    if !unjoined.is_empty() {
+        warn!(
+            "{} frames after a restart of the odometry were never joined to the session's frame (no known place seen again): they stay out of the map",
+            unjoined.len()
+        );
+    }
+    let (voxels, fusion) = fuse_map(input, &session, &poses, &joined, workers);
     let map_ms = ms_since(t);
     let t = Instant::now();
     let map_points = voxels.write_ply(&input.out.map(), input.map.remove_isolated, threads)?;
@@ -370,6 +394,8 @@ pub fn run(
         interpolated_frames: poses.interpolated.len(),
         lost_frames: poses.lost.len(),
         lost: runs(&poses.lost),
+        unjoined_frames: unjoined.len(),
+        unjoined: runs(&unjoined),
         recovery,
         keyframes: loops.keyframes,
         keyframes_from_session: loops.from_session,
@@ -498,11 +524,13 @@ fn write_trajectories(
 }
 
 /// The map's frames picked on the odometry, as the session picked them
-/// live, fused at their adjusted poses.
+/// live, fused at their adjusted poses; only frames `joined` to the world
+/// origin (a stretch the odometry restarted in its own frame is elsewhere).
 fn fuse_map(
     input: &PostSessionInput<'_>,
     session: &stations::OnRecording,
     poses: &stations::FramePoses,
+    joined: &rustc_hash::FxHashSet<usize>,
     workers: parallel::Workers,
 ) -> (map::VoxelMap, FusionStats) {
     let odometry_stations: Vec<(usize, Pose)> = session
@@ -512,6 +540,7 @@ fn fuse_map(
         .collect();
     let map_frames: Vec<(usize, Pose)> = map::select_frames(&odometry_stations, input.map)
         .into_iter()
+        .filter(|k| joined.contains(k))
         .filter_map(|k| Some((k, *poses.trajectory.get(&k)?)))
         .collect();
     map::fuse(

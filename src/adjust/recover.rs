@@ -277,7 +277,7 @@ fn register_all(
                     (t - anchor.timestamp).abs(),
                     interval,
                 ),
-                min_coarse_correspondences: None,
+                min_coarse_correspondences: registration.required_coarse(t - anchor.timestamp),
                 coarse: None,
             };
             let pair = register_pair(

@@ -140,6 +140,14 @@ pub struct RegistrationConfig {
     /// sensor covered, a gap in the timestamps) the pose holds still until
     /// the view comes back and registers against the last reference again.
     pub max_prediction_s: f64,
+    /// Past `max_prediction_s` the guess is stale (the pose held while the
+    /// camera moved on): ICP alone from it proves nothing, and on a walk
+    /// covered for five seconds it converged 0.7 m from the truth and passed
+    /// every gate. A frame that far from its reference in time then
+    /// registers only with a coarse result of at least this many
+    /// correspondences (the evidence loop closure asks of a place seen
+    /// again); the odometry, and the frames registered after the session.
+    pub stale_min_correspondences: usize,
     /// The constant velocity is the motion over the registered frames of
     /// the last this many seconds (at least the last interval), not over
     /// the last interval alone: one noisy registration then skews the
@@ -175,6 +183,7 @@ impl Default for RegistrationConfig {
         Self {
             initial_guess: InitialGuess::ConstantVelocity,
             max_prediction_s: 0.5,
+            stale_min_correspondences: 20,
             velocity_window_s: 0.2,
             cloud_stride_px: 2,
             smoothing_radius_px: 2,
@@ -193,6 +202,12 @@ impl Default for RegistrationConfig {
 }
 
 impl RegistrationConfig {
+    /// The coarse correspondences a pair `dt_s` apart in time must have
+    /// (see `stale_min_correspondences`); none within `max_prediction_s`.
+    pub fn required_coarse(&self, dt_s: f64) -> Option<usize> {
+        (dt_s.abs() > self.max_prediction_s).then_some(self.stale_min_correspondences)
+    }
+
     pub fn validate(&self) -> Result<(), String> {
         if !(self.velocity_window_s.is_finite() && (0.0..=2.0).contains(&self.velocity_window_s)) {
             return Err(format!(
@@ -204,6 +219,12 @@ impl RegistrationConfig {
             return Err(format!(
                 "registration.max_prediction_s = {} must be in [0, 10]",
                 self.max_prediction_s
+            ));
+        }
+        if self.stale_min_correspondences < 3 {
+            return Err(format!(
+                "registration.stale_min_correspondences = {} must be at least 3",
+                self.stale_min_correspondences
             ));
         }
         if self.cloud_stride_px == 0 || self.cloud_stride_px > 16 {

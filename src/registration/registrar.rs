@@ -189,7 +189,11 @@ impl Registrar {
                 t - reference.frame.timestamp,
                 interval,
             ),
-            min_coarse_correspondences: None,
+            // The guess is stale once the last registered frame is past
+            // the prediction's horizon.
+            min_coarse_correspondences: self
+                .config
+                .required_coarse(t - self.last_registered_t.unwrap_or(t)),
             coarse: None,
         };
         let pair = register_pair(

@@ -467,10 +467,12 @@ fn a_second_without_rgb_becomes_depth_only_frames_tracked_by_icp() {
 /// The sensor covered (no depth, black colour) for five seconds while the
 /// camera moves, as on the kitchen recording of #29: the session still
 /// ends with exit 0, a report.json that reads back with every frame, and
-/// report.html.
+/// report.html. The camera is somewhere the session has not seen: a second
+/// after the cover the odometry restarts in its own frame, and that
+/// stretch, never joined, stays out of the map.
 #[test]
 fn five_seconds_covered_while_moving_still_end_with_a_whole_report() {
-    let rec = super::synthetic_recording(200, 8);
+    let rec = super::synthetic_recording(240, 8);
     super::cover(rec.path(), 30..=179);
     let out = tempfile::tempdir().unwrap();
     let o = super::kinectd(&[
@@ -483,9 +485,22 @@ fn five_seconds_covered_while_moving_still_end_with_a_whole_report() {
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.path().join("report.json")).unwrap())
             .unwrap();
-    assert_eq!(report["totals"]["frames"], 200);
+    assert_eq!(report["totals"]["frames"], 240);
     let frames = report["frames"].as_array().unwrap();
-    assert_eq!(frames.len(), 200);
+    assert_eq!(frames.len(), 240);
+    // Restarted a second (30 frames) after the view came back, at frame 180.
+    let restarts: Vec<u64> = frames
+        .iter()
+        .filter(|f| f["relocalisation"]["kind"] == "restarted")
+        .map(|f| f["index"].as_u64().unwrap())
+        .collect();
+    assert_eq!(restarts, [210], "{restarts:?}");
+    assert_eq!(frames[210]["method"], "first");
+    let post = &report["post_session"];
+    assert_eq!(post["lost"], serde_json::json!([[30, 179]]));
+    // The frames after the cover, registered after the session against the
+    // restarted stretch, are in its frame too: none is in the map.
+    assert_eq!(post["unjoined"], serde_json::json!([[180, 239]]));
     let failed = frames.iter().filter(|f| f["method"] == "failed").count();
     assert!(
         failed >= 150,

@@ -168,6 +168,25 @@ impl PoseGraph {
         Self { vertices, edges }
     }
 
+    /// The ids of the vertices linked by edges to the first vertex (the
+    /// gauge of the adjustment, the world origin): those in the world frame.
+    /// Empty for a graph without vertices.
+    pub fn joined(&self) -> rustc_hash::FxHashSet<usize> {
+        let Some(first) = self.vertices.first() else {
+            return Default::default();
+        };
+        match self.component(first.id) {
+            Ok(c) => self
+                .vertices
+                .iter()
+                .enumerate()
+                .filter(|(k, _)| *k == c.root || c.unknown[*k].is_some())
+                .map(|(_, v)| v.id)
+                .collect(),
+            Err(_) => Default::default(),
+        }
+    }
+
     /// The vertices linked to vertex `fixed` by edges (union–find), numbered as unknowns.
     pub fn component(&self, fixed: usize) -> Result<Component, StructureError> {
         let position: rustc_hash::FxHashMap<usize, usize> = self
