@@ -517,7 +517,7 @@ fn five_seconds_covered_while_moving_still_end_with_a_whole_report() {
 /// while the camera goes back, then frames 30..=149: after the cover the
 /// camera is where it was 3 s before, which the last reference does not
 /// see.
-fn back_at_an_earlier_place() -> Vec<Option<usize>> {
+pub fn back_at_an_earlier_place() -> Vec<Option<usize>> {
     (0..=119)
         .map(Some)
         .chain(std::iter::repeat_n(None, 45))

@@ -171,6 +171,63 @@ fn valid_pose(data: &serde_json::Value) -> bool {
     t.len() == 3 && q.len() == 4 && t.iter().all(|v| v.is_finite()) && (norm - 1.0).abs() < 1e-3
 }
 
+/// Each frame's tracking state as an event stream gave it (the snapshot's
+/// path included).
+fn frame_states(events: &[Sse]) -> std::collections::BTreeMap<usize, String> {
+    let mut out = std::collections::BTreeMap::new();
+    for e in events {
+        let frames = match e.kind.as_str() {
+            "path" => e.data["frames"].as_array().unwrap().clone(),
+            "frame" => vec![e.data.clone()],
+            _ => continue,
+        };
+        for f in frames {
+            out.insert(
+                f["index"].as_u64().unwrap() as usize,
+                f["state"].as_str().unwrap().to_owned(),
+            );
+        }
+    }
+    out
+}
+
+/// Back at an earlier place after a cover (#29): the frame that
+/// relocalised is `relocalised` in the event stream, the covered ones
+/// `lost`, as report.json has them.
+#[test]
+fn the_frame_that_relocalised_says_so_in_the_event_stream() {
+    let (rec, _) = super::revisiting_recording(8, &super::hostile::back_at_an_earlier_place());
+    let out = tempfile::tempdir().unwrap();
+    let serving = replay_with_view(rec.path(), &out.path().join("out"), "127.0.0.1:0", None);
+    let mut stream = EventStream::open(serving.port, "");
+    let mut events = Vec::new();
+    while let Some(e) = stream.next_event() {
+        let close = e.kind == "close";
+        events.push(e);
+        if close {
+            break;
+        }
+    }
+    assert_eq!(serving.wait(Duration::from_secs(120)), 0);
+    let report = report(&out.path().join("out"));
+    let relocalised: Vec<usize> = report["frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|f| f["relocalisation"]["kind"] == "relocalised")
+        .map(|f| f["index"].as_u64().unwrap() as usize)
+        .collect();
+    assert!(!relocalised.is_empty());
+    let states = frame_states(&events);
+    let shown: Vec<usize> = states
+        .iter()
+        .filter(|(_, s)| *s == "relocalised")
+        .map(|(k, _)| *k)
+        .collect();
+    assert_eq!(shown, relocalised);
+    assert!((120..=164).all(|k| states.get(&k).map(String::as_str) == Some("lost")));
+}
+
 /// The frames an event stream gave, the snapshot's path included, in order.
 fn frame_indices(events: &[Sse]) -> Vec<usize> {
     let mut out = Vec::new();
