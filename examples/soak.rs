@@ -193,6 +193,7 @@ fn main() {
         out: &out,
         stop: Arc::new(AtomicBool::new(false)),
         status: &view,
+        prior: None,
     })
     .expect("the live part");
     let live_s = start.elapsed().as_secs_f64();

@@ -333,7 +333,7 @@ pub fn run(
     let mut candidates = loops.candidates;
     let solved = solve::adjust(
         input.adjust,
-        &station_list,
+        (&station_list, session.fixed),
         std::mem::take(&mut session.edges),
         solve::Loops {
             edges: &loops.edges,

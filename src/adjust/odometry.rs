@@ -30,7 +30,7 @@ use crate::calibration::Calibration;
 use crate::frame::Frame;
 use crate::geometry::se3::MotionSelector;
 use crate::recording::layout::OutputDir;
-use crate::registration::{EdgeUncertainty, FrameRegistration, Method};
+use crate::registration::{EdgeUncertainty, FrameRegistration, Method, Relocalisation};
 use crate::trajectory::{read_tum, Stamped, TrajectoryError, TumWriter};
 
 /// What the odometry of a session gives the post-session stage.
@@ -102,6 +102,9 @@ pub struct OdometryLog {
     kept: KeyframeCache,
     samples: SessionSamples,
     substituted_information: usize,
+    /// A session continued in an earlier one's map: the gauge is the first
+    /// frame that relocalises into it, not the first frame.
+    continuing: bool,
 }
 
 impl OdometryLog {
@@ -112,6 +115,7 @@ impl OdometryLog {
         loop_closure: &LoopClosureConfig,
         map: &MapConfig,
         calibration: &Calibration,
+        continuing: bool,
     ) -> Result<Self, OdometryError> {
         Ok(Self {
             tum: TumWriter::create(
@@ -125,6 +129,7 @@ impl OdometryLog {
             kept: KeyframeCache::new(loop_closure.session_cache_mb),
             samples: SessionSamples::new(map, calibration),
             substituted_information: 0,
+            continuing,
         })
     }
 
@@ -170,10 +175,18 @@ impl OdometryLog {
             timestamp: r.timestamp,
             world_from_camera: r.world_from_camera,
         };
+        let anchor = matches!(
+            &r.relocalisation,
+            Some(Relocalisation::Relocalised {
+                session: Some(_),
+                ..
+            })
+        );
+        let fix = (self.continuing, anchor);
         let (Some(reference), Some(rel), Some(cov)) =
             (r.reference, r.ref_from_camera, r.covariance)
         else {
-            return self.g2o.push_station(&vertex, None);
+            return self.g2o.push_station(&vertex, None, fix);
         };
         let (edge, substituted) = chain_edge(
             reference,
@@ -190,7 +203,7 @@ impl OdometryLog {
             );
             self.substituted_information += 1;
         }
-        self.g2o.push_station(&vertex, Some(&edge))
+        self.g2o.push_station(&vertex, Some(&edge), fix)
     }
 
     /// Odometry edges that got the fallback information so far.

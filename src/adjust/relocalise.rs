@@ -114,10 +114,20 @@ impl RelocaliseConfig {
     }
 }
 
-/// A keyframe the live odometry placed in the session's world frame.
+/// Keyframes of an earlier session, placed in its world frame (its
+/// trajectory.tum), for a session that continues in its map (`--continue`).
+pub struct PriorPlaces {
+    /// The earlier session's name (its directory's).
+    pub session: String,
+    pub frames: Vec<(Arc<RegistrationFrame>, Pose)>,
+}
+
+/// A keyframe the live odometry placed in the session's world frame, or
+/// one of an earlier session's (`prior`).
 struct Place {
     frame: Arc<RegistrationFrame>,
     world_from_camera: Pose,
+    prior: bool,
     /// Its words, by the vocabulary the index was last trained with.
     histogram: Vec<(u32, u32)>,
 }
@@ -140,6 +150,8 @@ pub struct Found {
     /// The frame in the keyframe's frame, verified.
     pub verified: VerifiedPose,
     pub method: Method,
+    /// The earlier session the keyframe is of (`--continue`), if it is.
+    pub session: Option<String>,
 }
 
 /// The live place index and its queue of candidates; see the module docs.
@@ -157,6 +169,8 @@ pub struct Relocaliser {
     queue: VecDeque<usize>,
     /// Candidates verified since [`Self::reset`].
     checks: usize,
+    /// The earlier session of the prior places, when there are any.
+    prior_session: Option<String>,
 }
 
 /// The share of `session_cache_mb` the places may hold (as the session's
@@ -182,7 +196,33 @@ impl Relocaliser {
             index: None,
             queue: VecDeque::new(),
             checks: 0,
+            prior_session: None,
         }
+    }
+
+    /// Adds an earlier session's keyframes as places (within the same
+    /// budget), in that session's world frame.
+    pub fn add_prior(&mut self, prior: PriorPlaces) {
+        for (frame, world_from_camera) in prior.frames {
+            if frame.features().is_none() {
+                continue;
+            }
+            if !self.budget.spend_within(frame.heap_bytes(), PLACES_SHARE) {
+                warn!(
+                    "relocalisation: {}'s keyframes fill three quarters of adjust.loop_closure.session_cache_mb; {} of them are places",
+                    prior.session,
+                    self.places.len()
+                );
+                break;
+            }
+            self.places.push(Place {
+                frame,
+                world_from_camera,
+                prior: true,
+                histogram: Vec::new(),
+            });
+        }
+        self.prior_session = Some(prior.session);
     }
 
     pub fn config(&self) -> &RelocaliseConfig {
@@ -221,6 +261,7 @@ impl Relocaliser {
         self.places.push(Place {
             frame: Arc::clone(frame),
             world_from_camera: *world_from_camera,
+            prior: false,
             histogram,
         });
     }
@@ -284,6 +325,7 @@ impl Relocaliser {
                         world_from_keyframe: place.world_from_camera,
                         verified,
                         method: check.method,
+                        session: place.prior.then(|| self.prior_session.clone()).flatten(),
                     })
                 }
                 Err(why) => {

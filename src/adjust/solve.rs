@@ -30,11 +30,11 @@ pub struct Solved {
     pub loop_edges_kept: usize,
 }
 
-/// Adjusts `stations` over the odometry `edges` and `loops`, the first
-/// station fixed (the gauge).
+/// Adjusts `stations` over the odometry `edges` and `loops`, the station
+/// `fixed` held (the gauge: the first when `None`).
 pub fn adjust(
     config: &AdjustConfig,
-    stations: &[Station],
+    (stations, fixed): (&[Station], Option<usize>),
     edges: Vec<Edge>,
     loops: Loops<'_>,
 ) -> Result<Solved, PostSessionError> {
@@ -49,12 +49,13 @@ pub fn adjust(
             })
             .collect(),
         edges,
+        fixed,
     };
     let first_loop = graph.edges.len();
     graph.edges.extend(loops.edges.iter().copied());
     let first_closure = graph.edges.len();
     graph.edges.extend(loops.closure_edges.iter().copied());
-    let fixed = graph.vertices.first().map(|v| v.id);
+    let fixed = graph.gauge();
     let Loops {
         edge_candidate,
         candidates,

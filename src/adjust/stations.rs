@@ -36,6 +36,9 @@ pub struct OnRecording {
     /// The keyframes and map samples the session kept, by recording frame.
     pub keyframes: KeyframeCache,
     pub map_samples: FxHashMap<usize, Arc<FrameSamples>>,
+    /// The station held fixed (graph.g2o's `FIX`), by recording frame:
+    /// the first when `None`.
+    pub fixed: Option<usize>,
 }
 
 impl OnRecording {
@@ -170,6 +173,7 @@ pub fn on_recording(
     Ok(OnRecording {
         odometry: odo_pose,
         stations,
+        fixed: graph.fixed.and_then(renumber),
         edges,
         keyframes: keyframes.renumbered(renumber),
         map_samples: map_samples

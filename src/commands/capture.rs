@@ -26,6 +26,8 @@ pub struct SessionArgs {
     pub config: Option<PathBuf>,
     /// `--view [ADDR]`.
     pub view: Option<String>,
+    /// `--continue DIR`.
+    pub continue_from: Option<PathBuf>,
 }
 
 pub fn session(args: SessionArgs) -> Result<(), AppError> {
@@ -58,6 +60,7 @@ pub fn session(args: SessionArgs) -> Result<(), AppError> {
             register: !args.no_register,
             stop: super::shutdown_flag(),
             status,
+            continue_from: args.continue_from.as_deref(),
         },
         &|device| {
             if let Some(v) = &view {

@@ -58,6 +58,10 @@ pub enum Command {
         /// address not loopback needs the token printed in the URL).
         #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = VIEW_ADDR)]
         view: Option<String>,
+        /// Continue in the map of an earlier session or output directory:
+        /// relocalise into its frame at the first place it saw.
+        #[arg(long = "continue", value_name = "DIR")]
+        continue_from: Option<PathBuf>,
     },
     /// Live: open the Kinect, record and register until Ctrl-C or a limit.
     Capture {
@@ -94,6 +98,10 @@ pub enum Command {
         /// address not loopback needs the token printed in the URL).
         #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = VIEW_ADDR, conflicts_with = "calibration_views")]
         view: Option<String>,
+        /// Continue in the map of an earlier session or output directory:
+        /// relocalise into its frame at the first place it saw.
+        #[arg(long = "continue", value_name = "DIR", conflicts_with_all = ["calibration_views", "no_register"])]
+        continue_from: Option<PathBuf>,
     },
     /// Serve the live view of the service's current and later sessions
     /// (read through the control socket; the service itself listens on no IP address).
@@ -147,6 +155,10 @@ pub enum Command {
         /// Video stream for this session, rgb or ir (default: acquisition.video).
         #[arg(long, value_parser = parse_video)]
         video: Option<crate::source::acquisition::VideoMode>,
+        /// Continue in the map of this earlier session of the service (its
+        /// folder's name under storage.dir).
+        #[arg(long = "continue", value_name = "SESSION")]
+        continue_from: Option<String>,
         #[command(flatten)]
         client: ClientArgs,
     },

@@ -43,10 +43,11 @@ pub fn run(command: Command) -> Result<(), AppError> {
             weights,
             config,
             view,
+            continue_from,
         } => replay::run(
             &input,
             &out,
-            pace,
+            (pace, continue_from.as_deref()),
             calibration.as_deref(),
             weights,
             config.as_deref(),
@@ -74,6 +75,7 @@ pub fn run(command: Command) -> Result<(), AppError> {
             no_register,
             config,
             view,
+            continue_from,
             ..
         } => capture::session(capture::SessionArgs {
             out: out.ok_or_else(|| AppError::Usage("capture needs --out DIR".into()))?,
@@ -83,6 +85,7 @@ pub fn run(command: Command) -> Result<(), AppError> {
             no_register,
             config,
             view,
+            continue_from,
         }),
         Command::View {
             socket,
@@ -104,10 +107,15 @@ pub fn run(command: Command) -> Result<(), AppError> {
         Command::Start {
             label,
             video,
+            continue_from,
             client,
         } => service::ask(
             &client,
-            &crate::daemon::protocol::Request::Start { label, video },
+            &crate::daemon::protocol::Request::Start {
+                label,
+                video,
+                continue_from,
+            },
         ),
         Command::Stop { client } => {
             service::ask(&client, &crate::daemon::protocol::Request::Stop {})

@@ -1,4 +1,4 @@
-//! `kinectd replay INPUT --out DIR [--pace recorded|fast] [--calibration FILE] [--weights none|z|xyz] [--config FILE] [--view [ADDR]]`.
+//! `kinectd replay INPUT --out DIR [--pace recorded|fast] [--calibration FILE] [--weights none|z|xyz] [--config FILE] [--view [ADDR]] [--continue DIR]`.
 
 use std::path::Path;
 
@@ -16,7 +16,7 @@ use crate::trajectory::BENCHMARK_MAX_DT_S;
 pub fn run(
     input: &Path,
     out_dir: &Path,
-    pace: Pace,
+    (pace, continue_from): (Pace, Option<&Path>),
     calibration: Option<&Path>,
     weights: Option<Weighting>,
     config: Option<&Path>,
@@ -38,6 +38,7 @@ pub fn run(
         config: &config,
         stop: super::shutdown_flag(),
         status,
+        continue_from,
     })?;
     // Every client gets the session's last events before the page's server stops.
     drop(view);

@@ -342,11 +342,16 @@ async fn answer(line: &[u8], shared: &Shared, commands: &Sender<Command>) -> ser
             Ok(sessions) => value(SessionsReply { ok: true, sessions }),
             Err(e) => value(ErrorReply::new(e)),
         },
-        Request::Start { label, video } => {
+        Request::Start {
+            label,
+            video,
+            continue_from,
+        } => {
             let (tx, rx) = tokio::sync::oneshot::channel();
             let command = Command::Start {
                 label,
                 video,
+                continue_from,
                 reply: tx,
             };
             ask(commands, command, rx).await

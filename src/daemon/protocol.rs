@@ -28,6 +28,10 @@ pub enum Request {
         /// `acquisition.video`: IR views for calibration need it.
         #[serde(default, skip_serializing_if = "Option::is_none")]
         video: Option<VideoMode>,
+        /// Continue in the map of this earlier session (its folder's name
+        /// under `storage.dir`).
+        #[serde(default, rename = "continue", skip_serializing_if = "Option::is_none")]
+        continue_from: Option<String>,
     },
     Stop {},
     Sessions {},
@@ -212,7 +216,8 @@ mod tests {
             r,
             Request::Start {
                 label: Some("kitchen".into()),
-                video: None
+                video: None,
+                continue_from: None,
             }
         );
         let r: Request = serde_json::from_str(r#"{"cmd":"start","video":"ir"}"#).unwrap();
@@ -220,7 +225,19 @@ mod tests {
             r,
             Request::Start {
                 label: None,
-                video: Some(VideoMode::Ir)
+                video: Some(VideoMode::Ir),
+                continue_from: None,
+            }
+        );
+        let r: Request =
+            serde_json::from_str(r#"{"cmd":"start","continue":"20261220T031500Z-kitchen"}"#)
+                .unwrap();
+        assert_eq!(
+            r,
+            Request::Start {
+                label: None,
+                video: None,
+                continue_from: Some("20261220T031500Z-kitchen".into()),
             }
         );
         assert!(serde_json::from_str::<Request>(r#"{"cmd":"start","video":"both"}"#).is_err());

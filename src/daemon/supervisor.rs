@@ -51,6 +51,8 @@ pub enum Command {
     Start {
         label: Option<String>,
         video: Option<VideoMode>,
+        /// An earlier session's name, to continue in its map.
+        continue_from: Option<String>,
         reply: tokio::sync::oneshot::Sender<Result<String, String>>,
     },
     /// Stop the running session; the answer is its directory.
@@ -148,11 +150,11 @@ impl Supervisor {
             self.shared.beat();
             select! {
                 recv(commands) -> command => match command {
-                    Ok(Command::Start { label, video, reply }) => {
+                    Ok(Command::Start { label, video, continue_from, reply }) => {
                         let r = if deadline.is_some() {
                             Err("the service is shutting down".to_owned())
                         } else {
-                            self.start(label.as_deref(), video)
+                            self.start(label.as_deref(), video, continue_from.as_deref())
                         };
                         let _ = reply.send(r);
                     }
@@ -329,7 +331,7 @@ impl Supervisor {
                 info!("a Kinect is there");
                 self.set_state(State::Idle);
                 if self.config.service.auto_start {
-                    if let Err(e) = self.start(None, None) {
+                    if let Err(e) = self.start(None, None, None) {
                         error!("auto_start: {e}");
                     }
                 }
@@ -350,7 +352,12 @@ impl Supervisor {
         Err(message)
     }
 
-    fn start(&mut self, label: Option<&str>, video: Option<VideoMode>) -> Result<String, String> {
+    fn start(
+        &mut self,
+        label: Option<&str>,
+        video: Option<VideoMode>,
+        continue_from: Option<&str>,
+    ) -> Result<String, String> {
         if let Some(r) = &self.running {
             return Err(format!(
                 "a session is already recording: {}",
@@ -358,6 +365,28 @@ impl Supervisor {
             ));
         }
         let storage = self.config.storage.dir.clone();
+        // An earlier session of this service, by its folder's name: its map
+        // must be there (its keyframes are read in the session's thread).
+        let earlier = match continue_from {
+            None => None,
+            Some(name)
+                if name.is_empty() || name.contains(['/', '\\']) || name.starts_with('.') =>
+            {
+                return Err(format!(
+                    "--continue {name:?}: a session's folder name under storage.dir, not a path"
+                ))
+            }
+            Some(name) => {
+                let dir = storage.join(name);
+                if !OutputDir::new(&dir).trajectory().is_file() {
+                    return Err(format!(
+                        "--continue {name}: {} has no trajectory.tum (no such session, or it is not finished)",
+                        dir.display()
+                    ));
+                }
+                Some(dir)
+            }
+        };
         if let Err(e) = std::fs::create_dir_all(&storage) {
             return self.fail(format!(
                 "cannot create the storage folder {}: {e}",
@@ -447,6 +476,23 @@ impl Supervisor {
                     let recorded_sent = AtomicBool::new(false);
                     let caught = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
                         let out = OutputDir::new(&path);
+                        let prior = earlier
+                            .as_deref()
+                            .map(|dir| {
+                                crate::session::continuation::places(dir, &calibration, &config)
+                            })
+                            .transpose();
+                        let prior = match prior {
+                            Ok(p) => p,
+                            Err(e) => {
+                                let _ = events.send(Event::Recorded {
+                                    path: path.clone(),
+                                    result: Err(format!("--continue: {e}")),
+                                });
+                                recorded_sent.store(true, Ordering::Relaxed);
+                                return;
+                            }
+                        };
                         let recorded = runner::record(Session {
                             source: Box::new(source),
                             calibration: &calibration,
@@ -457,6 +503,7 @@ impl Supervisor {
                             out: &out,
                             stop,
                             status: &shared.live,
+                            prior,
                         });
                         let recorded = match recorded {
                             Ok(r) => r,

@@ -298,6 +298,7 @@ mod tests {
             keyframe: 3,
             lost_s: 2.0,
             checks: 1,
+            session: None,
         });
         assert_eq!(thresholds.state(&r), TrackingState::Relocalised);
         r.relocalisation = Some(Relocalisation::Restarted { lost_s: 1.0 });

@@ -40,7 +40,7 @@ use self::weighting::{WeightingTable, WeightingTableBuilder};
 use crate::adjust::loop_closure::LoopClosureConfig;
 use crate::adjust::map::MapConfig;
 use crate::adjust::odometry::{OdometryError, OdometryLog, Pushed, SessionOdometry};
-use crate::adjust::relocalise::RelocaliseConfig;
+use crate::adjust::relocalise::{PriorPlaces, RelocaliseConfig};
 use crate::calibration::Calibration;
 use crate::events::TrackingState;
 use crate::frame::SharedFrame;
@@ -254,6 +254,8 @@ pub struct PipelineInput<'a> {
     /// Ends the run early; the frames already read are still processed and recorded.
     pub stop: Arc<AtomicBool>,
     pub status: &'a dyn StatusSink,
+    /// An earlier session's keyframes, to continue in its map (`--continue`).
+    pub prior: Option<PriorPlaces>,
 }
 
 /// Runs the session's frames through the recorder and registration (§2.2):
@@ -272,14 +274,26 @@ pub fn run(input: PipelineInput<'_>) -> Result<PipelineOutcome, PipelineError> {
         out,
         stop,
         status,
+        prior,
     } = input;
     let info = source.info().clone();
     let counters = Arc::new(Counters::default());
     let (frame_tx, frame_rx) = bounded::<SharedFrame>(config.frame_queue_capacity);
     let (pose_tx, pose_rx) = bounded(config.pose_queue_capacity);
     let (record_tx, record_rx) = bounded::<SharedFrame>(config.record_queue_capacity);
+    let continuing = prior.is_some();
+    let continued_from = prior.as_ref().map(|p| p.session.clone());
     let log = registration
-        .map(|r| OdometryLog::create(out, &r.uncertainty, loop_closure, map, calibration))
+        .map(|r| {
+            OdometryLog::create(
+                out,
+                &r.uncertainty,
+                loop_closure,
+                map,
+                calibration,
+                continuing,
+            )
+        })
         .transpose()?;
     let frame_log = registration
         .map(|_| {
@@ -306,10 +320,11 @@ pub fn run(input: PipelineInput<'_>) -> Result<PipelineOutcome, PipelineError> {
         Some(r) => Some(register::spawn_workers(
             r,
             calibration,
-            &tracking::TrackingSettings {
+            tracking::TrackingSettings {
                 relocalise: &config.relocalise,
                 loop_closure,
                 thresholds: config.tracking(),
+                prior,
             },
             frame_rx,
             pose_tx,
@@ -357,7 +372,20 @@ pub fn run(input: PipelineInput<'_>) -> Result<PipelineOutcome, PipelineError> {
                 .map_err(|p| Panicked::new("the recorder thread", p.as_ref()))
         })
         .transpose()?;
-    finish(out, &info, &counters, wall_s, written, ending, recorded)
+    let joined_at = written.as_ref().and_then(|w| w.joined_at);
+    let mut outcome = finish(out, &info, &counters, wall_s, written, ending, recorded)?;
+    outcome.totals.continued =
+        continued_from.map(|session| totals::Continued { session, joined_at });
+    if let Some(c) = &outcome.totals.continued {
+        match c.joined_at {
+            Some(k) => tracing::info!("joined {}'s map at frame {k}", c.session),
+            None => warn!(
+                "never saw a place of {}: the session keeps its own frame (its first frame is the origin)",
+                c.session
+            ),
+        }
+    }
+    Ok(outcome)
 }
 
 /// With the live policy: a frame taken while others wait behind it gets
@@ -392,6 +420,8 @@ struct Written {
     substituted_information: usize,
     frame_log: LoggedFrames,
     weighting: Option<WeightingTable>,
+    /// The first frame that relocalised into an earlier session's map.
+    joined_at: Option<usize>,
 }
 
 /// The writer: takes every registration in order. After a write error it
@@ -410,6 +440,7 @@ fn write_registrations(
     let mut write_error: Option<PipelineError> = None;
     let mut failed_in_a_row = 0;
     let mut relocalised = 0;
+    let mut joined_at = None;
     for (frame, mut r) in poses {
         let mut pushed = Pushed::default();
         if write_error.is_none() {
@@ -434,6 +465,12 @@ fn write_registrations(
         depth_only += usize::from(r.depth_only);
         registration_ms += r.timings.total_ms;
         let tracking = thresholds.state(&r);
+        if let Some(crate::registration::Relocalisation::Relocalised {
+            session: Some(_), ..
+        }) = &r.relocalisation
+        {
+            joined_at.get_or_insert(r.index);
+        }
         relocalised += usize::from(tracking == TrackingState::Relocalised);
         let now = Status {
             frames_in: Counters::get(&counters.frames_in),
@@ -463,6 +500,7 @@ fn write_registrations(
         substituted_information,
         frame_log: frame_log.finish(),
         weighting: weighting.finish(),
+        joined_at,
     }
 }
 
@@ -563,6 +601,7 @@ fn finish(
         fallback_information_edges: substituted,
         // Filled in by the session, which knows the post-session stage.
         phases_s: Default::default(),
+        continued: None,
     };
     let (frame_log, weighting) = match written {
         Some(w) => (w.frame_log, w.weighting),
@@ -634,6 +673,7 @@ mod tests {
             out: &OutputDir::new(dir.path()),
             stop: Arc::new(AtomicBool::new(false)),
             status: &crate::progress::NoStatus,
+            prior: None,
         });
         (result, written.load(Ordering::Relaxed))
     }

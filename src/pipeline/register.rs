@@ -64,7 +64,7 @@ impl Workers {
 pub(super) fn spawn_workers(
     registration: &RegistrationConfig,
     calibration: &Calibration,
-    tracking: &TrackingSettings<'_>,
+    tracking: TrackingSettings<'_>,
     frames: Receiver<SharedFrame>,
     poses: Sender<(SharedFrame, FrameRegistration)>,
     catch_up: bool,

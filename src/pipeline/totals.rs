@@ -55,6 +55,19 @@ pub struct Totals {
     /// Wall time of each phase of the command, seconds (filled in when the
     /// post-session stage has run).
     pub phases_s: Phases,
+    /// `--continue DIR`: the earlier session, and the first frame that
+    /// relocalised into its map (`null`: none did, and the session keeps its
+    /// own frame). Absent for a session that continues none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub continued: Option<Continued>,
+}
+
+/// A session continued in an earlier one's map.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct Continued {
+    pub session: String,
+    #[serde(deserialize_with = "crate::io::json::required")]
+    pub joined_at: Option<usize>,
 }
 
 /// Where a command's wall time went, seconds: the live registration, then

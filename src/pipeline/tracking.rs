@@ -28,7 +28,7 @@ use tracing::{info, warn};
 
 use super::live::TrackingThresholds;
 use crate::adjust::loop_closure::LoopClosureConfig;
-use crate::adjust::relocalise::{RelocaliseConfig, Relocaliser};
+use crate::adjust::relocalise::{PriorPlaces, RelocaliseConfig, Relocaliser};
 use crate::calibration::Calibration;
 use crate::events::TrackingState;
 use crate::frame::Frame;
@@ -43,6 +43,10 @@ pub(super) struct TrackingSettings<'a> {
     pub relocalise: &'a RelocaliseConfig,
     pub loop_closure: &'a LoopClosureConfig,
     pub thresholds: TrackingThresholds,
+    /// An earlier session's keyframes, to continue in its map
+    /// (`--continue`): the odometry runs in its own frame until a frame
+    /// relocalises against one of them, and in that session's from there.
+    pub prior: Option<PriorPlaces>,
 }
 
 /// The odometry and its relocalisation; see the module docs.
@@ -60,24 +64,34 @@ pub(super) struct Tracker {
     /// Since when the odometry has run in its own frame, s.
     restarted: Option<f64>,
     last_look: f64,
+    /// Continuing an earlier session's map, not joined to it yet.
+    continuing: bool,
+    first: bool,
 }
 
 impl Tracker {
     pub fn new(
         registration: &RegistrationConfig,
         calibration: &Calibration,
-        settings: &TrackingSettings<'_>,
+        settings: TrackingSettings<'_>,
     ) -> Self {
+        let continuing = settings.prior.is_some();
+        // Continuing needs the places even with relocalisation off.
+        let relocaliser = (settings.relocalise.enabled || continuing).then(|| {
+            let mut r = Relocaliser::new(
+                settings.relocalise,
+                settings.loop_closure,
+                registration,
+                calibration,
+            );
+            if let Some(prior) = settings.prior {
+                r.add_prior(prior);
+            }
+            r
+        });
         Self {
             registrar: Registrar::new(registration.clone(), calibration.clone()),
-            relocaliser: settings.relocalise.enabled.then(|| {
-                Relocaliser::new(
-                    settings.relocalise,
-                    settings.loop_closure,
-                    registration,
-                    calibration,
-                )
-            }),
+            relocaliser,
             registration: registration.clone(),
             thresholds: settings.thresholds,
             failed_since: None,
@@ -85,6 +99,8 @@ impl Tracker {
             weak_since: None,
             restarted: None,
             last_look: f64::NEG_INFINITY,
+            continuing,
+            first: true,
         }
     }
 
@@ -102,6 +118,10 @@ impl Tracker {
             return r;
         };
         let t = r.timestamp;
+        if std::mem::take(&mut self.first) && self.continuing {
+            // Its own frame until it sees a place of the earlier session.
+            self.restarted = Some(t);
+        }
         let usable = current.has_usable_data(&self.registration);
         let failed = r.method == Method::Failed;
         if failed {
@@ -143,7 +163,34 @@ impl Tracker {
                     keyframe: found.keyframe,
                     lost_s: t - since,
                     checks: places.checks(),
+                    session: found.session.clone(),
                 });
+                if let Some(session) = &found.session {
+                    // Joined to the earlier session's map: this frame holds
+                    // its frame (the gauge), reached from the frames before
+                    // by their own edge when it registered (so they are
+                    // adjusted into that map too); else it starts it.
+                    info!(
+                        frame = r.index,
+                        keyframe = found.keyframe,
+                        "continuing {session}'s map: frame {} is at its keyframe {}'s place",
+                        r.index,
+                        found.keyframe
+                    );
+                    if failed {
+                        r.method = found.method;
+                        r.failure = None;
+                        r.reference = None;
+                        r.ref_from_camera = None;
+                        r.covariance = None;
+                    }
+                    r.world_from_camera = world_from_camera;
+                    self.continuing = false;
+                    places.reset();
+                    places.offer(&current, &world_from_camera);
+                    self.resume(current, &r);
+                    return r;
+                }
                 info!(
                     frame = r.index,
                     keyframe = found.keyframe,

@@ -379,6 +379,11 @@ pub enum Relocalisation {
         keyframe: usize,
         lost_s: f64,
         checks: usize,
+        /// The earlier session whose keyframe it was (`--continue`): this
+        /// frame joins the session to that session's map, and holds its
+        /// frame (the gauge). Absent for a keyframe of this session.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        session: Option<String>,
     },
     /// Lost for `lost_s` on frames with data and no known place found: the
     /// odometry starts again from this frame, in its own frame (its pose the

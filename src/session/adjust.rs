@@ -108,7 +108,7 @@ pub fn adjust_session(
 
 /// The recording whose outputs are in `dir`: `dir` itself when it is one,
 /// else the input named in its report.json (a replay written elsewhere).
-fn recording_of(dir: &Path) -> Result<PathBuf, AppError> {
+pub(super) fn recording_of(dir: &Path) -> Result<PathBuf, AppError> {
     if replay::detect(dir).is_ok() {
         return Ok(dir.to_owned());
     }

@@ -26,6 +26,8 @@ pub struct Capture<'a> {
     pub register: bool,
     pub stop: Arc<AtomicBool>,
     pub status: &'a dyn StatusSink,
+    /// `--continue DIR`: continue in that session's map.
+    pub continue_from: Option<&'a Path>,
 }
 
 /// Opens the Kinect, records into `c.out` (refusing a directory that holds
@@ -34,6 +36,11 @@ pub struct Capture<'a> {
 /// summary's `ending` says which.
 pub fn capture(c: Capture<'_>, started: &dyn Fn(&DeviceInfo)) -> Result<RunSummary, AppError> {
     let out = OutputDir::new(c.out);
+    // Before the device opens: a map that cannot be read is refused first.
+    let prior = c
+        .continue_from
+        .map(|dir| super::continuation::places(dir, c.calibration, c.config))
+        .transpose()?;
     let recorder = FakenectWriter::create_with(c.out, c.config.storage.recording_policy())?;
     let source = match FreenectSource::open(&c.config.acquisition) {
         Ok(s) => s,
@@ -70,6 +77,7 @@ pub fn capture(c: Capture<'_>, started: &dyn Fn(&DeviceInfo)) -> Result<RunSumma
             out: &out,
             stop: c.stop,
             status: c.status,
+            prior,
         },
         &reopen,
         &acquisition,

@@ -70,6 +70,7 @@ pub fn demo(
             out: &out,
             stop,
             status,
+            prior: None,
         },
         &reopen,
         &|| None,

@@ -3,12 +3,14 @@
 //! finish), its report ([`report`]), where its calibration comes from
 //! ([`calibration`]), and the whole jobs: replay a recording
 //! ([`replay`]), render and run the demo ([`demo`]), capture from the
-//! Kinect ([`capture`]), and finish or adjust a session already on disk
-//! ([`adjust`]).
+//! Kinect ([`capture`]), finish or adjust a session already on disk
+//! ([`adjust`]), and load an earlier session's places to continue in its
+//! map ([`continuation`]).
 
 pub mod adjust;
 pub mod calibration;
 pub mod capture;
+pub mod continuation;
 pub mod demo;
 pub mod replay;
 pub mod report;

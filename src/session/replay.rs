@@ -26,6 +26,8 @@ pub struct Replay<'a> {
     pub config: &'a Config,
     pub stop: Arc<AtomicBool>,
     pub status: &'a dyn StatusSink,
+    /// `--continue DIR`: continue in that session's map.
+    pub continue_from: Option<&'a Path>,
 }
 
 /// What a replay did.
@@ -52,6 +54,11 @@ pub fn replay(r: Replay<'_>) -> Result<Replayed, AppError> {
         }
         .into());
     }
+    // Before anything is written: a map that cannot be read is refused first.
+    let prior = r
+        .continue_from
+        .map(|dir| super::continuation::places(dir, &calibration, r.config))
+        .transpose()?;
     std::fs::create_dir_all(r.out).map_err(|source| crate::io::WriteError {
         path: r.out.to_owned(),
         source,
@@ -81,6 +88,7 @@ pub fn replay(r: Replay<'_>) -> Result<Replayed, AppError> {
             out: &out,
             stop: r.stop,
             status: r.status,
+            prior,
         },
         &reopen,
         &|| None,

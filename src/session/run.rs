@@ -17,6 +17,7 @@ use serde_json::json;
 
 use super::report::{input_json, write_session_report, ReportParts};
 use crate::adjust::odometry::SessionOdometry;
+use crate::adjust::relocalise::PriorPlaces;
 use crate::adjust::{self, PostSession, PostSessionInput};
 use crate::calibration::Calibration;
 use crate::config::Config;
@@ -48,6 +49,8 @@ pub struct Session<'a> {
     pub out: &'a OutputDir,
     pub stop: Arc<AtomicBool>,
     pub status: &'a dyn StatusSink,
+    /// An earlier session's keyframes, to continue in its map (`--continue`).
+    pub prior: Option<PriorPlaces>,
 }
 
 /// A recording's first files: the calibration it is recorded with
@@ -121,6 +124,7 @@ pub fn record(session: Session<'_>) -> Result<Recorded, AppError> {
         out: session.out,
         stop: session.stop,
         status: session.status,
+        prior: session.prior,
     })?;
     if let (Some(n), Some(manifest)) = (outcome.recorded, session.manifest) {
         manifest.save_finished(n, &session.out.manifest())?;

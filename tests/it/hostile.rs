@@ -194,6 +194,7 @@ fn hostile_streams_are_flagged_and_the_trajectory_survives_them() {
             out: &out,
             stop: Arc::new(AtomicBool::new(false)),
             status: &NoStatus,
+            prior: None,
         },
         &reopen,
         &|| None,

@@ -3,6 +3,7 @@ pub mod architecture;
 pub mod browser;
 pub mod calibrate;
 pub mod cli_errors;
+pub mod continued;
 pub mod crash;
 pub mod demo;
 pub mod eval_cli;

@@ -305,6 +305,9 @@ fn sessions_on_command_bad_requests_refused_and_the_unplug_seen() {
         "{\"cmd\":\"reboot\"}",
         "{\"cmd\":\"start\",\"label\":\"../escape\"}",
         "{\"cmd\":\"start\",\"video\":\"both\"}",
+        // Continue in a map: a session's name, and one that is there.
+        "{\"cmd\":\"start\",\"continue\":\"../elsewhere\"}",
+        "{\"cmd\":\"start\",\"continue\":\"no-such-session\"}",
         "{\"cmd\":\"stop\",\"now\":true}",
     ] {
         let reply = service.request(bad);

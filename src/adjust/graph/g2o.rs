@@ -43,8 +43,9 @@ const G2O_HEADER: &str = "\
 /// Text of `graph` in g2o's format, with kinectd's annotations as comments.
 pub fn to_g2o(graph: &PoseGraph) -> String {
     let mut out = String::from(G2O_HEADER);
-    for (k, v) in graph.vertices.iter().enumerate() {
-        out.push_str(&vertex_lines(v, k == 0));
+    let gauge = graph.gauge();
+    for v in &graph.vertices {
+        out.push_str(&vertex_lines(v, Some(v.id) == gauge));
     }
     for e in &graph.edges {
         out.push_str(&edge_lines(e));
@@ -208,7 +209,15 @@ impl G2oReader {
                     kind: self.next_kind.take().unwrap_or(EdgeKind::Odometry),
                 });
             }
-            "FIX" => {}
+            "FIX" => {
+                let Some(v) = words.first() else {
+                    return Err(bad("FIX names no vertex".into()));
+                };
+                let fixed = v
+                    .parse::<usize>()
+                    .map_err(|_| bad(format!("FIX {v:?}: not a vertex id")))?;
+                self.graph.fixed.get_or_insert(fixed);
+            }
             other => {
                 return Err(bad(format!(
                     "{other:?} is not a line kinectd reads (VERTEX_SE3:QUAT, EDGE_SE3:QUAT, FIX, # comments)"
@@ -317,10 +326,18 @@ impl G2oWriter {
     }
 
     /// A station and the edge that reaches it, in one write: killed at any
-    /// instant, the file holds both or neither. The first station is fixed.
-    pub fn push_station(&mut self, v: &Vertex, edge: Option<&Edge>) -> Result<(), GraphError> {
-        let mut text = vertex_lines(v, !self.fixed);
-        self.fixed = true;
+    /// instant, the file holds both or neither. The first station is fixed,
+    /// unless `continuing` (a session continued in an earlier one's map):
+    /// then the station `anchor` says is (the first that relocalised there).
+    pub fn push_station(
+        &mut self,
+        v: &Vertex,
+        edge: Option<&Edge>,
+        (continuing, anchor): (bool, bool),
+    ) -> Result<(), GraphError> {
+        let fix = if continuing { anchor } else { !self.fixed };
+        let mut text = vertex_lines(v, fix && !self.fixed);
+        self.fixed |= fix;
         if let Some(e) = edge {
             text += &edge_lines(e);
         }
@@ -440,6 +457,8 @@ mod tests {
                     kind,
                 })
                 .collect(),
+            // Held fixed: a station other than the first (a continued session).
+            fixed: Some(4),
         }
     }
 

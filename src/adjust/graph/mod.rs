@@ -98,6 +98,10 @@ pub struct Edge {
 pub struct PoseGraph {
     pub vertices: Vec<Vertex>,
     pub edges: Vec<Edge>,
+    /// The vertex held fixed (the gauge, graph.g2o's `FIX`): the first when
+    /// `None`. A session continued in an earlier session's map holds the
+    /// frame that first relocalised into it, at its pose there.
+    pub fixed: Option<usize>,
 }
 
 /// Why a graph cannot be adjusted as it is.
@@ -165,17 +169,28 @@ impl PoseGraph {
                 })
             })
             .collect();
-        Self { vertices, edges }
+        Self {
+            vertices,
+            edges,
+            fixed: None,
+        }
     }
 
-    /// The ids of the vertices linked by edges to the first vertex (the
-    /// gauge of the adjustment, the world origin): those in the world frame.
-    /// Empty for a graph without vertices.
+    /// The vertex held fixed: [`Self::fixed`] when it is one of the
+    /// graph's, else the first.
+    pub fn gauge(&self) -> Option<usize> {
+        self.fixed
+            .filter(|f| self.vertices.iter().any(|v| v.id == *f))
+            .or_else(|| self.vertices.first().map(|v| v.id))
+    }
+
+    /// The ids of the vertices linked by edges to the gauge (the world
+    /// origin): those in the world frame. Empty for a graph without vertices.
     pub fn joined(&self) -> rustc_hash::FxHashSet<usize> {
-        let Some(first) = self.vertices.first() else {
+        let Some(gauge) = self.gauge() else {
             return Default::default();
         };
-        match self.component(first.id) {
+        match self.component(gauge) {
             Ok(c) => self
                 .vertices
                 .iter()

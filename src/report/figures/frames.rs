@@ -201,6 +201,7 @@ pub fn methods(data: &SessionData) -> Option<Figure> {
                             keyframe,
                             lost_s,
                             checks,
+                            ..
                         }),
                         1,
                     ) => format!(
