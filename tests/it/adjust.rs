@@ -14,6 +14,7 @@ use kinectd::source::synthetic::{SyntheticConfig, SyntheticSource};
 use kinectd::source::FrameSource;
 use kinectd::trajectory::{read_tum, write_tum};
 
+use super::report_json as report;
 use super::{kinectd, metric, stderr, stdout};
 
 /// The demo room walked once around at 10 Hz: 15 s, 387°, back past the start.
@@ -91,10 +92,6 @@ fn copy_outputs_from(from: &Path, to: &Path) {
     for f in ["odometry.tum", "trajectory.tum", "graph.g2o", "report.json"] {
         std::fs::copy(from.join(f), to.join(f)).unwrap();
     }
-}
-
-fn report(dir: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap()
 }
 
 /// Gives the odometry a drift: `bias` applied to every odometry edge

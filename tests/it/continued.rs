@@ -1,23 +1,6 @@
 //! `--continue DIR` (#29): a session continued in an earlier session's map.
 
-use std::path::Path;
-
-fn replay(rec: &Path, out: &Path, extra: &[&str]) -> std::process::Output {
-    let mut args = vec![
-        "replay",
-        rec.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ];
-    args.extend_from_slice(extra);
-    let o = super::kinectd(&args);
-    assert_eq!(o.status.code(), Some(0), "{}", super::stderr(&o));
-    o
-}
-
-fn report(out: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap()
-}
+use super::{replay_into as replay, report_json as report};
 
 /// Two sessions of one walk: the first shows its frames 0..=119, the second
 /// 90..=209, starting where the first was 3 s in. The second, continued

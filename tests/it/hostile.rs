@@ -476,16 +476,8 @@ fn five_seconds_covered_while_moving_still_end_with_a_whole_report() {
     let rec = super::synthetic_recording(240, 8);
     super::cover(rec.path(), 30..=179);
     let out = tempfile::tempdir().unwrap();
-    let o = super::kinectd(&[
-        "replay",
-        rec.path().to_str().unwrap(),
-        "--out",
-        out.path().to_str().unwrap(),
-    ]);
-    assert_eq!(o.status.code(), Some(0), "{}", super::stderr(&o));
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.path().join("report.json")).unwrap())
-            .unwrap();
+    super::replay_into(rec.path(), out.path(), &[]);
+    let report = super::report_json(out.path());
     assert_eq!(report["totals"]["frames"], 240);
     let frames = report["frames"].as_array().unwrap();
     assert_eq!(frames.len(), 240);
@@ -531,16 +523,8 @@ fn back_at_an_earlier_place_after_a_cover_the_live_pose_relocalises_against_that
     let order = back_at_an_earlier_place();
     let (rec, truth) = super::revisiting_recording(8, &order);
     let out = tempfile::tempdir().unwrap();
-    let o = super::kinectd(&[
-        "replay",
-        rec.path().to_str().unwrap(),
-        "--out",
-        out.path().to_str().unwrap(),
-    ]);
-    assert_eq!(o.status.code(), Some(0), "{}", super::stderr(&o));
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.path().join("report.json")).unwrap())
-            .unwrap();
+    super::replay_into(rec.path(), out.path(), &[]);
+    let report = super::report_json(out.path());
     let frames = report["frames"].as_array().unwrap();
     let back: Vec<&serde_json::Value> = frames
         .iter()

@@ -5,18 +5,10 @@
 
 use std::path::Path;
 
-use super::{dev_data as data, kinectd, metric, poses, stderr, stdout};
+use super::{dev_data as data, kinectd, metric, poses, stdout};
 
 fn replay(input: &Path, out: &Path) {
-    let o = kinectd(&[
-        "replay",
-        input.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--pace",
-        "fast",
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    super::replay_into(input, out, &["--pace", "fast"]);
 }
 
 fn ate(input: &Path, trajectory: &Path) -> f64 {

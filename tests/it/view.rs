@@ -160,10 +160,6 @@ fn replay_with_view(rec: &Path, out: &Path, addr: &str, config: Option<&Path>) -
     Serving::start(c)
 }
 
-fn report(out: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap()
-}
-
 fn valid_pose(data: &serde_json::Value) -> bool {
     let t: Vec<f64> = serde_json::from_value(data["t"].clone()).unwrap();
     let q: Vec<f64> = serde_json::from_value(data["q"].clone()).unwrap();
@@ -209,7 +205,7 @@ fn the_frame_that_relocalised_says_so_in_the_event_stream() {
         }
     }
     assert_eq!(serving.wait(Duration::from_secs(120)), 0);
-    let report = report(&out.path().join("out"));
+    let report = super::report_json(&out.path().join("out"));
     let relocalised: Vec<usize> = report["frames"]
         .as_array()
         .unwrap()
@@ -291,7 +287,7 @@ fn a_replay_s_event_stream_has_every_frame_in_order_and_a_late_joiner_gets_the_s
     }
     let out = out.path().join("out");
     assert_eq!(serving.wait(Duration::from_secs(120)), 0);
-    let report = report(&out);
+    let report = super::report_json(&out);
     let registered = report["totals"]["frames"].as_u64().unwrap() as usize;
     assert_eq!(report["totals"]["drops"]["registration_queue"], 0);
     // Every registered frame, in order, once.
@@ -469,7 +465,7 @@ fn the_token_guards_other_addresses_and_slow_or_malformed_clients_never_stall_th
         frames += frame_indices(std::slice::from_ref(&e)).len();
     }
     assert_eq!(serving.wait(Duration::from_secs(120)), 0);
-    let report = report(&out);
+    let report = super::report_json(&out);
     assert_eq!(report["totals"]["drops"]["registration_queue"], 0);
     assert_eq!(
         report["totals"]["frames"].as_u64().unwrap() as usize,
@@ -530,7 +526,7 @@ fn watch_in_browser(
 }
 
 fn assert_page_saw(state: &serde_json::Value, out: &Path) {
-    let report = report(out);
+    let report = super::report_json(out);
     assert_eq!(state["webgl"], true, "{state}");
     assert_eq!(state["frames"], report["totals"]["frames"], "{state}");
     assert!(state["keyframes"].as_u64().unwrap() >= 2, "{state}");
