@@ -282,9 +282,7 @@ impl Relocaliser {
         exclude: Option<usize>,
     ) -> Option<Found> {
         let features = current.features()?;
-        if features.points.iter().filter(|p| p.is_some()).count()
-            < self.loop_closure.min_correspondences
-        {
+        if current.keypoints_with_depth() < self.loop_closure.min_correspondences {
             return None;
         }
         if self.queue.is_empty() {

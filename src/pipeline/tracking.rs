@@ -138,13 +138,16 @@ impl Tracker {
         } else {
             self.weak_since = None;
         }
-        let config = places.config().clone();
+        let config = places.config();
+        let (weak_after_s, restart_after_s, restarted_interval_s) = (
+            config.weak_after_s,
+            config.restart_after_s,
+            config.restarted_interval_s,
+        );
         let looking = usable
             && (failed
-                || self
-                    .weak_since
-                    .is_some_and(|s| t - s >= config.weak_after_s)
-                || (self.restarted.is_some() && t - self.last_look >= config.restarted_interval_s));
+                || self.weak_since.is_some_and(|s| t - s >= weak_after_s)
+                || (self.restarted.is_some() && t - self.last_look >= restarted_interval_s));
         if looking {
             self.last_look = t;
             let started = std::time::Instant::now();
@@ -210,11 +213,7 @@ impl Tracker {
                 return r;
             }
         }
-        if failed
-            && self
-                .data_since
-                .is_some_and(|s| t - s >= config.restart_after_s)
-        {
+        if failed && self.data_since.is_some_and(|s| t - s >= restart_after_s) {
             let lost_s = t - self.failed_since.unwrap_or(t);
             warn!(
                 frame = r.index,
