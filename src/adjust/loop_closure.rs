@@ -161,15 +161,14 @@ impl LoopClosureConfig {
                 return Err(format!("{} = {v} must be positive", key(name)));
             }
         }
-        for (name, v) in [
-            ("min_separation_s", self.min_separation_s),
-            ("min_normalized_score", self.min_normalized_score),
-            ("proximity_growth", self.proximity_growth),
-        ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(format!("{} = {v} must be zero or positive", key(name)));
-            }
-        }
+        super::zero_or_positive(
+            "adjust.loop_closure",
+            &[
+                ("min_separation_s", self.min_separation_s),
+                ("min_normalized_score", self.min_normalized_score),
+                ("proximity_growth", self.proximity_growth),
+            ],
+        )?;
         if self.min_correspondences < 3 {
             return Err(format!(
                 "{} = {} must be at least 3",

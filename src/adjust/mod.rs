@@ -245,6 +245,15 @@ pub struct FromSession {
     pub frames: usize,
 }
 
+/// The first of `values` (`section.name`, value) that is not a finite
+/// number of zero or more, as a config error.
+pub(crate) fn zero_or_positive(section: &str, values: &[(&str, f64)]) -> Result<(), String> {
+    match values.iter().find(|(_, v)| !(v.is_finite() && *v >= 0.0)) {
+        Some((name, v)) => Err(format!("{section}.{name} = {v} must be zero or positive")),
+        None => Ok(()),
+    }
+}
+
 /// Memory a session may spend on what it keeps for this stage.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct MemoryBudget {

@@ -101,16 +101,14 @@ impl RelocaliseConfig {
                 key("proximity_candidates")
             ));
         }
-        for (name, v) in [
-            ("weak_after_s", self.weak_after_s),
-            ("restart_after_s", self.restart_after_s),
-            ("restarted_interval_s", self.restarted_interval_s),
-        ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(format!("{} = {v} must be zero or positive", key(name)));
-            }
-        }
-        Ok(())
+        super::zero_or_positive(
+            "pipeline.relocalise",
+            &[
+                ("weak_after_s", self.weak_after_s),
+                ("restart_after_s", self.restart_after_s),
+                ("restarted_interval_s", self.restarted_interval_s),
+            ],
+        )
     }
 }
 
@@ -227,11 +225,6 @@ impl Relocaliser {
 
     pub fn config(&self) -> &RelocaliseConfig {
         &self.config
-    }
-
-    /// Places known so far.
-    pub fn places(&self) -> usize {
-        self.places.len()
     }
 
     /// Candidates verified since the last [`Self::reset`].

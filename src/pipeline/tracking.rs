@@ -168,44 +168,44 @@ impl Tracker {
                     checks: places.checks(),
                     session: found.session.clone(),
                 });
-                if let Some(session) = &found.session {
+                match &found.session {
                     // Joined to the earlier session's map: this frame holds
-                    // its frame (the gauge), reached from the frames before
-                    // by their own edge when it registered (so they are
-                    // adjusted into that map too); else it starts it.
-                    info!(
-                        frame = r.index,
-                        keyframe = found.keyframe,
-                        "continuing {session}'s map: frame {} is at its keyframe {}'s place",
-                        r.index,
-                        found.keyframe
-                    );
-                    if failed {
-                        r.method = found.method;
-                        r.failure = None;
-                        r.reference = None;
-                        r.ref_from_camera = None;
-                        r.covariance = None;
+                    // its frame (the gauge). Its keyframe is no station of
+                    // this graph, so the frame keeps its own edge when it
+                    // registered (the frames before are then adjusted into
+                    // that map too), and starts the graph there when not.
+                    Some(session) => {
+                        info!(
+                            frame = r.index,
+                            keyframe = found.keyframe,
+                            "continuing {session}'s map: frame {} is at its keyframe {}'s place",
+                            r.index,
+                            found.keyframe
+                        );
+                        if failed {
+                            r.reference = None;
+                            r.ref_from_camera = None;
+                            r.covariance = None;
+                        }
+                        self.continuing = false;
                     }
-                    r.world_from_camera = world_from_camera;
-                    self.continuing = false;
-                    places.reset();
-                    places.offer(&current, &world_from_camera);
-                    self.resume(current, &r);
-                    return r;
+                    None => {
+                        info!(
+                            frame = r.index,
+                            keyframe = found.keyframe,
+                            "relocalised after {:.2} s ({} places checked)",
+                            t - since,
+                            places.checks()
+                        );
+                        r.reference = Some(found.keyframe);
+                        r.ref_from_camera = Some(found.verified.ref_from_cur);
+                        r.covariance = Some(found.verified.covariance);
+                    }
                 }
-                info!(
-                    frame = r.index,
-                    keyframe = found.keyframe,
-                    "relocalised after {:.2} s ({} places checked)",
-                    t - since,
-                    places.checks()
-                );
-                r.method = found.method;
-                r.failure = None;
-                r.reference = Some(found.keyframe);
-                r.ref_from_camera = Some(found.verified.ref_from_cur);
-                r.covariance = Some(found.verified.covariance);
+                if failed || found.session.is_none() {
+                    r.method = found.method;
+                    r.failure = None;
+                }
                 r.world_from_camera = world_from_camera;
                 places.reset();
                 places.offer(&current, &world_from_camera);

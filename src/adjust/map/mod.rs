@@ -99,15 +99,13 @@ impl MapConfig {
         if !(self.min_depth_m >= 0.0 && self.min_depth_m < self.max_depth_m) {
             return Err("map.min_depth_m must be ≥ 0 and below map.max_depth_m".into());
         }
-        for (name, v) in [
-            ("min_motion_m", self.min_motion_m),
-            ("min_motion_deg", self.min_motion_deg),
-        ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(format!("map.{name} = {v} must be zero or positive"));
-            }
-        }
-        Ok(())
+        super::zero_or_positive(
+            "map",
+            &[
+                ("min_motion_m", self.min_motion_m),
+                ("min_motion_deg", self.min_motion_deg),
+            ],
+        )
     }
 }
 
