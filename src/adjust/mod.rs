@@ -212,6 +212,12 @@ pub struct PostSession {
     pub unjoined_frames: usize,
     #[serde(default)]
     pub unjoined: Vec<[usize; 2]>,
+    /// Merged sessions (`PostSessionInput::sessions`, by position) none of
+    /// whose stations is joined to the first session's frame: left out of
+    /// trajectory.tum, each adjusted in its own frame. For the merge's own
+    /// report, not `post_session`.
+    #[serde(skip)]
+    pub sessions_apart: Vec<usize>,
     pub recovery: RecoveryStats,
     pub keyframes: usize,
     pub keyframes_from_session: FromSession,
@@ -311,6 +317,12 @@ pub struct PostSessionInput<'a> {
     pub closures: &'a [(usize, usize)],
     /// Where the outputs go.
     pub out: &'a OutputDir,
+    /// `kinectd merge`: the frames of each session in the recording (the
+    /// sessions one after another, each odometry in its own frame). A
+    /// session nothing joins to the first one's frame is left out of
+    /// trajectory.tum, and odometry.tum is not written (the sessions'
+    /// odometries share no frame). Empty for one session.
+    pub sessions: &'a [std::ops::Range<usize>],
     /// How the long steps (re-registration, loop closure, the map) show progress.
     pub progress: crate::progress::ProgressMode,
 }
@@ -359,10 +371,17 @@ pub fn run(
     // 5. The outputs: the trajectories and the graph, then the map (§2.3.1).
     let t = Instant::now();
     let note = solved.note();
-    write_trajectories(input.out, &times, &recovery, &poses, &note, &solved.graph)?;
+    let joined = solved.graph.joined();
+    write_trajectories(
+        input,
+        &times,
+        &recovery,
+        (&poses, &joined),
+        &note,
+        &solved.graph,
+    )?;
     let mut writing_ms = ms_since(t);
     let t = Instant::now();
-    let joined = solved.graph.joined();
     let unjoined: Vec<usize> = session
         .stations
         .keys()
@@ -405,6 +424,7 @@ pub fn run(
         lost: runs(&poses.lost),
         unjoined_frames: unjoined.len(),
         unjoined: runs(&unjoined),
+        sessions_apart: sessions_apart(input.sessions, &joined).collect(),
         recovery,
         keyframes: loops.keyframes,
         keyframes_from_session: loops.from_session,
@@ -434,6 +454,39 @@ pub fn run(
             .filter_map(|(&k, p)| times.get(k).map(|&t| (k, t, *p)))
             .collect(),
     })
+}
+
+/// The map of `frames` alone (frame indices with their poses: the map's
+/// frames are picked among them as the session picks them), written to
+/// `path`: the number of points, and the fusion's figures. The map of a
+/// merged session that shares no place with the others, in its own frame.
+pub fn write_map_of(
+    input: &PostSessionInput<'_>,
+    frames: &[(usize, Pose)],
+    path: &std::path::Path,
+) -> Result<(usize, FusionStats), PostSessionError> {
+    let threads = parallel::threads(input.adjust.threads);
+    let workers = parallel::Workers {
+        threads,
+        progress: input.progress,
+    };
+    let picked: rustc_hash::FxHashSet<usize> =
+        map::select_frames(frames, input.map).into_iter().collect();
+    let map_frames: Vec<(usize, Pose)> = frames
+        .iter()
+        .filter(|(k, _)| picked.contains(k))
+        .copied()
+        .collect();
+    let (voxels, fusion) = map::fuse(
+        input.reader,
+        &map_frames,
+        &Default::default(),
+        input.calibration,
+        input.map,
+        workers,
+    );
+    let points = voxels.write_ply(path, input.map.remove_isolated, threads)?;
+    Ok((points, fusion))
 }
 
 /// Sorted frame indices as `[first, last]` runs.
@@ -498,28 +551,44 @@ fn find_loops(
     }
 }
 
+/// The positions in `sessions` of those none of whose frames is `joined`.
+fn sessions_apart<'a>(
+    sessions: &'a [std::ops::Range<usize>],
+    joined: &'a rustc_hash::FxHashSet<usize>,
+) -> impl Iterator<Item = usize> + 'a {
+    (0..sessions.len()).filter(|&s| !joined.iter().any(|k| sessions[s].contains(k)))
+}
+
 /// Writes trajectory.tum and graph.g2o, and odometry.tum again when frames
-/// were registered or interpolated after the session, or are lost.
+/// were registered or interpolated after the session, or are lost. Merged
+/// sessions: trajectory.tum leaves out the sessions none of whose stations
+/// is `joined` to the world origin, and there is no odometry.tum.
 fn write_trajectories(
-    out: &OutputDir,
+    input: &PostSessionInput<'_>,
     times: &[f64],
     recovery: &RecoveryStats,
-    poses: &stations::FramePoses,
+    (poses, joined): (&stations::FramePoses, &rustc_hash::FxHashSet<usize>),
     note: &str,
     graph: &PoseGraph,
 ) -> Result<(), PostSessionError> {
+    let out = input.out;
+    let apart: Vec<&std::ops::Range<usize>> = sessions_apart(input.sessions, joined)
+        .map(|k| &input.sessions[k])
+        .collect();
     let stamped = |poses: &BTreeMap<usize, Pose>| -> Vec<Stamped> {
         poses
             .iter()
+            .filter(|(k, _)| !apart.iter().any(|r| r.contains(k)))
             .map(|(&k, p)| Stamped {
                 timestamp: times[k],
                 pose: *p,
             })
             .collect()
     };
-    if recovery.registered + recovery.retried_registered > 0
-        || !poses.interpolated.is_empty()
-        || !poses.lost.is_empty()
+    if input.sessions.is_empty()
+        && (recovery.registered + recovery.retried_registered > 0
+            || !poses.interpolated.is_empty()
+            || !poses.lost.is_empty())
     {
         write_tum(
             &out.odometry(),

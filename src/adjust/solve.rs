@@ -31,7 +31,9 @@ pub struct Solved {
 }
 
 /// Adjusts `stations` over the odometry `edges` and `loops`, the station
-/// `fixed` held (the gauge: the first when `None`).
+/// `fixed` held (the gauge: the first when `None`). A component of the
+/// graph that nothing links to the gauge is adjusted in its own frame, held
+/// at its earliest station.
 pub fn adjust(
     config: &AdjustConfig,
     (stations, fixed): (&[Station], Option<usize>),
@@ -76,35 +78,60 @@ pub fn adjust(
             c.kept = Some(kept);
         }
     };
+    // Every component at its own gauge: the world origin's, then each
+    // stretch or session nothing joins to it, in its own frame.
+    let gauges = graph
+        .component_gauges()
+        .map_err(optimize::OptimizeError::from)?;
     let mut adjustment = AdjustmentReport::None;
     let mut loop_edges_kept = 0;
-    match (config.method, fixed) {
-        (AdjustMethod::PoseGraph, Some(fixed)) => {
-            let r = optimize::optimize(&mut graph, fixed, &config.pose_graph)?;
-            for k in first_loop..graph.edges.len() {
-                let kept =
-                    r.edge_scale[k].is_some_and(|s| s >= config.pose_graph.reject_below_scale);
-                loop_edges_kept += usize::from(kept);
-                fate(k, r.edge_chi2[k], r.edge_scale[k], kept);
+    match config.method {
+        AdjustMethod::PoseGraph if !gauges.is_empty() => {
+            let (mut iterations, mut converged, mut initial_cost, mut final_cost) =
+                (0, true, 0.0, 0.0);
+            for &gauge in &gauges {
+                let r = optimize::optimize(&mut graph, gauge, &config.pose_graph)?;
+                for k in first_loop..graph.edges.len() {
+                    if r.edge_scale[k].is_none() {
+                        continue;
+                    }
+                    let kept =
+                        r.edge_scale[k].is_some_and(|s| s >= config.pose_graph.reject_below_scale);
+                    loop_edges_kept += usize::from(kept);
+                    fate(k, r.edge_chi2[k], r.edge_scale[k], kept);
+                }
+                iterations = iterations.max(r.iterations);
+                converged &= r.converged;
+                initial_cost += r.initial_cost;
+                final_cost += r.final_cost;
             }
             adjustment = AdjustmentReport::PoseGraph {
-                iterations: r.iterations,
-                converged: r.converged,
-                initial_cost: r.initial_cost,
-                final_cost: r.final_cost,
+                iterations,
+                converged,
+                initial_cost,
+                final_cost,
             };
         }
-        (AdjustMethod::TranslationLum, Some(fixed)) => {
-            let r = lum::adjust_translations(&mut graph, fixed, &config.lum)?;
-            for k in first_loop..graph.edges.len() {
-                let kept = r.loop_statistic[k].is_some() && !r.rejected.contains(&k);
-                loop_edges_kept += usize::from(kept);
-                fate(k, r.loop_statistic[k], None, kept);
+        AdjustMethod::TranslationLum if !gauges.is_empty() => {
+            let (mut rejected_loops, mut weighted_sum_of_squares, mut redundancy) = (0, 0.0, 0);
+            for &gauge in &gauges {
+                let r = lum::adjust_translations(&mut graph, gauge, &config.lum)?;
+                for k in first_loop..graph.edges.len() {
+                    if r.loop_statistic[k].is_none() && !r.rejected.contains(&k) {
+                        continue;
+                    }
+                    let kept = r.loop_statistic[k].is_some() && !r.rejected.contains(&k);
+                    loop_edges_kept += usize::from(kept);
+                    fate(k, r.loop_statistic[k], None, kept);
+                }
+                rejected_loops += r.rejected.len();
+                weighted_sum_of_squares += r.weighted_sum_of_squares;
+                redundancy += r.redundancy;
             }
             adjustment = AdjustmentReport::TranslationLum {
-                rejected_loops: r.rejected.len(),
-                weighted_sum_of_squares: r.weighted_sum_of_squares,
-                redundancy: r.redundancy,
+                rejected_loops,
+                weighted_sum_of_squares,
+                redundancy,
             };
         }
         _ => {}

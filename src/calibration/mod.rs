@@ -345,6 +345,15 @@ impl Calibration {
 
     /// The file's sections as [`Self::to_toml`] writes them (report.json's
     /// `calibration.values`).
+    /// The same sensor model as `other`, wherever each came from.
+    pub fn same_values(&self, other: &Calibration) -> bool {
+        let with_its_origin = Calibration {
+            origin: other.origin.clone(),
+            ..self.clone()
+        };
+        with_its_origin == *other
+    }
+
     pub fn sections(&self) -> impl Serialize {
         self.file()
     }

@@ -196,6 +196,18 @@ pub enum Command {
         #[arg(long, value_name = "A:B")]
         close: Vec<String>,
     },
+    /// Join sessions that share places into one trajectory, graph and map, in the first session's frame.
+    Merge {
+        /// Session or replay output directories, the first the frame of the merge.
+        #[arg(required = true, num_args = 2..)]
+        sessions: Vec<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        calibration: Option<PathBuf>,
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
 }
 
 /// What every client of the control socket takes.

@@ -10,6 +10,7 @@ mod capture;
 mod demo;
 mod devices;
 mod eval;
+mod merge;
 mod print;
 mod replay;
 mod report;
@@ -60,6 +61,12 @@ pub fn run(command: Command) -> Result<(), AppError> {
             config,
             close,
         } => adjust::run(&dir, calibration.as_deref(), config.as_deref(), &close),
+        Command::Merge {
+            sessions,
+            out,
+            calibration,
+            config,
+        } => merge::run(&sessions, &out, calibration.as_deref(), config.as_deref()),
         Command::Capture {
             calibration_views: Some(dir),
             board,

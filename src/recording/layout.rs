@@ -14,6 +14,8 @@ pub const MAP_FILE: &str = "map.ply";
 pub const REPORT_FILE: &str = "report.json";
 pub const REPORT_HTML_FILE: &str = "report.html";
 pub const GRAPH_FILE: &str = "graph.g2o";
+/// `kinectd merge`: one folder per merged session, under the output directory.
+pub const MERGED_SESSIONS_DIR: &str = "sessions";
 /// The per-frame lines of report.json while the session runs ([`crate::pipeline::frame_log`]).
 pub const FRAME_LOG_FILE: &str = "report.frames.jsonl";
 
@@ -54,6 +56,13 @@ impl OutputDir {
 
     pub fn report(&self) -> PathBuf {
         self.root.join(REPORT_FILE)
+    }
+
+    /// `kinectd merge`'s outputs for one of the sessions it merged:
+    /// `sessions/NAME/` (its trajectory.tum, and map.ply when it shares no
+    /// place with the others).
+    pub fn merged_session(&self, name: &str) -> OutputDir {
+        OutputDir::new(&self.root.join(MERGED_SESSIONS_DIR).join(name))
     }
 
     /// The figures: `report.html`, drawn from the other outputs.

@@ -84,6 +84,7 @@ pub fn adjust_session(
             map: &config.map,
             closures,
             out: &out,
+            sessions: &[],
             progress,
         },
         odometry,

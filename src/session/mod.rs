@@ -4,14 +4,15 @@
 //! ([`calibration`]), and the whole jobs: replay a recording
 //! ([`replay`]), render and run the demo ([`demo`]), capture from the
 //! Kinect ([`capture`]), finish or adjust a session already on disk
-//! ([`adjust`]), and load an earlier session's places to continue in its
-//! map ([`continuation`]).
+//! ([`adjust`]), load an earlier session's places to continue in its
+//! map ([`continuation`]), and merge sessions into one map ([`merge`]).
 
 pub mod adjust;
 pub mod calibration;
 pub mod capture;
 pub mod continuation;
 pub mod demo;
+pub mod merge;
 pub mod replay;
 pub mod report;
 pub mod run;

@@ -106,15 +106,7 @@ pub fn write_recovered_report(
     config: &Config,
     post: &PostSession,
 ) -> Result<(), AppError> {
-    let frames = post.frames - post.recovery.missing;
-    let totals = Totals {
-        frames,
-        frames_in: post.frames,
-        registered: frames - post.recovery.retried,
-        failed: post.recovery.retried,
-        phases_s: Phases::new(0.0, Some(&post.timings_ms)),
-        ..Totals::default()
-    };
+    let totals = counted_totals(post);
     let report = Report {
         software: software(),
         input: report_value(out, "input", input)?,
@@ -130,6 +122,52 @@ pub fn write_recovered_report(
         frames: LoggedFrames::recovered(&out.frame_log()).unwrap_or_else(LoggedFrames::none),
     };
     write_report(out, &report)
+}
+
+/// The totals of frames that were registered before this command: counted
+/// from the odometry and the post-session stage (the live timings and drop
+/// counters were another process's).
+fn counted_totals(post: &PostSession) -> Totals {
+    let frames = post.frames - post.recovery.missing;
+    Totals {
+        frames,
+        frames_in: post.frames,
+        registered: frames - post.recovery.retried,
+        failed: post.recovery.retried,
+        phases_s: Phases::new(0.0, Some(&post.timings_ms)),
+        ..Totals::default()
+    }
+}
+
+/// `report.json` of `kinectd merge`: `input` lists the sessions, `frames`
+/// are their frame lines renumbered to the merge's frames, the totals are
+/// counted as for a recovered session.
+pub fn write_merged_report(
+    out: &OutputDir,
+    input: serde_json::Value,
+    calibration: &Calibration,
+    config: &Config,
+    post: &PostSession,
+    frames: Vec<crate::pipeline::frame_report::FrameReport>,
+) -> Result<(), AppError> {
+    let report: crate::report::json::ReadReport = Report {
+        software: software(),
+        input,
+        calibration: calibration_json(out, calibration)?,
+        config: report_value(out, "config", config)?,
+        ending: Ending::EndOfInput,
+        acquisition: None,
+        totals: counted_totals(post),
+        post_session: Some(post.clone()),
+        bad_frames: Vec::new(),
+        weighting_comparison: None,
+        frames,
+    };
+    check(&report).map_err(|problem| JsonError::NotFinite {
+        path: out.report(),
+        problem,
+    })?;
+    Ok(write_json(&out.report(), &report)?)
 }
 
 /// Writes `report.json`, then removes the frame log it took its lines from.

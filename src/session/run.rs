@@ -221,6 +221,7 @@ fn finish_session(recorded: Recorded, with: &Finish<'_>) -> Result<RunSummary, A
                     map: &config.map,
                     closures: &[],
                     out: with.out,
+                    sessions: &[],
                     progress: with.progress,
                 },
                 odometry,

@@ -8,6 +8,7 @@
 //! - [`freenect`]: the live Kinect through libfreenect (bindgen).
 
 pub mod acquisition;
+pub mod concat;
 pub mod fakenect;
 pub mod freenect;
 pub mod pairing;
@@ -35,6 +36,8 @@ pub enum SourceKind {
     Synthetic,
     /// A live Kinect through libfreenect.
     Device,
+    /// Several sessions read one after another (`kinectd merge`).
+    Merged,
 }
 
 impl SourceKind {
@@ -45,6 +48,7 @@ impl SourceKind {
             SourceKind::Tum => "TUM RGB-D folder",
             SourceKind::Synthetic => "synthetic room",
             SourceKind::Device => "Kinect",
+            SourceKind::Merged => "merged sessions",
         }
     }
 }

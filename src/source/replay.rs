@@ -91,7 +91,7 @@ fn open_layout(input: &Path, config: &ReplayConfig) -> Result<Opened, SourceErro
             tolerance_s,
             config.tum_depth_per_metre,
         )?),
-        SourceKind::Synthetic | SourceKind::Device => {
+        SourceKind::Synthetic | SourceKind::Device | SourceKind::Merged => {
             unreachable!("detect returns only recorded layouts")
         }
     })

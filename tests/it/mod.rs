@@ -9,6 +9,7 @@ pub mod demo;
 pub mod eval_cli;
 pub mod fakenect;
 pub mod hostile;
+pub mod merge;
 pub mod parsers;
 pub mod real_data;
 pub mod report;
@@ -170,6 +171,16 @@ pub fn revisiting_recording(
     seed: u64,
     order: &[Option<usize>],
 ) -> (tempfile::TempDir, Vec<(f64, kinectd::geometry::Pose)>) {
+    revisiting_recording_from(seed, order, 0)
+}
+
+/// [`revisiting_recording`], its positions from the walk's `first`
+/// position on (a session recorded after another one of the same walk).
+pub fn revisiting_recording_from(
+    seed: u64,
+    order: &[Option<usize>],
+    first: usize,
+) -> (tempfile::TempDir, Vec<(f64, kinectd::geometry::Pose)>) {
     use kinectd::source::synthetic::{SyntheticConfig, SyntheticSource};
     let frames = order.iter().flatten().max().map_or(2, |&m| m + 1).max(2);
     let master = synthetic_recording(frames, seed);
@@ -200,7 +211,8 @@ pub fn revisiting_recording(
         ..Default::default()
     })
     .unwrap();
-    for (k, shown) in order.iter().enumerate() {
+    for (position, shown) in order.iter().enumerate() {
+        let k = first + position;
         let s = shown.unwrap_or(0);
         let steps = k as u32;
         let t = t0 + k as f64 * (t1 - t0);

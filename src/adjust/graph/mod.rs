@@ -27,6 +27,7 @@ mod g2o;
 pub use self::g2o::{from_g2o, read_g2o, to_g2o, write_g2o, G2oReader, G2oWriter, GraphError};
 
 use nalgebra::{Matrix3, Matrix6, Vector3};
+use rustc_hash::FxHashMap;
 use serde::Serialize;
 
 use crate::geometry::Pose;
@@ -184,6 +185,27 @@ impl PoseGraph {
             .or_else(|| self.vertices.first().map(|v| v.id))
     }
 
+    /// The vertex each component of the graph is held at: the gauge's
+    /// component first, then each other component (a stretch where the
+    /// odometry restarted in its own frame, a merged session that shares no
+    /// place) at its earliest vertex, in the graph's order.
+    pub fn component_gauges(&self) -> Result<Vec<usize>, StructureError> {
+        let Some(gauge) = self.gauge() else {
+            return Ok(Vec::new());
+        };
+        let (position, ends) = self.positions()?;
+        let set = sets(self.vertices.len(), &ends);
+        let mut seen = rustc_hash::FxHashSet::default();
+        seen.insert(set[position[&gauge]]);
+        let mut gauges = vec![gauge];
+        for (k, v) in self.vertices.iter().enumerate() {
+            if seen.insert(set[k]) {
+                gauges.push(v.id);
+            }
+        }
+        Ok(gauges)
+    }
+
     /// The ids of the vertices linked by edges to the gauge (the world
     /// origin): those in the world frame. Empty for a graph without vertices.
     pub fn joined(&self) -> rustc_hash::FxHashSet<usize> {
@@ -202,54 +224,47 @@ impl PoseGraph {
         }
     }
 
-    /// The vertices linked to vertex `fixed` by edges (union–find), numbered as unknowns.
-    pub fn component(&self, fixed: usize) -> Result<Component, StructureError> {
-        let position: rustc_hash::FxHashMap<usize, usize> = self
+    /// Each vertex's position in `vertices` by id, and each edge's ends as
+    /// positions; an error for an edge that names a vertex the graph does
+    /// not have.
+    fn positions(&self) -> Result<Positions, StructureError> {
+        let position: FxHashMap<usize, usize> = self
             .vertices
             .iter()
             .enumerate()
             .map(|(k, v)| (v.id, k))
             .collect();
+        let ends = self
+            .edges
+            .iter()
+            .map(|e| match (position.get(&e.from), position.get(&e.to)) {
+                (Some(&a), Some(&b)) => Ok((a, b)),
+                _ => Err(StructureError::DanglingEdge {
+                    from: e.from,
+                    to: e.to,
+                }),
+            })
+            .collect::<Result<_, _>>()?;
+        Ok((position, ends))
+    }
+
+    /// The vertices linked to vertex `fixed` by edges, numbered as unknowns.
+    pub fn component(&self, fixed: usize) -> Result<Component, StructureError> {
+        let (position, ends) = self.positions()?;
         let root = *position
             .get(&fixed)
             .ok_or(StructureError::NoSuchVertex(fixed))?;
-        let mut ends = Vec::with_capacity(self.edges.len());
-        for e in &self.edges {
-            match (position.get(&e.from), position.get(&e.to)) {
-                (Some(&a), Some(&b)) => ends.push((a, b)),
-                _ => {
-                    return Err(StructureError::DanglingEdge {
-                        from: e.from,
-                        to: e.to,
-                    })
-                }
-            }
-        }
-        let mut parent: Vec<usize> = (0..self.vertices.len()).collect();
-        fn find(parent: &mut [usize], mut x: usize) -> usize {
-            while parent[x] != x {
-                parent[x] = parent[parent[x]];
-                x = parent[x];
-            }
-            x
-        }
-        for &(a, b) in &ends {
-            let (ra, rb) = (find(&mut parent, a), find(&mut parent, b));
-            if ra != rb {
-                parent[ra] = rb;
-            }
-        }
-        let root_set = find(&mut parent, root);
+        let set = sets(self.vertices.len(), &ends);
         let mut unknown = vec![None; self.vertices.len()];
         let mut unknowns = 0;
         for (k, slot) in unknown.iter_mut().enumerate() {
-            if k != root && find(&mut parent, k) == root_set {
+            if k != root && set[k] == set[root] {
                 *slot = Some(unknowns);
                 unknowns += 1;
             }
         }
         let active = (0..self.edges.len())
-            .filter(|&k| find(&mut parent, ends[k].0) == root_set)
+            .filter(|&k| set[ends[k].0] == set[root])
             .collect();
         Ok(Component {
             root,
@@ -259,6 +274,29 @@ impl PoseGraph {
             active,
         })
     }
+}
+
+/// Each vertex's position in `vertices` by id, and each edge's ends as positions.
+type Positions = (FxHashMap<usize, usize>, Vec<(usize, usize)>);
+
+/// The connected set of each of `n` vertices linked by `ends` (union–find),
+/// as one representative vertex per set.
+fn sets(n: usize, ends: &[(usize, usize)]) -> Vec<usize> {
+    let mut parent: Vec<usize> = (0..n).collect();
+    fn find(parent: &mut [usize], mut x: usize) -> usize {
+        while parent[x] != x {
+            parent[x] = parent[parent[x]];
+            x = parent[x];
+        }
+        x
+    }
+    for &(a, b) in ends {
+        let (ra, rb) = (find(&mut parent, a), find(&mut parent, b));
+        if ra != rb {
+            parent[ra] = rb;
+        }
+    }
+    (0..n).map(|k| find(&mut parent, k)).collect()
 }
 
 /// The right Jacobian of `R = Rz(κ)·Ry(φ)·Rx(ω)`: with `R(p + δp) ≈ R(p)·Exp(J δp)`,
