@@ -13,11 +13,26 @@ use crate::registration::coarse::FrameFeatures;
 use crate::registration::RegistrationFrame;
 
 /// Keyframes among `stations` (positions into it), by [`super::loop_closure::LoopClosureConfig::keyframe_gate`];
-/// the session keeps the same ones as it goes ([`KeyframeCache`]).
-pub fn select_keyframes(stations: &[Station], gate: MotionGate) -> Vec<usize> {
+/// the session keeps the same ones as it goes ([`KeyframeCache`]). Merged
+/// sessions (`session` of a station: which) each start with a keyframe.
+pub fn select_keyframes(
+    stations: &[Station],
+    gate: MotionGate,
+    session: impl Fn(&Station) -> usize,
+) -> Vec<usize> {
     let mut selector = MotionSelector::new(gate);
+    let mut current = None;
     (0..stations.len())
-        .filter(|&k| selector.offer(&stations[k].world_from_camera))
+        .filter(|&k| {
+            // Each merged session's first station starts its own choice:
+            // its poses are in its own frame.
+            let s = Some(session(&stations[k]));
+            if s != current {
+                current = s;
+                selector = MotionSelector::new(gate);
+            }
+            selector.offer(&stations[k].world_from_camera)
+        })
         .collect()
 }
 
@@ -91,6 +106,32 @@ mod tests {
     use super::*;
     use crate::registration::{Preparer, RegistrationConfig, StageTimings};
     use crate::source::synthetic::{SyntheticConfig, SyntheticSource};
+
+    /// Stations 1 cm apart: one keyframe each 15 cm, and each merged
+    /// session's first station a keyframe wherever its own frame puts it.
+    #[test]
+    fn keyframes_every_gate_and_at_each_session_s_start() {
+        let gate = crate::adjust::loop_closure::LoopClosureConfig::default().keyframe_gate();
+        let stations: Vec<Station> = (0..60)
+            .map(|k| Station {
+                frame: k,
+                timestamp: k as f64,
+                world_from_camera: crate::geometry::Pose::translation(0.01 * k as f64, 0.0, 0.0),
+            })
+            .collect();
+        assert_eq!(
+            select_keyframes(&stations[..40], gate, |_| 0),
+            vec![0, 15, 30]
+        );
+        // Frames 40.. a second session: its first station 10 cm from the
+        // first session's last keyframe, but in a frame of its own.
+        let by_session = select_keyframes(&stations, gate, |s| usize::from(s.frame >= 40));
+        assert_eq!(by_session, vec![0, 15, 30, 40, 55]);
+        assert_eq!(
+            select_keyframes(&stations, gate, |_| 0),
+            vec![0, 15, 30, 45]
+        );
+    }
 
     #[test]
     fn the_session_cache_keeps_whole_frames_and_then_features_within_its_budget() {

@@ -297,10 +297,11 @@ impl LoopClosureConfig {
 
 /// Finds and verifies loop closures among the keyframes of `stations` (in
 /// time order), reading frames from `reader` on `threads` threads; features
-/// and frames in `cached` are taken from there.
+/// and frames in `cached` are taken from there. `sessions`: the frames of
+/// each merged session (`kinectd merge`; empty for one session).
 pub fn find_loops(
     reader: &dyn FrameReader,
-    stations: &[Station],
+    (stations, sessions): (&[Station], &[std::ops::Range<usize>]),
     cached: &KeyframeCache,
     registration: &RegistrationConfig,
     calibration: &Calibration,
@@ -309,8 +310,15 @@ pub fn find_loops(
 ) -> LoopClosures {
     let crate::parallel::Workers { threads, progress } = workers;
     let mut timings = LoopTimings::default();
-    let keyframes = select_keyframes(stations, config.keyframe_gate());
+    let session_of = |s: &Station| sessions.iter().position(|r| r.contains(&s.frame));
+    let keyframes = select_keyframes(stations, config.keyframe_gate(), |s| {
+        session_of(s).unwrap_or(0)
+    });
     let kf_station: Vec<&Station> = keyframes.iter().map(|&k| &stations[k]).collect();
+    let kf_session: Vec<usize> = kf_station
+        .iter()
+        .map(|s| session_of(s).unwrap_or(0))
+        .collect();
     // 1. SIFT features of every keyframe.
     let t = Instant::now();
     let bar = progress.start(
@@ -377,7 +385,7 @@ pub fn find_loops(
     timings.vocabulary_ms = ms_since(t);
     // 3. Candidates.
     let t = Instant::now();
-    let candidates = candidates(&kf_station, &database, config);
+    let candidates = candidates((&kf_station, &kf_session), &database, config);
     timings.candidates_ms = ms_since(t);
     // 4. Verification, keyframe by keyframe in parallel: every local
     // candidate, then the others in rank order until `max_loops_per_keyframe`
@@ -583,9 +591,12 @@ pub fn find_loops(
 }
 
 /// Per keyframe, its candidates `(earlier keyframe, why)` in the order to
-/// try them (positions into the keyframe list).
+/// try them (positions into the keyframe list). Merged sessions (`session`
+/// of each keyframe): a keyframe of another session is always old enough
+/// (no odometry links the two), and a local one at any distance in frames;
+/// proximity looks only within a session, whose poses share a frame.
 fn candidates(
-    keyframes: &[&Station],
+    (keyframes, session): (&[&Station], &[usize]),
     database: &Database,
     config: &LoopClosureConfig,
 ) -> Vec<Vec<(usize, Vec<CandidateSource>)>> {
@@ -606,12 +617,18 @@ fn candidates(
             None => found.push((j, vec![source])),
         };
         for j in k.saturating_sub(config.local_keyframes)..k {
-            if keyframes[k].frame >= keyframes[j].frame + config.local_min_frames {
+            if keyframes[k].frame >= keyframes[j].frame + config.local_min_frames
+                || session[j] != session[k]
+            {
                 add(j, CandidateSource::Local);
             }
         }
         let t = keyframes[k].timestamp;
-        let old_enough = |j: usize| j < k && t - keyframes[j].timestamp >= config.min_separation_s;
+        let old_enough = |j: usize| {
+            j < k
+                && (t - keyframes[j].timestamp >= config.min_separation_s
+                    || session[j] != session[k])
+        };
         if config.appearance_candidates > 0 && k > 0 {
             let own = database.score(k, k - 1).max(1e-6);
             for (j, score) in database
@@ -637,7 +654,7 @@ fn candidates(
             let axis = here.rotation * nalgebra::Vector3::z();
             let cos_max = config.proximity_angle_deg.to_radians().cos();
             let mut near: Vec<(f64, usize, f64, f64)> = (0..k)
-                .filter(|&j| old_enough(j))
+                .filter(|&j| old_enough(j) && session[j] == session[k])
                 .filter_map(|j| {
                     let there = &keyframes[j].world_from_camera;
                     let d = (there.translation.vector - here.translation.vector).norm();

@@ -20,6 +20,10 @@
 //!    queue dropped them, recovery off) are interpolated;
 //! 5. outputs: `graph.g2o`, `trajectory.tum`, `odometry.tum` (now with the
 //!    recovered frames), and the map ([`map`], fused on all cores).
+//!
+//! `kinectd merge` runs the same stage over several sessions' recordings
+//! one after another (`PostSessionInput::sessions`): see
+//! `session/merge.rs`.
 
 pub mod closure;
 pub mod graph;
@@ -204,9 +208,11 @@ pub struct PostSession {
     /// Stations no edge links to the world origin: after tracking was lost
     /// and no known place was found, the odometry restarted in its own
     /// frame, and neither live relocalisation nor loop closure joined it
-    /// back. trajectory.tum keeps them at their own odometry's poses (from
-    /// the pose held when it restarted, so they are off by however far the
-    /// camera moved while lost); the map leaves them out. As
+    /// back. trajectory.tum keeps them adjusted in their own frame (held
+    /// at the pose held when it restarted, so they are off by however far
+    /// the camera moved while lost); the map leaves them out. A merged
+    /// session that nothing joins is not listed here but in
+    /// [`Self::sessions_apart`]. As
     /// `[first, last]` runs of frame indices.
     #[serde(default)]
     pub unjoined_frames: usize,
@@ -372,20 +378,23 @@ pub fn run(
     let t = Instant::now();
     let note = solved.note();
     let joined = solved.graph.joined();
+    let apart: Vec<usize> = sessions_apart(input.sessions, &joined).collect();
     write_trajectories(
         input,
         &times,
         &recovery,
-        (&poses, &joined),
+        (&poses, &apart),
         &note,
         &solved.graph,
     )?;
     let mut writing_ms = ms_since(t);
     let t = Instant::now();
+    // A merged session apart is the merge's to report, not a restart.
+    let in_apart = |k: &usize| apart.iter().any(|&s| input.sessions[s].contains(k));
     let unjoined: Vec<usize> = session
         .stations
         .keys()
-        .filter(|k| !joined.contains(k))
+        .filter(|k| !joined.contains(k) && !in_apart(k))
         .copied()
         .collect();
     if !unjoined.is_empty() {
@@ -424,7 +433,7 @@ pub fn run(
         lost: runs(&poses.lost),
         unjoined_frames: unjoined.len(),
         unjoined: runs(&unjoined),
-        sessions_apart: sessions_apart(input.sessions, &joined).collect(),
+        sessions_apart: apart,
         recovery,
         keyframes: loops.keyframes,
         keyframes_from_session: loops.from_session,
@@ -533,7 +542,7 @@ fn find_loops(
     }
     let l = loop_closure::find_loops(
         input.reader,
-        station_list,
+        (station_list, input.sessions),
         &session.keyframes,
         input.registration,
         input.calibration,
@@ -561,20 +570,18 @@ fn sessions_apart<'a>(
 
 /// Writes trajectory.tum and graph.g2o, and odometry.tum again when frames
 /// were registered or interpolated after the session, or are lost. Merged
-/// sessions: trajectory.tum leaves out the sessions none of whose stations
-/// is `joined` to the world origin, and there is no odometry.tum.
+/// sessions: trajectory.tum leaves out the sessions `apart` (none of whose
+/// stations is joined to the world origin), and there is no odometry.tum.
 fn write_trajectories(
     input: &PostSessionInput<'_>,
     times: &[f64],
     recovery: &RecoveryStats,
-    (poses, joined): (&stations::FramePoses, &rustc_hash::FxHashSet<usize>),
+    (poses, apart): (&stations::FramePoses, &[usize]),
     note: &str,
     graph: &PoseGraph,
 ) -> Result<(), PostSessionError> {
     let out = input.out;
-    let apart: Vec<&std::ops::Range<usize>> = sessions_apart(input.sessions, joined)
-        .map(|k| &input.sessions[k])
-        .collect();
+    let apart: Vec<&std::ops::Range<usize>> = apart.iter().map(|&s| &input.sessions[s]).collect();
     let stamped = |poses: &BTreeMap<usize, Pose>| -> Vec<Stamped> {
         poses
             .iter()

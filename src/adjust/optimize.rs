@@ -415,7 +415,7 @@ pub fn optimize(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::adjust::graph::{Edge, EdgeKind, Vertex};
     use crate::geometry::se3::pose_from_params;
@@ -449,7 +449,7 @@ mod tests {
     }
 
     /// A ring walk with noisy odometry and one loop edge from the last station to the first.
-    fn ring(n: usize, seed: u64) -> (PoseGraph, Vec<Pose>) {
+    pub(crate) fn ring(n: usize, seed: u64) -> (PoseGraph, Vec<Pose>) {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let truth: Vec<Pose> = (0..n)
             .map(|k| {
@@ -494,7 +494,7 @@ mod tests {
         (graph, truth)
     }
 
-    fn position_rmse(graph: &PoseGraph, truth: &[Pose]) -> f64 {
+    pub(crate) fn position_rmse(graph: &PoseGraph, truth: &[Pose]) -> f64 {
         let s: f64 = graph
             .vertices
             .iter()

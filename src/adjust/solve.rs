@@ -169,3 +169,76 @@ impl Solved {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::adjust::optimize::tests::{position_rmse, ring};
+
+    /// Two rings no edge links (a merged session that shares no place): the
+    /// first is held at its first station, the second at its own, and each
+    /// is adjusted as it would be alone, by its own loop.
+    #[test]
+    fn a_component_nothing_joins_is_adjusted_in_its_own_frame() {
+        let (first, truth) = ring(60, 3);
+        let (second, _) = ring(60, 4);
+        let offset = 1000;
+        let stations: Vec<Station> = first
+            .vertices
+            .iter()
+            .chain(&second.vertices)
+            .enumerate()
+            .map(|(k, v)| Station {
+                frame: if k < 60 { v.id } else { v.id + offset },
+                timestamp: k as f64,
+                world_from_camera: v.world_from_camera,
+            })
+            .collect();
+        let edges: Vec<Edge> = first
+            .edges
+            .iter()
+            .copied()
+            .chain(second.edges.iter().map(|e| Edge {
+                from: e.from + offset,
+                to: e.to + offset,
+                ..*e
+            }))
+            .collect();
+        let solved = adjust(
+            &AdjustConfig::default(),
+            (&stations, None),
+            edges,
+            Loops {
+                edges: &[],
+                edge_candidate: &[],
+                candidates: &mut [],
+                closure_edges: &[],
+                closures: &mut [],
+            },
+        )
+        .unwrap();
+        assert_eq!(solved.graph.component_gauges().unwrap(), vec![0, offset]);
+        for (k, alone) in [first.clone(), second].into_iter().enumerate() {
+            let mut alone = alone;
+            optimize::optimize(&mut alone, 0, &AdjustConfig::default().pose_graph).unwrap();
+            let together = &solved.graph.vertices[60 * k..60 * (k + 1)];
+            for (a, b) in alone.vertices.iter().zip(together) {
+                let d = a.world_from_camera.inverse() * b.world_from_camera;
+                assert!(d.translation.vector.norm() < 1e-9 && d.rotation.angle() < 1e-9);
+            }
+        }
+        // And the adjustment is one: the first ring nearer the truth.
+        let first_adjusted = PoseGraph {
+            vertices: solved.graph.vertices[..60].to_vec(),
+            ..PoseGraph::default()
+        };
+        assert!(position_rmse(&first_adjusted, &truth) < position_rmse(&first, &truth));
+        assert!(matches!(
+            solved.adjustment,
+            AdjustmentReport::PoseGraph {
+                converged: true,
+                ..
+            }
+        ));
+    }
+}

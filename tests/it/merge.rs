@@ -100,7 +100,9 @@ fn two_sessions_that_share_places_merge_into_the_first_one_s_frame() {
 }
 
 /// A session somewhere the others never were is not forced in: it is
-/// written apart, in its own frame, with its own map, and said so.
+/// written apart, in its own frame, with its own map, and said so. (The
+/// second is a recording with its outputs beside its frames, as a session
+/// directory holds them; the first a replay's output directory.)
 #[test]
 fn a_session_that_shares_no_place_is_written_apart() {
     let (a, _) = super::revisiting_recording(8, &(0..=59).map(Some).collect::<Vec<_>>());
@@ -113,7 +115,12 @@ fn a_session_that_shares_no_place_is_written_apart() {
         outs.path().join("merged"),
     );
     replay(a.path(), &oa, &[]);
-    replay(b.path(), &ob, &[]);
+    std::fs::create_dir(&ob).unwrap();
+    for f in std::fs::read_dir(b.path()).unwrap() {
+        let f = f.unwrap().path();
+        std::fs::copy(&f, ob.join(f.file_name().unwrap())).unwrap();
+    }
+    replay(&ob, &ob, &[]);
     let o = merge(&[&oa, &ob], &merged);
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
     assert!(
