@@ -90,6 +90,20 @@ impl Default for VocabularyConfig {
     }
 }
 
+impl VocabularyConfig {
+    /// A vocabulary trained by these settings on the descriptors of `images`.
+    pub fn train(&self, images: &[&[[u8; 128]]]) -> Vocabulary {
+        Vocabulary::train(
+            images,
+            self.branching,
+            self.depth,
+            self.iterations,
+            self.max_training_descriptors,
+            self.seed,
+        )
+    }
+}
+
 /// Loop-closure settings (`[adjust.loop_closure]`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -364,15 +378,7 @@ pub fn find_loops(
         .flatten()
         .map(|f| f.features.descriptors.as_slice())
         .collect();
-    let v = &config.vocabulary;
-    let vocabulary = Vocabulary::train(
-        &images,
-        v.branching,
-        v.depth,
-        v.iterations,
-        v.max_training_descriptors,
-        v.seed,
-    );
+    let vocabulary = config.vocabulary.train(&images);
     let histograms: Vec<_> = features
         .iter()
         .map(|f| {

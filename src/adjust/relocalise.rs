@@ -382,15 +382,7 @@ impl Relocaliser {
             let started = std::time::Instant::now();
             let images: Vec<&[[u8; 128]]> =
                 self.places.iter().map(|p| descriptors(&p.frame)).collect();
-            let v = &self.loop_closure.vocabulary;
-            let vocabulary = Vocabulary::train(
-                &images,
-                v.branching,
-                v.depth,
-                v.iterations,
-                v.max_training_descriptors,
-                v.seed,
-            );
+            let vocabulary = self.loop_closure.vocabulary.train(&images);
             for p in &mut self.places {
                 p.histogram = vocabulary.histogram(descriptors(&p.frame));
             }

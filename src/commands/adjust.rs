@@ -2,7 +2,7 @@
 
 use std::path::Path;
 
-use super::print::print_post_session;
+use super::print::{print_map_and_page, print_post_session};
 use crate::error::AppError;
 use crate::recording::layout::OutputDir;
 use crate::session::adjust::adjust_session;
@@ -40,15 +40,7 @@ pub fn run(
         done.recording.display()
     );
     print_post_session(&out, post);
-    println!(
-        "  {}  ({} points from {} frames)",
-        out.map().display(),
-        post.map_points,
-        post.map.frames
-    );
-    if out.report_html().is_file() {
-        println!("  {}", out.report_html().display());
-    }
+    print_map_and_page(&out, post);
     Ok(())
 }
 

@@ -2,7 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
-use super::print::print_post_session;
+use super::print::{print_map_and_page, print_post_session};
 use crate::error::AppError;
 use crate::recording::layout::OutputDir;
 use crate::session::merge::merge_sessions;
@@ -43,12 +43,6 @@ pub fn run(
         }
     }
     print_post_session(&out, post);
-    println!(
-        "  {}  ({} points from {} frames)",
-        out.map().display(),
-        post.map_points,
-        post.map.frames
-    );
-    println!("  {}", out.report_html().display());
+    print_map_and_page(&out, post);
     Ok(())
 }

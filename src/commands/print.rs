@@ -49,6 +49,19 @@ pub fn print_summary(command: &str, out: &OutputDir, s: &RunSummary) {
 }
 
 /// What the post-session stage did, for the terminal.
+/// The map and the page a post-session job (adjust, merge) wrote.
+pub fn print_map_and_page(out: &OutputDir, post: &PostSession) {
+    println!(
+        "  {}  ({} points from {} frames)",
+        out.map().display(),
+        post.map_points,
+        post.map.frames
+    );
+    if out.report_html().is_file() {
+        println!("  {}", out.report_html().display());
+    }
+}
+
 pub fn print_post_session(out: &OutputDir, post: &PostSession) {
     println!("  {}  ({})", out.trajectory().display(), post.note);
     if post.recovery.missing > 0 {
