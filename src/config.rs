@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::adjust::map::MapConfig;
+use crate::adjust::mesh::MeshConfig;
 use crate::adjust::AdjustConfig;
 use crate::pipeline::PipelineConfig;
 use crate::recording::recorder::StorageConfig;
@@ -24,6 +25,7 @@ pub struct Config {
     pub registration: RegistrationConfig,
     pub adjust: AdjustConfig,
     pub map: MapConfig,
+    pub mesh: MeshConfig,
     pub replay: ReplayConfig,
     pub synthetic: SyntheticConfig,
     pub service: ServiceConfig,
@@ -126,6 +128,7 @@ impl Config {
         self.registration.validate()?;
         self.adjust.validate()?;
         self.map.validate()?;
+        self.mesh.validate()?;
         self.view.validate()?;
         if !(self.replay.max_pair_gap_ms > 0.0 && self.replay.max_pair_gap_ms <= 1000.0) {
             return Err(format!(

@@ -32,6 +32,7 @@ pub mod keyframes;
 pub mod loop_closure;
 pub mod lum;
 pub mod map;
+pub mod mesh;
 pub mod odometry;
 pub mod optimize;
 pub mod recover;
@@ -153,6 +154,9 @@ pub struct PostTimings {
     pub adjustment_ms: f64,
     /// Fusing the map's frames into voxels.
     pub map_ms: f64,
+    /// The mesh: fusion and isosurface (absent in reports from before it).
+    #[serde(default)]
+    pub mesh_ms: f64,
     /// Writing trajectory.tum, graph.g2o (and odometry.tum when frames
     /// were recovered) and map.ply.
     pub writing_ms: f64,
@@ -242,6 +246,10 @@ pub struct PostSession {
     pub map_points: usize,
     pub map_voxel_m: f64,
     pub map: FusionStats,
+    /// mesh.ply: `null` when `[mesh] enabled = false` (absent in reports
+    /// from before it).
+    #[serde(default)]
+    pub mesh: Option<mesh::MeshStats>,
     pub timings_ms: PostTimings,
     /// Every frame's pose as trajectory.tum holds it, by frame index, with
     /// its timestamp: for the live view's `adjusted` event, not the report.
@@ -319,6 +327,7 @@ pub struct PostSessionInput<'a> {
     pub registration: &'a RegistrationConfig,
     pub adjust: &'a AdjustConfig,
     pub map: &'a MapConfig,
+    pub mesh: &'a mesh::MeshConfig,
     /// Pairs of frames to close (`--close A:B`), frame indices.
     pub closures: &'a [(usize, usize)],
     /// Where the outputs go.
@@ -415,6 +424,14 @@ pub fn run(
         input.map.voxel_m,
         input.out.map().display()
     );
+    // The mesh, from trajectory.tum as written (so that `kinectd mesh`
+    // rebuilds it byte for byte).
+    let t = Instant::now();
+    let mesh = match input.mesh.enabled {
+        true => Some(write_mesh(input, input.mesh, &input.out.mesh())?),
+        false => None,
+    };
+    let mesh_ms = ms_since(t);
     if !poses.lost.is_empty() {
         info!(
             "{} frames whose registration failed, live and after the session, are lost: no pose in {}",
@@ -449,11 +466,13 @@ pub fn run(
         map_points,
         map_voxel_m: input.map.voxel_m,
         map: fusion,
+        mesh,
         timings_ms: PostTimings {
             recovery_ms,
             loop_closure: loops.timings,
             adjustment_ms,
             map_ms,
+            mesh_ms,
             writing_ms,
             total_ms: ms_since(start),
         },
@@ -496,6 +515,63 @@ pub fn write_map_of(
     );
     let points = voxels.write_ply(path, input.map.remove_isolated, threads)?;
     Ok((points, fusion))
+}
+
+/// The mesh of the frames `input.out`'s trajectory.tum poses (the map's
+/// choice of them, [`map::select_frames`]), by `config`.
+pub fn mesh_of_trajectory(
+    input: &PostSessionInput<'_>,
+    config: &mesh::MeshConfig,
+) -> Result<(mesh::Mesh, mesh::MeshStats), PostSessionError> {
+    let trajectory = crate::trajectory::read_tum(&input.out.trajectory())?;
+    let times: Vec<f64> = (0..input.reader.len())
+        .map(|k| input.reader.timestamp(k))
+        .collect();
+    let posed: Vec<(usize, Pose)> = trajectory
+        .iter()
+        .filter_map(|s| {
+            Some((
+                crate::trajectory::at_time(&times, |&t| t, s.timestamp)?,
+                s.pose,
+            ))
+        })
+        .collect();
+    let picked: rustc_hash::FxHashSet<usize> =
+        map::select_frames(&posed, input.map).into_iter().collect();
+    let frames: Vec<(usize, Pose)> = posed
+        .into_iter()
+        .filter(|(k, _)| picked.contains(k))
+        .collect();
+    let workers = parallel::Workers {
+        threads: parallel::threads(input.adjust.threads),
+        progress: input.progress,
+    };
+    Ok(mesh::build(
+        input.reader,
+        &frames,
+        input.calibration,
+        config,
+        workers,
+    ))
+}
+
+/// [`mesh_of_trajectory`] written to `path`.
+pub fn write_mesh(
+    input: &PostSessionInput<'_>,
+    config: &mesh::MeshConfig,
+    path: &std::path::Path,
+) -> Result<mesh::MeshStats, PostSessionError> {
+    let (built, stats) = mesh_of_trajectory(input, config)?;
+    built.write_ply(path, config.voxel_m)?;
+    info!(
+        "mesh: {} vertices, {} triangles from {} frames at {} m voxels → {}",
+        stats.vertices,
+        stats.triangles,
+        stats.frames,
+        config.voxel_m,
+        path.display()
+    );
+    Ok(stats)
 }
 
 /// Sorted frame indices as `[first, last]` runs.

@@ -196,6 +196,17 @@ pub enum Command {
         #[arg(long, value_name = "A:B")]
         close: Vec<String>,
     },
+    /// Rebuild mesh.ply of a session or output directory from its trajectory.tum and recording.
+    Mesh {
+        dir: PathBuf,
+        /// Voxel edge in millimetres (default: mesh.voxel_m of the config, 10 mm).
+        #[arg(long, value_name = "N")]
+        voxel_mm: Option<f64>,
+        #[arg(long)]
+        calibration: Option<PathBuf>,
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
     /// Join sessions that share places into one trajectory, graph and map, in the first session's frame.
     Merge {
         /// Session or replay output directories, the first the frame of the merge.

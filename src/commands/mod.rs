@@ -11,6 +11,7 @@ mod demo;
 mod devices;
 mod eval;
 mod merge;
+mod mesh;
 mod print;
 mod replay;
 mod report;
@@ -61,6 +62,12 @@ pub fn run(command: Command) -> Result<(), AppError> {
             config,
             close,
         } => adjust::run(&dir, calibration.as_deref(), config.as_deref(), &close),
+        Command::Mesh {
+            dir,
+            voxel_mm,
+            calibration,
+            config,
+        } => mesh::run(&dir, voxel_mm, calibration.as_deref(), config.as_deref()),
         Command::Merge {
             sessions,
             out,

@@ -79,6 +79,9 @@ pub struct Phases {
     pub loop_closure: f64,
     pub adjustment: f64,
     pub map: f64,
+    /// The mesh: fusion and isosurface (absent in reports from before it).
+    #[serde(default)]
+    pub mesh: f64,
     pub writing: f64,
     /// Registration plus the whole post-session stage.
     pub total: f64,
@@ -98,6 +101,7 @@ impl Phases {
             phases.loop_closure = p.loop_closure_ms() / 1e3;
             phases.adjustment = p.adjustment_ms / 1e3;
             phases.map = p.map_ms / 1e3;
+            phases.mesh = p.mesh_ms / 1e3;
             phases.writing = p.writing_ms / 1e3;
             phases.total += p.total_ms / 1e3;
         }
@@ -107,12 +111,13 @@ impl Phases {
     /// One line for the terminal.
     pub fn line(&self) -> String {
         format!(
-            "registration {:.1} s, re-registration {:.1} s, loop closure {:.1} s, adjustment {:.2} s, map {:.1} s, writing {:.1} s; total {:.1} s",
+            "registration {:.1} s, re-registration {:.1} s, loop closure {:.1} s, adjustment {:.2} s, map {:.1} s, mesh {:.1} s, writing {:.1} s; total {:.1} s",
             self.registration,
             self.re_registration,
             self.loop_closure,
             self.adjustment,
             self.map,
+            self.mesh,
             self.writing,
             self.total
         )

@@ -11,6 +11,7 @@ pub const GROUNDTRUTH_FILE: &str = "groundtruth.txt";
 pub const ODOMETRY_FILE: &str = "odometry.tum";
 pub const TRAJECTORY_FILE: &str = "trajectory.tum";
 pub const MAP_FILE: &str = "map.ply";
+pub const MESH_FILE: &str = "mesh.ply";
 pub const REPORT_FILE: &str = "report.json";
 pub const REPORT_HTML_FILE: &str = "report.html";
 pub const GRAPH_FILE: &str = "graph.g2o";
@@ -56,6 +57,10 @@ impl OutputDir {
 
     pub fn report(&self) -> PathBuf {
         self.root.join(REPORT_FILE)
+    }
+
+    pub fn mesh(&self) -> PathBuf {
+        self.root.join(MESH_FILE)
     }
 
     /// `kinectd merge`'s outputs for one of the sessions it merged:

@@ -82,6 +82,7 @@ pub fn adjust_session(
             registration: &config.registration,
             adjust: &config.adjust,
             map: &config.map,
+            mesh: &config.mesh,
             closures,
             out: &out,
             sessions: &[],

@@ -129,6 +129,7 @@ pub fn merge_sessions(
         registration: &config.registration,
         adjust: &config.adjust,
         map: &config.map,
+        mesh: &config.mesh,
         closures: &[],
         out: &out,
         sessions: &ranges,

@@ -5,7 +5,8 @@
 //! ([`replay`]), render and run the demo ([`demo`]), capture from the
 //! Kinect ([`capture`]), finish or adjust a session already on disk
 //! ([`adjust`]), load an earlier session's places to continue in its
-//! map ([`continuation`]), and merge sessions into one map ([`merge`]).
+//! map ([`continuation`]), merge sessions into one map ([`merge`]), and
+//! rebuild a directory's mesh ([`mesh`]).
 
 pub mod adjust;
 pub mod calibration;
@@ -13,6 +14,7 @@ pub mod capture;
 pub mod continuation;
 pub mod demo;
 pub mod merge;
+pub mod mesh;
 pub mod replay;
 pub mod report;
 pub mod run;

@@ -219,6 +219,7 @@ fn finish_session(recorded: Recorded, with: &Finish<'_>) -> Result<RunSummary, A
                     registration: &config.registration,
                     adjust: &config.adjust,
                     map: &config.map,
+                    mesh: &config.mesh,
                     closures: &[],
                     out: with.out,
                     sessions: &[],

@@ -78,6 +78,7 @@ fn demo_100_frame_walk_is_within_1cm_ate_and_replays_identically() {
         "loop_closure",
         "adjustment",
         "map",
+        "mesh",
         "writing",
     ]
     .iter()
@@ -87,7 +88,7 @@ fn demo_100_frame_walk_is_within_1cm_ate_and_replays_identically() {
     })
     .sum();
     assert!(
-        phase("registration") > 0.0 && phase("map") > 0.0,
+        phase("registration") > 0.0 && phase("map") > 0.0 && phase("mesh") > 0.0,
         "{phases}"
     );
     assert_eq!(

@@ -10,6 +10,7 @@ pub mod eval_cli;
 pub mod fakenect;
 pub mod hostile;
 pub mod merge;
+pub mod mesh;
 pub mod parsers;
 pub mod real_data;
 pub mod report;

@@ -1,0 +1,444 @@
+//! The mesh of the room (`mesh.ply`): the frames fused at their adjusted
+//! poses into a sparse TSDF volume ([`volume`], weighted by the paper's
+//! error model), its isosurface by Surface Nets ([`surface`]), small
+//! fragments removed, written as binary little-endian PLY (float x y z,
+//! uchar red green blue per vertex, int triangles).
+//!
+//! The poses are those `trajectory.tum` holds, read back from the file,
+//! and the frames are the map's choice on them ([`super::map::select_frames`]):
+//! so the post-session stage and `kinectd mesh DIR` build the same mesh,
+//! byte for byte.
+
+pub mod surface;
+pub mod volume;
+
+use std::path::Path;
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+
+pub use self::surface::Mesh;
+use self::volume::{DepthView, Volume};
+use crate::calibration::Calibration;
+use crate::cloud::{color_of, BackProjector};
+use crate::frame::Frame;
+use crate::geometry::Pose;
+use crate::io::{write_atomically_with, WriteError};
+use crate::source::FrameReader;
+
+/// How each depth sample counts in the fusion (`mesh.weighting`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FusionWeighting {
+    /// By the inverse variance of its depth (σ_Z ∝ Z², eq. 20), with the
+    /// truncation following σ_Z.
+    SigmaZ,
+    /// Every sample the same, a fixed truncation band.
+    Uniform,
+}
+
+/// Mesh settings (`[mesh]` in the config).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MeshConfig {
+    /// Build mesh.ply after the session.
+    pub enabled: bool,
+    /// Voxel edge: 0.01 (1 cm); 0.005 for finer detail at 8× the memory.
+    pub voxel_m: f64,
+    pub weighting: FusionWeighting,
+    /// `sigma_z`: the truncation is this many σ_Z of the sample's depth ...
+    pub truncation_sigmas: f64,
+    /// ... and never under this many voxels (the whole band under `uniform`).
+    pub min_truncation_voxels: f64,
+    pub min_depth_m: f64,
+    pub max_depth_m: f64,
+    /// Pixels that allocate blocks: every n-th in each direction (every
+    /// voxel of an allocated block is still updated from its own pixel).
+    pub allocation_stride_px: usize,
+    /// Connected pieces with fewer triangles are removed.
+    pub min_fragment_triangles: usize,
+}
+
+impl Default for MeshConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            voxel_m: 0.01,
+            weighting: FusionWeighting::SigmaZ,
+            truncation_sigmas: 3.0,
+            min_truncation_voxels: 3.0,
+            min_depth_m: 0.4,
+            max_depth_m: 4.0,
+            allocation_stride_px: 4,
+            min_fragment_triangles: 200,
+        }
+    }
+}
+
+impl MeshConfig {
+    pub fn validate(&self) -> Result<(), String> {
+        if !(0.002..=0.1).contains(&self.voxel_m) {
+            return Err(format!(
+                "mesh.voxel_m = {} must be within 0.002..=0.1 (metres)",
+                self.voxel_m
+            ));
+        }
+        if !(self.truncation_sigmas > 0.0 && self.truncation_sigmas.is_finite()) {
+            return Err(format!(
+                "mesh.truncation_sigmas = {} must be positive",
+                self.truncation_sigmas
+            ));
+        }
+        if !(1.0..=20.0).contains(&self.min_truncation_voxels) {
+            return Err(format!(
+                "mesh.min_truncation_voxels = {} must be within 1..=20",
+                self.min_truncation_voxels
+            ));
+        }
+        if !(self.min_depth_m >= 0.0
+            && self.max_depth_m > self.min_depth_m
+            && self.max_depth_m <= 20.0)
+        {
+            return Err(format!(
+                "mesh.min_depth_m = {} and mesh.max_depth_m = {} must satisfy 0 <= min < max <= 20",
+                self.min_depth_m, self.max_depth_m
+            ));
+        }
+        if !(1..=32).contains(&self.allocation_stride_px) {
+            return Err(format!(
+                "mesh.allocation_stride_px = {} must be within 1..=32",
+                self.allocation_stride_px
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// What the mesh step did (report.json `post_session.mesh`).
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct MeshStats {
+    pub frames: usize,
+    /// Frames that could not be read, left out.
+    pub unreadable_frames: usize,
+    pub voxel_m: f64,
+    pub weighting: String,
+    pub blocks: usize,
+    pub volume_mb: f64,
+    pub vertices: usize,
+    pub triangles: usize,
+    /// Reading the frames and making them ready (on every core), and
+    /// integrating them, together the fusion's wall time.
+    pub reading_ms: f64,
+    pub fusion_ms: f64,
+    pub extraction_ms: f64,
+}
+
+/// A frame's depth and colour as the fusion reads them.
+fn view_of(
+    frame: &Frame,
+    projector: &BackProjector,
+    calibration: &Calibration,
+    config: &MeshConfig,
+) -> DepthView {
+    let depth = &frame.depth;
+    let (w, h) = (depth.width, depth.height);
+    let (lo, hi) = (config.min_depth_m as f32, config.max_depth_m as f32);
+    let mut z = vec![0.0f32; w * h];
+    let mut color = vec![None; w * h];
+    let mut samples = Vec::new();
+    let stride = config.allocation_stride_px;
+    for i in 0..w * h {
+        let d = projector.depth_m(depth, i);
+        if !(d >= lo && d <= hi) {
+            continue;
+        }
+        let p = projector.rays().point(i, d);
+        if !p.x.is_finite() {
+            continue;
+        }
+        z[i] = d;
+        let point = [p.x, p.y, p.z];
+        color[i] = frame
+            .rgb
+            .as_ref()
+            .and_then(|rgb| color_of(calibration, rgb, &point, i as u32, w));
+        let (u, v) = (i % w, i / w);
+        if u % stride == 0 && v % stride == 0 {
+            samples.push(point);
+        }
+    }
+    DepthView {
+        width: w,
+        height: h,
+        z,
+        color,
+        samples,
+    }
+}
+
+/// Fuses `frames` (frame index, world_from_camera) of `reader` and
+/// extracts the mesh, on `workers.threads` threads.
+pub fn build(
+    reader: &dyn FrameReader,
+    frames: &[(usize, Pose)],
+    calibration: &Calibration,
+    config: &MeshConfig,
+    workers: crate::parallel::Workers,
+) -> (Mesh, MeshStats) {
+    let threads = workers.threads.max(1);
+    let bar = workers.progress.start("mesh", frames.len(), "frames");
+    let t = Instant::now();
+    let mut volume = Volume::new(config.voxel_m, threads);
+    let mut unreadable = 0;
+    let mut reading_ms = 0.0;
+    // Frames read and made ready a batch at a time on every core, then
+    // integrated in order.
+    for batch in frames.chunks(2 * threads) {
+        let read = Instant::now();
+        let (views, _) = crate::parallel::map_indexed(
+            batch.len(),
+            threads,
+            || None::<BackProjector>,
+            |slot, k| {
+                let frame = reader.read(batch[k].0).ok()?;
+                let projector =
+                    BackProjector::reuse(slot, calibration, frame.depth.width, frame.depth.height);
+                Some(view_of(&frame, projector, calibration, config))
+            },
+        );
+        reading_ms += crate::registration::ms_since(read);
+        for (view, (_, pose)) in views.iter().zip(batch) {
+            match view {
+                Some(view) => volume.integrate(view, pose, calibration, config),
+                None => unreadable += 1,
+            }
+            bar.inc(1);
+        }
+    }
+    bar.finish();
+    let fusion_ms = crate::registration::ms_since(t);
+    let t = Instant::now();
+    let mesh = surface::extract(&volume, config.min_fragment_triangles);
+    let stats = MeshStats {
+        frames: frames.len() - unreadable,
+        unreadable_frames: unreadable,
+        voxel_m: config.voxel_m,
+        weighting: match config.weighting {
+            FusionWeighting::SigmaZ => "sigma_z",
+            FusionWeighting::Uniform => "uniform",
+        }
+        .to_owned(),
+        blocks: volume.blocks(),
+        volume_mb: volume.bytes() as f64 / f64::from(1 << 20),
+        vertices: mesh.positions.len(),
+        triangles: mesh.triangles.len(),
+        reading_ms,
+        fusion_ms,
+        extraction_ms: crate::registration::ms_since(t),
+    };
+    (mesh, stats)
+}
+
+impl Mesh {
+    /// Writes the mesh as binary little-endian PLY: float x y z, uchar
+    /// red green blue per vertex, int triangles (`list uchar int`).
+    pub fn write_ply(&self, path: &Path, voxel_m: f64) -> Result<(), WriteError> {
+        write_atomically_with(path, |w| {
+            write!(
+                w,
+                "ply\nformat binary_little_endian 1.0\ncomment kinectd mesh, voxel {voxel_m} m, world = first depth camera frame\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\nelement face {}\nproperty list uchar int vertex_indices\nend_header\n",
+                self.positions.len(),
+                self.triangles.len()
+            )?;
+            let mut bytes =
+                Vec::with_capacity(self.positions.len() * 15 + self.triangles.len() * 13);
+            for (p, c) in self.positions.iter().zip(&self.colors) {
+                for v in p {
+                    bytes.extend_from_slice(&v.to_le_bytes());
+                }
+                bytes.extend_from_slice(c);
+            }
+            for t in &self.triangles {
+                bytes.push(3);
+                for &v in t {
+                    bytes.extend_from_slice(&(v as i32).to_le_bytes());
+                }
+            }
+            w.write_all(&bytes)
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::source::synthetic::{SyntheticConfig, SyntheticSource};
+    use crate::source::{SourceError, SourceInfo};
+    use nalgebra::{Point3, Vector3};
+
+    /// The synthetic walk as a recording.
+    struct Walk(SyntheticSource);
+
+    impl FrameReader for Walk {
+        fn info(&self) -> &SourceInfo {
+            crate::source::FrameSource::info(&self.0)
+        }
+        fn len(&self) -> usize {
+            150
+        }
+        fn timestamp(&self, index: usize) -> f64 {
+            self.0.timestamp(index).0
+        }
+        fn read(&self, index: usize) -> Result<Frame, SourceError> {
+            Ok(self.0.render(index))
+        }
+    }
+
+    /// Distance from `p` to the nearest surface of the scene, within
+    /// `limit`: to the room's walls exactly (its planes), to the objects as
+    /// the shortest hit over 200 directions spread on the sphere of rays
+    /// through `p` from `limit` before it (so that a point just inside an
+    /// object counts as near its face; within 1 % of the distance).
+    fn surface_distance(
+        scene: &crate::source::synthetic::scene::Scene,
+        p: &Point3<f64>,
+        limit: f64,
+    ) -> f64 {
+        let walls = (0..3)
+            .map(|a| p[a].abs().min((p[a] - scene.size[a]).abs()))
+            .fold(limit, f64::min);
+        let n = 200u32;
+        let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+        (0..n)
+            .filter_map(|k| {
+                let y = 1.0 - 2.0 * (f64::from(k) + 0.5) / f64::from(n);
+                let r = (1.0 - y * y).sqrt();
+                let a = golden * f64::from(k);
+                let dir = Vector3::new(r * a.cos(), y, r * a.sin());
+                let hit = scene.intersect(&(p - dir * limit), &dir, 0.0, 2.0 * limit)?;
+                Some((hit.t - limit).abs())
+            })
+            .fold(walls, f64::min)
+    }
+
+    /// The synthetic room fused from its true poses (every 3rd frame of the
+    /// walk): the mesh's vertices lie on the true surfaces (mean distance
+    /// under 3 mm at 1 cm voxels), it covers what the sensor saw, its
+    /// triangles face the camera, and its PLY reads back with an
+    /// independent parser.
+    #[test]
+    fn the_known_room_is_meshed_within_tolerance_and_whole() {
+        let source = SyntheticSource::new(&SyntheticConfig::default()).unwrap();
+        let calibration = source.calibration().clone();
+        let frames: Vec<(usize, Pose)> = (0..150).step_by(3).map(|k| (k, source.pose(k))).collect();
+        let walk = Walk(source);
+        let config = MeshConfig::default();
+        let (mesh, stats) = build(
+            &walk,
+            &frames,
+            &calibration,
+            &config,
+            crate::parallel::Workers {
+                threads: 2,
+                progress: crate::progress::ProgressMode::Quiet,
+            },
+        );
+        assert_eq!((stats.frames, stats.triangles), (50, mesh.triangles.len()));
+        let scene = &walk.0.renderer().scene;
+        let vertex = |p: &[f32; 3]| Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+        // Vertices: the mean distance to the true surfaces, over 3000.
+        let step = (mesh.positions.len() / 3000).max(1);
+        let d: Vec<f64> = mesh
+            .positions
+            .iter()
+            .step_by(step)
+            .map(|p| surface_distance(scene, &vertex(p), 0.05))
+            .collect();
+        let mean = d.iter().sum::<f64>() / d.len() as f64;
+        assert!(mean < 0.003, "mean distance {:.2} mm", mean * 1e3);
+        // Coverage: of the true surface points behind the pixels where a
+        // fused frame measured depth (every 8th pixel of every 5th fused
+        // frame), the share with a mesh vertex within one voxel.
+        let cell = |p: &Point3<f64>| (p.coords / config.voxel_m).map(|c| c.floor() as i64);
+        let mut grid: rustc_hash::FxHashMap<Vector3<i64>, Vec<Point3<f64>>> = Default::default();
+        for p in &mesh.positions {
+            grid.entry(cell(&vertex(p))).or_default().push(vertex(p));
+        }
+        let near = |p: &Point3<f64>| {
+            let c = cell(p);
+            (0..27).any(|k| {
+                let o = Vector3::new(k % 3 - 1, k / 3 % 3 - 1, k / 9 - 1);
+                grid.get(&(c + o))
+                    .is_some_and(|v| v.iter().any(|q| (q - p).norm() <= config.voxel_m))
+            })
+        };
+        let (mut seen, mut covered) = (0usize, 0usize);
+        for &(k, pose) in frames.iter().step_by(5) {
+            let frame = walk.read(k).unwrap();
+            let projector = BackProjector::new(&calibration, frame.depth.width, frame.depth.height);
+            let origin = Point3::from(pose.translation.vector);
+            for i in (0..frame.depth.data.len()).step_by(8) {
+                let z = projector.depth_m(&frame.depth, i);
+                if !(z >= config.min_depth_m as f32 && z <= config.max_depth_m as f32) {
+                    continue;
+                }
+                let dir = pose.rotation * projector.rays().point(i, 1.0).cast::<f64>().normalize();
+                let Some(hit) = scene.intersect(&origin, &dir, 0.0, 10.0) else {
+                    continue;
+                };
+                seen += 1;
+                covered += usize::from(near(&(origin + dir * hit.t)));
+            }
+        }
+        let coverage = covered as f64 / seen as f64;
+        assert!(
+            coverage > 0.98,
+            "{covered} of {seen} seen surface points meshed"
+        );
+        // Triangles face the sensor: from the first camera, the faces it
+        // looks at straight on turn their front to it.
+        let eye = Point3::from(frames[0].1.translation.vector);
+        let facing: Vec<f64> = mesh
+            .triangles
+            .iter()
+            .step_by(50)
+            .map(|t| {
+                let [a, b, c] = t.map(|i| vertex(&mesh.positions[i as usize]));
+                let n = (b - a).cross(&(c - a)).normalize();
+                n.dot(&(eye - a).normalize())
+            })
+            .filter(|c| c.abs() > 0.9)
+            .collect();
+        let front = facing.iter().filter(|&&c| c > 0.0).count();
+        assert!(
+            front as f64 > 0.95 * facing.len() as f64,
+            "{front} of {}",
+            facing.len()
+        );
+        // The PLY, read back by another parser.
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("mesh.ply");
+        mesh.write_ply(&path, config.voxel_m).unwrap();
+        let parser = ply_rs_bw::parser::Parser::<ply_rs_bw::ply::DefaultElement>::new();
+        let ply = parser
+            .read_ply(&mut std::fs::File::open(&path).unwrap())
+            .unwrap();
+        assert_eq!(ply.payload["vertex"].len(), mesh.positions.len());
+        assert_eq!(ply.payload["face"].len(), mesh.triangles.len());
+        let k = mesh.triangles.len() / 2;
+        match &ply.payload["face"][k]["vertex_indices"] {
+            ply_rs_bw::ply::Property::ListInt(v) => {
+                assert_eq!(v, &mesh.triangles[k].map(|i| i as i32).to_vec());
+            }
+            other => panic!("unexpected face property {other:?}"),
+        }
+        let v = &ply.payload["vertex"][k.min(mesh.positions.len() - 1)];
+        match (&v["x"], &v["red"]) {
+            (ply_rs_bw::ply::Property::Float(x), ply_rs_bw::ply::Property::UChar(r)) => {
+                let i = k.min(mesh.positions.len() - 1);
+                assert_eq!((*x, *r), (mesh.positions[i][0], mesh.colors[i][0]));
+            }
+            other => panic!("unexpected vertex properties {other:?}"),
+        }
+    }
+}

@@ -1,0 +1,250 @@
+//! The sparse TSDF volume: voxel blocks of 8³ in hash maps, allocated only
+//! around the surfaces the frames see, so that memory grows with the
+//! surface, not with the bounding box.
+//!
+//! Each frame is integrated voxel by voxel (projective TSDF, Curless &
+//! Levoy 1996 as KinectFusion and Open3D's `VoxelBlockGrid` run it): the
+//! blocks within the truncation band of the frame's depth samples are
+//! allocated, then every voxel of them is projected into the depth image
+//! and updated with the signed distance `d − z` along the optical axis,
+//! truncated to ±μ and scaled to ±1, as a running weighted mean.
+//!
+//! **The paper's error model in the fusion** ([`FusionWeighting::SigmaZ`]):
+//! each sample counts by the inverse variance of its depth, `σ_Z = |c2| σ_d′
+//! Z²` (eq. 20, the `z` weighting of eq. 21), so its weight is `(1 m / Z)⁴`;
+//! and the truncation follows the same σ: `μ(Z) = max(k·σ_Z(Z), m·voxel)`,
+//! wide where the depth is uncertain, tight where it is precise.
+//! [`FusionWeighting::Uniform`] counts every sample once, with the fixed
+//! band `m·voxel`, as Open3D does.
+//!
+//! Colour is fused the same way, from the colour camera through the
+//! calibration (depth and colour are different cameras).
+//!
+//! Parallel and deterministic: the blocks are dealt out among the threads
+//! by a hash of their key; each thread updates only its own blocks, frame
+//! after frame in order, so a voxel sums its samples in frame order
+//! whatever the thread count.
+
+use nalgebra::{Point3, Vector3};
+use rustc_hash::FxHashMap;
+
+use super::{FusionWeighting, MeshConfig};
+use crate::calibration::Calibration;
+use crate::geometry::Pose;
+
+/// Voxels along a block's edge.
+pub const BLOCK: i32 = 8;
+const BLOCK_VOXELS: usize = (BLOCK * BLOCK * BLOCK) as usize;
+
+/// One voxel: the truncated signed distance (±1 at ±μ), the weight of its
+/// samples (0: never observed) and their colour.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Voxel {
+    pub tsdf: f32,
+    pub weight: f32,
+    pub color: [f32; 3],
+    /// The weight of the samples that gave a colour.
+    pub color_weight: f32,
+}
+
+pub type Block = Box<[Voxel; BLOCK_VOXELS]>;
+
+/// A block's key: its voxel-grid corner divided by [`BLOCK`].
+pub type Key = [i32; 3];
+
+/// Position of voxel `local` (0..8 each) within its block.
+#[inline]
+pub fn local_index(x: i32, y: i32, z: i32) -> usize {
+    (x + BLOCK * (y + BLOCK * z)) as usize
+}
+
+fn shard_of(key: &Key, shards: usize) -> usize {
+    let h = (key[0] as u32).wrapping_mul(73_856_093)
+        ^ (key[1] as u32).wrapping_mul(19_349_663)
+        ^ (key[2] as u32).wrapping_mul(83_492_791);
+    (h.wrapping_mul(0x9e37_79b9) >> 7) as usize % shards
+}
+
+/// A frame made ready for integration: depth in metres per pixel (0: none
+/// in range) and the colour of each pixel's point, where the colour camera
+/// sees it.
+pub struct DepthView {
+    pub width: usize,
+    pub height: usize,
+    pub z: Vec<f32>,
+    pub color: Vec<Option<[u8; 3]>>,
+    /// The depth camera's points of the pixels (metres, its frame), for
+    /// allocating blocks: every `stride`-th pixel in both directions.
+    pub samples: Vec<[f32; 3]>,
+}
+
+/// The sparse volume; see the module docs.
+pub struct Volume {
+    pub voxel_m: f64,
+    shards: Vec<FxHashMap<Key, Block>>,
+}
+
+impl Volume {
+    pub fn new(voxel_m: f64, threads: usize) -> Self {
+        Self {
+            voxel_m,
+            shards: (0..threads.max(1)).map(|_| FxHashMap::default()).collect(),
+        }
+    }
+
+    pub fn blocks(&self) -> usize {
+        self.shards.iter().map(FxHashMap::len).sum()
+    }
+
+    pub fn bytes(&self) -> usize {
+        self.blocks() * (std::mem::size_of::<Voxel>() * BLOCK_VOXELS + 48)
+    }
+
+    pub fn block(&self, key: &Key) -> Option<&Block> {
+        self.shards[shard_of(key, self.shards.len())].get(key)
+    }
+
+    /// Every block's key, sorted (the order extraction goes in).
+    pub fn keys(&self) -> Vec<Key> {
+        let mut keys: Vec<Key> = self.shards.iter().flat_map(|s| s.keys().copied()).collect();
+        keys.sort_unstable();
+        keys
+    }
+
+    /// The truncation at depth `z` (see the module docs).
+    fn truncation(config: &MeshConfig, calibration: &Calibration, z: f32) -> f32 {
+        let band = (config.min_truncation_voxels * config.voxel_m) as f32;
+        match config.weighting {
+            FusionWeighting::SigmaZ => {
+                let sigma = calibration.disparity.depth_sigma_m(f64::from(z)) as f32;
+                band.max(config.truncation_sigmas as f32 * sigma)
+            }
+            FusionWeighting::Uniform => band,
+        }
+    }
+
+    /// Integrates `view` seen from `world_from_camera`.
+    pub fn integrate(
+        &mut self,
+        view: &DepthView,
+        world_from_camera: &Pose,
+        calibration: &Calibration,
+        config: &MeshConfig,
+    ) {
+        let block_m = self.voxel_m * f64::from(BLOCK);
+        // The blocks within the band of each sample, along its ray.
+        let mut touched: Vec<Key> = Vec::with_capacity(view.samples.len());
+        for p in &view.samples {
+            let z = p[2];
+            let mu = Self::truncation(config, calibration, z);
+            let p = Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+            for s in [1.0 - mu / z, 1.0, 1.0 + mu / z] {
+                let w = world_from_camera * Point3::from(p * f64::from(s));
+                touched.push([
+                    (w.x / block_m).floor() as i32,
+                    (w.y / block_m).floor() as i32,
+                    (w.z / block_m).floor() as i32,
+                ]);
+            }
+        }
+        touched.sort_unstable();
+        touched.dedup();
+        let camera_from_world = world_from_camera.inverse();
+        let shards = self.shards.len();
+        let voxel_m = self.voxel_m;
+        // The camera-frame step of one voxel along each grid axis, and the
+        // projection, in f32 (a voxel's centre to 1e-7 of its range).
+        let rotation = camera_from_world.rotation.to_rotation_matrix();
+        let step = [0, 1, 2].map(|k| (rotation.matrix().column(k) * voxel_m).cast::<f32>());
+        let intrinsics = &calibration.depth;
+        let distorted = !intrinsics.distortion.is_zero();
+        let (fx, fy, cx, cy) = (
+            intrinsics.fx as f32,
+            intrinsics.fy as f32,
+            intrinsics.cx as f32,
+            intrinsics.cy as f32,
+        );
+        let (width, height) = (view.width as f32, view.height as f32);
+        let sigma_z = |d: f32| calibration.disparity.depth_sigma_m(f64::from(d)) as f32;
+        let band = (config.min_truncation_voxels * config.voxel_m) as f32;
+        let sigmas = config.truncation_sigmas as f32;
+        let weighting = config.weighting;
+        std::thread::scope(|scope| {
+            for (s, shard) in self.shards.iter_mut().enumerate() {
+                let touched = &touched;
+                let camera_from_world = &camera_from_world;
+                let step = &step;
+                let sigma_z = &sigma_z;
+                let mut work = move || {
+                    for key in touched.iter().filter(|k| shard_of(k, shards) == s) {
+                        let first = Point3::new(
+                            (f64::from(key[0] * BLOCK) + 0.5) * voxel_m,
+                            (f64::from(key[1] * BLOCK) + 0.5) * voxel_m,
+                            (f64::from(key[2] * BLOCK) + 0.5) * voxel_m,
+                        );
+                        let origin = (camera_from_world * first).coords.cast::<f32>();
+                        let block = shard
+                            .entry(*key)
+                            .or_insert_with(|| Box::new([Voxel::default(); BLOCK_VOXELS]));
+                        for z in 0..BLOCK {
+                            for y in 0..BLOCK {
+                                let mut c = origin + step[1] * y as f32 + step[2] * z as f32;
+                                for x in 0..BLOCK {
+                                    let here = c;
+                                    c += step[0];
+                                    if here.z <= 0.0 {
+                                        continue;
+                                    }
+                                    let (mut px, mut py) = (here.x / here.z, here.y / here.z);
+                                    if distorted {
+                                        let (dx, dy) = intrinsics
+                                            .distortion
+                                            .distort(f64::from(px), f64::from(py));
+                                        (px, py) = (dx as f32, dy as f32);
+                                    }
+                                    let (u, v) = ((fx * px + cx).round(), (fy * py + cy).round());
+                                    if !(u >= 0.0 && v >= 0.0 && u < width && v < height) {
+                                        continue;
+                                    }
+                                    let i = v as usize * view.width + u as usize;
+                                    let d = view.z[i];
+                                    if d <= 0.0 {
+                                        continue;
+                                    }
+                                    let sdf = d - here.z;
+                                    let (mu, w) = match weighting {
+                                        FusionWeighting::SigmaZ => {
+                                            (band.max(sigmas * sigma_z(d)), 1.0 / (d * d * d * d))
+                                        }
+                                        FusionWeighting::Uniform => (band, 1.0),
+                                    };
+                                    if sdf < -mu {
+                                        continue;
+                                    }
+                                    let tsdf = (sdf / mu).min(1.0);
+                                    let voxel = &mut block[local_index(x, y, z)];
+                                    let total = voxel.weight + w;
+                                    voxel.tsdf = (voxel.tsdf * voxel.weight + tsdf * w) / total;
+                                    // Colour only from samples near the surface.
+                                    if let Some(rgb) = view.color[i].filter(|_| tsdf.abs() < 1.0) {
+                                        let seen = voxel.color_weight;
+                                        for (c, &r) in voxel.color.iter_mut().zip(&rgb) {
+                                            *c = (*c * seen + f32::from(r) * w) / (seen + w);
+                                        }
+                                        voxel.color_weight = seen + w;
+                                    }
+                                    voxel.weight = total;
+                                }
+                            }
+                        }
+                    }
+                };
+                if shards == 1 {
+                    work();
+                } else {
+                    scope.spawn(work);
+                }
+            }
+        });
+    }
+}
