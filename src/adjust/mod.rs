@@ -517,8 +517,8 @@ pub fn write_map_of(
     Ok((points, fusion))
 }
 
-/// The mesh of the frames `input.out`'s trajectory.tum poses (the map's
-/// choice of them, [`map::select_frames`]), by `config`.
+/// The mesh of the frames `input.out`'s trajectory.tum poses (those that
+/// moved past `config`'s gate from the last one picked), by `config`.
 pub fn mesh_of_trajectory(
     input: &PostSessionInput<'_>,
     config: &mesh::MeshConfig,
@@ -536,12 +536,8 @@ pub fn mesh_of_trajectory(
             ))
         })
         .collect();
-    let picked: rustc_hash::FxHashSet<usize> =
-        map::select_frames(&posed, input.map).into_iter().collect();
-    let frames: Vec<(usize, Pose)> = posed
-        .into_iter()
-        .filter(|(k, _)| picked.contains(k))
-        .collect();
+    let mut gate = crate::geometry::se3::MotionSelector::new(config.frame_gate());
+    let frames: Vec<(usize, Pose)> = posed.into_iter().filter(|(_, p)| gate.offer(p)).collect();
     let workers = parallel::Workers {
         threads: parallel::threads(input.adjust.threads),
         progress: input.progress,

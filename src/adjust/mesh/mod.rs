@@ -5,9 +5,9 @@
 //! uchar red green blue per vertex, int triangles).
 //!
 //! The poses are those `trajectory.tum` holds, read back from the file,
-//! and the frames are the map's choice on them ([`super::map::select_frames`]):
-//! so the post-session stage and `kinectd mesh DIR` build the same mesh,
-//! byte for byte.
+//! and the frames are picked on them by motion (`mesh.min_motion_m`,
+//! `min_motion_deg`): so the post-session stage and `kinectd mesh DIR`
+//! build the same mesh, byte for byte.
 
 pub mod surface;
 pub mod volume;
@@ -57,6 +57,10 @@ pub struct MeshConfig {
     pub allocation_stride_px: usize,
     /// Connected pieces with fewer triangles are removed.
     pub min_fragment_triangles: usize,
+    /// Fuse a frame only when it moved this much, or turned this much,
+    /// from the last fused one (on trajectory.tum's poses).
+    pub min_motion_m: f64,
+    pub min_motion_deg: f64,
 }
 
 impl Default for MeshConfig {
@@ -71,11 +75,21 @@ impl Default for MeshConfig {
             max_depth_m: 4.0,
             allocation_stride_px: 4,
             min_fragment_triangles: 200,
+            min_motion_m: 0.05,
+            min_motion_deg: 5.0,
         }
     }
 }
 
 impl MeshConfig {
+    /// When a frame has moved enough from the last fused one to be fused.
+    pub fn frame_gate(&self) -> crate::geometry::se3::MotionGate {
+        crate::geometry::se3::MotionGate {
+            translation_m: self.min_motion_m,
+            rotation_deg: self.min_motion_deg,
+        }
+    }
+
     pub fn validate(&self) -> Result<(), String> {
         if !(0.002..=0.1).contains(&self.voxel_m) {
             return Err(format!(
@@ -104,6 +118,13 @@ impl MeshConfig {
                 self.min_depth_m, self.max_depth_m
             ));
         }
+        crate::adjust::zero_or_positive(
+            "mesh",
+            &[
+                ("min_motion_m", self.min_motion_m),
+                ("min_motion_deg", self.min_motion_deg),
+            ],
+        )?;
         if !(1..=32).contains(&self.allocation_stride_px) {
             return Err(format!(
                 "mesh.allocation_stride_px = {} must be within 1..=32",

@@ -87,17 +87,19 @@ pub fn extract(volume: &Volume, min_fragment_triangles: usize) -> Mesh {
     // 1. A vertex per cell the surface crosses.
     let mut mesh = Mesh::default();
     let mut cell_vertex: FxHashMap<[i32; 3], u32> = FxHashMap::default();
-    // Per block, the padded voxels, kept for the faces.
-    let mut grids: Vec<Vec<Option<Voxel>>> = Vec::with_capacity(keys.len());
     for key in &keys {
         let grid = padded(volume, key);
         for z in 0..BLOCK {
             for y in 0..BLOCK {
                 for x in 0..BLOCK {
-                    let corners: Option<Vec<Voxel>> = (0..8)
-                        .map(|c| grid[at(x + (c & 1), y + (c >> 1 & 1), z + (c >> 2 & 1))])
-                        .collect();
-                    let Some(corners) = corners else { continue };
+                    let mut corners = [Voxel::default(); 8];
+                    let observed = (0..8).all(|c| {
+                        let v = grid[at(x + (c & 1), y + (c >> 1 & 1), z + (c >> 2 & 1))];
+                        v.map(|v| corners[c as usize] = v).is_some()
+                    });
+                    if !observed {
+                        continue;
+                    }
                     let inside = corners.iter().filter(|v| v.tsdf < 0.0).count();
                     if inside == 0 || inside == 8 {
                         continue;
@@ -130,10 +132,12 @@ pub fn extract(volume: &Volume, min_fragment_triangles: usize) -> Mesh {
                 }
             }
         }
-        grids.push(grid);
     }
-    // 2. A quad per crossed edge whose four cells have vertices.
-    for (key, grid) in keys.iter().zip(&grids) {
+    // 2. A quad per crossed edge whose four cells have vertices (the
+    // padded voxels made again: kept for every block they would take
+    // 20 kB each).
+    for key in &keys {
+        let grid = padded(volume, key);
         for z in 0..BLOCK {
             for y in 0..BLOCK {
                 for x in 0..BLOCK {
