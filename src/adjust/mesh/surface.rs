@@ -52,7 +52,7 @@ const EDGES: [(usize, usize); 12] = [
 ];
 
 /// The voxels a block's cells reach: the block and its neighbours on the
-/// positive side, as one padded 9³ array (`None`: not observed).
+/// positive side, as one padded (BLOCK + 1)³ array (`None`: not observed).
 fn padded(volume: &Volume, key: &Key) -> Vec<Option<Voxel>> {
     let n = BLOCK + 1;
     // The block and its seven neighbours towards +x, +y, +z.
@@ -135,7 +135,7 @@ pub fn extract(volume: &Volume, min_fragment_triangles: usize) -> Mesh {
     }
     // 2. A quad per crossed edge whose four cells have vertices (the
     // padded voxels made again: kept for every block they would take
-    // 20 kB each).
+    // (BLOCK + 1)³ voxels each).
     for key in &keys {
         let grid = padded(volume, key);
         for z in 0..BLOCK {

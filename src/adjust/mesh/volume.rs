@@ -1,4 +1,4 @@
-//! The sparse TSDF volume: voxel blocks of 8³ in hash maps, allocated only
+//! The sparse TSDF volume: voxel blocks of 4³ in hash maps, allocated only
 //! around the surfaces the frames see, so that memory grows with the
 //! surface, not with the bounding box.
 //!
@@ -32,8 +32,10 @@ use super::{FusionWeighting, MeshConfig};
 use crate::calibration::Calibration;
 use crate::geometry::Pose;
 
-/// Voxels along a block's edge.
-pub const BLOCK: i32 = 8;
+/// Voxels along a block's edge: 4 cm blocks at 1 cm voxels fit the
+/// truncation band (±3 voxels) closely; 8³ blocks updated 1.4× as many
+/// voxels for the same mesh (fr1/rpy: 3.3 s against 2.3 s) in 1.5× the memory.
+pub const BLOCK: i32 = 4;
 const BLOCK_VOXELS: usize = (BLOCK * BLOCK * BLOCK) as usize;
 
 /// One voxel: the truncated signed distance (±1 at ±μ), the weight of its
@@ -52,7 +54,7 @@ pub type Block = Box<[Voxel; BLOCK_VOXELS]>;
 /// A block's key: its voxel-grid corner divided by [`BLOCK`].
 pub type Key = [i32; 3];
 
-/// Position of voxel `local` (0..8 each) within its block.
+/// Position of voxel `(x, y, z)` (each 0..BLOCK) within its block.
 #[inline]
 pub fn local_index(x: i32, y: i32, z: i32) -> usize {
     (x + BLOCK * (y + BLOCK * z)) as usize
