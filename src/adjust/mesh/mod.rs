@@ -52,8 +52,13 @@ pub struct MeshConfig {
     pub min_truncation_voxels: f64,
     pub min_depth_m: f64,
     pub max_depth_m: f64,
-    /// Pixels that allocate blocks: every n-th in each direction (every
-    /// voxel of an allocated block is still updated from its own pixel).
+    /// Pixels the fusion reads: every n-th in each direction. 2 saved 6 %
+    /// of the mesh's time on fr1/rpy and cost 6 % of its accuracy on the
+    /// known room (1.89 mm against 1.78), so all of them by default.
+    pub image_stride_px: usize,
+    /// Of those, the pixels that allocate blocks: every n-th in each
+    /// direction (every voxel of an allocated block is still updated from
+    /// its own pixel).
     pub allocation_stride_px: usize,
     /// Connected pieces with fewer triangles are removed.
     pub min_fragment_triangles: usize,
@@ -73,6 +78,7 @@ impl Default for MeshConfig {
             min_truncation_voxels: 3.0,
             min_depth_m: 0.4,
             max_depth_m: 4.0,
+            image_stride_px: 1,
             allocation_stride_px: 4,
             min_fragment_triangles: 200,
             min_motion_m: 0.05,
@@ -125,6 +131,12 @@ impl MeshConfig {
                 ("min_motion_deg", self.min_motion_deg),
             ],
         )?;
+        if !(1..=8).contains(&self.image_stride_px) {
+            return Err(format!(
+                "mesh.image_stride_px = {} must be within 1..=8",
+                self.image_stride_px
+            ));
+        }
         if !(1..=32).contains(&self.allocation_stride_px) {
             return Err(format!(
                 "mesh.allocation_stride_px = {} must be within 1..=32",
@@ -163,12 +175,16 @@ fn view_of(
 ) -> DepthView {
     let depth = &frame.depth;
     let (w, h) = (depth.width, depth.height);
+    let s = config.image_stride_px;
+    let (ws, hs) = (w.div_ceil(s), h.div_ceil(s));
     let (lo, hi) = (config.min_depth_m as f32, config.max_depth_m as f32);
-    let mut z = vec![0.0f32; w * h];
-    let mut color = vec![None; w * h];
+    let mut z = vec![0.0f32; ws * hs];
+    let mut color = vec![None; ws * hs];
     let mut samples = Vec::new();
     let stride = config.allocation_stride_px;
-    for i in 0..w * h {
+    for j in 0..ws * hs {
+        let (us, vs) = (j % ws, j / ws);
+        let i = vs * s * w + us * s;
         let d = projector.depth_m(depth, i);
         if !(d >= lo && d <= hi) {
             continue;
@@ -177,20 +193,20 @@ fn view_of(
         if !p.x.is_finite() {
             continue;
         }
-        z[i] = d;
+        z[j] = d;
         let point = [p.x, p.y, p.z];
-        color[i] = frame
+        color[j] = frame
             .rgb
             .as_ref()
             .and_then(|rgb| color_of(calibration, rgb, &point, i as u32, w));
-        let (u, v) = (i % w, i / w);
-        if u % stride == 0 && v % stride == 0 {
+        if us % stride == 0 && vs % stride == 0 {
             samples.push(point);
         }
     }
     DepthView {
-        width: w,
-        height: h,
+        width: ws,
+        height: hs,
+        stride: s,
         z,
         color,
         samples,

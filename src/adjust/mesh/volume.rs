@@ -71,12 +71,14 @@ fn shard_of(key: &Key, shards: usize) -> usize {
 /// in range) and the colour of each pixel's point, where the colour camera
 /// sees it.
 pub struct DepthView {
+    /// The pixels kept: every `stride`-th of the depth image each way.
     pub width: usize,
     pub height: usize,
+    pub stride: usize,
     pub z: Vec<f32>,
     pub color: Vec<Option<[u8; 3]>>,
-    /// The depth camera's points of the pixels (metres, its frame), for
-    /// allocating blocks: every `stride`-th pixel in both directions.
+    /// The depth camera's points of some of the pixels (metres, its
+    /// frame), for allocating blocks.
     pub samples: Vec<[f32; 3]>,
 }
 
@@ -167,6 +169,7 @@ impl Volume {
             intrinsics.cy as f32,
         );
         let (width, height) = (view.width as f32, view.height as f32);
+        let per_pixel = 1.0 / view.stride as f32;
         let sigma_z = |d: f32| calibration.disparity.depth_sigma_m(f64::from(d)) as f32;
         let band = (config.min_truncation_voxels * config.voxel_m) as f32;
         let sigmas = config.truncation_sigmas as f32;
@@ -204,7 +207,10 @@ impl Volume {
                                             .distort(f64::from(px), f64::from(py));
                                         (px, py) = (dx as f32, dy as f32);
                                     }
-                                    let (u, v) = ((fx * px + cx).round(), (fy * py + cy).round());
+                                    let (u, v) = (
+                                        ((fx * px + cx) * per_pixel).round(),
+                                        ((fy * py + cy) * per_pixel).round(),
+                                    );
                                     if !(u >= 0.0 && v >= 0.0 && u < width && v < height) {
                                         continue;
                                     }
