@@ -14,6 +14,7 @@ use crate::calibration::factory::FactoryError;
 use crate::calibration::CalibrationError;
 use crate::config::ConfigError;
 use crate::eval::EvalError;
+use crate::export::ExportError;
 use crate::io::json::JsonError;
 use crate::io::WriteError;
 use crate::panicked::Panicked;
@@ -96,6 +97,8 @@ pub enum AppError {
     PostSession(#[from] PostSessionError),
     #[error(transparent)]
     Eval(#[from] EvalError),
+    #[error(transparent)]
+    Export(#[from] crate::export::ExportError),
     #[error(transparent)]
     Trajectory(#[from] TrajectoryError),
     #[error(transparent)]
@@ -229,6 +232,11 @@ impl AppError {
                 trajectory_code(t)
             }
             AppError::Eval(_) => exit::DATA,
+            AppError::Export(e) => match e {
+                ExportError::Missing { .. } | ExportError::Empty { .. } => exit::NO_INPUT,
+                ExportError::Read(_) => exit::DATA,
+                ExportError::Write(_) => exit::IO,
+            },
             AppError::Recorder(RecorderError::Exists { .. }) => exit::CANT_CREATE,
             AppError::Recorder(_) => exit::IO,
             AppError::Manifest(ManifestError::Read { source, .. }) => reading(source),

@@ -65,6 +65,7 @@ pub mod daemon;
 pub mod error;
 pub mod eval;
 pub mod events;
+pub mod export;
 pub mod frame;
 pub mod geometry;
 pub mod io;

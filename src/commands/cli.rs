@@ -207,6 +207,16 @@ pub enum Command {
         #[arg(long)]
         config: Option<PathBuf>,
     },
+    /// Write the map (e57, las, pcd) or the mesh (obj, ply) of a session or output directory in another format.
+    Export {
+        dir: PathBuf,
+        /// e57, las or pcd (the map); obj or ply (the mesh).
+        #[arg(long, value_name = "FORMAT")]
+        format: crate::export::Format,
+        /// The file to write (default: DIR/export/map.FORMAT or DIR/export/mesh.FORMAT).
+        #[arg(long, value_name = "FILE")]
+        out: Option<PathBuf>,
+    },
     /// Join sessions that share places into one trajectory, graph and map, in the first session's frame.
     Merge {
         /// Session or replay output directories, the first the frame of the merge.

@@ -10,6 +10,7 @@ mod capture;
 mod demo;
 mod devices;
 mod eval;
+mod export;
 mod merge;
 mod mesh;
 mod print;
@@ -68,6 +69,7 @@ pub fn run(command: Command) -> Result<(), AppError> {
             calibration,
             config,
         } => mesh::run(&dir, voxel_mm, calibration.as_deref(), config.as_deref()),
+        Command::Export { dir, format, out } => export::run(&dir, format, out.as_deref()),
         Command::Merge {
             sessions,
             out,

@@ -63,14 +63,37 @@ pub fn write_through_part(
     sync: Sync,
     fill: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
 ) -> Result<(), WriteError> {
-    let tmp = part_path(path);
-    let write = || -> std::io::Result<()> {
-        let file = std::fs::File::create(&tmp)?;
+    through_part(path, sync, |file| {
         let mut w = std::io::BufWriter::with_capacity(1 << 16, file);
         fill(&mut w)?;
-        let file = w
-            .into_inner()
-            .map_err(std::io::IntoInnerError::into_error)?;
+        w.flush()
+    })
+}
+
+/// [`write_atomically_with`] for writers that seek back and read what they
+/// wrote (the E57 and LAS writers fill in their headers last): `fill` gets
+/// the `.part` file itself, open for reading and writing.
+pub fn write_file_atomically(
+    path: &Path,
+    fill: impl FnOnce(&mut std::fs::File) -> std::io::Result<()>,
+) -> Result<(), WriteError> {
+    through_part(path, Sync::Data, fill)
+}
+
+fn through_part(
+    path: &Path,
+    sync: Sync,
+    fill: impl FnOnce(&mut std::fs::File) -> std::io::Result<()>,
+) -> Result<(), WriteError> {
+    let tmp = part_path(path);
+    let write = || -> std::io::Result<()> {
+        let mut file = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(true)
+            .open(&tmp)?;
+        fill(&mut file)?;
         if sync == Sync::Data {
             file.sync_data()?;
         }

@@ -15,6 +15,8 @@ pub const MESH_FILE: &str = "mesh.ply";
 pub const REPORT_FILE: &str = "report.json";
 pub const REPORT_HTML_FILE: &str = "report.html";
 pub const GRAPH_FILE: &str = "graph.g2o";
+/// `kinectd export`'s files when no `--out` is given.
+pub const EXPORT_DIR: &str = "export";
 /// `kinectd merge`: one folder per merged session, under the output directory.
 pub const MERGED_SESSIONS_DIR: &str = "sessions";
 /// The per-frame lines of report.json while the session runs ([`crate::pipeline::frame_log`]).
@@ -61,6 +63,11 @@ impl OutputDir {
 
     pub fn mesh(&self) -> PathBuf {
         self.root.join(MESH_FILE)
+    }
+
+    /// Where `kinectd export` writes without `--out`.
+    pub fn exports(&self) -> PathBuf {
+        self.root.join(EXPORT_DIR)
     }
 
     /// `kinectd merge`'s outputs for one of the sessions it merged:

@@ -3,7 +3,6 @@
 //! `odometry.tum`, `trajectory.tum`, the ground truth when there is one, and
 //! `map.ply`.
 
-use std::io::Read;
 use std::path::{Path, PathBuf};
 
 use crate::eval::{self, Evaluation};
@@ -126,93 +125,18 @@ fn align_truth(est: &[Stamped], gt_path: &Path, notes: &mut Vec<String>) -> Opti
 }
 
 /// Reads a `map.ply` as kinectd writes it (binary little-endian, float x y z,
-/// uchar red green blue); any other layout is an error naming the file.
+/// uchar red green blue: [`crate::export::ply`]); any other layout is an
+/// error naming the file.
 pub fn read_map(path: &Path) -> Result<MapCloud, ReportError> {
-    let bad = |what: String| ReportError::Map {
-        path: path.to_owned(),
-        problem: what,
-    };
-    let mut bytes = Vec::new();
-    std::fs::File::open(path)
-        .and_then(|mut f| f.read_to_end(&mut bytes))
-        .map_err(|e| bad(e.to_string()))?;
-    const END: &[u8] = b"end_header\n";
-    let end = bytes
-        .windows(END.len())
-        .take(4096)
-        .position(|w| w == END)
-        .ok_or_else(|| bad("no `end_header` line in the first 4 KiB".into()))?;
-    let header =
-        std::str::from_utf8(&bytes[..end]).map_err(|_| bad("the header is not text".into()))?;
-    let mut lines = header.lines();
-    if lines.next() != Some("ply") {
-        return Err(bad("does not start with `ply`".into()));
-    }
-    let mut count = None;
-    let mut properties = Vec::new();
-    let mut voxel_m = None;
-    for line in lines {
-        let words: Vec<&str> = line.split_whitespace().collect();
-        match words.as_slice() {
-            ["format", "binary_little_endian", "1.0"] => {}
-            ["format", other, ..] => {
-                return Err(bad(format!(
-                    "format {other}: expected binary_little_endian as kinectd writes"
-                )))
-            }
-            ["element", "vertex", n] => {
-                count = Some(
-                    n.parse::<usize>()
-                        .map_err(|_| bad(format!("vertex count `{n}` is not a number")))?,
-                );
-            }
-            ["element", other, ..] => {
-                return Err(bad(format!("unexpected element `{other}`")));
-            }
-            ["property", ty, name] => properties.push(format!("{ty} {name}")),
-            ["comment", rest @ ..] => {
-                if let Some(k) = rest.iter().position(|w| *w == "voxel") {
-                    voxel_m = rest.get(k + 1).and_then(|v| v.parse::<f64>().ok());
-                }
-            }
-            _ => return Err(bad(format!("unexpected header line `{line}`"))),
-        }
-    }
-    let expected = [
-        "float x",
-        "float y",
-        "float z",
-        "uchar red",
-        "uchar green",
-        "uchar blue",
-    ];
-    if properties != expected {
-        return Err(bad(format!(
-            "vertex properties [{}]: expected [{}]",
-            properties.join(", "),
-            expected.join(", ")
-        )));
-    }
-    let count = count.ok_or_else(|| bad("no `element vertex` line".into()))?;
-    let body = &bytes[end + END.len()..];
-    if body.len() != count * 15 {
-        return Err(bad(format!(
-            "{} bytes of vertices after the header, expected {} for {count} points",
-            body.len(),
-            count * 15
-        )));
-    }
-    let mut map = MapCloud {
-        points: Vec::with_capacity(count),
-        colours: Vec::with_capacity(count),
-        voxel_m,
-    };
-    for v in body.chunks_exact(15) {
-        let f = |k: usize| f32::from_le_bytes([v[k], v[k + 1], v[k + 2], v[k + 3]]);
-        map.points.push([f(0), f(4), f(8)]);
-        map.colours.push([v[12], v[13], v[14]]);
-    }
-    Ok(map)
+    let ply = crate::export::ply::read(path).map_err(|e| ReportError::Map {
+        path: e.path,
+        problem: e.problem,
+    })?;
+    Ok(MapCloud {
+        points: ply.positions,
+        colours: ply.colors,
+        voxel_m: ply.voxel_m,
+    })
 }
 
 impl SessionData {

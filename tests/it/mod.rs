@@ -7,6 +7,7 @@ pub mod continued;
 pub mod crash;
 pub mod demo;
 pub mod eval_cli;
+pub mod export;
 pub mod fakenect;
 pub mod hostile;
 pub mod merge;

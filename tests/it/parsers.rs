@@ -145,6 +145,15 @@ proptest! {
     }
 
     #[test]
+    fn map_and_mesh_ply(bytes in broken(tiny_mesh_ply())) {
+        let path = PathBuf::from("/out/mesh.ply");
+        match kinectd::export::ply::parse(&bytes, &path) {
+            Ok(ply) => prop_assert!(ply.triangles.iter().flatten().all(|&i| (i as usize) < ply.positions.len())),
+            Err(e) => prop_assert!(names(&e.to_string(), &path), "{e}"),
+        }
+    }
+
+    #[test]
     fn calibration_toml(bytes in broken(Calibration::kinect_default().to_toml().into_bytes())) {
         let path = PathBuf::from("/etc/kinectd/calibration.toml");
         if let Err(e) = Calibration::from_toml_str(&text(&bytes), &path) {
@@ -179,6 +188,22 @@ proptest! {
     fn labels_never_leave_the_storage_folder(label in "\\PC{0,80}") {
         stays_in_storage(Some(&label));
     }
+}
+
+/// A mesh.ply of one triangle, as kinectd writes it.
+fn tiny_mesh_ply() -> Vec<u8> {
+    let mut b = b"ply\nformat binary_little_endian 1.0\ncomment kinectd mesh, voxel 0.01 m\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n".to_vec();
+    for k in 0..3u8 {
+        for v in [f32::from(k), 0.5, 1.0] {
+            b.extend_from_slice(&v.to_le_bytes());
+        }
+        b.extend_from_slice(&[k, 2 * k, 3 * k]);
+    }
+    b.push(3);
+    for i in [0i32, 1, 2] {
+        b.extend_from_slice(&i.to_le_bytes());
+    }
+    b
 }
 
 fn manifest_text() -> String {
