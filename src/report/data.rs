@@ -1,11 +1,12 @@
 //! What the page is drawn from, read back from an output directory alone:
 //! `report.json` (through the types that wrote it, [`super::json`]),
-//! `odometry.tum`, `trajectory.tum`, the ground truth when there is one, and
-//! `map.ply`.
+//! `odometry.tum`, `trajectory.tum`, the ground truth when there is one,
+//! `map.ply` and `mesh.ply`.
 
 use std::path::{Path, PathBuf};
 
 use crate::eval::{self, Evaluation};
+use crate::export::ply::Ply;
 use crate::pipeline::frame_report::FrameReport;
 use crate::recording::layout::OutputDir;
 use crate::trajectory::{at_time, read_tum, Stamped, BENCHMARK_MAX_DT_S as MAX_DT_S};
@@ -51,6 +52,7 @@ pub struct SessionData {
     pub trajectory: Option<Track>,
     pub truth: Option<Truth>,
     pub map: Option<MapCloud>,
+    pub mesh: Option<Ply>,
     /// Why a part is missing, one line each, shown on the page.
     pub notes: Vec<String>,
 }
@@ -175,6 +177,24 @@ impl SessionData {
         } else {
             None
         };
+        let mesh = if out.mesh().is_file() {
+            match crate::export::ply::read(&out.mesh()) {
+                Ok(m) if !m.triangles.is_empty() => Some(m),
+                Ok(_) => {
+                    notes.push(format!(
+                        "mesh not drawn: {} has no triangles",
+                        out.mesh().display()
+                    ));
+                    None
+                }
+                Err(e) => {
+                    notes.push(format!("mesh not drawn: {e}"));
+                    None
+                }
+            }
+        } else {
+            None
+        };
         Ok(Self {
             dir: dir.to_owned(),
             report,
@@ -182,6 +202,7 @@ impl SessionData {
             trajectory,
             truth,
             map,
+            mesh,
             notes,
         })
     }
@@ -225,18 +246,7 @@ mod tests {
     }
 
     fn ply(points: &[([f32; 3], [u8; 3])]) -> Vec<u8> {
-        let mut b = format!(
-            "ply\nformat binary_little_endian 1.0\ncomment kinectd map, voxel 0.01 m, world = first depth camera frame\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n",
-            points.len()
-        )
-        .into_bytes();
-        for (p, c) in points {
-            for v in p {
-                b.extend_from_slice(&v.to_le_bytes());
-            }
-            b.extend_from_slice(c);
-        }
-        b
+        crate::export::ply::tests::ply_bytes(points, None)
     }
 
     #[test]

@@ -15,6 +15,7 @@
 use nalgebra::{Matrix3, Vector3};
 
 use super::data::MapCloud;
+use crate::export::ply::Ply;
 use crate::frame::image::{encode_png, PngSamples};
 use crate::trajectory::Stamped;
 
@@ -292,6 +293,139 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
     sorted[k.min(sorted.len() - 1)]
 }
 
+/// A picture being drawn: the view's cutaway and extent, a depth buffer.
+struct Canvas {
+    view: View,
+    cut: Cut,
+    h0: f64,
+    v1: f64,
+    px: f64,
+    width: u32,
+    height: u32,
+    nearest: Vec<f64>,
+    img: Vec<u8>,
+    drawn: usize,
+}
+
+impl Canvas {
+    /// The canvas of `points` (view-frame coordinates, at most 200 000 of
+    /// them evenly taken) and the sensor's path; `None` when the cutaway
+    /// leaves nothing.
+    fn new(
+        points: impl Iterator<Item = [f64; 3]>,
+        path_view: &[[f64; 3]],
+        view: View,
+        voxel_m: Option<f64>,
+    ) -> Option<Self> {
+        let cut = match view {
+            View::Top => path_view
+                .iter()
+                .map(|p| p[2])
+                .reduce(f64::max)
+                .map_or(Cut::Nothing, |top| Cut::Above(top + CEILING_MARGIN_M)),
+            View::Side if path_view.is_empty() => Cut::Nothing,
+            View::Side => {
+                Cut::Nearer(path_view.iter().map(|p| p[1]).sum::<f64>() / path_view.len() as f64)
+            }
+        };
+        // The extent: 0.1–99.9 % of the points kept, so a few stray voxels
+        // do not shrink the room to a corner.
+        let (mut hs, mut vs): (Vec<f64>, Vec<f64>) = points
+            .filter(|p| cut.keeps(p))
+            .map(|p| {
+                let (h, v, _) = coords(view, &p);
+                (h, v)
+            })
+            .unzip();
+        if hs.is_empty() {
+            return None;
+        }
+        hs.sort_by(f64::total_cmp);
+        vs.sort_by(f64::total_cmp);
+        let (mut h0, mut h1) = (percentile(&hs, 0.001), percentile(&hs, 0.999));
+        let (mut v0, mut v1) = (percentile(&vs, 0.001), percentile(&vs, 0.999));
+        // The sensor's path is drawn over the picture: it stays inside.
+        for p in path_view {
+            let (h, v, _) = coords(view, p);
+            (h0, h1, v0, v1) = (h0.min(h), h1.max(h), v0.min(v), v1.max(v));
+        }
+        let voxel = voxel_m.unwrap_or(0.01).max(1e-4);
+        // A pixel a little larger than a voxel, so a surface seen at an angle
+        // to the voxel grid shows no holes; smaller pictures for large maps.
+        let px = (1.2 * voxel).max((h1 - h0).max(v1 - v0) / MAX_SIDE_PX);
+        let margin = 2.0 * px;
+        let (h0, h1, v0, v1) = (h0 - margin, h1 + margin, v0 - margin, v1 + margin);
+        let width = ((h1 - h0) / px).ceil().max(1.0) as u32;
+        let height = ((v1 - v0) / px).ceil().max(1.0) as u32;
+        let pixels = width as usize * height as usize;
+        Some(Canvas {
+            view,
+            cut,
+            h0,
+            v1,
+            px,
+            width,
+            height,
+            nearest: vec![f64::NEG_INFINITY; pixels],
+            img: vec![255u8; 3 * pixels],
+            drawn: 0,
+        })
+    }
+
+    /// A view-frame point in pixel coordinates (column, row, nearness).
+    fn pixel(&self, p: &[f64; 3]) -> (f64, f64, f64) {
+        let (h, v, near) = coords(self.view, p);
+        ((h - self.h0) / self.px, (self.v1 - v) / self.px, near)
+    }
+
+    /// Paints pixel (col, row) when `near` is nearer than what it holds.
+    fn paint(&mut self, col: f64, row: f64, near: f64, colour: &[u8; 3]) {
+        let (col, row) = (col.floor(), row.floor());
+        if col < 0.0 || row < 0.0 || col >= f64::from(self.width) || row >= f64::from(self.height) {
+            return;
+        }
+        let slot = row as usize * self.width as usize + col as usize;
+        if near > self.nearest[slot] {
+            if self.nearest[slot] == f64::NEG_INFINITY {
+                self.drawn += 1;
+            }
+            self.nearest[slot] = near;
+            self.img[3 * slot..3 * slot + 3].copy_from_slice(colour);
+        }
+    }
+
+    fn finish(self, cut_away: usize) -> Option<Picture> {
+        let png = encode_png(
+            PngSamples::Rgb8(&self.img),
+            self.width as usize,
+            self.height as usize,
+        );
+        if png.is_empty() {
+            return None;
+        }
+        Some(Picture {
+            png,
+            width: self.width,
+            height: self.height,
+            x_range: (self.h0, self.h0 + f64::from(self.width) * self.px),
+            y_range: (self.v1 - f64::from(self.height) * self.px, self.v1),
+            drawn: self.drawn,
+            cut: cut_away,
+            cutaway: self.cut.describe(),
+        })
+    }
+}
+
+/// `(horizontal, vertical, nearness)` of a view-frame point in `view`.
+fn coords(view: View, p: &[f64; 3]) -> (f64, f64, f64) {
+    match view {
+        // Seen from above: the highest point is nearest.
+        View::Top => (p[0], p[1], p[2]),
+        // Seen from −across: the smallest across is nearest.
+        View::Side => (p[0], p[2], -p[1]),
+    }
+}
+
 /// Renders `map` from above or from the side; `None` when no point is left
 /// to draw.
 pub fn render(
@@ -305,99 +439,117 @@ pub fn render(
     let project =
         |p: &[f32; 3]| frame.project(&Vector3::new(p[0].into(), p[1].into(), p[2].into()));
     let path_view: Vec<[f64; 3]> = path.iter().map(|p| frame.project(p)).collect();
-    let cut = match view {
-        View::Top => path_view
-            .iter()
-            .map(|p| p[2])
-            .reduce(f64::max)
-            .map_or(Cut::Nothing, |top| Cut::Above(top + CEILING_MARGIN_M)),
-        View::Side if path_view.is_empty() => Cut::Nothing,
-        View::Side => {
-            Cut::Nearer(path_view.iter().map(|p| p[1]).sum::<f64>() / path_view.len() as f64)
-        }
-    };
-    let coords = |p: &[f64; 3]| -> (f64, f64, f64) {
-        match view {
-            // Seen from above: the highest point is nearest.
-            View::Top => (p[0], p[1], p[2]),
-            // Seen from −across: the smallest across is nearest.
-            View::Side => (p[0], p[2], -p[1]),
-        }
-    };
-    // The extent: 0.1–99.9 % of the points kept (of at most 200 000 of
-    // them, evenly taken), so a few stray voxels do not shrink the room to
-    // a corner.
     let step = (map.points.len() / 200_000).max(1);
-    let (mut hs, mut vs): (Vec<f64>, Vec<f64>) = map
-        .points
-        .iter()
-        .step_by(step)
-        .map(project)
-        .filter(|p| cut.keeps(p))
-        .map(|p| {
-            let (h, v, _) = coords(&p);
-            (h, v)
-        })
-        .unzip();
-    if hs.is_empty() {
-        return None;
-    }
-    hs.sort_by(f64::total_cmp);
-    vs.sort_by(f64::total_cmp);
-    let (mut h0, mut h1) = (percentile(&hs, 0.001), percentile(&hs, 0.999));
-    let (mut v0, mut v1) = (percentile(&vs, 0.001), percentile(&vs, 0.999));
-    // The sensor's path is drawn over the picture: it stays inside.
-    for p in &path_view {
-        let (h, v, _) = coords(p);
-        (h0, h1, v0, v1) = (h0.min(h), h1.max(h), v0.min(v), v1.max(v));
-    }
-    let voxel = map.voxel_m.unwrap_or(0.01).max(1e-4);
-    // A pixel a little larger than a voxel, so a surface seen at an angle
-    // to the voxel grid shows no holes; smaller pictures for large maps.
-    let px = (1.2 * voxel).max((h1 - h0).max(v1 - v0) / MAX_SIDE_PX);
-    let margin = 2.0 * px;
-    let (h0, h1, v0, v1) = (h0 - margin, h1 + margin, v0 - margin, v1 + margin);
-    let width = ((h1 - h0) / px).ceil().max(1.0) as u32;
-    let height = ((v1 - v0) / px).ceil().max(1.0) as u32;
-    let mut nearest = vec![f64::NEG_INFINITY; width as usize * height as usize];
-    let mut img = vec![255u8; 3 * width as usize * height as usize];
-    let (mut drawn, mut cut_away) = (0, 0);
+    let sample = map.points.iter().step_by(step).map(project);
+    let mut canvas = Canvas::new(sample, &path_view, view, map.voxel_m)?;
+    let mut cut_away = 0;
     for (p, colour) in map.points.iter().zip(&map.colours) {
         let p = project(p);
-        if !cut.keeps(&p) {
+        if !canvas.cut.keeps(&p) {
             cut_away += 1;
             continue;
         }
-        let (h, v, near) = coords(&p);
-        let col = ((h - h0) / px).floor();
-        let row = ((v1 - v) / px).floor();
-        if col < 0.0 || row < 0.0 || col >= f64::from(width) || row >= f64::from(height) {
+        let (col, row, near) = canvas.pixel(&p);
+        canvas.paint(col, row, near, colour);
+    }
+    canvas.finish(cut_away)
+}
+
+/// The light of the mesh's pictures, in view-frame coordinates `(along,
+/// across, up)`: from the viewer's side, raised and turned 30° or so, so
+/// that faces at different angles show different shades.
+fn light(view: View) -> Vector3<f64> {
+    match view {
+        View::Top => Vector3::new(0.35, -0.45, 0.82),
+        View::Side => Vector3::new(0.35, -0.82, 0.45),
+    }
+    .normalize()
+}
+
+/// The share of a face's colour that is ambient, the rest Lambertian
+/// (two-sided: a surface seen from behind is lit as from the front).
+pub const AMBIENT: f64 = 0.35;
+
+/// Renders the mesh shaded from above or from the side, with the map's
+/// cutaways: each triangle flat-shaded by its normal against [`light`],
+/// times its vertices' mean colour, filled where pixel centres fall inside
+/// it (a triangle smaller than a pixel paints the pixel of its centroid).
+/// A triangle with a vertex the cutaway leaves out is left out.
+pub fn render_mesh(
+    mesh: &Ply,
+    frame: &ViewFrame,
+    path: &[Vector3<f64>],
+    view: View,
+) -> Option<Picture> {
+    let projected: Vec<[f64; 3]> = mesh
+        .positions
+        .iter()
+        .map(|p| frame.project(&Vector3::new(p[0].into(), p[1].into(), p[2].into())))
+        .collect();
+    let path_view: Vec<[f64; 3]> = path.iter().map(|p| frame.project(p)).collect();
+    let step = (projected.len() / 200_000).max(1);
+    let sample = projected.iter().step_by(step).copied();
+    let mut canvas = Canvas::new(sample, &path_view, view, mesh.voxel_m)?;
+    let light = light(view);
+    let mut cut_away = 0;
+    for t in &mesh.triangles {
+        let v = t.map(|i| projected[i as usize]);
+        if !v.iter().all(|p| canvas.cut.keeps(p)) {
+            cut_away += 1;
             continue;
         }
-        let (col, row) = (col as u32, row as u32);
-        let slot = row as usize * width as usize + col as usize;
-        if near > nearest[slot] {
-            if nearest[slot] == f64::NEG_INFINITY {
-                drawn += 1;
+        let [a, b, c] = v.map(Vector3::from);
+        let Some(normal) = (b - a).cross(&(c - a)).try_normalize(1e-12) else {
+            continue;
+        };
+        let shade = AMBIENT + (1.0 - AMBIENT) * normal.dot(&light).abs();
+        let colour = [0, 1, 2].map(|k| {
+            let sum: u32 = t
+                .iter()
+                .map(|&i| u32::from(mesh.colors[i as usize][k]))
+                .sum();
+            (f64::from(sum) / 3.0 * shade).round().clamp(0.0, 255.0) as u8
+        });
+        let p = v.map(|p| canvas.pixel(&p));
+        fill_triangle(&mut canvas, p, &colour);
+    }
+    canvas.finish(cut_away)
+}
+
+/// Fills the pixels whose centres fall inside triangle `p` (pixel
+/// coordinates and nearness), the nearness interpolated; the centroid's
+/// pixel when no centre does.
+fn fill_triangle(canvas: &mut Canvas, p: [(f64, f64, f64); 3], colour: &[u8; 3]) {
+    let [(x0, y0, n0), (x1, y1, n1), (x2, y2, n2)] = p;
+    let area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0);
+    let mut any = false;
+    if area.abs() > 1e-12 {
+        let lo_x = x0.min(x1).min(x2).floor().max(0.0) as i64;
+        let hi_x = x0.max(x1).max(x2).ceil().min(f64::from(canvas.width)) as i64;
+        let lo_y = y0.min(y1).min(y2).floor().max(0.0) as i64;
+        let hi_y = y0.max(y1).max(y2).ceil().min(f64::from(canvas.height)) as i64;
+        for row in lo_y..hi_y {
+            for col in lo_x..hi_x {
+                let (x, y) = (col as f64 + 0.5, row as f64 + 0.5);
+                let w1 = ((x - x0) * (y2 - y0) - (x2 - x0) * (y - y0)) / area;
+                let w2 = ((x1 - x0) * (y - y0) - (x - x0) * (y1 - y0)) / area;
+                let w0 = 1.0 - w1 - w2;
+                if w0 >= 0.0 && w1 >= 0.0 && w2 >= 0.0 {
+                    any = true;
+                    canvas.paint(x, y, w0 * n0 + w1 * n1 + w2 * n2, colour);
+                }
             }
-            nearest[slot] = near;
-            img[3 * slot..3 * slot + 3].copy_from_slice(colour);
         }
     }
-    let png = encode_png(PngSamples::Rgb8(&img), width as usize, height as usize);
-    if png.is_empty() {
-        return None;
+    if !any {
+        let third = 1.0 / 3.0;
+        canvas.paint(
+            (x0 + x1 + x2) * third,
+            (y0 + y1 + y2) * third,
+            (n0 + n1 + n2) * third,
+            colour,
+        );
     }
-    Some(Picture {
-        png,
-        width,
-        height,
-        x_range: (h0, h0 + f64::from(width) * px),
-        y_range: (v1 - f64::from(height) * px, v1),
-        drawn,
-        cut: cut_away,
-        cutaway: cut.describe(),
-    })
 }
 
 #[cfg(test)]

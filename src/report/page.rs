@@ -202,7 +202,7 @@ fn weighting_table(data: &SessionData) -> Option<String> {
 }
 
 /// Figures [`render`] tries to draw (the progress bar's length).
-pub const FIGURES: usize = 12;
+pub const FIGURES: usize = 14;
 
 /// The whole page, and the ids of the figures on it; `progress` counts
 /// the figures as they are drawn.
@@ -268,10 +268,12 @@ pub fn render(data: &SessionData, progress: &Progress) -> (String, Vec<&'static 
         false,
     );
     section(
-        "Map",
+        "Map and mesh",
         vec![
             step(figures::map_top(data, &frame)),
             step(figures::map_side(data, &frame)),
+            step(figures::mesh_top(data, &frame)),
+            step(figures::mesh_side(data, &frame)),
         ],
         None,
         false,
@@ -287,6 +289,12 @@ pub fn render(data: &SessionData, progress: &Progress) -> (String, Vec<&'static 
     }
     if data.map.is_none() {
         notes.push("no map.ply in this directory: the map figures are left out".into());
+    }
+    if data.mesh.is_none() && !data.notes.iter().any(|n| n.starts_with("mesh not drawn")) {
+        notes.push(
+            "no mesh.ply in this directory (`[mesh] enabled = false`, or made before kinectd had meshes): the mesh figures are left out"
+                .into(),
+        );
     }
     if data.truth.is_none() {
         notes.push("no ground truth for this input: no ATE or RPE".into());

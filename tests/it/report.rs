@@ -75,7 +75,7 @@ fn summary_number(html: &str, id: &str) -> f64 {
     b[b.find('>').unwrap() + 1..b.len() - 4].parse().unwrap()
 }
 
-const ALL_FIGURES: [&str; 12] = [
+const ALL_FIGURES: [&str; 14] = [
     "fig-trajectory-top",
     "fig-trajectory-side",
     "fig-inliers",
@@ -88,6 +88,8 @@ const ALL_FIGURES: [&str; 12] = [
     "fig-weighting-angle",
     "fig-map-top",
     "fig-map-side",
+    "fig-mesh-top",
+    "fig-mesh-side",
 ];
 
 #[test]
@@ -196,9 +198,14 @@ fn report_html_has_every_figure_labelled_with_units_and_report_json_s_numbers() 
         (shown - ate_mm).abs() <= half,
         "summary ATE {shown} against eval's {ate_mm:.3} mm"
     );
-    // The map pictures are PNGs inside the page.
+    // The map's and the mesh's pictures are PNGs inside the page.
     let engine = base64::engine::general_purpose::STANDARD;
-    for id in ["fig-map-top", "fig-map-side"] {
+    for id in [
+        "fig-map-top",
+        "fig-map-side",
+        "fig-mesh-top",
+        "fig-mesh-side",
+    ] {
         let href = between(fig(id), "href=\"data:image/png;base64,", "\"").unwrap();
         let b64 = &href["href=\"data:image/png;base64,".len()..href.len() - 1];
         let png = engine.decode(b64).unwrap();
@@ -376,7 +383,7 @@ fn report_opens_in_headless_chromium_without_console_errors() {
     let pictures = decoded["ok"]
         .as_array()
         .unwrap_or_else(|| panic!("{decoded}"));
-    assert_eq!(pictures.len(), 2);
+    assert_eq!(pictures.len(), 4, "the map and the mesh, from above and the side");
     assert!(pictures.iter().all(|p| p[0].as_u64().unwrap() > 100));
     // The whole page in one screenshot.
     let height = layout["height"].as_u64().unwrap().min(12_000);

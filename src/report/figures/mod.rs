@@ -13,7 +13,7 @@ mod trajectory;
 mod weighting;
 
 pub use self::frames::{icp_rmse, inliers, methods, timings};
-pub use self::map::{map_side, map_top};
+pub use self::map::{map_side, map_top, mesh_side, mesh_top};
 pub use self::trajectory::{trajectory_side, trajectory_top};
 pub use self::weighting::{weighting_angle, weighting_closure, weighting_inliers, weighting_rmse};
 
