@@ -383,7 +383,11 @@ fn report_opens_in_headless_chromium_without_console_errors() {
     let pictures = decoded["ok"]
         .as_array()
         .unwrap_or_else(|| panic!("{decoded}"));
-    assert_eq!(pictures.len(), 4, "the map and the mesh, from above and the side");
+    assert_eq!(
+        pictures.len(),
+        4,
+        "the map and the mesh, from above and the side"
+    );
     assert!(pictures.iter().all(|p| p[0].as_u64().unwrap() > 100));
     // The whole page in one screenshot.
     let height = layout["height"].as_u64().unwrap().min(12_000);

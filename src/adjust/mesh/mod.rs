@@ -62,6 +62,8 @@ pub struct MeshConfig {
     pub allocation_stride_px: usize,
     /// Connected pieces with fewer triangles are removed.
     pub min_fragment_triangles: usize,
+    /// The surface runs only through voxels this many fused frames saw.
+    pub min_observations: u16,
     /// Fuse a frame only when it moved this much, or turned this much,
     /// from the last fused one (on trajectory.tum's poses).
     pub min_motion_m: f64,
@@ -81,6 +83,7 @@ impl Default for MeshConfig {
             image_stride_px: 1,
             allocation_stride_px: 4,
             min_fragment_triangles: 200,
+            min_observations: 1,
             min_motion_m: 0.05,
             min_motion_deg: 5.0,
         }
@@ -131,6 +134,9 @@ impl MeshConfig {
                 ("min_motion_deg", self.min_motion_deg),
             ],
         )?;
+        if self.min_observations == 0 {
+            return Err("mesh.min_observations = 0 must be at least 1".into());
+        }
         if !(1..=8).contains(&self.image_stride_px) {
             return Err(format!(
                 "mesh.image_stride_px = {} must be within 1..=8",
@@ -166,25 +172,61 @@ pub struct MeshStats {
     pub extraction_ms: f64,
 }
 
+/// For each kept pixel of the depth camera's ideal (undistorted) grid,
+/// the recorded pixel its ray falls on (nearest), or `None` outside the
+/// image: made once per recording, so that the fusion projects voxels by
+/// the pinhole alone instead of distorting each (as Open3D's fusion, which
+/// takes undistorted images, does).
+struct IdealGrid {
+    width: usize,
+    height: usize,
+    stride: usize,
+    recorded: Vec<Option<u32>>,
+}
+
+impl IdealGrid {
+    fn new(calibration: &Calibration, width: usize, height: usize, stride: usize) -> Self {
+        let k = &calibration.depth;
+        let (ws, hs) = (width.div_ceil(stride), height.div_ceil(stride));
+        let recorded = (0..ws * hs)
+            .map(|j| {
+                let (u, v) = ((j % ws * stride) as f64, (j / ws * stride) as f64);
+                let (x, y) = ((u - k.cx) / k.fx, (v - k.cy) / k.fy);
+                let (xd, yd) = k.distortion.distort(x, y);
+                let (ud, vd) = ((k.fx * xd + k.cx).round(), (k.fy * yd + k.cy).round());
+                (ud >= 0.0 && vd >= 0.0 && ud < width as f64 && vd < height as f64)
+                    .then(|| (vd as usize * width + ud as usize) as u32)
+            })
+            .collect();
+        Self {
+            width: ws,
+            height: hs,
+            stride,
+            recorded,
+        }
+    }
+}
+
 /// A frame's depth and colour as the fusion reads them.
 fn view_of(
     frame: &Frame,
     projector: &BackProjector,
+    grid: &IdealGrid,
     calibration: &Calibration,
     config: &MeshConfig,
 ) -> DepthView {
     let depth = &frame.depth;
-    let (w, h) = (depth.width, depth.height);
-    let s = config.image_stride_px;
-    let (ws, hs) = (w.div_ceil(s), h.div_ceil(s));
+    let w = depth.width;
+    let n = grid.width * grid.height;
     let (lo, hi) = (config.min_depth_m as f32, config.max_depth_m as f32);
-    let mut z = vec![0.0f32; ws * hs];
-    let mut color = vec![None; ws * hs];
+    let mut z = vec![[0.0f32; 3]; n];
+    let mut color = vec![None; n];
     let mut samples = Vec::new();
     let stride = config.allocation_stride_px;
-    for j in 0..ws * hs {
-        let (us, vs) = (j % ws, j / ws);
-        let i = vs * s * w + us * s;
+    for (j, recorded) in grid.recorded.iter().enumerate() {
+        let Some(i) = recorded.map(|i| i as usize) else {
+            continue;
+        };
         let d = projector.depth_m(depth, i);
         if !(d >= lo && d <= hi) {
             continue;
@@ -193,20 +235,25 @@ fn view_of(
         if !p.x.is_finite() {
             continue;
         }
-        z[j] = d;
+        z[j] = [
+            d,
+            Volume::truncation(config, calibration, d),
+            Volume::weight(config, d),
+        ];
         let point = [p.x, p.y, p.z];
         color[j] = frame
             .rgb
             .as_ref()
             .and_then(|rgb| color_of(calibration, rgb, &point, i as u32, w));
+        let (us, vs) = (j % grid.width, j / grid.width);
         if us % stride == 0 && vs % stride == 0 {
             samples.push(point);
         }
     }
     DepthView {
-        width: ws,
-        height: hs,
-        stride: s,
+        width: grid.width,
+        height: grid.height,
+        stride: grid.stride,
         z,
         color,
         samples,
@@ -228,6 +275,10 @@ pub fn build(
     let mut volume = Volume::new(config.voxel_m, threads);
     let mut unreadable = 0;
     let mut reading_ms = 0.0;
+    // The rays and the ideal grid of the recording's depth size, made once
+    // (a ray per pixel, each an undistortion: 18 % of the mesh's time when
+    // made per batch).
+    let shared = std::sync::OnceLock::new();
     // Frames read and made ready a batch at a time on every core, then
     // integrated in order.
     for batch in frames.chunks(2 * threads) {
@@ -235,12 +286,32 @@ pub fn build(
         let (views, _) = crate::parallel::map_indexed(
             batch.len(),
             threads,
-            || None::<BackProjector>,
+            || None::<(BackProjector, IdealGrid)>,
             |slot, k| {
                 let frame = reader.read(batch[k].0).ok()?;
-                let projector =
-                    BackProjector::reuse(slot, calibration, frame.depth.width, frame.depth.height);
-                Some(view_of(&frame, projector, calibration, config))
+                let (w, h) = (frame.depth.width, frame.depth.height);
+                let stride = config.image_stride_px;
+                let first = shared.get_or_init(|| {
+                    (
+                        BackProjector::new(calibration, w, h),
+                        IdealGrid::new(calibration, w, h, stride),
+                    )
+                });
+                if first.0.fits(&frame.depth) {
+                    return Some(view_of(&frame, &first.0, &first.1, calibration, config));
+                }
+                // A frame of another size (never in one recording).
+                let (projector, grid) = slot.get_or_insert_with(|| {
+                    (
+                        BackProjector::new(calibration, w, h),
+                        IdealGrid::new(calibration, w, h, stride),
+                    )
+                });
+                if !projector.fits(&frame.depth) {
+                    *projector = BackProjector::new(calibration, w, h);
+                    *grid = IdealGrid::new(calibration, w, h, stride);
+                }
+                Some(view_of(&frame, projector, grid, calibration, config))
             },
         );
         reading_ms += crate::registration::ms_since(read);
@@ -255,7 +326,11 @@ pub fn build(
     bar.finish();
     let fusion_ms = crate::registration::ms_since(t);
     let t = Instant::now();
-    let mesh = surface::extract(&volume, config.min_fragment_triangles);
+    let mesh = surface::extract(
+        &volume,
+        config.min_fragment_triangles,
+        config.min_observations,
+    );
     let stats = MeshStats {
         frames: frames.len() - unreadable,
         unreadable_frames: unreadable,

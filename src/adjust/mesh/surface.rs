@@ -53,7 +53,7 @@ const EDGES: [(usize, usize); 12] = [
 
 /// The voxels a block's cells reach: the block and its neighbours on the
 /// positive side, as one padded (BLOCK + 1)³ array (`None`: not observed).
-fn padded(volume: &Volume, key: &Key) -> Vec<Option<Voxel>> {
+fn padded(volume: &Volume, key: &Key, min_observations: u16) -> Vec<Option<Voxel>> {
     let n = BLOCK + 1;
     // The block and its seven neighbours towards +x, +y, +z.
     let near: Vec<Option<&super::volume::Block>> = (0..8)
@@ -71,16 +71,20 @@ fn padded(volume: &Volume, key: &Key) -> Vec<Option<Voxel>> {
             for x in 0..n {
                 let c = (x / BLOCK) | (y / BLOCK) << 1 | (z / BLOCK) << 2;
                 let i = local_index(x % BLOCK, y % BLOCK, z % BLOCK);
-                out[(x + n * (y + n * z)) as usize] =
-                    near[c as usize].map(|b| b[i]).filter(|v| v.weight > 0.0);
+                out[(x + n * (y + n * z)) as usize] = near[c as usize]
+                    .map(|b| b[i])
+                    .filter(|v| v.observations >= min_observations);
             }
         }
     }
     out
 }
 
-/// Extracts the mesh of `volume`, fragments under `min_fragment_triangles` removed.
-pub fn extract(volume: &Volume, min_fragment_triangles: usize) -> Mesh {
+/// Extracts the mesh of `volume` over the voxels at least
+/// `min_observations` frames updated, fragments under
+/// `min_fragment_triangles` removed.
+pub fn extract(volume: &Volume, min_fragment_triangles: usize, min_observations: u16) -> Mesh {
+    let min_observations = min_observations.max(1);
     let keys = volume.keys();
     let n = BLOCK + 1;
     let at = |x: i32, y: i32, z: i32| (x + n * (y + n * z)) as usize;
@@ -88,7 +92,7 @@ pub fn extract(volume: &Volume, min_fragment_triangles: usize) -> Mesh {
     let mut mesh = Mesh::default();
     let mut cell_vertex: FxHashMap<[i32; 3], u32> = FxHashMap::default();
     for key in &keys {
-        let grid = padded(volume, key);
+        let grid = padded(volume, key, min_observations);
         for z in 0..BLOCK {
             for y in 0..BLOCK {
                 for x in 0..BLOCK {
@@ -137,7 +141,7 @@ pub fn extract(volume: &Volume, min_fragment_triangles: usize) -> Mesh {
     // padded voxels made again: kept for every block they would take
     // (BLOCK + 1)³ voxels each).
     for key in &keys {
-        let grid = padded(volume, key);
+        let grid = padded(volume, key, min_observations);
         for z in 0..BLOCK {
             for y in 0..BLOCK {
                 for x in 0..BLOCK {

@@ -47,6 +47,8 @@ pub struct Voxel {
     pub color: [f32; 3],
     /// The weight of the samples that gave a colour.
     pub color_weight: f32,
+    /// The frames whose samples updated it.
+    pub observations: u16,
 }
 
 pub type Block = Box<[Voxel; BLOCK_VOXELS]>;
@@ -67,15 +69,17 @@ fn shard_of(key: &Key, shards: usize) -> usize {
     (h.wrapping_mul(0x9e37_79b9) >> 7) as usize % shards
 }
 
-/// A frame made ready for integration: depth in metres per pixel (0: none
-/// in range) and the colour of each pixel's point, where the colour camera
-/// sees it.
+/// A frame made ready for integration, on the depth camera's *ideal*
+/// (undistorted) pixel grid, so that a voxel projects by the pinhole alone:
+/// per pixel the depth in metres (0: none in range), its truncation band
+/// and weight, and the colour of its point where the colour camera sees it.
 pub struct DepthView {
-    /// The pixels kept: every `stride`-th of the depth image each way.
+    /// The ideal pixels kept: every `stride`-th each way.
     pub width: usize,
     pub height: usize,
     pub stride: usize,
-    pub z: Vec<f32>,
+    /// `[depth, band, weight]` per pixel.
+    pub z: Vec<[f32; 3]>,
     pub color: Vec<Option<[u8; 3]>>,
     /// The depth camera's points of some of the pixels (metres, its
     /// frame), for allocating blocks.
@@ -115,8 +119,16 @@ impl Volume {
         keys
     }
 
+    /// The weight of a sample at depth `z` (see the module docs).
+    pub fn weight(config: &MeshConfig, z: f32) -> f32 {
+        match config.weighting {
+            FusionWeighting::SigmaZ => 1.0 / (z * z * z * z),
+            FusionWeighting::Uniform => 1.0,
+        }
+    }
+
     /// The truncation at depth `z` (see the module docs).
-    fn truncation(config: &MeshConfig, calibration: &Calibration, z: f32) -> f32 {
+    pub fn truncation(config: &MeshConfig, calibration: &Calibration, z: f32) -> f32 {
         let band = (config.min_truncation_voxels * config.voxel_m) as f32;
         match config.weighting {
             FusionWeighting::SigmaZ => {
@@ -161,7 +173,6 @@ impl Volume {
         let rotation = camera_from_world.rotation.to_rotation_matrix();
         let step = [0, 1, 2].map(|k| (rotation.matrix().column(k) * voxel_m).cast::<f32>());
         let intrinsics = &calibration.depth;
-        let distorted = !intrinsics.distortion.is_zero();
         let (fx, fy, cx, cy) = (
             intrinsics.fx as f32,
             intrinsics.fy as f32,
@@ -170,16 +181,11 @@ impl Volume {
         );
         let (width, height) = (view.width as f32, view.height as f32);
         let per_pixel = 1.0 / view.stride as f32;
-        let sigma_z = |d: f32| calibration.disparity.depth_sigma_m(f64::from(d)) as f32;
-        let band = (config.min_truncation_voxels * config.voxel_m) as f32;
-        let sigmas = config.truncation_sigmas as f32;
-        let weighting = config.weighting;
         std::thread::scope(|scope| {
             for (s, shard) in self.shards.iter_mut().enumerate() {
                 let touched = &touched;
                 let camera_from_world = &camera_from_world;
                 let step = &step;
-                let sigma_z = &sigma_z;
                 let mut work = move || {
                     for key in touched.iter().filter(|k| shard_of(k, shards) == s) {
                         let first = Point3::new(
@@ -200,32 +206,22 @@ impl Volume {
                                     if here.z <= 0.0 {
                                         continue;
                                     }
-                                    let (mut px, mut py) = (here.x / here.z, here.y / here.z);
-                                    if distorted {
-                                        let (dx, dy) = intrinsics
-                                            .distortion
-                                            .distort(f64::from(px), f64::from(py));
-                                        (px, py) = (dx as f32, dy as f32);
-                                    }
+                                    // The ideal pixel, nearest: +0.5 and truncated
+                                    // (libm's round was 5 % of the mesh's time).
+                                    let inv_z = 1.0 / here.z;
                                     let (u, v) = (
-                                        ((fx * px + cx) * per_pixel).round(),
-                                        ((fy * py + cy) * per_pixel).round(),
+                                        (fx * here.x * inv_z + cx) * per_pixel + 0.5,
+                                        (fy * here.y * inv_z + cy) * per_pixel + 0.5,
                                     );
                                     if !(u >= 0.0 && v >= 0.0 && u < width && v < height) {
                                         continue;
                                     }
                                     let i = v as usize * view.width + u as usize;
-                                    let d = view.z[i];
+                                    let [d, mu, w] = view.z[i];
                                     if d <= 0.0 {
                                         continue;
                                     }
                                     let sdf = d - here.z;
-                                    let (mu, w) = match weighting {
-                                        FusionWeighting::SigmaZ => {
-                                            (band.max(sigmas * sigma_z(d)), 1.0 / (d * d * d * d))
-                                        }
-                                        FusionWeighting::Uniform => (band, 1.0),
-                                    };
                                     if sdf < -mu {
                                         continue;
                                     }
@@ -242,6 +238,7 @@ impl Volume {
                                         voxel.color_weight = seen + w;
                                     }
                                     voxel.weight = total;
+                                    voxel.observations = voxel.observations.saturating_add(1);
                                 }
                             }
                         }
