@@ -424,6 +424,12 @@ pub fn run(
         input.map.voxel_m,
         input.out.map().display()
     );
+    // What the session kept (keyframes ready for registration, the map's
+    // samples) and the map's voxels are done with: the mesh's volume
+    // takes their place instead of adding to them.
+    let stations = session.stations.len();
+    drop(session);
+    drop(voxels);
     // The mesh, from trajectory.tum as written (so that `kinectd mesh`
     // rebuilds it byte for byte).
     let t = Instant::now();
@@ -444,7 +450,7 @@ pub fn run(
         adjusted: solved.method != AdjustMethod::None,
         note,
         frames: times.len(),
-        stations: session.stations.len(),
+        stations,
         interpolated_frames: poses.interpolated.len(),
         lost_frames: poses.lost.len(),
         lost: runs(&poses.lost),
