@@ -1,7 +1,7 @@
 //! `kinectd export` (#30): a session's map and mesh in the formats other
 //! tools open, each read back by an independent reader, and the refusals.
 
-use super::{kinectd, replay_into as replay, stderr, stdout};
+use super::{kinectd, refused, replay_into as replay, stderr, stdout};
 
 fn ply_counts(path: &std::path::Path) -> (usize, usize) {
     let ply = ply_rs_bw::parser::Parser::<ply_rs_bw::ply::DefaultElement>::new()
@@ -63,12 +63,6 @@ fn a_session_exports_to_every_format_and_each_reads_back() {
 #[test]
 fn export_refuses_what_it_cannot_write() {
     let outs = tempfile::tempdir().unwrap();
-    let refused = |args: &[&str], code: i32, words: &[&str]| {
-        let o = kinectd(args);
-        assert_eq!(o.status.code(), Some(code), "{}", stderr(&o));
-        let e = stderr(&o);
-        assert!(words.iter().all(|w| e.contains(w)), "{e}");
-    };
     let empty = outs.path().join("empty");
     std::fs::create_dir(&empty).unwrap();
     let dir = empty.to_str().unwrap();

@@ -1,6 +1,6 @@
 //! mesh.ply (#30): built after every session, rebuilt by `kinectd mesh`.
 
-use super::{kinectd, replay_into as replay, report_json as report, stderr, stdout};
+use super::{kinectd, refused, replay_into as replay, report_json as report, stderr, stdout};
 
 /// The post-session stage writes mesh.ply; `kinectd mesh DIR` rebuilds it
 /// byte for byte from trajectory.tum and the recording, or at another
@@ -39,12 +39,6 @@ fn kinectd_mesh_rebuilds_the_post_session_mesh_byte_for_byte() {
 #[test]
 fn mesh_refuses_what_it_cannot_build_and_can_be_turned_off() {
     let outs = tempfile::tempdir().unwrap();
-    let refused = |args: &[&str], code: i32, words: &[&str]| {
-        let o = kinectd(args);
-        assert_eq!(o.status.code(), Some(code), "{}", stderr(&o));
-        let e = stderr(&o);
-        assert!(words.iter().all(|w| e.contains(w)), "{e}");
-    };
     // No trajectory.
     let empty = outs.path().join("empty");
     std::fs::create_dir(&empty).unwrap();

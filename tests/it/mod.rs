@@ -38,6 +38,14 @@ pub fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
+/// `kinectd ARGS...`, which must fail with exit `code` and say every one of `words`.
+pub fn refused(args: &[&str], code: i32, words: &[&str]) {
+    let o = kinectd(args);
+    assert_eq!(o.status.code(), Some(code), "{}", stderr(&o));
+    let e = stderr(&o);
+    assert!(words.iter().all(|w| e.contains(w)), "{e}");
+}
+
 /// `kinectd replay REC --out OUT EXTRA...`, which must succeed.
 pub fn replay_into(rec: &Path, out: &Path, extra: &[&str]) -> Output {
     let mut args = vec![

@@ -3,12 +3,19 @@
 
 use super::*;
 
-fn map_view(data: &SessionData, frame: &ViewFrame, view: View) -> Option<Figure> {
-    let map = data.map.as_ref()?;
+/// The track drawn over the pictures (the adjusted one, else the
+/// odometry) and its positions.
+fn sensor_path(data: &SessionData) -> (Option<&Track>, Vec<Vector3<f64>>) {
     let main = data.trajectory.as_ref().or(data.odometry.as_ref());
-    let path: Vec<Vector3<f64>> = main
+    let path = main
         .map(|t| t.poses.iter().map(|s| s.pose.translation.vector).collect())
         .unwrap_or_default();
+    (main, path)
+}
+
+fn map_view(data: &SessionData, frame: &ViewFrame, view: View) -> Option<Figure> {
+    let map = data.map.as_ref()?;
+    let (main, path) = sensor_path(data);
     let picture = map_view::render(map, frame, &path, view)?;
     let (id, title) = match view {
         View::Top => ("fig-map-top", "Map from above"),
@@ -78,10 +85,7 @@ fn picture_figure(
 
 fn mesh_view(data: &SessionData, frame: &ViewFrame, view: View) -> Option<Figure> {
     let mesh = data.mesh.as_ref()?;
-    let main = data.trajectory.as_ref().or(data.odometry.as_ref());
-    let path: Vec<Vector3<f64>> = main
-        .map(|t| t.poses.iter().map(|s| s.pose.translation.vector).collect())
-        .unwrap_or_default();
+    let (main, path) = sensor_path(data);
     let picture = map_view::render_mesh(mesh, frame, &path, view)?;
     let (id, title) = match view {
         View::Top => ("fig-mesh-top", "Mesh from above"),
