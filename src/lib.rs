@@ -30,7 +30,8 @@
 //!      dropped / failed frames ─register_pair─▶ stations      (adjust::stations, adjust::recover)
 //!      keyframes ─vocabulary + pose─▶ candidates ─register_pair─▶ loop edges (adjust::loop_closure)
 //!      pose graph, sparse LM + DCS (adjust::optimize) | translations, eq. 35 (adjust::lum)
-//!          → trajectory.tum, graph.g2o → map.ply (1/Z⁴-weighted voxels, §2.3.1) → report.json
+//!          → trajectory.tum, graph.g2o → map.ply (1/Z⁴-weighted voxels, §2.3.1)
+//!          → mesh.ply (a sparse TSDF weighted by σ_Z, adjust::mesh) → report.json
 //! ```
 //!
 //! The rooms, bottom up, and what each may import: ARCHITECTURE.md (a test
@@ -45,6 +46,7 @@
 //!   the coarse SIFT + weighted least squares step (§2.2.1) and the ICP
 //!   refinement (§2.2.2).
 //! - [`recording`]: a session on disk: layout, recorder, manifest, repair.
+//! - [`export`]: kinectd's PLY files read back, and `kinectd export` (E57, LAS, PCD, OBJ, PLY).
 //! - [`calibrate`]: the checkerboard calibration, `kinectd calibrate`.
 //! - [`adjust`]: the post-session stage: the hand-over, recovery, loop
 //!   closure, the global adjustment (§2.3) and the map.
