@@ -330,6 +330,7 @@ pub fn build(
         &volume,
         config.min_fragment_triangles,
         config.min_observations,
+        threads,
     );
     let stats = MeshStats {
         frames: frames.len() - unreadable,

@@ -82,110 +82,159 @@ fn padded(volume: &Volume, key: &Key, min_observations: u16) -> Vec<Option<Voxel
 
 /// Extracts the mesh of `volume` over the voxels at least
 /// `min_observations` frames updated, fragments under
-/// `min_fragment_triangles` removed.
-pub fn extract(volume: &Volume, min_fragment_triangles: usize, min_observations: u16) -> Mesh {
+/// `min_fragment_triangles` removed, on `threads` threads. The blocks go in
+/// key order, in chunks whose results are joined in that order, so the mesh
+/// is the same on any number of threads.
+pub fn extract(
+    volume: &Volume,
+    min_fragment_triangles: usize,
+    min_observations: u16,
+    threads: usize,
+) -> Mesh {
     let min_observations = min_observations.max(1);
     let keys = volume.keys();
     let n = BLOCK + 1;
     let at = |x: i32, y: i32, z: i32| (x + n * (y + n * z)) as usize;
+    let chunks: Vec<&[Key]> = keys.chunks(256).collect();
     // 1. A vertex per cell the surface crosses.
+    let (found, _) = crate::parallel::map_indexed(
+        chunks.len(),
+        threads,
+        || (),
+        |(), k| {
+            let mut out: Vec<([i32; 3], [f32; 3], [u8; 3])> = Vec::new();
+            for key in chunks[k] {
+                cell_vertices(volume, key, min_observations, &mut out);
+            }
+            out
+        },
+    );
     let mut mesh = Mesh::default();
     let mut cell_vertex: FxHashMap<[i32; 3], u32> = FxHashMap::default();
-    for key in &keys {
-        let grid = padded(volume, key, min_observations);
-        for z in 0..BLOCK {
-            for y in 0..BLOCK {
-                for x in 0..BLOCK {
-                    let mut corners = [Voxel::default(); 8];
-                    let observed = (0..8).all(|c| {
-                        let v = grid[at(x + (c & 1), y + (c >> 1 & 1), z + (c >> 2 & 1))];
-                        v.map(|v| corners[c as usize] = v).is_some()
-                    });
-                    if !observed {
-                        continue;
-                    }
-                    let inside = corners.iter().filter(|v| v.tsdf < 0.0).count();
-                    if inside == 0 || inside == 8 {
-                        continue;
-                    }
-                    let (mut sum, mut color, mut crossings) =
-                        (Vector3::<f64>::zeros(), [0.0f64; 3], 0.0);
-                    for &(a, b) in &EDGES {
-                        let (va, vb) = (corners[a], corners[b]);
-                        if (va.tsdf < 0.0) == (vb.tsdf < 0.0) {
-                            continue;
-                        }
-                        let t = f64::from(va.tsdf / (va.tsdf - vb.tsdf));
-                        let offset = |c: usize| {
-                            Vector3::new((c & 1) as f64, (c >> 1 & 1) as f64, (c >> 2 & 1) as f64)
-                        };
-                        sum += offset(a) * (1.0 - t) + offset(b) * t;
-                        for (k, c) in color.iter_mut().enumerate() {
-                            *c += f64::from(va.color[k]) * (1.0 - t) + f64::from(vb.color[k]) * t;
-                        }
-                        crossings += 1.0;
-                    }
-                    let g = [key[0] * BLOCK + x, key[1] * BLOCK + y, key[2] * BLOCK + z];
-                    let local = sum / crossings;
-                    let position = [0, 1, 2]
-                        .map(|k| ((f64::from(g[k]) + 0.5 + local[k]) * volume.voxel_m) as f32);
-                    cell_vertex.insert(g, mesh.positions.len() as u32);
-                    mesh.positions.push(position);
-                    mesh.colors
-                        .push(color.map(|c| (c / crossings).round().clamp(0.0, 255.0) as u8));
-                }
-            }
-        }
+    for (g, position, color) in found.into_iter().flatten() {
+        cell_vertex.insert(g, mesh.positions.len() as u32);
+        mesh.positions.push(position);
+        mesh.colors.push(color);
     }
     // 2. A quad per crossed edge whose four cells have vertices (the
     // padded voxels made again: kept for every block they would take
     // (BLOCK + 1)³ voxels each).
-    for key in &keys {
-        let grid = padded(volume, key, min_observations);
-        for z in 0..BLOCK {
-            for y in 0..BLOCK {
-                for x in 0..BLOCK {
-                    let Some(v0) = grid[at(x, y, z)] else {
-                        continue;
-                    };
-                    let g = [key[0] * BLOCK + x, key[1] * BLOCK + y, key[2] * BLOCK + z];
-                    for axis in 0..3 {
-                        let mut step = [x, y, z];
-                        step[axis] += 1;
-                        let Some(v1) = grid[at(step[0], step[1], step[2])] else {
-                            continue;
-                        };
-                        if (v0.tsdf < 0.0) == (v1.tsdf < 0.0) {
-                            continue;
+    let (quads, _) = crate::parallel::map_indexed(
+        chunks.len(),
+        threads,
+        || (),
+        |(), k| {
+            let mut triangles: Vec<[u32; 3]> = Vec::new();
+            for key in chunks[k] {
+                let grid = padded(volume, key, min_observations);
+                for z in 0..BLOCK {
+                    for y in 0..BLOCK {
+                        for x in 0..BLOCK {
+                            let Some(v0) = grid[at(x, y, z)] else {
+                                continue;
+                            };
+                            let g = [key[0] * BLOCK + x, key[1] * BLOCK + y, key[2] * BLOCK + z];
+                            for axis in 0..3 {
+                                let mut step = [x, y, z];
+                                step[axis] += 1;
+                                let Some(v1) = grid[at(step[0], step[1], step[2])] else {
+                                    continue;
+                                };
+                                if (v0.tsdf < 0.0) == (v1.tsdf < 0.0) {
+                                    continue;
+                                }
+                                let (b, c) = ((axis + 1) % 3, (axis + 2) % 3);
+                                let cell = |db: i32, dc: i32| {
+                                    let mut p = g;
+                                    p[b] -= db;
+                                    p[c] -= dc;
+                                    cell_vertex.get(&p).copied()
+                                };
+                                let (Some(q0), Some(q1), Some(q2), Some(q3)) =
+                                    (cell(0, 0), cell(1, 0), cell(1, 1), cell(0, 1))
+                                else {
+                                    continue;
+                                };
+                                // Outward: towards the positive (free-space) end.
+                                let outward = if v1.tsdf > v0.tsdf { 1.0 } else { -1.0 };
+                                let mut quad = [[q0, q1, q2], [q0, q2, q3]];
+                                let p = |i: u32| {
+                                    Vector3::from(mesh.positions[i as usize]).cast::<f64>()
+                                };
+                                let normal = (p(q1) - p(q0)).cross(&(p(q2) - p(q0)));
+                                if normal[axis] * outward < 0.0 {
+                                    quad = [[q0, q2, q1], [q0, q3, q2]];
+                                }
+                                triangles.extend(quad);
+                            }
                         }
-                        let (b, c) = ((axis + 1) % 3, (axis + 2) % 3);
-                        let cell = |db: i32, dc: i32| {
-                            let mut p = g;
-                            p[b] -= db;
-                            p[c] -= dc;
-                            cell_vertex.get(&p).copied()
-                        };
-                        let (Some(q0), Some(q1), Some(q2), Some(q3)) =
-                            (cell(0, 0), cell(1, 0), cell(1, 1), cell(0, 1))
-                        else {
-                            continue;
-                        };
-                        // Outward: towards the positive (free-space) end.
-                        let outward = if v1.tsdf > v0.tsdf { 1.0 } else { -1.0 };
-                        let mut quad = [[q0, q1, q2], [q0, q2, q3]];
-                        let p = |i: u32| Vector3::from(mesh.positions[i as usize]).cast::<f64>();
-                        let normal = (p(q1) - p(q0)).cross(&(p(q2) - p(q0)));
-                        if normal[axis] * outward < 0.0 {
-                            quad = [[q0, q2, q1], [q0, q3, q2]];
-                        }
-                        mesh.triangles.extend(quad);
                     }
                 }
             }
-        }
-    }
+            triangles
+        },
+    );
+    mesh.triangles = quads.into_iter().flatten().collect();
     remove_fragments(&mut mesh, min_fragment_triangles);
     mesh
+}
+
+/// The vertices of the cells of block `key` the surface crosses: each
+/// cell's grid index, its vertex (the mean of its edges' crossings) and
+/// colour, appended to `out` in cell order.
+fn cell_vertices(
+    volume: &Volume,
+    key: &Key,
+    min_observations: u16,
+    out: &mut Vec<([i32; 3], [f32; 3], [u8; 3])>,
+) {
+    let n = BLOCK + 1;
+    let at = |x: i32, y: i32, z: i32| (x + n * (y + n * z)) as usize;
+    let grid = padded(volume, key, min_observations);
+    for z in 0..BLOCK {
+        for y in 0..BLOCK {
+            for x in 0..BLOCK {
+                let mut corners = [Voxel::default(); 8];
+                let observed = (0..8).all(|c| {
+                    let v = grid[at(x + (c & 1), y + (c >> 1 & 1), z + (c >> 2 & 1))];
+                    v.map(|v| corners[c as usize] = v).is_some()
+                });
+                if !observed {
+                    continue;
+                }
+                let inside = corners.iter().filter(|v| v.tsdf < 0.0).count();
+                if inside == 0 || inside == 8 {
+                    continue;
+                }
+                let (mut sum, mut color, mut crossings) =
+                    (Vector3::<f64>::zeros(), [0.0f64; 3], 0.0);
+                for &(a, b) in &EDGES {
+                    let (va, vb) = (corners[a], corners[b]);
+                    if (va.tsdf < 0.0) == (vb.tsdf < 0.0) {
+                        continue;
+                    }
+                    let t = f64::from(va.tsdf / (va.tsdf - vb.tsdf));
+                    let offset = |c: usize| {
+                        Vector3::new((c & 1) as f64, (c >> 1 & 1) as f64, (c >> 2 & 1) as f64)
+                    };
+                    sum += offset(a) * (1.0 - t) + offset(b) * t;
+                    for (k, c) in color.iter_mut().enumerate() {
+                        *c += f64::from(va.color[k]) * (1.0 - t) + f64::from(vb.color[k]) * t;
+                    }
+                    crossings += 1.0;
+                }
+                let g = [key[0] * BLOCK + x, key[1] * BLOCK + y, key[2] * BLOCK + z];
+                let local = sum / crossings;
+                let position =
+                    [0, 1, 2].map(|k| ((f64::from(g[k]) + 0.5 + local[k]) * volume.voxel_m) as f32);
+                out.push((
+                    g,
+                    position,
+                    color.map(|c| (c / crossings).round().clamp(0.0, 255.0) as u8),
+                ));
+            }
+        }
+    }
 }
 
 /// Removes the connected pieces of fewer than `min_triangles` triangles,
