@@ -22,6 +22,7 @@ use self::volume::{DepthView, Volume};
 use crate::calibration::Calibration;
 use crate::cloud::{color_of, BackProjector};
 use crate::frame::Frame;
+use crate::frame::RgbImage;
 use crate::geometry::Pose;
 use crate::io::{write_atomically_with, WriteError};
 use crate::source::FrameReader;
@@ -182,6 +183,10 @@ struct IdealGrid {
     height: usize,
     stride: usize,
     recorded: Vec<Option<u32>>,
+    /// When depth is not registered to colour: each recorded pixel's ray
+    /// turned into the colour camera (`R · ray`, so that its point at depth
+    /// d is `d · R · ray + t` there), instead of turning every point.
+    color_rays: Option<Vec<[f32; 3]>>,
 }
 
 impl IdealGrid {
@@ -198,12 +203,55 @@ impl IdealGrid {
                     .then(|| (vd as usize * width + ud as usize) as u32)
             })
             .collect();
+        let color_rays = (!calibration.depth_registered_to_color).then(|| {
+            let rotation = calibration.color_from_depth.rotation.to_rotation_matrix();
+            let rays = crate::geometry::camera::PixelRays::new(&calibration.depth, width, height);
+            (0..width * height)
+                .map(|i| {
+                    let r = rays.point(i, 1.0).cast::<f64>();
+                    let c = rotation * r;
+                    [c.x as f32, c.y as f32, c.z as f32]
+                })
+                .collect()
+        });
         Self {
             width: ws,
             height: hs,
             stride,
             recorded,
+            color_rays,
         }
+    }
+
+    /// The colour of recorded pixel `i` at depth `d` (its 3D point
+    /// `point`), where the colour camera sees it: the nearest colour pixel.
+    fn color(
+        &self,
+        calibration: &Calibration,
+        rgb: &RgbImage,
+        (i, depth_width): (usize, usize),
+        (point, d): (&[f32; 3], f32),
+    ) -> Option<[u8; 3]> {
+        let Some(rays) = &self.color_rays else {
+            return color_of(calibration, rgb, point, i as u32, depth_width);
+        };
+        let t = &calibration.color_from_depth.translation.vector;
+        let r = rays[i];
+        let q = [
+            f64::from(d * r[0]) + t.x,
+            f64::from(d * r[1]) + t.y,
+            f64::from(d * r[2]) + t.z,
+        ];
+        if q[2] <= 0.0 {
+            return None;
+        }
+        let k = &calibration.color;
+        let (xd, yd) = k.distortion.distort(q[0] / q[2], q[1] / q[2]);
+        let (u, v) = (k.fx * xd + k.cx + 0.5, k.fy * yd + k.cy + 0.5);
+        if !(u >= 0.0 && v >= 0.0 && u < rgb.width as f64 && v < rgb.height as f64) {
+            return None;
+        }
+        Some(rgb.pixel(u as usize, v as usize))
     }
 }
 
@@ -244,7 +292,7 @@ fn view_of(
         color[j] = frame
             .rgb
             .as_ref()
-            .and_then(|rgb| color_of(calibration, rgb, &point, i as u32, w));
+            .and_then(|rgb| grid.color(calibration, rgb, (i, w), (&point, d)));
         let (us, vs) = (j % grid.width, j / grid.width);
         if us % stride == 0 && vs % stride == 0 {
             samples.push(point);
