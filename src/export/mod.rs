@@ -175,19 +175,20 @@ pub(crate) fn io_error(e: impl std::fmt::Display) -> std::io::Error {
 }
 
 /// A stable identifier of an export's contents, in the GUID layout E57
-/// asks for: the same map gives the same file.
+/// asks for: the same map gives the same file. Two halves of 64 bits,
+/// rustc-hash's hasher over the points under two different seeds.
 pub(crate) fn content_guid(ply: &ply::Ply) -> String {
-    // FNV-1a over the points, twice seeded: 128 bits.
-    let mut h = [0xcbf2_9ce4_8422_2325u64, 0x8422_2325_cbf2_9ce4u64];
-    for (p, c) in ply.positions.iter().zip(&ply.colors) {
-        for b in p.iter().flat_map(|v| v.to_le_bytes()).chain(*c) {
-            for x in &mut h {
-                *x = (*x ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
-            }
-            h[1] = h[1].rotate_left(5);
+    use std::hash::{Hash, Hasher};
+    let half = |seed: u64| {
+        let mut h = rustc_hash::FxHasher::default();
+        seed.hash(&mut h);
+        for (p, c) in ply.positions.iter().zip(&ply.colors) {
+            p.map(f32::to_bits).hash(&mut h);
+            c.hash(&mut h);
         }
-    }
-    let hex = format!("{:016x}{:016x}", h[0], h[1]);
+        h.finish()
+    };
+    let hex = format!("{:016x}{:016x}", half(1), half(2));
     format!(
         "{{{}-{}-{}-{}-{}}}",
         &hex[0..8],

@@ -23,6 +23,7 @@ use crate::calibration::Calibration;
 use crate::cloud::{color_of, BackProjector};
 use crate::frame::Frame;
 use crate::frame::RgbImage;
+use crate::geometry::camera::PixelRays;
 use crate::geometry::Pose;
 use crate::io::{write_atomically_with, WriteError};
 use crate::source::FrameReader;
@@ -190,7 +191,10 @@ struct IdealGrid {
 }
 
 impl IdealGrid {
-    fn new(calibration: &Calibration, width: usize, height: usize, stride: usize) -> Self {
+    /// The grid of `rays`' image size (the depth camera's rays, which the
+    /// colour rays are turned from).
+    fn new(calibration: &Calibration, rays: &PixelRays, stride: usize) -> Self {
+        let (width, height) = (rays.width, rays.height);
         let k = &calibration.depth;
         let (ws, hs) = (width.div_ceil(stride), height.div_ceil(stride));
         let recorded = (0..ws * hs)
@@ -205,7 +209,6 @@ impl IdealGrid {
             .collect();
         let color_rays = (!calibration.depth_registered_to_color).then(|| {
             let rotation = calibration.color_from_depth.rotation.to_rotation_matrix();
-            let rays = crate::geometry::camera::PixelRays::new(&calibration.depth, width, height);
             (0..width * height)
                 .map(|i| {
                     let r = rays.point(i, 1.0).cast::<f64>();
@@ -255,6 +258,27 @@ impl IdealGrid {
     }
 }
 
+/// What a recording's frames are made ready with: the rays of its depth
+/// size and the ideal grid, made once (a ray per pixel, each an
+/// undistortion: 18 % of the mesh's time when made per batch).
+struct Prepared {
+    projector: BackProjector,
+    grid: IdealGrid,
+}
+
+impl Prepared {
+    fn new(calibration: &Calibration, width: usize, height: usize, stride: usize) -> Self {
+        let projector = BackProjector::new(calibration, width, height);
+        let grid = IdealGrid::new(calibration, projector.rays(), stride);
+        Self { projector, grid }
+    }
+
+    /// A frame's depth and colour as the fusion reads them.
+    fn view_of(&self, frame: &Frame, calibration: &Calibration, config: &MeshConfig) -> DepthView {
+        view_of(frame, &self.projector, &self.grid, calibration, config)
+    }
+}
+
 /// A frame's depth and colour as the fusion reads them.
 fn view_of(
     frame: &Frame,
@@ -295,7 +319,7 @@ fn view_of(
             .and_then(|rgb| grid.color(calibration, rgb, (i, w), (&point, d)));
         let (us, vs) = (j % grid.width, j / grid.width);
         if us % stride == 0 && vs % stride == 0 {
-            samples.push(point);
+            samples.push([p.x, p.y, p.z, z[j][1]]);
         }
     }
     DepthView {
@@ -323,9 +347,6 @@ pub fn build(
     let mut volume = Volume::new(config.voxel_m, threads);
     let mut unreadable = 0;
     let mut reading_ms = 0.0;
-    // The rays and the ideal grid of the recording's depth size, made once
-    // (a ray per pixel, each an undistortion: 18 % of the mesh's time when
-    // made per batch).
     let shared = std::sync::OnceLock::new();
     // Frames read and made ready a batch at a time on every core, then
     // integrated in order.
@@ -334,38 +355,25 @@ pub fn build(
         let (views, _) = crate::parallel::map_indexed(
             batch.len(),
             threads,
-            || None::<(BackProjector, IdealGrid)>,
-            |slot, k| {
+            || (),
+            |(), k| {
                 let frame = reader.read(batch[k].0).ok()?;
                 let (w, h) = (frame.depth.width, frame.depth.height);
                 let stride = config.image_stride_px;
-                let first = shared.get_or_init(|| {
-                    (
-                        BackProjector::new(calibration, w, h),
-                        IdealGrid::new(calibration, w, h, stride),
-                    )
-                });
-                if first.0.fits(&frame.depth) {
-                    return Some(view_of(&frame, &first.0, &first.1, calibration, config));
-                }
-                // A frame of another size (never in one recording).
-                let (projector, grid) = slot.get_or_insert_with(|| {
-                    (
-                        BackProjector::new(calibration, w, h),
-                        IdealGrid::new(calibration, w, h, stride),
-                    )
-                });
-                if !projector.fits(&frame.depth) {
-                    *projector = BackProjector::new(calibration, w, h);
-                    *grid = IdealGrid::new(calibration, w, h, stride);
-                }
-                Some(view_of(&frame, projector, grid, calibration, config))
+                let first: &Prepared =
+                    shared.get_or_init(|| Prepared::new(calibration, w, h, stride));
+                Some(if first.projector.fits(&frame.depth) {
+                    first.view_of(&frame, calibration, config)
+                } else {
+                    // A frame of another size: never in one recording.
+                    Prepared::new(calibration, w, h, stride).view_of(&frame, calibration, config)
+                })
             },
         );
         reading_ms += crate::registration::ms_since(read);
         for (view, (_, pose)) in views.iter().zip(batch) {
             match view {
-                Some(view) => volume.integrate(view, pose, calibration, config),
+                Some(view) => volume.integrate(view, pose, calibration),
                 None => unreadable += 1,
             }
             bar.inc(1);

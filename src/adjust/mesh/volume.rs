@@ -82,8 +82,8 @@ pub struct DepthView {
     pub z: Vec<[f32; 3]>,
     pub color: Vec<Option<[u8; 3]>>,
     /// The depth camera's points of some of the pixels (metres, its
-    /// frame), for allocating blocks.
-    pub samples: Vec<[f32; 3]>,
+    /// frame) and their bands, for allocating blocks: `[x, y, z, band]`.
+    pub samples: Vec<[f32; 4]>,
 }
 
 /// The sparse volume; see the module docs.
@@ -145,15 +145,12 @@ impl Volume {
         view: &DepthView,
         world_from_camera: &Pose,
         calibration: &Calibration,
-        config: &MeshConfig,
     ) {
         let block_m = self.voxel_m * f64::from(BLOCK);
         // The blocks within the band of each sample, along its ray.
         let mut touched: Vec<Key> = Vec::with_capacity(view.samples.len());
-        for p in &view.samples {
-            let z = p[2];
-            let mu = Self::truncation(config, calibration, z);
-            let p = Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+        for &[x, y, z, mu] in &view.samples {
+            let p = Vector3::new(f64::from(x), f64::from(y), f64::from(z));
             for s in [1.0 - mu / z, 1.0, 1.0 + mu / z] {
                 let w = world_from_camera * Point3::from(p * f64::from(s));
                 touched.push([
@@ -172,15 +169,17 @@ impl Volume {
         // projection, in f32 (a voxel's centre to 1e-7 of its range).
         let rotation = camera_from_world.rotation.to_rotation_matrix();
         let step = [0, 1, 2].map(|k| (rotation.matrix().column(k) * voxel_m).cast::<f32>());
+        // The pinhole onto the kept pixels (every `stride`-th), +0.5 so that
+        // truncating gives the nearest (libm's round was 5 % of the mesh's time).
         let intrinsics = &calibration.depth;
+        let per_pixel = 1.0 / view.stride as f64;
         let (fx, fy, cx, cy) = (
-            intrinsics.fx as f32,
-            intrinsics.fy as f32,
-            intrinsics.cx as f32,
-            intrinsics.cy as f32,
+            (intrinsics.fx * per_pixel) as f32,
+            (intrinsics.fy * per_pixel) as f32,
+            (intrinsics.cx * per_pixel + 0.5) as f32,
+            (intrinsics.cy * per_pixel + 0.5) as f32,
         );
         let (width, height) = (view.width as f32, view.height as f32);
-        let per_pixel = 1.0 / view.stride as f32;
         std::thread::scope(|scope| {
             for (s, shard) in self.shards.iter_mut().enumerate() {
                 let touched = &touched;
@@ -206,13 +205,10 @@ impl Volume {
                                     if here.z <= 0.0 {
                                         continue;
                                     }
-                                    // The ideal pixel, nearest: +0.5 and truncated
-                                    // (libm's round was 5 % of the mesh's time).
+                                    // The ideal pixel, nearest.
                                     let inv_z = 1.0 / here.z;
-                                    let (u, v) = (
-                                        (fx * here.x * inv_z + cx) * per_pixel + 0.5,
-                                        (fy * here.y * inv_z + cy) * per_pixel + 0.5,
-                                    );
+                                    let (u, v) =
+                                        (fx * here.x * inv_z + cx, fy * here.y * inv_z + cy);
                                     if !(u >= 0.0 && v >= 0.0 && u < width && v < height) {
                                         continue;
                                     }
