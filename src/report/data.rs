@@ -35,13 +35,8 @@ pub struct Truth {
     pub aligned: Vec<(f64, Vector3<f64>)>,
 }
 
-/// The fused map as written to `map.ply`.
-#[derive(Debug, Clone, Default)]
-pub struct MapCloud {
-    pub points: Vec<[f32; 3]>,
-    pub colours: Vec<[u8; 3]>,
-    pub voxel_m: Option<f64>,
-}
+/// The fused map as written to `map.ply`: its points (no triangles).
+pub type MapCloud = Ply;
 
 /// Everything one page is drawn from.
 #[derive(Debug, Clone)]
@@ -130,14 +125,9 @@ fn align_truth(est: &[Stamped], gt_path: &Path, notes: &mut Vec<String>) -> Opti
 /// uchar red green blue: [`crate::export::ply`]); any other layout is an
 /// error naming the file.
 pub fn read_map(path: &Path) -> Result<MapCloud, ReportError> {
-    let ply = crate::export::ply::read(path).map_err(|e| ReportError::Map {
+    crate::export::ply::read(path).map_err(|e| ReportError::Map {
         path: e.path,
         problem: e.problem,
-    })?;
-    Ok(MapCloud {
-        points: ply.positions,
-        colours: ply.colors,
-        voxel_m: ply.voxel_m,
     })
 }
 
@@ -259,8 +249,8 @@ mod tests {
         ];
         write(&path, &ply(&pts));
         let m = read_map(&path).unwrap();
-        assert_eq!(m.points, vec![pts[0].0, pts[1].0]);
-        assert_eq!(m.colours, vec![pts[0].1, pts[1].1]);
+        assert_eq!(m.positions, vec![pts[0].0, pts[1].0]);
+        assert_eq!(m.colors, vec![pts[0].1, pts[1].1]);
         assert_eq!(m.voxel_m, Some(0.01));
     }
 

@@ -62,10 +62,10 @@ impl ViewFrame {
             wall = w;
         }
         let horizontal = |p: Vector3<f64>| p - up * p.dot(&up);
-        let samples: Vec<Vector3<f64>> = match map.filter(|m| !m.points.is_empty()) {
+        let samples: Vec<Vector3<f64>> = match map.filter(|m| !m.positions.is_empty()) {
             Some(m) => {
-                let step = (m.points.len() / 20_000).max(1);
-                m.points
+                let step = (m.positions.len() / 20_000).max(1);
+                m.positions
                     .iter()
                     .step_by(step)
                     .map(|p| horizontal(Vector3::new(p[0].into(), p[1].into(), p[2].into())))
@@ -142,8 +142,8 @@ fn horizontal_normal(
 ) -> Option<(Vector3<f64>, Option<Vector3<f64>>)> {
     type Sums = (f64, Vector3<f64>, Matrix3<f64>);
     let mut cells: rustc_hash::FxHashMap<[i32; 3], Sums> = Default::default();
-    let step = (map.points.len() / 400_000).max(1);
-    for p in map.points.iter().step_by(step) {
+    let step = (map.positions.len() / 400_000).max(1);
+    for p in map.positions.iter().step_by(step) {
         let v = Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
         let key = [0, 1, 2].map(|k| (v[k] / PLANE_CELL_M).floor() as i32);
         let e = cells
@@ -439,11 +439,11 @@ pub fn render(
     let project =
         |p: &[f32; 3]| frame.project(&Vector3::new(p[0].into(), p[1].into(), p[2].into()));
     let path_view: Vec<[f64; 3]> = path.iter().map(|p| frame.project(p)).collect();
-    let step = (map.points.len() / 200_000).max(1);
-    let sample = map.points.iter().step_by(step).map(project);
+    let step = (map.positions.len() / 200_000).max(1);
+    let sample = map.positions.iter().step_by(step).map(project);
     let mut canvas = Canvas::new(sample, &path_view, view, map.voxel_m)?;
     let mut cut_away = 0;
-    for (p, colour) in map.points.iter().zip(&map.colours) {
+    for (p, colour) in map.positions.iter().zip(&map.colors) {
         let p = project(p);
         if !canvas.cut.keeps(&p) {
             cut_away += 1;
@@ -576,8 +576,8 @@ mod tests {
         };
         for i in 0..80 {
             for j in 0..20 {
-                map.points.push([i as f32 * 0.05, 1.0, j as f32 * 0.05]);
-                map.colours.push([200, 10, 10]);
+                map.positions.push([i as f32 * 0.05, 1.0, j as f32 * 0.05]);
+                map.colors.push([200, 10, 10]);
             }
         }
         let f = ViewFrame::of(&level_poses(), Some(&map));
@@ -619,8 +619,8 @@ mod tests {
         };
         for i in 0..150 {
             for j in 0..100 {
-                map.points.push([i as f32 * 0.02, 1.0, j as f32 * 0.02]);
-                map.colours.push([90, 90, 90]);
+                map.positions.push([i as f32 * 0.02, 1.0, j as f32 * 0.02]);
+                map.colors.push([90, 90, 90]);
             }
         }
         let tilted = -(pitch * Vector3::y());
@@ -643,10 +643,10 @@ mod tests {
         for i in 0..40 {
             for j in 0..40 {
                 let (x, z) = (i as f32 * 0.05, j as f32 * 0.05);
-                map.points.push([x, 1.0, z]); // floor, 1 m below
-                map.colours.push([0, 200, 0]);
-                map.points.push([x, -1.5, z]); // ceiling, 1.5 m above
-                map.colours.push([0, 0, 200]);
+                map.positions.push([x, 1.0, z]); // floor, 1 m below
+                map.colors.push([0, 200, 0]);
+                map.positions.push([x, -1.5, z]); // ceiling, 1.5 m above
+                map.colors.push([0, 0, 200]);
             }
         }
         let f = ViewFrame::of(&level_poses(), Some(&map));

@@ -23,7 +23,7 @@ fn map_view(data: &SessionData, frame: &ViewFrame, view: View) -> Option<Figure>
     };
     let caption = format!(
         "The fused map (map.ply, {} points at {} voxels) rendered by kinectd, each pixel the colour of the visible voxel: {} px, {} pixels drawn; {} ({} points). Axes as the trajectory's, metres.",
-        map.points.len(),
+        map.positions.len(),
         map.voxel_m.map_or("unknown".to_owned(), |v| format!("{:.0} mm", v * 1e3)),
         format_args!("{}×{}", picture.width, picture.height),
         picture.drawn,
