@@ -167,8 +167,9 @@ pub struct MeshStats {
     pub volume_mb: f64,
     pub vertices: usize,
     pub triangles: usize,
-    /// Reading the frames and making them ready (on every core), and
-    /// integrating them, together the fusion's wall time.
+    /// Reading the frames and making them ready (on every core, ahead of
+    /// the integration and overlapping it: the readers' busy time), and
+    /// the fusion's wall time, reading included.
     pub reading_ms: f64,
     pub fusion_ms: f64,
     pub extraction_ms: f64,
@@ -346,39 +347,57 @@ pub fn build(
     let t = Instant::now();
     let mut volume = Volume::new(config.voxel_m, threads);
     let mut unreadable = 0;
-    let mut reading_ms = 0.0;
     let shared = std::sync::OnceLock::new();
-    // Frames read and made ready a batch at a time on every core, then
-    // integrated in order.
-    for batch in frames.chunks(2 * threads) {
-        let read = Instant::now();
-        let (views, _) = crate::parallel::map_indexed(
-            batch.len(),
-            threads,
-            || (),
-            |(), k| {
-                let frame = reader.read(batch[k].0).ok()?;
-                let (w, h) = (frame.depth.width, frame.depth.height);
-                let stride = config.image_stride_px;
-                let first: &Prepared =
-                    shared.get_or_init(|| Prepared::new(calibration, w, h, stride));
-                Some(if first.projector.fits(&frame.depth) {
-                    first.view_of(&frame, calibration, config)
-                } else {
-                    // A frame of another size: never in one recording.
-                    Prepared::new(calibration, w, h, stride).view_of(&frame, calibration, config)
-                })
-            },
-        );
-        reading_ms += crate::registration::ms_since(read);
-        for (view, (_, pose)) in views.iter().zip(batch) {
-            match view {
-                Some(view) => volume.integrate(view, pose, calibration),
-                None => unreadable += 1,
+    let read_view = |k: usize| -> Option<DepthView> {
+        let frame = reader.read(k).ok()?;
+        let (w, h) = (frame.depth.width, frame.depth.height);
+        let stride = config.image_stride_px;
+        let first: &Prepared = shared.get_or_init(|| Prepared::new(calibration, w, h, stride));
+        Some(if first.projector.fits(&frame.depth) {
+            first.view_of(&frame, calibration, config)
+        } else {
+            // A frame of another size: never in one recording.
+            Prepared::new(calibration, w, h, stride).view_of(&frame, calibration, config)
+        })
+    };
+    // Frames read and made ready a batch at a time on every core, one
+    // batch ahead of the integration (which runs on every core too), so
+    // that neither waits for the other's slowest thread; integrated in
+    // order.
+    let batches: Vec<&[(usize, Pose)]> = frames.chunks(2 * threads).collect();
+    let (send, receive) = crossbeam_channel::bounded::<Vec<Option<DepthView>>>(1);
+    let reading_ms = std::thread::scope(|scope| {
+        let reading = scope.spawn(|| {
+            let mut busy_ms = 0.0;
+            for batch in &batches {
+                let read = Instant::now();
+                let (views, _) = crate::parallel::map_indexed(
+                    batch.len(),
+                    threads,
+                    || (),
+                    |(), k| read_view(batch[k].0),
+                );
+                busy_ms += crate::registration::ms_since(read);
+                if send.send(views).is_err() {
+                    break;
+                }
             }
-            bar.inc(1);
+            drop(send);
+            busy_ms
+        });
+        for (views, batch) in receive.iter().zip(&batches) {
+            for (view, (_, pose)) in views.iter().zip(batch.iter()) {
+                match view {
+                    Some(view) => volume.integrate(view, pose, calibration),
+                    None => unreadable += 1,
+                }
+                bar.inc(1);
+            }
         }
-    }
+        reading.join()
+    });
+    // A panic while reading resurfaces here, in the caller's thread.
+    let reading_ms = reading_ms.unwrap_or_else(|panic| std::panic::resume_unwind(panic));
     bar.finish();
     let fusion_ms = crate::registration::ms_since(t);
     let t = Instant::now();

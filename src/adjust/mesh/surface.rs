@@ -23,7 +23,10 @@
 use nalgebra::Vector3;
 use rustc_hash::FxHashMap;
 
-use super::volume::{local_index, Key, Volume, Voxel, BLOCK};
+use super::volume::{local_index, Key, Volume, Voxel, BLOCK, BLOCK_VOXELS};
+
+/// No vertex in this cell.
+const NONE: u32 = u32::MAX;
 
 /// A triangle mesh: vertex positions (metres, world frame), colours, and
 /// triangles as vertex indices.
@@ -110,9 +113,17 @@ pub fn extract(
         },
     );
     let mut mesh = Mesh::default();
-    let mut cell_vertex: FxHashMap<[i32; 3], u32> = FxHashMap::default();
+    // Each block's cells' vertex indices (`NONE`: no vertex), so that a quad
+    // finds its four cells in the few blocks around its own, not by one
+    // lookup per cell in a map of every vertex (half the extraction's time).
+    let mut cell_vertex: FxHashMap<Key, Box<[u32; BLOCK_VOXELS]>> = FxHashMap::default();
     for (g, position, color) in found.into_iter().flatten() {
-        cell_vertex.insert(g, mesh.positions.len() as u32);
+        let key = g.map(|c| c.div_euclid(BLOCK));
+        let [x, y, z] = g.map(|c| c.rem_euclid(BLOCK));
+        cell_vertex
+            .entry(key)
+            .or_insert_with(|| Box::new([NONE; BLOCK_VOXELS]))[local_index(x, y, z)] =
+            mesh.positions.len() as u32;
         mesh.positions.push(position);
         mesh.colors.push(color);
     }
@@ -127,13 +138,24 @@ pub fn extract(
             let mut triangles: Vec<[u32; 3]> = Vec::new();
             for key in chunks[k] {
                 let grid = padded(volume, key, min_observations);
+                // The cells of this block and of its neighbours towards -x,
+                // -y, -z (a quad's cells lie up to one cell below its edge).
+                let below: [Option<&[u32; BLOCK_VOXELS]>; 8] = std::array::from_fn(|c| {
+                    let c = c as i32;
+                    cell_vertex
+                        .get(&[
+                            key[0] - (c & 1),
+                            key[1] - (c >> 1 & 1),
+                            key[2] - (c >> 2 & 1),
+                        ])
+                        .map(|b| &**b)
+                });
                 for z in 0..BLOCK {
                     for y in 0..BLOCK {
                         for x in 0..BLOCK {
                             let Some(v0) = grid[at(x, y, z)] else {
                                 continue;
                             };
-                            let g = [key[0] * BLOCK + x, key[1] * BLOCK + y, key[2] * BLOCK + z];
                             for axis in 0..3 {
                                 let mut step = [x, y, z];
                                 step[axis] += 1;
@@ -145,10 +167,16 @@ pub fn extract(
                                 }
                                 let (b, c) = ((axis + 1) % 3, (axis + 2) % 3);
                                 let cell = |db: i32, dc: i32| {
-                                    let mut p = g;
+                                    let mut p = [x, y, z];
                                     p[b] -= db;
                                     p[c] -= dc;
-                                    cell_vertex.get(&p).copied()
+                                    let side = usize::from(p[0] < 0)
+                                        | usize::from(p[1] < 0) << 1
+                                        | usize::from(p[2] < 0) << 2;
+                                    let [px, py, pz] = p.map(|q| q.rem_euclid(BLOCK));
+                                    below[side]
+                                        .map(|cells| cells[local_index(px, py, pz)])
+                                        .filter(|&v| v != NONE)
                                 };
                                 let (Some(q0), Some(q1), Some(q2), Some(q3)) =
                                     (cell(0, 0), cell(1, 0), cell(1, 1), cell(0, 1))

@@ -36,10 +36,10 @@ use crate::geometry::Pose;
 /// truncation band (±3 voxels) closely; 8³ blocks updated 1.4× as many
 /// voxels for the same mesh (fr1/rpy: 3.3 s against 2.3 s) in 1.5× the memory.
 pub const BLOCK: i32 = 4;
-const BLOCK_VOXELS: usize = (BLOCK * BLOCK * BLOCK) as usize;
+pub const BLOCK_VOXELS: usize = (BLOCK * BLOCK * BLOCK) as usize;
 
-/// One voxel: the truncated signed distance (±1 at ±μ), the weight of its
-/// samples (0: never observed) and their colour.
+/// One voxel: the truncated signed distance (metres, within ±μ of its
+/// samples), the weight of its samples (0: never observed) and their colour.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Voxel {
     pub tsdf: f32,
@@ -153,11 +153,16 @@ impl Volume {
             let p = Vector3::new(f64::from(x), f64::from(y), f64::from(z));
             for s in [1.0 - mu / z, 1.0, 1.0 + mu / z] {
                 let w = world_from_camera * Point3::from(p * f64::from(s));
-                touched.push([
+                let key = [
                     (w.x / block_m).floor() as i32,
                     (w.y / block_m).floor() as i32,
                     (w.z / block_m).floor() as i32,
-                ]);
+                ];
+                // Neighbouring samples mostly fall in the same blocks: the
+                // repeats of the last few are left out before the sort.
+                if !touched.iter().rev().take(6).any(|k| *k == key) {
+                    touched.push(key);
+                }
             }
         }
         touched.sort_unstable();
@@ -221,12 +226,16 @@ impl Volume {
                                     if sdf < -mu {
                                         continue;
                                     }
-                                    let tsdf = (sdf / mu).min(1.0);
+                                    // Metres, not sdf/μ: with μ per sample, a mean of
+                                    // normalised values would weight each by w/μ and
+                                    // the surface's interpolation between voxels would
+                                    // mix scales.
+                                    let tsdf = sdf.min(mu);
                                     let voxel = &mut block[local_index(x, y, z)];
                                     let total = voxel.weight + w;
                                     voxel.tsdf = (voxel.tsdf * voxel.weight + tsdf * w) / total;
                                     // Colour only from samples near the surface.
-                                    if let Some(rgb) = view.color[i].filter(|_| tsdf.abs() < 1.0) {
+                                    if let Some(rgb) = view.color[i].filter(|_| tsdf < mu) {
                                         let seen = voxel.color_weight;
                                         for (c, &r) in voxel.color.iter_mut().zip(&rgb) {
                                             *c = (*c * seen + f32::from(r) * w) / (seen + w);
