@@ -19,8 +19,15 @@ report.json names the recording, its trajectory.tum holds the poses). Needs
   camera-to-world inverted into Open3D's extrinsic. Colour is integrated
   too, with the colour camera's intrinsics (registered recordings; on
   unregistered ones Open3D's colour is off, its geometry and time are not).
-  Open3D's settings are those of its reconstruction system: 16^3 blocks,
-  trunc_voxel_multiplier 8, weight_threshold 3 for extraction.
+  Open3D's settings are those of its reconstruction system (16^3 blocks,
+  trunc_voxel_multiplier 8) but for the extraction's weight threshold,
+  which is matched to kinectd's: Open3D keeps a voxel whose weight (its
+  count of frames) is *above* the threshold, so kinectd's
+  `[mesh] min_observations` m is Open3D's m - 0.5 (its reconstruction
+  system's 3 keeps voxels 4 frames saw; one frame gives an empty mesh at
+  1). Environment: O3D_WEIGHT_THRESHOLD, O3D_TRUNC_VOXELS (8),
+  O3D_BLOCK_COUNT (20000), O3D_SAVE=FILE.ply (Open3D's mesh),
+  O3D_NO_UNDISTORT.
 - Timed: Open3D's integrate (block coordinates + integrate) and
   extract_triangle_mesh, its images already in memory; kinectd's mesh
   phase as `kinectd mesh OUT` reports it in report.json
@@ -128,26 +135,27 @@ def intrinsic(cam):
                       o3c.float64)
 
 
-def open3d_mesh(frames, depth_cam, color_cam, voxel_m, min_depth, max_depth):
+def open3d_mesh(frames, depth_cam, color_cam, voxel_m, min_depth, max_depth, weight_threshold):
     vbg = o3d.t.geometry.VoxelBlockGrid(
         attr_names=("tsdf", "weight", "color"),
         attr_dtypes=(o3c.float32, o3c.float32, o3c.float32),
         attr_channels=((1), (1), (3)),
         voxel_size=voxel_m,
         block_resolution=16,
-        block_count=20000,
+        block_count=int(os.environ.get("O3D_BLOCK_COUNT", "20000")),
         device=o3c.Device("CPU:0"),
     )
     kd, kc = intrinsic(depth_cam), intrinsic(color_cam)
+    trunc = float(os.environ.get("O3D_TRUNC_VOXELS", "8"))
     t = time.perf_counter()
     for depth, color, world_from_camera in frames:
         extrinsic = o3c.Tensor(np.linalg.inv(world_from_camera), o3c.float64)
-        coords = vbg.compute_unique_block_coordinates(depth, kd, extrinsic, TUM_DEPTH_PER_METRE, max_depth)
-        vbg.integrate(coords, depth, color, kd, kc, extrinsic, TUM_DEPTH_PER_METRE, max_depth)
+        coords = vbg.compute_unique_block_coordinates(depth, kd, extrinsic, TUM_DEPTH_PER_METRE, max_depth, trunc)
+        vbg.integrate(coords, depth, color, kd, kc, extrinsic, TUM_DEPTH_PER_METRE, max_depth, trunc)
     fusion = time.perf_counter() - t
     t = time.perf_counter()
     print(f"  Open3D: {vbg.hashmap().size()} blocks of capacity {vbg.hashmap().capacity()}")
-    mesh = vbg.extract_triangle_mesh(weight_threshold=float(os.environ.get("O3D_WEIGHT_THRESHOLD", "3")))
+    mesh = vbg.extract_triangle_mesh(weight_threshold=weight_threshold)
     extraction = time.perf_counter() - t
     return mesh, fusion, extraction
 
@@ -191,8 +199,8 @@ def main():
     ap.add_argument("--voxel-mm", type=float, default=10.0)
     ap.add_argument("--config", help="a kinectd config for `kinectd mesh`")
     ap.add_argument("--rounds", type=int, default=3)
-    ap.add_argument("--min-motion-m", type=float, default=0.05)
-    ap.add_argument("--min-motion-deg", type=float, default=5.0)
+    ap.add_argument("--min-motion-m", type=float, help="the gate (default: the config's mesh.min_motion_m)")
+    ap.add_argument("--min-motion-deg", type=float, help="the gate (default: the config's mesh.min_motion_deg)")
     args = ap.parse_args()
     voxel_m = args.voxel_mm / 1000.0
     report = json.load(open(os.path.join(args.out, "report.json")))
@@ -200,12 +208,18 @@ def main():
     if not rec or not os.path.isfile(os.path.join(rec, "depth.txt")):
         sys.exit(f"{args.out}: its recording ({rec}) is not in the TUM layout this script reads")
     calib = tomllib.load(open(os.path.join(rec, "calibration.toml"), "rb"))
-    mesh_cfg = report["config"]["mesh"]
+    # The replay's [mesh] settings, under those of --config (which
+    # `kinectd mesh` is run with), so both fuse alike.
+    mesh_cfg = dict(report["config"]["mesh"])
+    if args.config:
+        mesh_cfg.update(tomllib.load(open(args.config, "rb")).get("mesh", {}))
     if abs(mesh_cfg["voxel_m"] - voxel_m) > 1e-9:
         sys.exit(f"{args.out} was meshed at {mesh_cfg['voxel_m']} m; run with --voxel-mm {mesh_cfg['voxel_m'] * 1e3:g}")
     min_depth, max_depth = mesh_cfg["min_depth_m"], mesh_cfg["max_depth_m"]
     poses = [(s, matrix(t, q)) for s, t, q in read_tum(os.path.join(args.out, "trajectory.tum"))]
-    kept = gate(poses, args.min_motion_m, args.min_motion_deg)
+    min_m = mesh_cfg["min_motion_m"] if args.min_motion_m is None else args.min_motion_m
+    min_deg = mesh_cfg["min_motion_deg"] if args.min_motion_deg is None else args.min_motion_deg
+    kept = gate(poses, min_m, min_deg)
     depths, colours = listing(rec, "depth.txt"), listing(rec, "rgb.txt")
     frames, where_d, where_c = [], None, None
     for stamp, m in kept:
@@ -223,15 +237,18 @@ def main():
         d[(metres < min_depth) | (metres > max_depth)] = 0
         c = remap(c, where_c)
         frames.append((o3d.t.geometry.Image(o3c.Tensor(d)), o3d.t.geometry.Image(o3c.Tensor(c)), m))
+    weight_threshold = float(os.environ.get("O3D_WEIGHT_THRESHOLD", mesh_cfg["min_observations"] - 0.5))
     print(f"{args.out}: {len(frames)} frames of {len(poses)} (kinectd's mesh gate), "
-          f"{args.voxel_mm:g} mm voxels, Open3D {o3d.__version__}, {os.cpu_count()} cores")
+          f"{args.voxel_mm:g} mm voxels, Open3D {o3d.__version__} (weight above {weight_threshold:g}), "
+          f"{os.cpu_count()} cores")
     k_phase, k_compute, k_wall, o_total = [], [], [], []
     for _ in range(args.rounds):
         stats, wall = kinectd_mesh(args.kinectd, args.out, args.config)
         k_phase.append((stats["fusion_ms"] + stats["extraction_ms"]) / 1e3)
         k_compute.append((stats["fusion_ms"] - stats["reading_ms"] + stats["extraction_ms"]) / 1e3)
         k_wall.append(wall)
-        mesh, fusion, extraction = open3d_mesh(frames, calib["depth"], calib["color"], voxel_m, min_depth, max_depth)
+        mesh, fusion, extraction = open3d_mesh(frames, calib["depth"], calib["color"], voxel_m, min_depth, max_depth,
+                                               weight_threshold)
         o_total.append(fusion + extraction)
         print(f"  round: kinectd {k_phase[-1]:.2f} s (without reading {k_compute[-1]:.2f} s; "
               f"`kinectd mesh` wall {wall:.2f} s, {stats['frames']} frames), "
