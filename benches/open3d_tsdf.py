@@ -31,8 +31,9 @@ report.json names the recording, its trajectory.tum holds the poses). Needs
 - Timed: Open3D's integrate (block coordinates + integrate) and
   extract_triangle_mesh, its images already in memory; kinectd's mesh
   phase as `kinectd mesh OUT` reports it in report.json
-  (post_session.mesh: reading and decoding the PNGs, fusion, surface) and
-  without the reading. Rounds alternate kinectd, Open3D; medians reported.
+  (post_session.mesh: reading and decoding the PNGs, which overlaps the
+  fusion, then the surface), and the integrating and extracting within
+  it. Rounds alternate kinectd, Open3D; medians reported.
 - Compared: the Chamfer distance between the two meshes' vertices, each
   way (mean nearest-neighbour distance) and their mean; kinectd keeps only
   surface its voxels observed and removes fragments under 200 triangles,
@@ -245,18 +246,19 @@ def main():
     for _ in range(args.rounds):
         stats, wall = kinectd_mesh(args.kinectd, args.out, args.config)
         k_phase.append((stats["fusion_ms"] + stats["extraction_ms"]) / 1e3)
-        k_compute.append((stats["fusion_ms"] - stats["reading_ms"] + stats["extraction_ms"]) / 1e3)
+        k_compute.append((stats["integration_ms"] + stats["extraction_ms"]) / 1e3)
         k_wall.append(wall)
         mesh, fusion, extraction = open3d_mesh(frames, calib["depth"], calib["color"], voxel_m, min_depth, max_depth,
                                                weight_threshold)
         o_total.append(fusion + extraction)
-        print(f"  round: kinectd {k_phase[-1]:.2f} s (without reading {k_compute[-1]:.2f} s; "
+        print(f"  round: kinectd {k_phase[-1]:.2f} s (integrating {k_compute[-1]:.2f} s of it; "
               f"`kinectd mesh` wall {wall:.2f} s, {stats['frames']} frames), "
               f"Open3D {fusion:.2f} + {extraction:.2f} s (images in memory)")
     ko, oo = statistics.median(k_phase), statistics.median(o_total)
     kc = statistics.median(k_compute)
-    print(f"median: kinectd mesh phase {ko:.2f} s, without reading {kc:.2f} s; Open3D integrate+extract {oo:.2f} s")
-    print(f"ratio kinectd/Open3D: {ko / oo:.2f} (phase, kinectd reading its PNGs), {kc / oo:.2f} (both from memory)")
+    print(f"median: kinectd mesh phase {ko:.2f} s (integrating and extracting {kc:.2f} s, its reading alongside); "
+          f"Open3D integrate+extract {oo:.2f} s")
+    print(f"ratio kinectd/Open3D: {ko / oo:.2f} (kinectd reading its PNGs, Open3D's images in memory)")
     if os.environ.get("O3D_SAVE"):
         o3d.io.write_triangle_mesh(os.environ["O3D_SAVE"], mesh.to_legacy())
     ours = read_ply_mesh(os.path.join(args.out, "mesh.ply"))

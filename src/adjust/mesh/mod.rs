@@ -18,7 +18,7 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 
 pub use self::surface::Mesh;
-use self::volume::{DepthView, Volume};
+use self::volume::{DepthView, SampleModel, Volume};
 use crate::calibration::Calibration;
 use crate::cloud::{color_of, BackProjector};
 use crate::frame::Frame;
@@ -172,6 +172,10 @@ pub struct MeshStats {
     /// the fusion's wall time, reading included.
     pub reading_ms: f64,
     pub fusion_ms: f64,
+    /// Of the fusion, the time spent integrating (on every core), reading
+    /// left out (absent, read as 0, in reports from before it).
+    #[serde(default)]
+    pub integration_ms: f64,
     pub extraction_ms: f64,
 }
 
@@ -292,8 +296,15 @@ fn view_of(
     let w = depth.width;
     let n = grid.width * grid.height;
     let (lo, hi) = (config.min_depth_m as f32, config.max_depth_m as f32);
-    let mut z = vec![[0.0f32; 3]; n];
-    let mut color = vec![None; n];
+    let model = SampleModel::new(config, calibration);
+    let mut z = vec![0.0f32; n];
+    // The colour on a grid of 2 × 2 pixels, from the first of each with
+    // depth (its point): at most a pixel from any of them, under a voxel
+    // at any depth, for a quarter of the projections into the colour
+    // camera (12 % of the 7-Scenes kitchen's mesh phase when made per
+    // pixel).
+    let color_width = grid.width.div_ceil(2);
+    let mut color = vec![None; color_width * grid.height.div_ceil(2)];
     let mut samples = Vec::new();
     let stride = config.allocation_stride_px;
     for (j, recorded) in grid.recorded.iter().enumerate() {
@@ -308,19 +319,18 @@ fn view_of(
         if !p.x.is_finite() {
             continue;
         }
-        z[j] = [
-            d,
-            Volume::truncation(config, calibration, d),
-            Volume::weight(config, d),
-        ];
-        let point = [p.x, p.y, p.z];
-        color[j] = frame
-            .rgb
-            .as_ref()
-            .and_then(|rgb| grid.color(calibration, rgb, (i, w), (&point, d)));
+        z[j] = d;
         let (us, vs) = (j % grid.width, j / grid.width);
+        let cell = &mut color[vs / 2 * color_width + us / 2];
+        if cell.is_none() {
+            let point = [p.x, p.y, p.z];
+            *cell = frame
+                .rgb
+                .as_ref()
+                .and_then(|rgb| grid.color(calibration, rgb, (i, w), (&point, d)));
+        }
         if us % stride == 0 && vs % stride == 0 {
-            samples.push([p.x, p.y, p.z, z[j][1]]);
+            samples.push([p.x, p.y, p.z, model.band(d)]);
         }
     }
     DepthView {
@@ -328,7 +338,9 @@ fn view_of(
         height: grid.height,
         stride: grid.stride,
         z,
+        model,
         color,
+        color_width,
         samples,
     }
 }
@@ -347,6 +359,7 @@ pub fn build(
     let t = Instant::now();
     let mut volume = Volume::new(config.voxel_m, threads);
     let mut unreadable = 0;
+    let mut integration_ms = 0.0;
     let shared = std::sync::OnceLock::new();
     let read_view = |k: usize| -> Option<DepthView> {
         let frame = reader.read(k).ok()?;
@@ -388,7 +401,11 @@ pub fn build(
         for (views, batch) in receive.iter().zip(&batches) {
             for (view, (_, pose)) in views.iter().zip(batch.iter()) {
                 match view {
-                    Some(view) => volume.integrate(view, pose, calibration),
+                    Some(view) => {
+                        let t = Instant::now();
+                        volume.integrate(view, pose, calibration);
+                        integration_ms += crate::registration::ms_since(t);
+                    }
                     None => unreadable += 1,
                 }
                 bar.inc(1);
@@ -422,6 +439,7 @@ pub fn build(
         triangles: mesh.triangles.len(),
         reading_ms,
         fusion_ms,
+        integration_ms,
         extraction_ms: crate::registration::ms_since(t),
     };
     (mesh, stats)

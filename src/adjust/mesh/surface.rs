@@ -54,9 +54,16 @@ const EDGES: [(usize, usize); 12] = [
     (3, 7),
 ];
 
+/// A voxel as the surface reads it: its mean signed distance and colour.
+#[derive(Debug, Clone, Copy, Default)]
+struct Corner {
+    tsdf: f32,
+    color: [f32; 3],
+}
+
 /// The voxels a block's cells reach: the block and its neighbours on the
 /// positive side, as one padded (BLOCK + 1)³ array (`None`: not observed).
-fn padded(volume: &Volume, key: &Key, min_observations: u16) -> Vec<Option<Voxel>> {
+fn padded(volume: &Volume, key: &Key, min_observations: u16) -> Vec<Option<Corner>> {
     let n = BLOCK + 1;
     // The block and its seven neighbours towards +x, +y, +z.
     let near: Vec<Option<&super::volume::Block>> = (0..8)
@@ -76,7 +83,11 @@ fn padded(volume: &Volume, key: &Key, min_observations: u16) -> Vec<Option<Voxel
                 let i = local_index(x % BLOCK, y % BLOCK, z % BLOCK);
                 out[(x + n * (y + n * z)) as usize] = near[c as usize]
                     .map(|b| b[i])
-                    .filter(|v| v.observations >= min_observations);
+                    .filter(|v| v.observations >= min_observations)
+                    .map(|v: Voxel| Corner {
+                        tsdf: v.tsdf(),
+                        color: v.color(),
+                    });
             }
         }
     }
@@ -222,7 +233,7 @@ fn cell_vertices(
     for z in 0..BLOCK {
         for y in 0..BLOCK {
             for x in 0..BLOCK {
-                let mut corners = [Voxel::default(); 8];
+                let mut corners = [Corner::default(); 8];
                 let observed = (0..8).all(|c| {
                     let v = grid[at(x + (c & 1), y + (c >> 1 & 1), z + (c >> 2 & 1))];
                     v.map(|v| corners[c as usize] = v).is_some()

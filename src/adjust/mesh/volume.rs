@@ -38,17 +38,38 @@ use crate::geometry::Pose;
 pub const BLOCK: i32 = 4;
 pub const BLOCK_VOXELS: usize = (BLOCK * BLOCK * BLOCK) as usize;
 
-/// One voxel: the truncated signed distance (metres, within ±μ of its
-/// samples), the weight of its samples (0: never observed) and their colour.
+/// One voxel, as weighted sums of its samples (so that an update divides
+/// nothing; the means are taken once, at extraction): the truncated signed
+/// distance (metres, within ±μ of each sample) times its weight, the
+/// weight of its samples (0: never observed), and their colour.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Voxel {
-    pub tsdf: f32,
+    pub weighted_tsdf: f32,
     pub weight: f32,
-    pub color: [f32; 3],
+    pub weighted_color: [f32; 3],
     /// The weight of the samples that gave a colour.
     pub color_weight: f32,
     /// The frames whose samples updated it.
     pub observations: u16,
+}
+
+impl Voxel {
+    /// The weighted mean signed distance (metres); a voxel never observed
+    /// has none.
+    #[inline]
+    pub fn tsdf(&self) -> f32 {
+        self.weighted_tsdf / self.weight
+    }
+
+    /// The weighted mean colour (0 where no sample gave one).
+    #[inline]
+    pub fn color(&self) -> [f32; 3] {
+        if self.color_weight > 0.0 {
+            self.weighted_color.map(|c| c / self.color_weight)
+        } else {
+            [0.0; 3]
+        }
+    }
 }
 
 pub type Block = Box<[Voxel; BLOCK_VOXELS]>;
@@ -78,12 +99,63 @@ pub struct DepthView {
     pub width: usize,
     pub height: usize,
     pub stride: usize,
-    /// `[depth, band, weight]` per pixel.
-    pub z: Vec<[f32; 3]>,
+    /// The depth per pixel, metres (0: none).
+    pub z: Vec<f32>,
+    /// Its band and weight.
+    pub model: SampleModel,
+    /// The colour per 2 × 2 pixels (`color_width` of them a row).
     pub color: Vec<Option<[u8; 3]>>,
+    pub color_width: usize,
     /// The depth camera's points of some of the pixels (metres, its
     /// frame) and their bands, for allocating blocks: `[x, y, z, band]`.
     pub samples: Vec<[f32; 4]>,
+}
+
+/// A depth sample's truncation band and weight, as functions of its depth
+/// (see the module docs), cheap enough to evaluate per voxel: so that a
+/// view holds one depth per pixel (fr1/rpy: a quarter of the integration
+/// was waiting for the view's pixels when they held three values).
+#[derive(Debug, Clone, Copy)]
+pub struct SampleModel {
+    /// The band is `max(min_band_m, per_m2 · z²)` ...
+    min_band_m: f32,
+    per_m2: f32,
+    /// ... and the weight `1/z⁴` (else 1).
+    sigma_weighting: bool,
+}
+
+impl SampleModel {
+    pub fn new(config: &MeshConfig, calibration: &Calibration) -> Self {
+        let sigma_weighting = config.weighting == FusionWeighting::SigmaZ;
+        // σ_Z = |c2| σ_d′ Z² (eq. 20), the band k·σ_Z.
+        let per_m2 = if sigma_weighting {
+            (config.truncation_sigmas * calibration.disparity.depth_sigma_m(1.0)) as f32
+        } else {
+            0.0
+        };
+        Self {
+            min_band_m: (config.min_truncation_voxels * config.voxel_m) as f32,
+            per_m2,
+            sigma_weighting,
+        }
+    }
+
+    /// The truncation band at depth `z`.
+    #[inline]
+    pub fn band(&self, z: f32) -> f32 {
+        self.min_band_m.max(self.per_m2 * z * z)
+    }
+
+    /// The weight of a sample at depth `z`.
+    #[inline]
+    pub fn weight(&self, z: f32) -> f32 {
+        if self.sigma_weighting {
+            let q = 1.0 / (z * z);
+            q * q
+        } else {
+            1.0
+        }
+    }
 }
 
 /// The sparse volume; see the module docs.
@@ -117,26 +189,6 @@ impl Volume {
         let mut keys: Vec<Key> = self.shards.iter().flat_map(|s| s.keys().copied()).collect();
         keys.sort_unstable();
         keys
-    }
-
-    /// The weight of a sample at depth `z` (see the module docs).
-    pub fn weight(config: &MeshConfig, z: f32) -> f32 {
-        match config.weighting {
-            FusionWeighting::SigmaZ => 1.0 / (z * z * z * z),
-            FusionWeighting::Uniform => 1.0,
-        }
-    }
-
-    /// The truncation at depth `z` (see the module docs).
-    pub fn truncation(config: &MeshConfig, calibration: &Calibration, z: f32) -> f32 {
-        let band = (config.min_truncation_voxels * config.voxel_m) as f32;
-        match config.weighting {
-            FusionWeighting::SigmaZ => {
-                let sigma = calibration.disparity.depth_sigma_m(f64::from(z)) as f32;
-                band.max(config.truncation_sigmas as f32 * sigma)
-            }
-            FusionWeighting::Uniform => band,
-        }
     }
 
     /// Integrates `view` seen from `world_from_camera`.
@@ -218,31 +270,32 @@ impl Volume {
                                         continue;
                                     }
                                     let i = v as usize * view.width + u as usize;
-                                    let [d, mu, w] = view.z[i];
+                                    let d = view.z[i];
                                     if d <= 0.0 {
                                         continue;
                                     }
                                     let sdf = d - here.z;
+                                    let mu = view.model.band(d);
                                     if sdf < -mu {
                                         continue;
                                     }
+                                    let w = view.model.weight(d);
                                     // Metres, not sdf/μ: with μ per sample, a mean of
                                     // normalised values would weight each by w/μ and
                                     // the surface's interpolation between voxels would
                                     // mix scales.
                                     let tsdf = sdf.min(mu);
                                     let voxel = &mut block[local_index(x, y, z)];
-                                    let total = voxel.weight + w;
-                                    voxel.tsdf = (voxel.tsdf * voxel.weight + tsdf * w) / total;
+                                    voxel.weighted_tsdf += tsdf * w;
+                                    voxel.weight += w;
                                     // Colour only from samples near the surface.
-                                    if let Some(rgb) = view.color[i].filter(|_| tsdf < mu) {
-                                        let seen = voxel.color_weight;
-                                        for (c, &r) in voxel.color.iter_mut().zip(&rgb) {
-                                            *c = (*c * seen + f32::from(r) * w) / (seen + w);
+                                    let cell = (v as usize / 2) * view.color_width + u as usize / 2;
+                                    if let Some(rgb) = view.color[cell].filter(|_| tsdf < mu) {
+                                        for (c, &r) in voxel.weighted_color.iter_mut().zip(&rgb) {
+                                            *c += f32::from(r) * w;
                                         }
-                                        voxel.color_weight = seen + w;
+                                        voxel.color_weight += w;
                                     }
-                                    voxel.weight = total;
                                     voxel.observations = voxel.observations.saturating_add(1);
                                 }
                             }
