@@ -259,12 +259,27 @@ pub struct LoopClosures {
     /// The verified edges; `edge_candidate[k]` is the candidate of `edges[k]`.
     pub edges: Vec<Edge>,
     pub edge_candidate: Vec<usize>,
+    /// The verified pairs' matches, `matches[k]` of `edges[k]`.
+    pub matches: Vec<KeyframeMatches>,
+    /// Each keyframe's features (`None`: unreadable or depth-only), in
+    /// `keyframes`' order.
+    pub features: Vec<Option<Arc<FrameFeatures>>>,
     pub vocabulary_words: usize,
     pub unreadable_keyframes: usize,
     /// Keyframes whose features, and whose registration frames in a
     /// verification, came from the session.
     pub from_session: FromSession,
     pub timings: LoopTimings,
+}
+
+/// The keypoints two keyframes share by a verified loop or local pair:
+/// positions into [`LoopClosures::keyframes`], and the pairs of keypoint
+/// indices (in the reference, in the current) the coarse step kept.
+#[derive(Debug, Clone)]
+pub struct KeyframeMatches {
+    pub reference: usize,
+    pub current: usize,
+    pub keypoints: Vec<(u32, u32)>,
 }
 
 /// Wall time of each step, milliseconds.
@@ -451,6 +466,7 @@ pub fn find_loops(
             return Some(Verified {
                 method: Method::Failed,
                 correspondences,
+                keypoints: Vec::new(),
                 icp_rmse_m: None,
                 icp_iterations: None,
                 edge: Err(f.to_string()),
@@ -462,6 +478,7 @@ pub fn find_loops(
         }
         let reference = build(a, preparer)?;
         let current = build(b, preparer)?;
+        let keypoints = coarse.kept_keypoints().to_vec();
         let mut v = verify(
             (&reference, &current),
             (kf_station[a], kf_station[b]),
@@ -471,6 +488,7 @@ pub fn find_loops(
             config,
         );
         v.cpu.coarse_ms = coarse_ms;
+        v.keypoints = keypoints;
         Some(v)
     };
     let bar = progress.start("loop closure: verification", candidates.len(), "keyframes");
@@ -520,6 +538,7 @@ pub fn find_loops(
     let mut report = Vec::with_capacity(candidates.len());
     let mut edges = Vec::new();
     let mut edge_candidate = Vec::new();
+    let mut matches = Vec::new();
     for ((a, b, sources), result) in candidates.into_iter().zip(verified) {
         let (sa, sb) = (kf_station[a], kf_station[b]);
         let odo = sa.world_from_camera.inverse() * sb.world_from_camera;
@@ -565,6 +584,11 @@ pub fn find_loops(
                     c.failure = None;
                     edge_candidate.push(report.len());
                     edges.push(edge);
+                    matches.push(KeyframeMatches {
+                        reference: a,
+                        current: b,
+                        keypoints: v.keypoints,
+                    });
                 }
                 Err(why) => c.failure = Some(why),
             }
@@ -583,6 +607,8 @@ pub fn find_loops(
         candidates: report,
         edges,
         edge_candidate,
+        matches,
+        features,
         vocabulary_words: vocabulary.words(),
         unreadable_keyframes,
         from_session: FromSession {
@@ -696,6 +722,8 @@ enum Tried {
 struct Verified {
     method: Method,
     correspondences: usize,
+    /// The coarse step's kept keypoint pairs (reference, current).
+    keypoints: Vec<(u32, u32)>,
     icp_rmse_m: Option<f64>,
     icp_iterations: Option<usize>,
     edge: Result<Edge, String>,
@@ -723,6 +751,7 @@ fn verify(
     Verified {
         method: check.method,
         correspondences: check.correspondences,
+        keypoints: Vec::new(),
         icp_rmse_m: check.icp_rmse_m,
         icp_iterations: check.icp_iterations,
         edge: check.outcome.map(|p| Edge {

@@ -25,6 +25,7 @@
 //! one after another (`PostSessionInput::sessions`): see
 //! `session/merge.rs`.
 
+pub mod bundle;
 pub mod closure;
 pub mod graph;
 pub mod initialize;
@@ -98,6 +99,9 @@ pub struct AdjustConfig {
     pub recover_dropped: bool,
     pub loop_closure: LoopClosureConfig,
     pub pose_graph: PoseGraphConfig,
+    /// Bundle adjustment over the SIFT landmarks after the pose graph.
+    pub bundle: bool,
+    pub bundle_adjustment: bundle::BundleConfig,
     pub lum: LumConfig,
 }
 
@@ -109,6 +113,8 @@ impl Default for AdjustConfig {
             recover_dropped: true,
             loop_closure: LoopClosureConfig::default(),
             pose_graph: PoseGraphConfig::default(),
+            bundle: true,
+            bundle_adjustment: bundle::BundleConfig::default(),
             lum: LumConfig::default(),
         }
     }
@@ -121,6 +127,7 @@ impl AdjustConfig {
         }
         self.loop_closure.validate()?;
         self.pose_graph.validate()?;
+        self.bundle_adjustment.validate()?;
         self.lum.validate()
     }
 }
@@ -152,6 +159,10 @@ pub struct PostTimings {
     pub recovery_ms: f64,
     pub loop_closure: loop_closure::LoopTimings,
     pub adjustment_ms: f64,
+    /// The bundle adjustment over the landmarks, every weighting it solved
+    /// (absent in reports from before it).
+    #[serde(default)]
+    pub bundle_ms: f64,
     /// Fusing the map's frames into voxels.
     pub map_ms: f64,
     /// The mesh: fusion and isosurface (absent in reports from before it).
@@ -250,6 +261,10 @@ pub struct PostSession {
     /// from before it).
     #[serde(default)]
     pub mesh: Option<mesh::MeshStats>,
+    /// The bundle adjustment (`null` when `[adjust] bundle = false` or the
+    /// method is not the pose graph).
+    #[serde(default)]
+    pub bundle: Option<bundle::BundleReport>,
     pub timings_ms: PostTimings,
     /// Every frame's pose as trajectory.tum holds it, by frame index, with
     /// its timestamp: for the live view's `adjusted` event, not the report.
@@ -362,11 +377,11 @@ pub fn run(
     let recovery_ms = ms_since(t);
     // 2. Loop closures found among the keyframes, and the pairs the user named.
     let station_list = session.station_list();
-    let loops = find_loops(input, &session, &station_list, workers);
+    let mut loops = find_loops(input, &session, &station_list, workers);
     let (mut closures, closure_edges) = closure::close_named(input, &session.stations, &times)?;
     // 3. The adjustment.
     let t = Instant::now();
-    let mut candidates = loops.candidates;
+    let mut candidates = std::mem::take(&mut loops.candidates);
     let solved = solve::adjust(
         input.adjust,
         (&station_list, session.fixed),
@@ -380,6 +395,13 @@ pub fn run(
         },
     )?;
     let adjustment_ms = ms_since(t);
+    // 3b. The bundle adjustment over the landmarks, from the pose graph's
+    // solution; graph.g2o keeps the pose graph's.
+    let t = Instant::now();
+    let mut solved = solved;
+    let pose_graph = solved.graph.clone();
+    let (bundle, landmarks) = bundle_adjust(input, &mut solved, &loops);
+    let bundle_ms = ms_since(t);
     // 4. Every frame's pose.
     let recovery_failed: Vec<usize> = recovery.failed.iter().map(|f| f.frame).collect();
     let poses = stations::every_frame(&times, &session, &solved.graph, &recovery_failed);
@@ -394,8 +416,11 @@ pub fn run(
         &recovery,
         (&poses, &apart),
         &note,
-        &solved.graph,
+        &pose_graph,
     )?;
+    if bundle.as_ref().is_some_and(|b| b.applied) {
+        bundle::write_landmarks_ply(&input.out.landmarks(), &landmarks)?;
+    }
     let mut writing_ms = ms_since(t);
     let t = Instant::now();
     // A merged session apart is the merge's to report, not a restart.
@@ -473,10 +498,12 @@ pub fn run(
         map_voxel_m: input.map.voxel_m,
         map: fusion,
         mesh,
+        bundle,
         timings_ms: PostTimings {
             recovery_ms,
             loop_closure: loops.timings,
             adjustment_ms,
+            bundle_ms,
             map_ms,
             mesh_ms,
             writing_ms,
@@ -488,6 +515,54 @@ pub fn run(
             .filter_map(|(&k, p)| times.get(k).map(|&t| (k, t, *p)))
             .collect(),
     })
+}
+
+/// The bundle adjustment of `solved`'s graph in place, when `[adjust]
+/// bundle` is on and the pose graph ran (the landmarks' report, and the
+/// landmarks for landmarks.ply).
+fn bundle_adjust(
+    input: &PostSessionInput<'_>,
+    solved: &mut solve::Solved,
+    loops: &FoundLoops,
+) -> (Option<bundle::BundleReport>, Vec<bundle::Landmark>) {
+    if !input.adjust.bundle || solved.method != AdjustMethod::PoseGraph {
+        return (None, Vec::new());
+    }
+    let truth =
+        input.reader.info().groundtruth.as_ref().and_then(
+            |path| match crate::trajectory::read_tum(path) {
+                Ok(t) => Some(t),
+                Err(e) => {
+                    warn!("bundle adjustment: the ground truth is left out: {e}");
+                    None
+                }
+            },
+        );
+    let bundle_input = bundle::BundleInput {
+        keyframes: &loops.keyframe_frames,
+        features: &loops.features,
+        matches: &loops.matches,
+        calibration: input.calibration,
+        keypoint_sigma_px: input.registration.coarse.keypoint_sigma_px,
+        ground_truth: truth.as_deref(),
+    };
+    let (report, landmarks) = bundle::adjust(
+        &mut solved.graph,
+        &solved.edge_scale,
+        &bundle_input,
+        &input.adjust.bundle_adjustment,
+    );
+    match &report.fallback {
+        Some(why) => warn!("bundle adjustment not applied: {why}"),
+        None => info!(
+            "bundle adjustment ({} weighting): {} landmarks, {} observations over {} keyframes",
+            report.weighting.name(),
+            report.landmarks,
+            report.observations,
+            report.keyframes
+        ),
+    }
+    (Some(report), landmarks)
 }
 
 /// The map of `frames` alone (frame indices with their poses: the map's
@@ -592,6 +667,11 @@ fn runs(frames: &[usize]) -> Vec<[usize; 2]> {
 /// adjustment to use it).
 struct FoundLoops {
     keyframes: usize,
+    /// The keyframes' frame indices, their features and the verified
+    /// pairs' matches (the bundle adjustment's landmarks).
+    keyframe_frames: Vec<usize>,
+    features: Vec<Option<std::sync::Arc<crate::registration::coarse::FrameFeatures>>>,
+    matches: Vec<loop_closure::KeyframeMatches>,
     from_session: FromSession,
     vocabulary_words: usize,
     candidates: Vec<LoopCandidate>,
@@ -610,6 +690,9 @@ fn find_loops(
     if !(config.loop_closure.enabled && config.method != AdjustMethod::None) {
         return FoundLoops {
             keyframes: 0,
+            keyframe_frames: Vec::new(),
+            features: Vec::new(),
+            matches: Vec::new(),
             from_session: FromSession::default(),
             vocabulary_words: 0,
             candidates: Vec::new(),
@@ -629,6 +712,9 @@ fn find_loops(
     );
     FoundLoops {
         keyframes: l.keyframes.len(),
+        keyframe_frames: l.keyframes,
+        features: l.features,
+        matches: l.matches,
         from_session: l.from_session,
         vocabulary_words: l.vocabulary_words,
         candidates: l.candidates,

@@ -167,7 +167,12 @@ fn right_jacobian_inverse(phi: &Vector3<f64>) -> Matrix3<f64> {
 
 /// The Jacobians of the error `e` of edge `z` at `ti`, `tj` with respect to
 /// `(δt, δθ)` of both stations.
-fn jacobians(e: &Vector6<f64>, z: &Pose, ti: &Pose, tj: &Pose) -> (Matrix6<f64>, Matrix6<f64>) {
+pub(crate) fn jacobians(
+    e: &Vector6<f64>,
+    z: &Pose,
+    ti: &Pose,
+    tj: &Pose,
+) -> (Matrix6<f64>, Matrix6<f64>) {
     let rz_t = z.rotation.to_rotation_matrix().into_inner().transpose();
     let ri = ti.rotation.to_rotation_matrix().into_inner();
     let rj = tj.rotation.to_rotation_matrix().into_inner();
@@ -194,7 +199,7 @@ fn kernel(chi2: f64, robust: bool, phi: f64) -> (f64, f64) {
     (s, s * s * chi2 + phi * (1.0 - s) * (1.0 - s))
 }
 
-fn retract(pose: &Pose, delta: &Vector6<f64>) -> Pose {
+pub(crate) fn retract(pose: &Pose, delta: &Vector6<f64>) -> Pose {
     let mut p = *pose;
     p.translation.vector += Vector3::new(delta[0], delta[1], delta[2]);
     p.rotation *= UnitQuaternion::from_scaled_axis(Vector3::new(delta[3], delta[4], delta[5]));

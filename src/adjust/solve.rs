@@ -28,6 +28,9 @@ pub struct Solved {
     pub adjustment: AdjustmentReport,
     pub odometry_edges: usize,
     pub loop_edges_kept: usize,
+    /// Each edge's final robust-kernel weight in the pose graph (`None`:
+    /// no kernel, or not adjusted by it).
+    pub edge_scale: Vec<Option<f64>>,
 }
 
 /// Adjusts `stations` over the odometry `edges` and `loops`, the station
@@ -85,12 +88,18 @@ pub fn adjust(
         .map_err(optimize::OptimizeError::from)?;
     let mut adjustment = AdjustmentReport::None;
     let mut loop_edges_kept = 0;
+    let mut edge_scale = vec![None; graph.edges.len()];
     match config.method {
         AdjustMethod::PoseGraph if !gauges.is_empty() => {
             let (mut iterations, mut converged, mut initial_cost, mut final_cost) =
                 (0, true, 0.0, 0.0);
             for &gauge in &gauges {
                 let r = optimize::optimize(&mut graph, gauge, &config.pose_graph)?;
+                for (to, from) in edge_scale.iter_mut().zip(&r.edge_scale) {
+                    if from.is_some() {
+                        *to = *from;
+                    }
+                }
                 for k in first_loop..graph.edges.len() {
                     if r.edge_scale[k].is_none() {
                         continue;
@@ -146,6 +155,7 @@ pub fn adjust(
         adjustment,
         odometry_edges,
         loop_edges_kept,
+        edge_scale,
     })
 }
 

@@ -78,6 +78,9 @@ pub struct Phases {
     pub re_registration: f64,
     pub loop_closure: f64,
     pub adjustment: f64,
+    /// The bundle adjustment, all its weightings (absent in reports from before it).
+    #[serde(default)]
+    pub bundle: f64,
     pub map: f64,
     /// The mesh: fusion and isosurface (absent in reports from before it).
     #[serde(default)]
@@ -100,6 +103,7 @@ impl Phases {
             phases.re_registration = p.recovery_ms / 1e3;
             phases.loop_closure = p.loop_closure_ms() / 1e3;
             phases.adjustment = p.adjustment_ms / 1e3;
+            phases.bundle = p.bundle_ms / 1e3;
             phases.map = p.map_ms / 1e3;
             phases.mesh = p.mesh_ms / 1e3;
             phases.writing = p.writing_ms / 1e3;
@@ -111,11 +115,12 @@ impl Phases {
     /// One line for the terminal.
     pub fn line(&self) -> String {
         format!(
-            "registration {:.1} s, re-registration {:.1} s, loop closure {:.1} s, adjustment {:.2} s, map {:.1} s, mesh {:.1} s, writing {:.1} s; total {:.1} s",
+            "registration {:.1} s, re-registration {:.1} s, loop closure {:.1} s, adjustment {:.2} s, bundle adjustment {:.2} s, map {:.1} s, mesh {:.1} s, writing {:.1} s; total {:.1} s",
             self.registration,
             self.re_registration,
             self.loop_closure,
             self.adjustment,
+            self.bundle,
             self.map,
             self.mesh,
             self.writing,

@@ -12,6 +12,7 @@ pub const ODOMETRY_FILE: &str = "odometry.tum";
 pub const TRAJECTORY_FILE: &str = "trajectory.tum";
 pub const MAP_FILE: &str = "map.ply";
 pub const MESH_FILE: &str = "mesh.ply";
+pub const LANDMARKS_FILE: &str = "landmarks.ply";
 pub const REPORT_FILE: &str = "report.json";
 pub const REPORT_HTML_FILE: &str = "report.html";
 pub const GRAPH_FILE: &str = "graph.g2o";
@@ -63,6 +64,11 @@ impl OutputDir {
 
     pub fn mesh(&self) -> PathBuf {
         self.root.join(MESH_FILE)
+    }
+
+    /// The bundle adjustment's landmarks.
+    pub fn landmarks(&self) -> PathBuf {
+        self.root.join(LANDMARKS_FILE)
     }
 
     /// Where `kinectd export` writes without `--out`.

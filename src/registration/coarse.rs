@@ -128,6 +128,8 @@ pub struct FrameFeatures {
     pub features: Features,
     /// The 3D point (depth camera frame) behind each keypoint, if any.
     pub points: Vec<Option<[f32; 3]>>,
+    /// The colour image's pixel at each keypoint (the landmarks' colour).
+    pub colors: Vec<[u8; 3]>,
 }
 
 impl FrameFeatures {
@@ -137,7 +139,8 @@ impl FrameFeatures {
         self.features.len()
             * (std::mem::size_of::<crate::registration::sift::Keypoint>()
                 + crate::registration::sift::descriptor::LEN
-                + std::mem::size_of::<Option<[f32; 3]>>())
+                + std::mem::size_of::<Option<[f32; 3]>>()
+                + 3)
     }
 }
 
@@ -207,6 +210,10 @@ pub struct Pairs {
     pub targets: Vec<Vector3<f64>>,
     pub sources: Vec<Vector3<f64>>,
     pub weights: Vec<Vector3<f64>>,
+    /// Each pair's keypoints: (in the reference, in the current frame), so
+    /// that the verified matches can be followed across frames (the
+    /// landmarks of the bundle adjustment).
+    pub keypoints: Vec<(u32, u32)>,
 }
 
 impl Pairs {
@@ -305,14 +312,18 @@ pub fn register(
     stats.ransac_iterations = ransac.iterations;
     stats.angle_rejections = ransac.angle_rejections;
     let as_vec = |p: [f32; 3]| Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
-    let (targets, sources): (Vec<Vector3<f64>>, Vec<Vector3<f64>>) = matches
+    type Points = (Vec<Vector3<f64>>, Vec<Vector3<f64>>);
+    let ((targets, sources), keypoints): (Points, Vec<(u32, u32)>) = matches
         .iter()
         .zip(&ransac.inliers)
         .filter(|(_, inlier)| **inlier)
         .filter_map(|(m, _)| {
             Some((
-                as_vec(reference.points[m.train]?),
-                as_vec(current.points[m.query]?),
+                (
+                    as_vec(reference.points[m.train]?),
+                    as_vec(current.points[m.query]?),
+                ),
+                (m.train as u32, m.query as u32),
             ))
         })
         .unzip();
@@ -352,10 +363,17 @@ pub fn register(
             .collect::<Vec<_>>()
     };
     let (targets, sources, weights) = (keep(&targets), keep(&sources), keep(&weights));
+    let keypoints = keypoints
+        .iter()
+        .zip(&kept)
+        .filter(|(_, k)| **k)
+        .map(|(p, _)| *p)
+        .collect();
     let pairs = Pairs {
         targets,
         sources,
         weights,
+        keypoints,
     };
     stats.weights = Some(config.weights);
     stats.rmse_m = Some(pairs.rms(&solution.target_from_source));

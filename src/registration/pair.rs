@@ -444,6 +444,14 @@ impl CoarseStep {
         self
     }
 
+    /// The keypoint pairs (reference, current) the coarse solution kept:
+    /// verified matches, empty when it failed.
+    pub fn kept_keypoints(&self) -> &[(u32, u32)] {
+        self.result
+            .as_ref()
+            .map_or(&[], |c| c.pairs.keypoints.as_slice())
+    }
+
     /// [`PairOptions::min_coarse_correspondences`]: solved with at least
     /// `needed` correspondences. The same test [`register_pair`] applies, so
     /// a caller can run it before the frames' clouds exist.
@@ -602,6 +610,7 @@ mod tests {
                     targets: Vec::new(),
                     sources: Vec::new(),
                     weights: Vec::new(),
+                    keypoints: Vec::new(),
                 },
                 alternatives: Vec::new(),
             }),

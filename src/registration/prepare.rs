@@ -150,7 +150,19 @@ impl Preparer {
             range,
         );
         timings.association_ms = ms_since(t);
-        Some(FrameFeatures { features, points })
+        let colors = features
+            .keypoints
+            .iter()
+            .map(|k| {
+                let (u, v) = (k.x.round().max(0.0) as usize, k.y.round().max(0.0) as usize);
+                rgb.pixel(u.min(rgb.width - 1), v.min(rgb.height - 1))
+            })
+            .collect();
+        Some(FrameFeatures {
+            features,
+            points,
+            colors,
+        })
     }
 
     /// The frame with its cloud and cells and the given features (computed

@@ -268,6 +268,12 @@ pub fn render(data: &SessionData, progress: &Progress) -> (String, Vec<&'static 
         false,
     );
     section(
+        "Bundle adjustment over the landmarks",
+        vec![step(figures::bundle_weightings(data))],
+        None,
+        false,
+    );
+    section(
         "Map and mesh",
         vec![
             step(figures::map_top(data, &frame)),

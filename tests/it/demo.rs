@@ -41,6 +41,33 @@ fn demo_100_frame_walk_is_within_1cm_ate_and_replays_identically() {
     assert_eq!(report["post_session"]["adjusted"], true);
     assert_eq!(report["post_session"]["method"], "pose-graph");
     assert!(out.join("graph.g2o").is_file());
+    // The bundle adjustment: kept, no worse than the pose graph against the
+    // truth, each weighting recorded, its landmarks in landmarks.ply.
+    let bundle = &report["post_session"]["bundle"];
+    assert_eq!(bundle["applied"], true, "{bundle}");
+    let pose_graph = bundle["pose_graph_ate_m"].as_f64().unwrap();
+    let runs = bundle["runs"].as_array().unwrap();
+    let names: Vec<&str> = runs
+        .iter()
+        .map(|r| r["weighting"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["xyz", "none", "z"]);
+    assert!(
+        (runs[0]["ate_m"].as_f64().unwrap() - ate).abs() < 1e-4,
+        "trajectory.tum is the kept weighting's: {bundle}"
+    );
+    assert!(
+        ate <= pose_graph * 1.02,
+        "ATE {ate} against the pose graph's {pose_graph}"
+    );
+    let mut f = std::fs::File::open(out.join("landmarks.ply")).unwrap();
+    let landmarks = ply_rs_bw::parser::Parser::<ply_rs_bw::ply::DefaultElement>::new()
+        .read_ply(&mut f)
+        .unwrap();
+    assert_eq!(
+        landmarks.payload["vertex"].len() as u64,
+        runs[0]["landmarks"].as_u64().unwrap()
+    );
     assert!(report["frames"][5]["icp"]["iterations"].as_u64().unwrap() > 0);
     assert!(
         report["frames"][5]["timings_ms"]["icp_ms"]

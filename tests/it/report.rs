@@ -75,7 +75,7 @@ fn summary_number(html: &str, id: &str) -> f64 {
     b[b.find('>').unwrap() + 1..b.len() - 4].parse().unwrap()
 }
 
-const ALL_FIGURES: [&str; 14] = [
+const ALL_FIGURES: [&str; 15] = [
     "fig-trajectory-top",
     "fig-trajectory-side",
     "fig-inliers",
@@ -86,6 +86,7 @@ const ALL_FIGURES: [&str; 14] = [
     "fig-weighting-inliers",
     "fig-weighting-closure",
     "fig-weighting-angle",
+    "fig-bundle",
     "fig-map-top",
     "fig-map-side",
     "fig-mesh-top",

@@ -3,15 +3,18 @@
 //! session has nothing for it (no ground truth, no weighting comparison,
 //! no map).
 //!
-//! Four families, a file each: per frame ([`frames`]), the trajectory from
-//! above and the side ([`trajectory`]), the fused map ([`map`]), and the
-//! weighting comparison of the paper's Figs. 11–13 ([`weighting`]).
+//! Five families, a file each: per frame ([`frames`]), the trajectory from
+//! above and the side ([`trajectory`]), the fused map ([`map`]), the
+//! weighting comparison of the paper's Figs. 11–13 ([`weighting`]), and the
+//! bundle adjustment under each weighting ([`bundle`]).
 
+mod bundle;
 mod frames;
 mod map;
 mod trajectory;
 mod weighting;
 
+pub use self::bundle::bundle_weightings;
 pub use self::frames::{icp_rmse, inliers, methods, timings};
 pub use self::map::{map_side, map_top, mesh_side, mesh_top};
 pub use self::trajectory::{trajectory_side, trajectory_top};

@@ -1,0 +1,1106 @@
+//! Bundle adjustment over SIFT landmarks, after the pose graph and from its
+//! solution (`[adjust] bundle`): the paper's error model (§2.2.1.6) weights
+//! every 3D keypoint of every keyframe, not only each pair's relative pose.
+//!
+//! 1. **Landmarks** ([`tracks`]): the keypoints that loop closure's verified
+//!    pairs matched, joined into tracks; a track holding two keypoints of
+//!    one keyframe is dropped. Each landmark starts at the mean of its
+//!    members' points at the pose graph's poses; a member farther from it
+//!    than `max_member_chi2` (its squared Mahalanobis distance under the
+//!    `xyz` covariance) leaves the track, the mean is taken again, and a
+//!    track with fewer than two members left is dropped.
+//! 2. **Observations**: each member is its keypoint's 3D point in its
+//!    keyframe's depth camera, with a 3 × 3 covariance by `weighting`:
+//!    - `xyz`: the paper's model propagated whole. The point is
+//!      `Z·(x̄/f, ȳ/f, 1)` with `σ_Z = |c2| σ_d′ Z²` (eq. 20) and the
+//!      keypoint's image position known to `σ_px`, so
+//!      `Σ = J diag(σ_Z², σ_px², σ_px²) Jᵀ`, `J = ∂(X, Y, Z)/∂(Z, x̄, ȳ)`:
+//!      its diagonal is eqs. 27–28 (σ_X, σ_Y) and eq. 20 (σ_Z); its
+//!      off-diagonal terms orient the ellipsoid along the ray, which is
+//!      where the depth error goes.
+//!    - `z`: eq. 21's weight for all three coordinates, `Σ = σ_Z² I`.
+//!    - `none`: all alike, `Σ = s² I`, `s` the median σ_Z of the
+//!      observations (so that the Huber threshold and the pose graph's
+//!      edges meet the same scale as under the other two).
+//! 3. **The adjustment** ([`solve`]): stations and landmarks, the gauge at
+//!    the first keyframe, the pose graph's edges kept with the weights its
+//!    kernel ended with (they carry the frames between keyframes), a Huber
+//!    kernel on the observations, the Schur complement on the landmarks and
+//!    faer's sparse Cholesky.
+//! 4. **Fallback**: with fewer than `min_landmarks` landmarks (a scene of
+//!    few features, or one whose matches contradict), or when the solver
+//!    fails, the pose graph's solution stays, and the report says why.
+//!
+//! With `compare_weightings`, all three weightings are solved from the same
+//! landmarks and reported (final cost, landmarks and observations, time,
+//! and ATE when the recording has ground truth); `weighting`'s solution is
+//! the one kept.
+
+pub mod solve;
+pub mod tracks;
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use nalgebra::{Matrix3, Point3, Vector3};
+use serde::{Deserialize, Serialize};
+
+use self::solve::{Observation, Problem};
+use super::graph::PoseGraph;
+use super::loop_closure::KeyframeMatches;
+use crate::calibration::Calibration;
+use crate::registration::coarse::FrameFeatures;
+use crate::registration::weights::Weighting;
+use crate::trajectory::Stamped;
+
+/// Bundle adjustment settings (`[adjust.bundle_adjustment]`; `[adjust]
+/// bundle` turns it on or off).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BundleConfig {
+    /// The weighting whose solution is kept.
+    pub weighting: Weighting,
+    /// Solve under all three weightings and report each (the kept one is
+    /// `weighting`'s).
+    pub compare_weightings: bool,
+    pub max_iterations: usize,
+    /// Huber's threshold on an observation's Mahalanobis norm `√χ²`.
+    pub huber_threshold: f64,
+    /// A track's member farther than this from its landmark at the pose
+    /// graph's poses leaves it before the adjustment (a wrong match: the
+    /// pose graph's own error is centimetres, the keypoints' millimetres).
+    pub max_member_distance_m: f64,
+    /// After a first adjustment, an observation whose χ² (3 degrees of
+    /// freedom, under its weighting's covariance) exceeds this leaves, and
+    /// the adjustment runs again from there.
+    pub max_member_chi2: f64,
+    /// Fewer landmarks than this: the pose graph's solution stays.
+    pub min_landmarks: usize,
+    /// Converged when an iteration lowers the cost by less than this share.
+    pub relative_tolerance: f64,
+}
+
+impl Default for BundleConfig {
+    fn default() -> Self {
+        Self {
+            weighting: Weighting::Xyz,
+            compare_weightings: true,
+            max_iterations: 30,
+            huber_threshold: 3.0,
+            max_member_distance_m: 0.1,
+            max_member_chi2: 16.27,
+            min_landmarks: 30,
+            relative_tolerance: 1e-5,
+        }
+    }
+}
+
+impl BundleConfig {
+    pub fn validate(&self) -> Result<(), String> {
+        let field = "adjust.bundle_adjustment";
+        if !(1..=1000).contains(&self.max_iterations) {
+            return Err(format!(
+                "{field}.max_iterations = {} must be within 1..=1000",
+                self.max_iterations
+            ));
+        }
+        if !(self.huber_threshold > 0.0 && self.huber_threshold.is_finite()) {
+            return Err(format!(
+                "{field}.huber_threshold = {} must be positive",
+                self.huber_threshold
+            ));
+        }
+        if !(self.max_member_distance_m > 0.0 && self.max_member_distance_m.is_finite()) {
+            return Err(format!(
+                "{field}.max_member_distance_m = {} must be positive",
+                self.max_member_distance_m
+            ));
+        }
+        if !(self.max_member_chi2 > 0.0 && self.max_member_chi2.is_finite()) {
+            return Err(format!(
+                "{field}.max_member_chi2 = {} must be positive",
+                self.max_member_chi2
+            ));
+        }
+        if self.min_landmarks < 3 {
+            return Err(format!(
+                "{field}.min_landmarks = {} must be at least 3",
+                self.min_landmarks
+            ));
+        }
+        if !(self.relative_tolerance > 0.0 && self.relative_tolerance < 1.0) {
+            return Err(format!(
+                "{field}.relative_tolerance = {} must be within (0, 1)",
+                self.relative_tolerance
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// One weighting's adjustment (report.json `post_session.bundle.runs`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct BundleRun {
+    pub weighting: Weighting,
+    /// The observations' a-posteriori variance factor (robust, from the
+    /// first round): their covariances are the model's times it; under
+    /// `xyz` the depth's (σ_Z²), the keypoints' image position's (σ_px²)
+    /// apart.
+    pub variance_factor: f64,
+    #[serde(deserialize_with = "crate::io::json::required")]
+    pub pixel_variance_factor: Option<f64>,
+    pub landmarks: usize,
+    pub observations: usize,
+    pub initial_cost: f64,
+    pub final_cost: f64,
+    pub iterations: usize,
+    pub converged: bool,
+    /// Observations beyond the Huber threshold at the solution.
+    pub downweighted: usize,
+    pub time_ms: f64,
+    /// The pose graph's edges' χ² (their weights applied) at the pose
+    /// graph's solution and at this one, and their number.
+    pub pose_graph_edge_cost: f64,
+    pub edge_cost: f64,
+    pub edges: usize,
+    /// ATE RMSE of the stations against the recording's ground truth.
+    #[serde(deserialize_with = "crate::io::json::required")]
+    pub ate_m: Option<f64>,
+    /// How far the stations moved from the pose graph's solution: RMS and
+    /// largest, metres.
+    pub moved_rms_m: f64,
+    pub moved_max_m: f64,
+}
+
+/// What the bundle adjustment did (report.json `post_session.bundle`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct BundleReport {
+    /// Whether trajectory.tum holds its solution.
+    pub applied: bool,
+    /// Why not, when not.
+    #[serde(deserialize_with = "crate::io::json::required")]
+    pub fallback: Option<String>,
+    /// The weighting kept.
+    pub weighting: Weighting,
+    pub keyframes: usize,
+    /// Verified keyframe pairs whose matches made the tracks.
+    pub pairs: usize,
+    pub tracks: usize,
+    /// Tracks dropped for holding two keypoints of one keyframe.
+    pub contradicting_tracks: usize,
+    /// Members that left their track (too far from its landmark), and
+    /// tracks left with fewer than two.
+    pub members_removed: usize,
+    pub tracks_dropped: usize,
+    pub landmarks: usize,
+    pub observations: usize,
+    /// The pose graph's edges' a-posteriori variance factor (their χ² at
+    /// its solution over its redundancy; 1 without redundancy): their
+    /// information is divided by it.
+    pub edge_variance_factor: f64,
+    /// ATE RMSE of the pose graph's stations, for comparison.
+    #[serde(deserialize_with = "crate::io::json::required")]
+    pub pose_graph_ate_m: Option<f64>,
+    pub runs: Vec<BundleRun>,
+}
+
+/// A landmark of the kept solution (landmarks.ply).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Landmark {
+    pub position: [f32; 3],
+    pub color: [u8; 3],
+    pub observations: u32,
+}
+
+/// What the adjustment needs beyond the graph.
+pub struct BundleInput<'a> {
+    /// The keyframes' frame indices, and their features in that order.
+    pub keyframes: &'a [usize],
+    pub features: &'a [Option<Arc<FrameFeatures>>],
+    /// The verified pairs' matches.
+    pub matches: &'a [KeyframeMatches],
+    pub calibration: &'a Calibration,
+    /// The keypoints' image precision, pixels (`registration.coarse.keypoint_sigma_px`).
+    pub keypoint_sigma_px: f64,
+    /// The recording's ground truth, when it has one.
+    pub ground_truth: Option<&'a [Stamped]>,
+}
+
+/// The covariance of a keypoint's 3D point in its camera (see the module docs).
+struct PointModel {
+    /// `|c2| σ_d′`: σ_Z at 1 m.
+    sigma_z_1m: f64,
+    focal_px: f64,
+    sigma_px: f64,
+}
+
+impl PointModel {
+    fn new(calibration: &Calibration, sigma_px: f64) -> Self {
+        Self {
+            sigma_z_1m: calibration.disparity.depth_sigma_m(1.0),
+            focal_px: calibration.color.fx,
+            sigma_px,
+        }
+    }
+
+    fn sigma_z(&self, p: &Vector3<f64>) -> f64 {
+        self.sigma_z_1m * p.z * p.z
+    }
+
+    /// `J = ∂(X, Y, Z)/∂(Z, x̄, ȳ)` at `p`.
+    fn jacobian(&self, p: &Vector3<f64>) -> Matrix3<f64> {
+        let (z, f) = (p.z, self.focal_px);
+        Matrix3::new(p.x / z, z / f, 0.0, p.y / z, 0.0, z / f, 1.0, 0.0, 0.0)
+    }
+
+    /// The covariance under `weighting`, its depth and pixel variances
+    /// scaled by `factors` (the a-posteriori variance factors; for `z` and
+    /// `none` the first scales all).
+    fn covariance(
+        &self,
+        p: &Vector3<f64>,
+        weighting: Weighting,
+        none_sigma: f64,
+        factors: [f64; 2],
+    ) -> Matrix3<f64> {
+        match weighting {
+            Weighting::None => Matrix3::identity() * none_sigma * none_sigma * factors[0],
+            Weighting::Z => Matrix3::identity() * self.sigma_z(p).powi(2) * factors[0],
+            Weighting::Xyz => {
+                let j = self.jacobian(p);
+                let d = Matrix3::from_diagonal(&Vector3::new(
+                    self.sigma_z(p).powi(2) * factors[0],
+                    self.sigma_px.powi(2) * factors[1],
+                    self.sigma_px.powi(2) * factors[1],
+                ));
+                j * d * j.transpose()
+            }
+        }
+    }
+
+    fn information(
+        &self,
+        p: &Vector3<f64>,
+        weighting: Weighting,
+        none_sigma: f64,
+        factors: [f64; 2],
+    ) -> Matrix3<f64> {
+        self.covariance(p, weighting, none_sigma, factors)
+            .try_inverse()
+            .unwrap_or_else(Matrix3::zeros)
+    }
+}
+
+/// A track's member as placed: its station, its point in the camera and
+/// in the world, its colour.
+type TrackMember = (usize, Vector3<f64>, Vector3<f64>, [u8; 3]);
+
+/// The landmarks placed at the pose graph's solution.
+struct Placed {
+    /// Per landmark: position, colour.
+    positions: Vec<Vector3<f64>>,
+    colors: Vec<[u8; 3]>,
+    /// (station position, landmark, camera point), sorted by landmark.
+    members: Vec<(usize, usize, Vector3<f64>)>,
+    members_removed: usize,
+    tracks_dropped: usize,
+}
+
+fn place(
+    tracks: &[Vec<tracks::Member>],
+    station_of: &[Option<usize>],
+    features: &[Option<Arc<FrameFeatures>>],
+    graph: &PoseGraph,
+    max_distance_m: f64,
+) -> Placed {
+    let mut out = Placed {
+        positions: Vec::new(),
+        colors: Vec::new(),
+        members: Vec::new(),
+        members_removed: 0,
+        tracks_dropped: 0,
+    };
+    for track in tracks {
+        // (station, camera point, world point, colour)
+        let mut members: Vec<TrackMember> = track
+            .iter()
+            .filter_map(|&(kf, kp)| {
+                let station = station_of[kf as usize]?;
+                let f = features[kf as usize].as_ref()?;
+                let p = f.points.get(kp as usize).copied().flatten()?;
+                let p = Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+                let pose = &graph.vertices[station].world_from_camera;
+                let w = (pose * Point3::from(p)).coords;
+                let color = f.colors.get(kp as usize).copied().unwrap_or([0; 3]);
+                Some((station, p, w, color))
+            })
+            .collect();
+        let mean = |m: &[TrackMember]| m.iter().map(|x| x.2).sum::<Vector3<f64>>() / m.len() as f64;
+        for _ in 0..2 {
+            if members.len() < 2 {
+                break;
+            }
+            let x = mean(&members);
+            let before = members.len();
+            members.retain(|(_, _, w, _)| (w - x).norm() <= max_distance_m);
+            out.members_removed += before - members.len();
+        }
+        if members.len() < 2 {
+            out.tracks_dropped += 1;
+            continue;
+        }
+        let j = out.positions.len();
+        out.positions.push(mean(&members));
+        let n = members.len() as f64;
+        let c = members.iter().fold([0.0f64; 3], |mut s, m| {
+            for (total, &c) in s.iter_mut().zip(&m.3) {
+                *total += f64::from(c);
+            }
+            s
+        });
+        out.colors.push(c.map(|v| (v / n).round() as u8));
+        out.members.extend(
+            members
+                .into_iter()
+                .map(|(station, p, _, _)| (station, j, p)),
+        );
+    }
+    out
+}
+
+/// The observations (their positions) that fit `solution` within
+/// `max_chi2`, and each landmark's new number (`None`: fewer than two of
+/// its observations left, so it goes).
+fn without_outliers(
+    observations: &[Observation],
+    solution: &solve::Solution,
+    max_chi2: f64,
+) -> (Vec<usize>, Vec<Option<usize>>) {
+    let fits: Vec<bool> = observations
+        .iter()
+        .map(|o| {
+            let pose = &solution.poses[o.station];
+            let e =
+                (pose.inverse() * Point3::from(solution.landmarks[o.landmark])).coords - o.point;
+            (e.transpose() * o.information * e)[(0, 0)] <= max_chi2
+        })
+        .collect();
+    let mut count = vec![0usize; solution.landmarks.len()];
+    for (o, &fit) in observations.iter().zip(&fits) {
+        count[o.landmark] += usize::from(fit);
+    }
+    let mut next = 0;
+    let renumber: Vec<Option<usize>> = count
+        .iter()
+        .map(|&c| {
+            (c >= 2).then(|| {
+                next += 1;
+                next - 1
+            })
+        })
+        .collect();
+    let kept = observations
+        .iter()
+        .zip(&fits)
+        .enumerate()
+        .filter(|(_, (o, &fit))| fit && renumber[o.landmark].is_some())
+        .map(|(k, _)| k)
+        .collect();
+    (kept, renumber)
+}
+
+/// The variance factor of unit weight of the observations at `solution`,
+/// robustly: the median χ² over the median of χ² with 3 degrees of
+/// freedom (2.366), so that gross errors do not inflate it.
+fn robust_variance_factor(observations: &[Observation], solution: &solve::Solution) -> f64 {
+    let mut chi2: Vec<f64> = observations
+        .iter()
+        .map(|o| {
+            let pose = &solution.poses[o.station];
+            let e =
+                (pose.inverse() * Point3::from(solution.landmarks[o.landmark])).coords - o.point;
+            (e.transpose() * o.information * e)[(0, 0)]
+        })
+        .collect();
+    if chi2.is_empty() {
+        return 1.0;
+    }
+    chi2.sort_unstable_by(f64::total_cmp);
+    (chi2[chi2.len() / 2] / 2.366).max(1e-6)
+}
+
+/// Under `xyz`, the variance factors of the depth and of the keypoints'
+/// image positions apart (two variance components): each observation's
+/// residual at `solution` taken back through `J⁻¹` to `(δZ, δx̄, δȳ)`,
+/// `median((δZ/σ_Z)²) / 0.455` and `median((δx̄² + δȳ²)/σ_px²) / 1.386`
+/// (the medians of χ² with 1 and 2 degrees of freedom).
+fn xyz_variance_factors(
+    observations: &[Observation],
+    solution: &solve::Solution,
+    model: &PointModel,
+) -> [f64; 2] {
+    let (mut depth, mut pixel): (Vec<f64>, Vec<f64>) = observations
+        .iter()
+        .filter_map(|o| {
+            let pose = &solution.poses[o.station];
+            let e =
+                (pose.inverse() * Point3::from(solution.landmarks[o.landmark])).coords - o.point;
+            let c = model.jacobian(&o.point).try_inverse()? * e;
+            Some((
+                (c[0] / model.sigma_z(&o.point)).powi(2),
+                (c[1] * c[1] + c[2] * c[2]) / model.sigma_px.powi(2),
+            ))
+        })
+        .unzip();
+    let median = |v: &mut Vec<f64>| -> f64 {
+        if v.is_empty() {
+            return f64::NAN;
+        }
+        v.sort_unstable_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let d = median(&mut depth) / 0.455;
+    let p = median(&mut pixel) / 1.386;
+    [d, p].map(|f| if f.is_finite() { f.max(1e-6) } else { 1.0 })
+}
+
+/// The edges' variance factor of unit weight at the graph's poses:
+/// `Σ w χ² / (6·edges − 6·unknowns)`, bounded to `[1e-3, 1e3]`; 1 when the
+/// graph has no redundancy (a chain without loops says nothing of it).
+fn edge_variance_factor(
+    graph: &PoseGraph,
+    component: &super::graph::Component,
+    weight: &[f64],
+) -> f64 {
+    let redundancy = 6 * component.active.len() as i64 - 6 * component.unknowns as i64;
+    if redundancy <= 0 {
+        return 1.0;
+    }
+    let chi2: f64 = component
+        .active
+        .iter()
+        .map(|&k| {
+            let e = &graph.edges[k];
+            let (a, b) = component.ends[k];
+            let r = super::graph::edge_error(
+                &e.from_from_to,
+                &graph.vertices[a].world_from_camera,
+                &graph.vertices[b].world_from_camera,
+            );
+            weight[k] * (r.transpose() * e.information * r)[(0, 0)]
+        })
+        .sum();
+    (chi2 / redundancy as f64).clamp(1e-3, 1e3)
+}
+
+/// ATE RMSE of `poses` (the graph's vertices) against `truth`.
+fn ate(
+    graph: &PoseGraph,
+    poses: &[crate::geometry::Pose],
+    truth: Option<&[Stamped]>,
+) -> Option<f64> {
+    let truth = truth?;
+    let est: Vec<Stamped> = graph
+        .vertices
+        .iter()
+        .zip(poses)
+        .map(|(v, p)| Stamped {
+            timestamp: v.timestamp,
+            pose: *p,
+        })
+        .collect();
+    crate::eval::evaluate(&est, truth, crate::trajectory::BENCHMARK_MAX_DT_S).map(|e| e.ate_m.rmse)
+}
+
+/// Adjusts the stations of `graph`'s main component (the one its gauge
+/// holds) and its landmarks, in place when it succeeds; `edge_scale` is
+/// the pose graph's final kernel weight of each edge (`None`: 1). Returns
+/// the report, and the landmarks of the kept solution.
+pub fn adjust(
+    graph: &mut PoseGraph,
+    edge_scale: &[Option<f64>],
+    input: &BundleInput<'_>,
+    config: &BundleConfig,
+) -> (BundleReport, Vec<Landmark>) {
+    let mut report = BundleReport {
+        applied: false,
+        fallback: None,
+        weighting: config.weighting,
+        keyframes: input.keyframes.len(),
+        pairs: input.matches.len(),
+        tracks: 0,
+        contradicting_tracks: 0,
+        members_removed: 0,
+        tracks_dropped: 0,
+        landmarks: 0,
+        observations: 0,
+        edge_variance_factor: 1.0,
+        pose_graph_ate_m: None,
+        runs: Vec::new(),
+    };
+    let fall_back = |mut report: BundleReport, why: String| {
+        report.fallback = Some(why);
+        (report, Vec::new())
+    };
+    let Some(gauge) = graph.gauge() else {
+        return fall_back(report, "no station to hold fixed".into());
+    };
+    let component = match graph.component(gauge) {
+        Ok(c) => c,
+        Err(e) => return fall_back(report, e.to_string()),
+    };
+    let pg_poses: Vec<_> = graph.vertices.iter().map(|v| v.world_from_camera).collect();
+    report.pose_graph_ate_m = ate(graph, &pg_poses, input.ground_truth);
+    // Keyframes as stations of the main component.
+    let position: rustc_hash::FxHashMap<usize, usize> = graph
+        .vertices
+        .iter()
+        .enumerate()
+        .map(|(k, v)| (v.id, k))
+        .collect();
+    let station_of: Vec<Option<usize>> = input
+        .keyframes
+        .iter()
+        .map(|f| {
+            position
+                .get(f)
+                .copied()
+                .filter(|&k| component.unknown[k].is_some() || k == component.root)
+        })
+        .collect();
+    let built = tracks::build(input.matches);
+    report.tracks = built.tracks.len();
+    report.contradicting_tracks = built.contradicting;
+    let model = PointModel::new(input.calibration, input.keypoint_sigma_px);
+    let placed = place(
+        &built.tracks,
+        &station_of,
+        input.features,
+        graph,
+        config.max_member_distance_m,
+    );
+    report.members_removed = placed.members_removed;
+    report.tracks_dropped = placed.tracks_dropped;
+    report.landmarks = placed.positions.len();
+    report.observations = placed.members.len();
+    if placed.positions.len() < config.min_landmarks {
+        let why = format!(
+            "{} landmarks from {} verified keyframe pairs, fewer than adjust.bundle_adjustment.min_landmarks = {}: the pose graph's solution is kept",
+            placed.positions.len(),
+            input.matches.len(),
+            config.min_landmarks
+        );
+        return fall_back(report, why);
+    }
+    let mut sigmas: Vec<f64> = placed.members.iter().map(|m| model.sigma_z(&m.2)).collect();
+    sigmas.sort_unstable_by(f64::total_cmp);
+    let none_sigma = sigmas[sigmas.len() / 2];
+    let kernel_weight: Vec<f64> = (0..graph.edges.len())
+        .map(|k| edge_scale.get(k).copied().flatten().map_or(1.0, |s| s * s))
+        .collect();
+    // The edges' a-posteriori variance factor at the pose graph's solution
+    // (their χ² over the graph's redundancy): the registrations'
+    // covariances are scaled to what the graph shows of them, as the
+    // landmarks' are after the first round, so that neither group
+    // outweighs the other by a scale its model got wrong.
+    let edge_variance = edge_variance_factor(graph, &component, &kernel_weight);
+    report.edge_variance_factor = edge_variance;
+    let edge_weight: Vec<f64> = kernel_weight.iter().map(|w| w / edge_variance).collect();
+    let mut order = vec![config.weighting];
+    if config.compare_weightings {
+        order.extend(
+            [Weighting::None, Weighting::Z, Weighting::Xyz]
+                .into_iter()
+                .filter(|w| *w != config.weighting),
+        );
+    }
+    let mut kept = None;
+    for weighting in order {
+        let t = Instant::now();
+        let mut members = placed.members.clone();
+        let mut landmarks = placed.positions.clone();
+        let mut colors = placed.colors.clone();
+        let mut poses = pg_poses.clone();
+        let mut rounds = Vec::new();
+        // The observations' a-posteriori variance factors, from the first
+        // round's residuals: the model's σ scaled to what the data show
+        // (under `xyz`, the depth's and the keypoint position's apart).
+        let mut factors = [1.0, 1.0];
+        // Twice: the second time without the observations the first
+        // solution shows to be outliers (χ² beyond `max_member_chi2`).
+        for round in 0..2 {
+            let observe = |members: &[(usize, usize, Vector3<f64>)], factors: [f64; 2]| {
+                members
+                    .iter()
+                    .map(|&(station, landmark, point)| Observation {
+                        station,
+                        landmark,
+                        point,
+                        information: model.information(&point, weighting, none_sigma, factors),
+                    })
+                    .collect::<Vec<_>>()
+            };
+            let observations = observe(&members, factors);
+            let problem = Problem {
+                graph,
+                component: &component,
+                edge_weight: &edge_weight,
+                observations: &observations,
+                poses: poses.clone(),
+                landmarks: landmarks.clone(),
+                huber: config.huber_threshold,
+                max_iterations: config.max_iterations,
+                // The first round only has to bring the landmarks near
+                // enough to judge the observations.
+                relative_tolerance: if round == 0 {
+                    config.relative_tolerance.max(1e-3)
+                } else {
+                    config.relative_tolerance
+                },
+            };
+            let solution = match solve::solve(&problem) {
+                Ok(s) => s,
+                Err(e) => {
+                    rounds.clear();
+                    if weighting == config.weighting {
+                        return fall_back(report, format!("the solver failed: {e}"));
+                    }
+                    break;
+                }
+            };
+            poses.clone_from(&solution.poses);
+            if round == 0 {
+                factors = match weighting {
+                    Weighting::Xyz => xyz_variance_factors(&observations, &solution, &model),
+                    _ => [robust_variance_factor(&observations, &solution); 2],
+                };
+                let (m, l) = without_outliers(
+                    &observe(&members, factors),
+                    &solution,
+                    config.max_member_chi2,
+                );
+                members = m
+                    .into_iter()
+                    .map(|k| {
+                        let (station, landmark, point) = placed.members[k];
+                        (
+                            station,
+                            l[landmark].expect("kept with its observations"),
+                            point,
+                        )
+                    })
+                    .collect();
+                let survivors: Vec<usize> = (0..l.len()).filter(|&j| l[j].is_some()).collect();
+                landmarks = survivors.iter().map(|&j| solution.landmarks[j]).collect();
+                colors = survivors.iter().map(|&j| placed.colors[j]).collect();
+            }
+            rounds.push((solution, members.len(), landmarks.len()));
+        }
+        let Some((solution, observations, landmark_count)) = rounds.pop() else {
+            continue;
+        };
+        let first_cost = rounds
+            .first()
+            .map_or(solution.initial_cost, |r| r.0.initial_cost);
+        let moved: Vec<f64> = solution
+            .poses
+            .iter()
+            .zip(&pg_poses)
+            .map(|(a, b)| (a.translation.vector - b.translation.vector).norm())
+            .collect();
+        report.runs.push(BundleRun {
+            weighting,
+            variance_factor: factors[0],
+            pixel_variance_factor: (weighting == Weighting::Xyz).then_some(factors[1]),
+            landmarks: landmark_count,
+            observations,
+            initial_cost: first_cost,
+            final_cost: solution.final_cost,
+            iterations: rounds.first().map_or(0, |r| r.0.iterations) + solution.iterations,
+            converged: solution.converged,
+            downweighted: solution.downweighted,
+            time_ms: t.elapsed().as_secs_f64() * 1e3,
+            pose_graph_edge_cost: rounds
+                .first()
+                .map_or(solution.initial_edge_cost, |r| r.0.initial_edge_cost),
+            edge_cost: solution.final_edge_cost,
+            edges: component.active.len(),
+            ate_m: ate(graph, &solution.poses, input.ground_truth),
+            moved_rms_m: (moved.iter().map(|m| m * m).sum::<f64>() / moved.len().max(1) as f64)
+                .sqrt(),
+            moved_max_m: moved.iter().copied().fold(0.0, f64::max),
+        });
+        if weighting == config.weighting {
+            kept = Some((solution, members, colors));
+        }
+    }
+    let Some((solution, members, colors)) = kept else {
+        return fall_back(report, "the solver failed".into());
+    };
+    let mut counts = vec![0u32; solution.landmarks.len()];
+    for m in &members {
+        counts[m.1] += 1;
+    }
+    let landmarks = solution
+        .landmarks
+        .iter()
+        .zip(&colors)
+        .zip(&counts)
+        .map(|((x, &color), &observations)| Landmark {
+            position: [x.x as f32, x.y as f32, x.z as f32],
+            color,
+            observations,
+        })
+        .collect();
+    for (v, p) in graph.vertices.iter_mut().zip(&solution.poses) {
+        v.world_from_camera = *p;
+    }
+    report.applied = true;
+    (report, landmarks)
+}
+
+/// Writes `landmarks` as binary little-endian PLY: float x y z, uchar red
+/// green blue, uint observations (the keyframes that saw it).
+pub fn write_landmarks_ply(
+    path: &std::path::Path,
+    landmarks: &[Landmark],
+) -> Result<(), crate::io::WriteError> {
+    crate::io::write_atomically_with(path, |w| {
+        write!(
+            w,
+            "ply\nformat binary_little_endian 1.0\ncomment kinectd landmarks of the bundle adjustment, world = first depth camera frame\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\nproperty uint observations\nend_header\n",
+            landmarks.len()
+        )?;
+        let mut bytes = Vec::with_capacity(landmarks.len() * 19);
+        for l in landmarks {
+            for v in l.position {
+                bytes.extend_from_slice(&v.to_le_bytes());
+            }
+            bytes.extend_from_slice(&l.color);
+            bytes.extend_from_slice(&l.observations.to_le_bytes());
+        }
+        w.write_all(&bytes)
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::adjust::graph::{Edge, EdgeKind};
+    use crate::geometry::se3::pose_from_params;
+    use crate::geometry::Pose;
+    use rand::{Rng, SeedableRng};
+    use rand_distr::{Distribution, StandardNormal};
+
+    /// A walk of `n` keyframes past `m` landmarks, everything known: the
+    /// truth, the odometry-chained graph (5 mm and 0.3° of noise per step),
+    /// each keyframe's keypoints (its landmarks' points, with noise drawn
+    /// from the `xyz` covariance) and the matches between keyframes one and
+    /// two apart.
+    struct Scene {
+        graph: PoseGraph,
+        truth: Vec<Pose>,
+        landmarks: Vec<Vector3<f64>>,
+        keyframes: Vec<usize>,
+        features: Vec<Option<Arc<FrameFeatures>>>,
+        matches: Vec<KeyframeMatches>,
+        calibration: Calibration,
+    }
+
+    fn scene(seed: u64, n: usize, m: usize) -> Scene {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let calibration = crate::source::synthetic::SyntheticSource::new(
+            &crate::source::synthetic::SyntheticConfig::default(),
+        )
+        .unwrap()
+        .calibration()
+        .clone();
+        let model = PointModel::new(&calibration, 0.5);
+        let truth: Vec<Pose> = (0..n)
+            .map(|k| {
+                let a = 0.05 * k as f64;
+                pose_from_params(&[
+                    0.01 * a.sin(),
+                    a * 0.6,
+                    0.0,
+                    0.12 * k as f64,
+                    0.0,
+                    0.02 * k as f64,
+                ])
+            })
+            .collect();
+        let landmarks: Vec<Vector3<f64>> = (0..m)
+            .map(|_| {
+                Vector3::new(
+                    rng.random_range(-1.5..2.5),
+                    rng.random_range(-0.8..0.8),
+                    rng.random_range(1.5..3.5),
+                )
+            })
+            .collect();
+        let mut normal = || -> f64 { StandardNormal.sample(&mut rng) };
+        let mut features = Vec::new();
+        for pose in &truth {
+            let points: Vec<Option<[f32; 3]>> = landmarks
+                .iter()
+                .map(|x| {
+                    let q = (pose.inverse() * Point3::from(*x)).coords;
+                    let visible = q.z > 0.5 && (q.x / q.z).abs() < 0.55 && (q.y / q.z).abs() < 0.42;
+                    visible.then(|| {
+                        let l = model
+                            .covariance(&q, Weighting::Xyz, 0.0, [1.0, 1.0])
+                            .cholesky()
+                            .unwrap()
+                            .l();
+                        let p = q + l * Vector3::new(normal(), normal(), normal());
+                        [p.x as f32, p.y as f32, p.z as f32]
+                    })
+                })
+                .collect();
+            features.push(Some(Arc::new(FrameFeatures {
+                features: Default::default(),
+                colors: vec![[100, 150, 200]; points.len()],
+                points,
+            })));
+        }
+        let mut matches = Vec::new();
+        for a in 0..n {
+            for b in [a + 1, a + 2].into_iter().filter(|&b| b < n) {
+                let (fa, fb) = (features[a].as_ref().unwrap(), features[b].as_ref().unwrap());
+                let keypoints = (0..m as u32)
+                    .filter(|&j| fa.points[j as usize].is_some() && fb.points[j as usize].is_some())
+                    .map(|j| (j, j))
+                    .collect();
+                matches.push(KeyframeMatches {
+                    reference: a,
+                    current: b,
+                    keypoints,
+                });
+            }
+        }
+        let (st, sr) = (0.005, 0.3f64.to_radians());
+        let mut information = Matrix6::zeros();
+        for k in 0..3 {
+            information[(k, k)] = 1.0 / (st * st);
+            information[(k + 3, k + 3)] = 1.0 / (sr * sr);
+        }
+        let edges = (1..n)
+            .map(|k| {
+                let noise = [sr, sr, sr, st, st, st].map(|s| s * normal());
+                Edge {
+                    from: k - 1,
+                    to: k,
+                    from_from_to: truth[k - 1].inverse() * truth[k] * pose_from_params(&noise),
+                    information,
+                    kind: EdgeKind::Odometry,
+                }
+            })
+            .collect();
+        let graph = PoseGraph::chained(truth[0], edges, |k| k as f64);
+        Scene {
+            graph,
+            truth,
+            landmarks,
+            keyframes: (0..n).collect(),
+            features,
+            matches,
+            calibration,
+        }
+    }
+
+    use nalgebra::Matrix6;
+
+    fn rmse(poses: &[Pose], truth: &[Pose]) -> f64 {
+        let s: f64 = poses
+            .iter()
+            .zip(truth)
+            .map(|(p, t)| (p.translation.vector - t.translation.vector).norm_squared())
+            .sum();
+        (s / truth.len() as f64).sqrt()
+    }
+
+    fn run(scene: &mut Scene, config: &BundleConfig) -> (BundleReport, Vec<Landmark>) {
+        let input = BundleInput {
+            keyframes: &scene.keyframes,
+            features: &scene.features,
+            matches: &scene.matches,
+            calibration: &scene.calibration,
+            keypoint_sigma_px: 0.5,
+            ground_truth: None,
+        };
+        adjust(&mut scene.graph, &[], &input, config)
+    }
+
+    fn poses(graph: &PoseGraph) -> Vec<Pose> {
+        graph.vertices.iter().map(|v| v.world_from_camera).collect()
+    }
+
+    /// Known landmarks and poses: the adjustment recovers both within the
+    /// noise, far closer than the odometry's drift.
+    #[test]
+    fn a_known_scene_is_recovered_within_the_noise() {
+        let mut s = scene(1, 12, 300);
+        let before = rmse(&poses(&s.graph), &s.truth);
+        let config = BundleConfig {
+            compare_weightings: false,
+            ..BundleConfig::default()
+        };
+        let (report, landmarks) = run(&mut s, &config);
+        assert!(report.applied, "{report:?}");
+        let after = rmse(&poses(&s.graph), &s.truth);
+        assert!(after < 0.003 && after < before / 3.0, "{before} → {after}");
+        // Each landmark lies within a few millimetres of a true one.
+        let error = |l: &Landmark| {
+            let p = Vector3::new(
+                f64::from(l.position[0]),
+                f64::from(l.position[1]),
+                f64::from(l.position[2]),
+            );
+            s.landmarks
+                .iter()
+                .map(|x| (x - p).norm())
+                .fold(f64::INFINITY, f64::min)
+        };
+        let mean = landmarks.iter().map(error).sum::<f64>() / landmarks.len() as f64;
+        assert!(mean < 0.006, "mean landmark error {mean}");
+        assert!(landmarks.len() > 250, "{} landmarks", landmarks.len());
+    }
+
+    /// Under `xyz`, with the noise its covariance describes, the minimum
+    /// cost over the redundancy averages 1 over seeds: the weights are
+    /// consistent with the errors (as `χ²` with that many degrees of freedom).
+    #[test]
+    fn the_xyz_error_over_seeds_is_consistent_with_its_covariance() {
+        let mut ratios = Vec::new();
+        for seed in 0..8 {
+            let s = scene(100 + seed, 8, 150);
+            let model = PointModel::new(&s.calibration, 0.5);
+            let built = tracks::build(&s.matches);
+            let station_of: Vec<Option<usize>> = (0..8).map(Some).collect();
+            let placed = place(&built.tracks, &station_of, &s.features, &s.graph, 1.0);
+            let observations: Vec<Observation> = placed
+                .members
+                .iter()
+                .map(|&(station, landmark, point)| Observation {
+                    station,
+                    landmark,
+                    point,
+                    information: model.information(&point, Weighting::Xyz, 0.0, [1.0, 1.0]),
+                })
+                .collect();
+            let component = s.graph.component(0).unwrap();
+            let problem = Problem {
+                graph: &s.graph,
+                component: &component,
+                edge_weight: &vec![1.0; s.graph.edges.len()],
+                observations: &observations,
+                poses: poses(&s.graph),
+                landmarks: placed.positions.clone(),
+                huber: 1e9,
+                max_iterations: 50,
+                relative_tolerance: 1e-10,
+            };
+            let solution = solve::solve(&problem).unwrap();
+            let redundancy = 3 * observations.len() + 6 * s.graph.edges.len()
+                - 3 * placed.positions.len()
+                - 6 * component.unknowns;
+            ratios.push(solution.final_cost / redundancy as f64);
+        }
+        let mean = ratios.iter().sum::<f64>() / ratios.len() as f64;
+        assert!((0.9..1.1).contains(&mean), "χ²/redundancy {ratios:?}");
+    }
+
+    /// A wrong track (two keyframes' keypoints of different points, 5 cm
+    /// apart: inside the distance gate) moves no station by more than a
+    /// tenth of a millimetre.
+    #[test]
+    fn one_wrong_track_does_not_move_the_solution() {
+        let config = BundleConfig {
+            compare_weightings: false,
+            ..BundleConfig::default()
+        };
+        let mut clean = scene(7, 10, 250);
+        run(&mut clean, &config);
+        let mut wrong = scene(7, 10, 250);
+        // One more keypoint in keyframes 4 and 5, matched, 5 cm apart in
+        // the world.
+        for (k, offset) in [(4, 0.0), (5, 0.05)] {
+            let pose = wrong.truth[k];
+            let x = Vector3::new(0.6 + offset, 0.1, 2.5);
+            let q = (pose.inverse() * Point3::from(x)).coords;
+            let mut f = (**wrong.features[k].as_ref().unwrap()).clone();
+            f.points.push(Some([q.x as f32, q.y as f32, q.z as f32]));
+            f.colors.push([0; 3]);
+            wrong.features[k] = Some(Arc::new(f));
+        }
+        let extra = wrong.features[4].as_ref().unwrap().points.len() as u32 - 1;
+        wrong.matches.push(KeyframeMatches {
+            reference: 4,
+            current: 5,
+            keypoints: vec![(extra, extra)],
+        });
+        let (report, _) = run(&mut wrong, &config);
+        assert!(report.applied);
+        let moved = rmse(&poses(&wrong.graph), &poses(&clean.graph));
+        assert!(moved < 1e-4, "moved {moved} m");
+    }
+
+    /// Too few landmarks (a scene of few features): the pose graph's
+    /// solution stays, and the report says why.
+    #[test]
+    fn a_degenerate_scene_falls_back_to_the_pose_graph() {
+        let mut s = scene(3, 6, 12);
+        let before = poses(&s.graph);
+        let (report, landmarks) = run(&mut s, &BundleConfig::default());
+        assert!(!report.applied && landmarks.is_empty());
+        let why = report.fallback.unwrap();
+        assert!(why.contains("min_landmarks"), "{why}");
+        assert_eq!(poses(&s.graph), before);
+    }
+
+    #[test]
+    fn tracks_and_config_validation() {
+        assert!(BundleConfig::default().validate().is_ok());
+        let bad = BundleConfig {
+            huber_threshold: 0.0,
+            ..BundleConfig::default()
+        };
+        assert!(bad.validate().unwrap_err().contains("huber_threshold"));
+        let bad = BundleConfig {
+            min_landmarks: 1,
+            ..BundleConfig::default()
+        };
+        assert!(bad.validate().unwrap_err().contains("min_landmarks"));
+    }
+
+    #[test]
+    fn landmarks_ply_reads_back() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("landmarks.ply");
+        let l = [
+            Landmark {
+                position: [1.0, 2.0, 3.0],
+                color: [10, 20, 30],
+                observations: 4,
+            },
+            Landmark {
+                position: [-1.0, 0.5, 2.0],
+                color: [1, 2, 3],
+                observations: 2,
+            },
+        ];
+        write_landmarks_ply(&path, &l).unwrap();
+        let parser = ply_rs_bw::parser::Parser::<ply_rs_bw::ply::DefaultElement>::new();
+        let ply = parser
+            .read_ply(&mut std::fs::File::open(&path).unwrap())
+            .unwrap();
+        let v = &ply.payload["vertex"];
+        assert_eq!(v.len(), 2);
+        match (&v[1]["x"], &v[1]["observations"]) {
+            (ply_rs_bw::ply::Property::Float(x), ply_rs_bw::ply::Property::UInt(n)) => {
+                assert_eq!((*x, *n), (-1.0, 2));
+            }
+            other => panic!("unexpected properties {other:?}"),
+        }
+    }
+}
