@@ -105,9 +105,10 @@ fn report_html_has_every_figure_labelled_with_units_and_report_json_s_numbers() 
         let (x, y) = (label(svg, "x-label"), label(svg, "y-label"));
         assert!(!label(svg, "title").is_empty(), "{id} has a title");
         // Every numeric axis names its unit in parentheses; the method
-        // chart's y axis is a category axis whose ticks are the names.
+        // and bundle charts' y axes are category axes whose ticks are the
+        // names.
         assert!(x.contains('(') && x.ends_with(')'), "{id}: x label {x:?}");
-        if id != "fig-methods" {
+        if id != "fig-methods" && id != "fig-bundle" {
             assert!(y.contains('(') && y.ends_with(')'), "{id}: y label {y:?}");
         }
         assert!(svg.matches("class=\"tick\"").count() >= 4, "{id} has ticks");
@@ -295,7 +296,11 @@ fn kinectd_report_regenerates_the_page_from_the_directory_alone() {
     assert!(stdout(&o).contains("report.html"), "{}", stdout(&o));
     let html = std::fs::read_to_string(copy.path().join("report.html")).unwrap();
     let ids: Vec<String> = figures(&html).into_iter().map(|f| f.0).collect();
-    assert_eq!(ids.len(), 10, "all but the two map figures: {ids:?}");
+    assert_eq!(
+        ids.len(),
+        11,
+        "all but the map's and the mesh's figures: {ids:?}"
+    );
     assert!(html.contains("no map.ply in this directory"));
     assert!(html.contains("no ground truth for this input"));
     // The lost and the missing stretches are shaded, with their frames.

@@ -39,14 +39,14 @@ pub fn bundle_weightings(data: &SessionData) -> Option<Figure> {
     } else {
         (
             "Bundle adjustment: final cost under each weighting",
-            "robust cost per observation",
+            "robust cost per observation (χ²)",
         )
     };
     let mut chart = Chart::new(ChartSpec {
         id: "fig-bundle".to_owned(),
         title: title.to_owned(),
         x_label: x_label.to_owned(),
-        y_label: String::new(),
+        y_label: "weighting".to_owned(),
         x_range: (0.0, hi.max(1e-9)),
         y_range: (-0.5, 2.5),
         width: WIDE * 0.6,
