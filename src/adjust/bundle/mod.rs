@@ -163,6 +163,12 @@ pub struct BundleRun {
     pub pose_graph_edge_cost: f64,
     pub edge_cost: f64,
     pub edges: usize,
+    /// Loop edges (registrations verified by ICP) this solution
+    /// contradicts: χ² beyond 22.46 (6 degrees of freedom, 99.9 %), their
+    /// information divided by the edges' variance factor; and those the
+    /// pose graph's solution contradicted.
+    pub loops_contradicted: usize,
+    pub pose_graph_loops_contradicted: usize,
     /// ATE RMSE of the stations against the recording's ground truth.
     #[serde(deserialize_with = "crate::io::json::required")]
     pub ate_m: Option<f64>,
@@ -493,6 +499,27 @@ fn edge_variance_factor(
     (chi2 / redundancy as f64).clamp(1e-3, 1e3)
 }
 
+/// The loop edges whose χ² at `poses` exceeds 22.46 (6 degrees of
+/// freedom, 99.9 %).
+fn contradicted(
+    graph: &PoseGraph,
+    component: &super::graph::Component,
+    weight: &[f64],
+    poses: &[crate::geometry::Pose],
+) -> usize {
+    component
+        .active
+        .iter()
+        .filter(|&&k| graph.edges[k].kind.is_loop())
+        .filter(|&&k| {
+            let e = &graph.edges[k];
+            let (a, b) = component.ends[k];
+            let r = super::graph::edge_error(&e.from_from_to, &poses[a], &poses[b]);
+            weight[k] * (r.transpose() * e.information * r)[(0, 0)] > 22.46
+        })
+        .count()
+}
+
 /// ATE RMSE of `poses` (the graph's vertices) against `truth`.
 fn ate(
     graph: &PoseGraph,
@@ -725,6 +752,8 @@ pub fn adjust(
                 .map_or(solution.initial_edge_cost, |r| r.0.initial_edge_cost),
             edge_cost: solution.final_edge_cost,
             edges: component.active.len(),
+            loops_contradicted: contradicted(graph, &component, &edge_weight, &solution.poses),
+            pose_graph_loops_contradicted: contradicted(graph, &component, &edge_weight, &pg_poses),
             ate_m: ate(graph, &solution.poses, input.ground_truth),
             moved_rms_m: (moved.iter().map(|m| m * m).sum::<f64>() / moved.len().max(1) as f64)
                 .sqrt(),
