@@ -26,8 +26,20 @@
 //!    the first keyframe, the pose graph's edges kept with the weights its
 //!    kernel ended with (they carry the frames between keyframes), a Huber
 //!    kernel on the observations, the Schur complement on the landmarks and
-//!    faer's sparse Cholesky.
-//! 4. **Fallback**: with fewer than `min_landmarks` landmarks (a scene of
+//!    faer's sparse Cholesky. Two rounds, the second without the
+//!    observations the first shows to be outliers (χ² beyond
+//!    `max_member_chi2`).
+//! 4. **The two groups' scales** (variance component estimation, two
+//!    steps): the edges' information is divided by their a-posteriori
+//!    variance factor at the pose graph's solution (their χ² over its
+//!    redundancy); the observations' covariances are multiplied by theirs,
+//!    robustly (medians), under `xyz` for the depth and the keypoint's image
+//!    position apart — judged at the pose graph's stations for the first
+//!    round, at the first round's solution for the second. The models'
+//!    absolute σ (the registrations' covariances, σ_d′, σ_px) are then only
+//!    ratios, and neither group outweighs the other by a scale its model got
+//!    wrong.
+//! 5. **Fallback**: with fewer than `min_landmarks` landmarks (a scene of
 //!    few features, or one whose matches contradict), or when the solver
 //!    fails, the pose graph's solution stays, and the report says why.
 //!
@@ -142,8 +154,9 @@ impl BundleConfig {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct BundleRun {
     pub weighting: Weighting,
-    /// The observations' a-posteriori variance factor (robust, from the
-    /// first round): their covariances are the model's times it; under
+    /// The observations' a-posteriori variance factor (robust, at the
+    /// first round's solution, the first round's own from the pose graph's
+    /// stations): their covariances are the model's times it; under
     /// `xyz` the depth's (σ_Z²), the keypoints' image position's (σ_px²)
     /// apart.
     pub variance_factor: f64,
@@ -415,59 +428,75 @@ fn without_outliers(
     (kept, renumber)
 }
 
-/// The variance factor of unit weight of the observations at `solution`,
-/// robustly: the median χ² over the median of χ² with 3 degrees of
-/// freedom (2.366), so that gross errors do not inflate it.
-fn robust_variance_factor(observations: &[Observation], solution: &solve::Solution) -> f64 {
-    let mut chi2: Vec<f64> = observations
-        .iter()
-        .map(|o| {
-            let pose = &solution.poses[o.station];
-            let e =
-                (pose.inverse() * Point3::from(solution.landmarks[o.landmark])).coords - o.point;
-            (e.transpose() * o.information * e)[(0, 0)]
-        })
-        .collect();
-    if chi2.is_empty() {
-        return 1.0;
+/// Each observation's residual at `(poses, landmarks)`, and its share of
+/// the landmark's redundancy: a landmark placed at the mean of its `n`
+/// members leaves residuals `(n − 1)/n` of the errors' variance, so each
+/// squared residual counts `n/(n − 1)` times.
+fn residuals<'a>(
+    observations: &'a [Observation],
+    (poses, landmarks): (&'a [crate::geometry::Pose], &'a [Vector3<f64>]),
+    members: &'a [usize],
+) -> impl Iterator<Item = (&'a Observation, Vector3<f64>, f64)> + 'a {
+    observations.iter().map(move |o| {
+        let pose = &poses[o.station];
+        let e = (pose.inverse() * Point3::from(landmarks[o.landmark])).coords - o.point;
+        let n = members[o.landmark] as f64;
+        (o, e, n / (n - 1.0).max(1.0))
+    })
+}
+
+fn median_of(mut v: Vec<f64>) -> Option<f64> {
+    v.retain(|x| x.is_finite());
+    if v.is_empty() {
+        return None;
     }
-    chi2.sort_unstable_by(f64::total_cmp);
-    (chi2[chi2.len() / 2] / 2.366).max(1e-6)
+    v.sort_unstable_by(f64::total_cmp);
+    Some(v[v.len() / 2])
+}
+
+/// The variance factor of unit weight of the observations with the
+/// stations at the pose graph's solution and the landmarks at their
+/// members' mean, robustly: the median χ² over the median of χ² with 3
+/// degrees of freedom (2.366), so that gross errors do not inflate it.
+/// Judged first at the pose graph's stations (a first round's landmarks
+/// would otherwise look as precise as the residuals they have shrunk, and
+/// outweigh the registrations), then at the first round's solution.
+fn robust_variance_factor(
+    observations: &[Observation],
+    at: (&[crate::geometry::Pose], &[Vector3<f64>]),
+    members: &[usize],
+) -> f64 {
+    let chi2 = residuals(observations, at, members)
+        .map(|(o, e, k)| k * (e.transpose() * o.information * e)[(0, 0)])
+        .collect();
+    median_of(chi2).map_or(1.0, |m| (m / 2.366).max(1e-6))
 }
 
 /// Under `xyz`, the variance factors of the depth and of the keypoints'
-/// image positions apart (two variance components): each observation's
-/// residual at `solution` taken back through `J⁻¹` to `(δZ, δx̄, δȳ)`,
-/// `median((δZ/σ_Z)²) / 0.455` and `median((δx̄² + δȳ²)/σ_px²) / 1.386`
-/// (the medians of χ² with 1 and 2 degrees of freedom).
+/// image positions apart (two variance components), judged as
+/// [`robust_variance_factor`]: each residual taken back through `J⁻¹` to
+/// `(δZ, δx̄, δȳ)`, `median((δZ/σ_Z)²) / 0.455` and
+/// `median((δx̄² + δȳ²)/σ_px²) / 1.386` (the medians of χ² with 1 and 2
+/// degrees of freedom).
 fn xyz_variance_factors(
     observations: &[Observation],
-    solution: &solve::Solution,
+    at: (&[crate::geometry::Pose], &[Vector3<f64>]),
+    members: &[usize],
     model: &PointModel,
 ) -> [f64; 2] {
-    let (mut depth, mut pixel): (Vec<f64>, Vec<f64>) = observations
-        .iter()
-        .filter_map(|o| {
-            let pose = &solution.poses[o.station];
-            let e =
-                (pose.inverse() * Point3::from(solution.landmarks[o.landmark])).coords - o.point;
+    let (depth, pixel): (Vec<f64>, Vec<f64>) = residuals(observations, at, members)
+        .filter_map(|(o, e, k)| {
             let c = model.jacobian(&o.point).try_inverse()? * e;
             Some((
-                (c[0] / model.sigma_z(&o.point)).powi(2),
-                (c[1] * c[1] + c[2] * c[2]) / model.sigma_px.powi(2),
+                k * (c[0] / model.sigma_z(&o.point)).powi(2),
+                k * (c[1] * c[1] + c[2] * c[2]) / model.sigma_px.powi(2),
             ))
         })
         .unzip();
-    let median = |v: &mut Vec<f64>| -> f64 {
-        if v.is_empty() {
-            return f64::NAN;
-        }
-        v.sort_unstable_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
-    let d = median(&mut depth) / 0.455;
-    let p = median(&mut pixel) / 1.386;
-    [d, p].map(|f| if f.is_finite() { f.max(1e-6) } else { 1.0 })
+    [
+        median_of(depth).map_or(1.0, |m| (m / 0.455).max(1e-6)),
+        median_of(pixel).map_or(1.0, |m| (m / 1.386).max(1e-6)),
+    ]
 }
 
 /// The edges' variance factor of unit weight at the graph's poses:
@@ -633,6 +662,10 @@ pub fn adjust(
     let edge_variance = edge_variance_factor(graph, &component, &kernel_weight);
     report.edge_variance_factor = edge_variance;
     let edge_weight: Vec<f64> = kernel_weight.iter().map(|w| w / edge_variance).collect();
+    let mut track_size = vec![0usize; placed.positions.len()];
+    for m in &placed.members {
+        track_size[m.1] += 1;
+    }
     let mut order = vec![config.weighting];
     if config.compare_weightings {
         order.extend(
@@ -649,10 +682,25 @@ pub fn adjust(
         let mut colors = placed.colors.clone();
         let mut poses = pg_poses.clone();
         let mut rounds = Vec::new();
-        // The observations' a-posteriori variance factors, from the first
-        // round's residuals: the model's σ scaled to what the data show
-        // (under `xyz`, the depth's and the keypoint position's apart).
-        let mut factors = [1.0, 1.0];
+        // The observations' a-posteriori variance factors, first at the
+        // pose graph's solution: the model's σ scaled to what the data
+        // show (under `xyz`, the depth's and the keypoint position's apart).
+        let unscaled: Vec<Observation> = placed
+            .members
+            .iter()
+            .map(|&(station, landmark, point)| Observation {
+                station,
+                landmark,
+                point,
+                information: model.information(&point, weighting, none_sigma, [1.0, 1.0]),
+            })
+            .collect();
+        let at = (pg_poses.as_slice(), placed.positions.as_slice());
+        let estimate = |at: (&[crate::geometry::Pose], &[Vector3<f64>])| match weighting {
+            Weighting::Xyz => xyz_variance_factors(&unscaled, at, &track_size, &model),
+            _ => [robust_variance_factor(&unscaled, at, &track_size); 2],
+        };
+        let mut factors = estimate(at);
         // Twice: the second time without the observations the first
         // solution shows to be outliers (χ² beyond `max_member_chi2`).
         for round in 0..2 {
@@ -697,10 +745,12 @@ pub fn adjust(
             };
             poses.clone_from(&solution.poses);
             if round == 0 {
-                factors = match weighting {
-                    Weighting::Xyz => xyz_variance_factors(&observations, &solution, &model),
-                    _ => [robust_variance_factor(&observations, &solution); 2],
-                };
+                // Again at the first round's solution, for the second
+                // round and its outlier test (two steps of variance
+                // component estimation: the first judged against the pose
+                // graph's stations, whose own errors it counts in, the
+                // second against stations the landmarks have moved).
+                factors = estimate((&solution.poses, &solution.landmarks));
                 let (m, l) = without_outliers(
                     &observe(&members, factors),
                     &solution,
