@@ -167,12 +167,7 @@ fn right_jacobian_inverse(phi: &Vector3<f64>) -> Matrix3<f64> {
 
 /// The Jacobians of the error `e` of edge `z` at `ti`, `tj` with respect to
 /// `(δt, δθ)` of both stations.
-pub(crate) fn jacobians(
-    e: &Vector6<f64>,
-    z: &Pose,
-    ti: &Pose,
-    tj: &Pose,
-) -> (Matrix6<f64>, Matrix6<f64>) {
+fn jacobians(e: &Vector6<f64>, z: &Pose, ti: &Pose, tj: &Pose) -> (Matrix6<f64>, Matrix6<f64>) {
     let rz_t = z.rotation.to_rotation_matrix().into_inner().transpose();
     let ri = ti.rotation.to_rotation_matrix().into_inner();
     let rj = tj.rotation.to_rotation_matrix().into_inner();
@@ -188,6 +183,32 @@ pub(crate) fn jacobians(
     b.fixed_view_mut::<3, 3>(0, 0).copy_from(&rzri);
     b.fixed_view_mut::<3, 3>(3, 3).copy_from(&jr_inv);
     (a, b)
+}
+
+/// Adds edge `e` (its ends' positions `(a, b)` and their unknowns, its
+/// error `r` at `poses`) to the normal equations, its information scaled by
+/// `weight`.
+pub(crate) fn add_edge(
+    system: &mut BlockSystem<6>,
+    e: &super::graph::Edge,
+    ((a, b), unknown): ((usize, usize), &[Option<usize>]),
+    (poses, r): (&[Pose], &Vector6<f64>),
+    weight: f64,
+) {
+    let (ja, jb) = jacobians(r, &e.from_from_to, &poses[a], &poses[b]);
+    let info = e.information * weight;
+    let (wa, wb) = (ja.transpose() * info, jb.transpose() * info);
+    if let Some(ua) = unknown[a] {
+        system.add_diagonal(ua, &(wa * ja));
+        system.add_rhs(ua, &(-(wa * r)));
+    }
+    if let Some(ub) = unknown[b] {
+        system.add_diagonal(ub, &(wb * jb));
+        system.add_rhs(ub, &(-(wb * r)));
+    }
+    if let (Some(ua), Some(ub)) = (unknown[a], unknown[b]) {
+        system.add_off_diagonal(ua, ub, &(wa * jb));
+    }
 }
 
 /// Kernel weight `s` and robust cost of an edge with `chi2`.
@@ -321,22 +342,13 @@ pub fn optimize(
             let cost = weighted_cost(&errors, &weights);
             system.clear();
             for ((&k, &w), (r, _)) in active.iter().zip(&weights).zip(&errors) {
-                let e = &graph.edges[k];
-                let (a, b) = ends[k];
-                let (ja, jb) = jacobians(r, &e.from_from_to, &poses[a], &poses[b]);
-                let info = e.information * w;
-                let (wa, wb) = (ja.transpose() * info, jb.transpose() * info);
-                if let Some(ua) = unknown[a] {
-                    system.add_diagonal(ua, &(wa * ja));
-                    system.add_rhs(ua, &(-(wa * r)));
-                }
-                if let Some(ub) = unknown[b] {
-                    system.add_diagonal(ub, &(wb * jb));
-                    system.add_rhs(ub, &(-(wb * r)));
-                }
-                if let (Some(ua), Some(ub)) = (unknown[a], unknown[b]) {
-                    system.add_off_diagonal(ua, ub, &(wa * jb));
-                }
+                add_edge(
+                    &mut system,
+                    &graph.edges[k],
+                    (ends[k], unknown),
+                    (&poses, r),
+                    w,
+                );
             }
             // Try steps, raising the damping until one lowers the cost.
             let mut step = None;

@@ -116,23 +116,14 @@ impl BundleConfig {
                 self.max_iterations
             ));
         }
-        if !(self.huber_threshold > 0.0 && self.huber_threshold.is_finite()) {
-            return Err(format!(
-                "{field}.huber_threshold = {} must be positive",
-                self.huber_threshold
-            ));
-        }
-        if !(self.max_member_distance_m > 0.0 && self.max_member_distance_m.is_finite()) {
-            return Err(format!(
-                "{field}.max_member_distance_m = {} must be positive",
-                self.max_member_distance_m
-            ));
-        }
-        if !(self.max_member_chi2 > 0.0 && self.max_member_chi2.is_finite()) {
-            return Err(format!(
-                "{field}.max_member_chi2 = {} must be positive",
-                self.max_member_chi2
-            ));
+        for (name, value) in [
+            ("huber_threshold", self.huber_threshold),
+            ("max_member_distance_m", self.max_member_distance_m),
+            ("max_member_chi2", self.max_member_chi2),
+        ] {
+            if !(value > 0.0 && value.is_finite()) {
+                return Err(format!("{field}.{name} = {value} must be positive"));
+            }
         }
         if self.min_landmarks < 3 {
             return Err(format!(

@@ -29,10 +29,10 @@
 //!   weighted cost (iteratively reweighted least squares), with Marquardt's
 //!   damping `λ·diag` on both blocks; the weights are then recomputed.
 
-use nalgebra::{Matrix3, Matrix6, SMatrix, Vector3, Vector6};
+use nalgebra::{Matrix3, SMatrix, Vector3, Vector6};
 
 use crate::adjust::graph::{edge_error, Component, PoseGraph};
-use crate::adjust::optimize::{jacobians, retract};
+use crate::adjust::optimize::{add_edge, retract};
 use crate::adjust::sparse::{BlockSystem, SolveError};
 use crate::geometry::se3::skew;
 use crate::geometry::Pose;
@@ -286,20 +286,13 @@ fn try_step(
         let e = &problem.graph.edges[k];
         let (a, b) = component.ends[k];
         let r = edge_error(&e.from_from_to, &poses[a], &poses[b]);
-        let (ja, jb) = jacobians(&r, &e.from_from_to, &poses[a], &poses[b]);
-        let info: Matrix6<f64> = e.information * problem.edge_weight[k];
-        let (wa, wb) = (ja.transpose() * info, jb.transpose() * info);
-        if let Some(ua) = unknown[a] {
-            system.add_diagonal(ua, &(wa * ja));
-            system.add_rhs(ua, &(-(wa * r)));
-        }
-        if let Some(ub) = unknown[b] {
-            system.add_diagonal(ub, &(wb * jb));
-            system.add_rhs(ub, &(-(wb * r)));
-        }
-        if let (Some(ua), Some(ub)) = (unknown[a], unknown[b]) {
-            system.add_off_diagonal(ua, ub, &(wa * jb));
-        }
+        add_edge(
+            system,
+            e,
+            ((a, b), unknown),
+            (poses, &r),
+            problem.edge_weight[k],
+        );
     }
     // Per landmark: its block L (damped) inverted, its right-hand side, and
     // each observation's V block, kept for the back-substitution.
