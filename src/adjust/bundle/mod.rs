@@ -388,12 +388,7 @@ fn without_outliers(
 ) -> (Vec<usize>, Vec<Option<usize>>) {
     let fits: Vec<bool> = observations
         .iter()
-        .map(|o| {
-            let pose = &solution.poses[o.station];
-            let e =
-                (pose.inverse() * Point3::from(solution.landmarks[o.landmark])).coords - o.point;
-            (e.transpose() * o.information * e)[(0, 0)] <= max_chi2
-        })
+        .map(|o| o.chi2(&solution.poses, &solution.landmarks) <= max_chi2)
         .collect();
     let mut count = vec![0usize; solution.landmarks.len()];
     for (o, &fit) in observations.iter().zip(&fits) {
@@ -429,10 +424,8 @@ fn residuals<'a>(
     members: &'a [usize],
 ) -> impl Iterator<Item = (&'a Observation, Vector3<f64>, f64)> + 'a {
     observations.iter().map(move |o| {
-        let pose = &poses[o.station];
-        let e = (pose.inverse() * Point3::from(landmarks[o.landmark])).coords - o.point;
         let n = members[o.landmark] as f64;
-        (o, e, n / (n - 1.0).max(1.0))
+        (o, o.error(poses, landmarks), n / (n - 1.0).max(1.0))
     })
 }
 
@@ -490,31 +483,21 @@ fn xyz_variance_factors(
     ]
 }
 
-/// The edges' variance factor of unit weight at the graph's poses:
+/// The edges' variance factor of unit weight at `poses`:
 /// `Σ w χ² / (6·edges − 6·unknowns)`, bounded to `[1e-3, 1e3]`; 1 when the
 /// graph has no redundancy (a chain without loops says nothing of it).
 fn edge_variance_factor(
     graph: &PoseGraph,
     component: &super::graph::Component,
     weight: &[f64],
+    poses: &[crate::geometry::Pose],
 ) -> f64 {
     let redundancy = 6 * component.active.len() as i64 - 6 * component.unknowns as i64;
     if redundancy <= 0 {
         return 1.0;
     }
-    let chi2: f64 = component
-        .active
-        .iter()
-        .map(|&k| {
-            let e = &graph.edges[k];
-            let (a, b) = component.ends[k];
-            let r = super::graph::edge_error(
-                &e.from_from_to,
-                &graph.vertices[a].world_from_camera,
-                &graph.vertices[b].world_from_camera,
-            );
-            weight[k] * (r.transpose() * e.information * r)[(0, 0)]
-        })
+    let chi2: f64 = solve::edge_chi2(graph, component, weight, poses)
+        .map(|(_, c)| c)
         .sum();
     (chi2 / redundancy as f64).clamp(1e-3, 1e3)
 }
@@ -527,16 +510,8 @@ fn contradicted(
     weight: &[f64],
     poses: &[crate::geometry::Pose],
 ) -> usize {
-    component
-        .active
-        .iter()
-        .filter(|&&k| graph.edges[k].kind.is_loop())
-        .filter(|&&k| {
-            let e = &graph.edges[k];
-            let (a, b) = component.ends[k];
-            let r = super::graph::edge_error(&e.from_from_to, &poses[a], &poses[b]);
-            weight[k] * (r.transpose() * e.information * r)[(0, 0)] > 22.46
-        })
+    solve::edge_chi2(graph, component, weight, poses)
+        .filter(|&(k, chi2)| graph.edges[k].kind.is_loop() && chi2 > 22.46)
         .count()
 }
 
@@ -650,7 +625,7 @@ pub fn adjust(
     // covariances are scaled to what the graph shows of them, as the
     // landmarks' are after the first round, so that neither group
     // outweighs the other by a scale its model got wrong.
-    let edge_variance = edge_variance_factor(graph, &component, &kernel_weight);
+    let edge_variance = edge_variance_factor(graph, &component, &kernel_weight, &pg_poses);
     report.edge_variance_factor = edge_variance;
     let edge_weight: Vec<f64> = kernel_weight.iter().map(|w| w / edge_variance).collect();
     let mut track_size = vec![0usize; placed.positions.len()];
@@ -676,16 +651,18 @@ pub fn adjust(
         // The observations' a-posteriori variance factors, first at the
         // pose graph's solution: the model's σ scaled to what the data
         // show (under `xyz`, the depth's and the keypoint position's apart).
-        let unscaled: Vec<Observation> = placed
-            .members
-            .iter()
-            .map(|&(station, landmark, point)| Observation {
-                station,
-                landmark,
-                point,
-                information: model.information(&point, weighting, none_sigma, [1.0, 1.0]),
-            })
-            .collect();
+        let observe = |members: &[(usize, usize, Vector3<f64>)], factors: [f64; 2]| {
+            members
+                .iter()
+                .map(|&(station, landmark, point)| Observation {
+                    station,
+                    landmark,
+                    point,
+                    information: model.information(&point, weighting, none_sigma, factors),
+                })
+                .collect::<Vec<_>>()
+        };
+        let unscaled = observe(&placed.members, [1.0, 1.0]);
         let at = (pg_poses.as_slice(), placed.positions.as_slice());
         let estimate = |at: (&[crate::geometry::Pose], &[Vector3<f64>])| match weighting {
             Weighting::Xyz => xyz_variance_factors(&unscaled, at, &track_size, &model),
@@ -695,17 +672,6 @@ pub fn adjust(
         // Twice: the second time without the observations the first
         // solution shows to be outliers (χ² beyond `max_member_chi2`).
         for round in 0..2 {
-            let observe = |members: &[(usize, usize, Vector3<f64>)], factors: [f64; 2]| {
-                members
-                    .iter()
-                    .map(|&(station, landmark, point)| Observation {
-                        station,
-                        landmark,
-                        point,
-                        information: model.information(&point, weighting, none_sigma, factors),
-                    })
-                    .collect::<Vec<_>>()
-            };
             let observations = observe(&members, factors);
             let problem = Problem {
                 graph,

@@ -111,6 +111,35 @@ fn observation_terms(
     (q - point, j, rt)
 }
 
+/// Each active edge of `component` (by its index in `graph.edges`) and its
+/// χ² at `poses`, its information scaled by `weight`.
+pub fn edge_chi2<'a>(
+    graph: &'a PoseGraph,
+    component: &'a Component,
+    weight: &'a [f64],
+    poses: &'a [Pose],
+) -> impl Iterator<Item = (usize, f64)> + 'a {
+    component.active.iter().map(move |&k| {
+        let e = &graph.edges[k];
+        let (a, b) = component.ends[k];
+        let r = edge_error(&e.from_from_to, &poses[a], &poses[b]);
+        (k, weight[k] * (r.transpose() * e.information * r)[(0, 0)])
+    })
+}
+
+impl Observation {
+    /// Its error `Rᵀ(X − t) − p` at `poses`, `landmarks`.
+    pub fn error(&self, poses: &[Pose], landmarks: &[Vector3<f64>]) -> Vector3<f64> {
+        observation_terms(&poses[self.station], &landmarks[self.landmark], &self.point).0
+    }
+
+    /// Its χ² at `poses`, `landmarks`.
+    pub fn chi2(&self, poses: &[Pose], landmarks: &[Vector3<f64>]) -> f64 {
+        let e = self.error(poses, landmarks);
+        (e.transpose() * self.information * e)[(0, 0)]
+    }
+}
+
 /// The squared Mahalanobis error of each edge (its weight applied) and of
 /// each observation at `poses`, `landmarks`.
 fn errors(
@@ -118,24 +147,13 @@ fn errors(
     poses: &[Pose],
     landmarks: &[Vector3<f64>],
 ) -> (Vec<f64>, Vec<f64>) {
-    let edges = problem
-        .component
-        .active
-        .iter()
-        .map(|&k| {
-            let e = &problem.graph.edges[k];
-            let (a, b) = problem.component.ends[k];
-            let r = edge_error(&e.from_from_to, &poses[a], &poses[b]);
-            problem.edge_weight[k] * (r.transpose() * e.information * r)[(0, 0)]
-        })
+    let edges = edge_chi2(problem.graph, problem.component, problem.edge_weight, poses)
+        .map(|(_, c)| c)
         .collect();
     let observations = problem
         .observations
         .iter()
-        .map(|o| {
-            let (e, _, _) = observation_terms(&poses[o.station], &landmarks[o.landmark], &o.point);
-            (e.transpose() * o.information * e)[(0, 0)]
-        })
+        .map(|o| o.chi2(poses, landmarks))
         .collect();
     (edges, observations)
 }
