@@ -193,6 +193,17 @@ impl<const D: usize> BlockSystem<D> {
         self.n
     }
 
+    /// The memory the system holds and a factorisation of it takes: its
+    /// values, pattern and slots, and the Cholesky factor's values (one
+    /// factor lives at a time).
+    pub fn heap_bytes(&self) -> usize {
+        use std::mem::size_of;
+        (self.values.len() + self.rhs.len() + self.cholesky.len_val()) * size_of::<f64>()
+            + (self.position.len() + self.diagonal.len()) * size_of::<u32>()
+            + (self.pattern.col_ptr().len() + self.pattern.row_idx().len()) * size_of::<usize>()
+            + self.slot.len() * size_of::<((usize, usize), usize)>()
+    }
+
     pub fn is_empty(&self) -> bool {
         self.n == 0
     }

@@ -180,6 +180,11 @@ pub struct BundleRun {
     /// largest, metres.
     pub moved_rms_m: f64,
     pub moved_max_m: f64,
+    /// The solver's working set, megabytes (its reduced system and factor,
+    /// and what a step builds per observation, landmark and station;
+    /// absent, read as 0, in reports from before it).
+    #[serde(default)]
+    pub solver_mb: f64,
 }
 
 /// What the bundle adjustment did (report.json `post_session.bundle`).
@@ -765,6 +770,13 @@ pub fn adjust(
             moved_rms_m: (moved.iter().map(|m| m * m).sum::<f64>() / moved.len().max(1) as f64)
                 .sqrt(),
             moved_max_m: moved.iter().copied().fold(0.0, f64::max),
+            solver_mb: rounds
+                .iter()
+                .map(|r| r.0.memory_bytes)
+                .chain([solution.memory_bytes])
+                .max()
+                .unwrap_or(0) as f64
+                / 1e6,
         });
         if weighting == config.weighting {
             kept = Some((solution, members, colors));
@@ -844,6 +856,23 @@ mod tests {
     }
 
     fn scene(seed: u64, n: usize, m: usize) -> Scene {
+        let pose = |k: usize| {
+            let a = 0.05 * k as f64;
+            [
+                0.01 * a.sin(),
+                a * 0.6,
+                0.0,
+                0.12 * k as f64,
+                0.0,
+                0.02 * k as f64,
+            ]
+        };
+        walk(seed, n, m, pose, 2.5)
+    }
+
+    /// A walk of `n` keyframes, keyframe `k` at `pose(k)` (ω, φ, κ, t), past
+    /// `m` landmarks spread from x = −1.5 to `x_max` m.
+    fn walk(seed: u64, n: usize, m: usize, pose: impl Fn(usize) -> [f64; 6], x_max: f64) -> Scene {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let calibration = crate::source::synthetic::SyntheticSource::new(
             &crate::source::synthetic::SyntheticConfig::default(),
@@ -852,23 +881,11 @@ mod tests {
         .calibration()
         .clone();
         let model = PointModel::new(&calibration, 0.5);
-        let truth: Vec<Pose> = (0..n)
-            .map(|k| {
-                let a = 0.05 * k as f64;
-                pose_from_params(&[
-                    0.01 * a.sin(),
-                    a * 0.6,
-                    0.0,
-                    0.12 * k as f64,
-                    0.0,
-                    0.02 * k as f64,
-                ])
-            })
-            .collect();
+        let truth: Vec<Pose> = (0..n).map(|k| pose_from_params(&pose(k))).collect();
         let landmarks: Vec<Vector3<f64>> = (0..m)
             .map(|_| {
                 Vector3::new(
-                    rng.random_range(-1.5..2.5),
+                    rng.random_range(-1.5..x_max),
                     rng.random_range(-0.8..0.8),
                     rng.random_range(1.5..3.5),
                 )
@@ -1000,6 +1017,53 @@ mod tests {
         let mean = landmarks.iter().map(error).sum::<f64>() / landmarks.len() as f64;
         assert!(mean < 0.006, "mean landmark error {mean}");
         assert!(landmarks.len() > 250, "{} landmarks", landmarks.len());
+    }
+
+    /// The solver's working set grows with the keyframes, not faster: a
+    /// corridor walked 4 times as far, past 4 times as many landmarks (each
+    /// seen from the keyframes within about a metre), takes 3.4–4.6 times
+    /// the memory (3.9 measured). The reduced system's pattern is a band
+    /// (the stations that share landmarks), and its factor stays near it.
+    #[test]
+    fn the_solvers_memory_grows_linearly_with_the_keyframes() {
+        let memory = |n: usize| {
+            // 200 landmarks a metre of corridor, from 1.5 m behind the
+            // first keyframe to 1 m past the last.
+            let x_max = 0.12 * n as f64 + 1.0;
+            let mut s = walk(
+                7,
+                n,
+                (200.0 * (x_max + 1.5)) as usize,
+                |k| {
+                    [
+                        0.0,
+                        0.15 * (0.3 * k as f64).sin(),
+                        0.0,
+                        0.12 * k as f64,
+                        0.0,
+                        0.0,
+                    ]
+                },
+                x_max,
+            );
+            let config = BundleConfig {
+                compare_weightings: false,
+                ..BundleConfig::default()
+            };
+            let (report, _) = run(&mut s, &config);
+            assert!(report.applied, "{report:?}");
+            report.runs[0].solver_mb
+        };
+        let (short, long) = (memory(60), memory(240));
+        assert!(short > 0.0);
+        assert!(
+            long <= 4.6 * short,
+            "60 keyframes: {short} MB, 240: {long} MB"
+        );
+        assert!(
+            long >= 3.4 * short,
+            "60 keyframes: {short} MB, 240: {long} MB"
+        );
     }
 
     /// Under `xyz`, with the noise its covariance describes, the minimum

@@ -84,6 +84,9 @@ pub struct Solution {
     /// far the landmarks pulled the stations from what the registrations say.
     pub initial_edge_cost: f64,
     pub final_edge_cost: f64,
+    /// The solver's working set, bytes: the reduced system and its
+    /// factor, and per observation and landmark what a step builds.
+    pub memory_bytes: usize,
 }
 
 /// Huber weight (IRLS) and robust cost of an observation with `chi2`.
@@ -211,6 +214,7 @@ pub fn solve(problem: &Problem<'_>) -> Result<Solution, SolveError> {
         downweighted: 0,
         initial_edge_cost: errs.0.iter().sum(),
         final_edge_cost: 0.0,
+        memory_bytes: 0,
     };
     if n > 0 {
         // The pattern: the pose graph's links and every pair of stations
@@ -233,6 +237,7 @@ pub fn solve(problem: &Problem<'_>) -> Result<Solution, SolveError> {
             }
         }
         let mut system = BlockSystem::<6>::new(n, links)?;
+        solution.memory_bytes = system.heap_bytes() + step_bytes(problem);
         let mut lambda = 1e-6;
         'iterations: for iteration in 1..=problem.max_iterations {
             solution.iterations = iteration;
@@ -284,6 +289,23 @@ pub fn solve(problem: &Problem<'_>) -> Result<Solution, SolveError> {
     solution.poses = poses;
     solution.landmarks = landmarks;
     Ok(solution)
+}
+
+/// What one step holds beside the reduced system ([`try_step`] and the
+/// trial's errors): per observation its `V` block, error and weight; per
+/// landmark its `L⁻¹`, right-hand side and trial position; per station its
+/// trial pose and step.
+fn step_bytes(problem: &Problem<'_>) -> usize {
+    use std::mem::size_of;
+    let observations = problem.observations.len()
+        * (size_of::<Observation>() + size_of::<SMatrix<f64, 6, 3>>() + 3 * size_of::<f64>());
+    let landmarks = problem.landmarks.len()
+        * (size_of::<Matrix3<f64>>()
+            + 3 * size_of::<Vector3<f64>>()
+            + size_of::<std::ops::Range<usize>>());
+    let stations = problem.poses.len()
+        * (2 * size_of::<Pose>() + size_of::<Vector6<f64>>() + size_of::<f64>());
+    observations + landmarks + stations
 }
 
 /// The stations and landmarks one damped step from `(poses, landmarks)`,
