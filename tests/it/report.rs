@@ -249,7 +249,20 @@ fn report_html_refers_to_nothing_outside_itself() {
             );
         }
     }
-    let urls = lower.matches("http").count();
+    // Counted outside the pictures' base64, where "http" may turn up by
+    // chance in any case (the page is lowercased).
+    let text: String = lower
+        .split("data:image/png;base64,")
+        .enumerate()
+        .map(|(k, part)| {
+            if k == 0 {
+                part
+            } else {
+                part.split_once('"').map_or("", |p| p.1)
+            }
+        })
+        .collect();
+    let urls = text.matches("http").count();
     let namespaces = lower
         .matches("xmlns=\"http://www.w3.org/2000/svg\"")
         .count();
