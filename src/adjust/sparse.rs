@@ -26,6 +26,8 @@ pub enum SolveError {
     NotPositiveDefinite,
     #[error("the sparse solver failed: {0}")]
     Solver(String),
+    #[error("the system would take {needed_mb:.0} MB, beyond the {limit_mb:.0} MB allowed")]
+    TooLarge { needed_mb: f64, limit_mb: f64 },
 }
 
 /// A factorised system: solves `N x = r` for any right-hand side.

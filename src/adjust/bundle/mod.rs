@@ -9,6 +9,12 @@
 //!    than `max_member_chi2` (its squared Mahalanobis distance under the
 //!    `xyz` covariance) leaves the track, the mean is taken again, and a
 //!    track with fewer than two members left is dropped.
+//!    A keyframe whose landmarks are, for `redundant_share` of them,
+//!    already seen by `redundant_observers` keyframes before it adds no
+//!    observations (ORB-SLAM's keyframe culling rule): it keeps its pose
+//!    graph edges and moves with the rest, so that a place revisited for
+//!    hours does not tie every keyframe that ever saw it to every other
+//!    (the reduced system would grow with the square of the visits).
 //! 2. **Observations**: each member is its keypoint's 3D point in its
 //!    keyframe's depth camera, with a 3 × 3 covariance by `weighting`:
 //!    - `xyz`: the paper's model propagated whole. The point is
@@ -41,7 +47,9 @@
 //!    wrong.
 //! 5. **Fallback**: with fewer than `min_landmarks` landmarks (a scene of
 //!    few features, or one whose matches contradict), or when the solver
-//!    fails, the pose graph's solution stays, and the report says why.
+//!    fails, or its working set would exceed `max_solver_mb` (judged
+//!    before it is built), the pose graph's solution stays, and the report
+//!    says why.
 //!
 //! With `compare_weightings`, all three weightings are solved from the same
 //! landmarks and reported (final cost, landmarks and observations, time,
@@ -60,6 +68,7 @@ use serde::{Deserialize, Serialize};
 use self::solve::{Observation, Problem};
 use super::graph::PoseGraph;
 use super::loop_closure::KeyframeMatches;
+use super::sparse::SolveError;
 use crate::calibration::Calibration;
 use crate::registration::coarse::FrameFeatures;
 use crate::registration::weights::Weighting;
@@ -90,6 +99,21 @@ pub struct BundleConfig {
     pub min_landmarks: usize,
     /// Converged when an iteration lowers the cost by less than this share.
     pub relative_tolerance: f64,
+    /// A keyframe is redundant, and its observations stay out, when
+    /// `redundant_share` of the landmarks it sees are already seen by
+    /// `redundant_observers` keyframes before it (ORB-SLAM's keyframe
+    /// culling rule, there 90 % and 3; 10 here, since these keyframes are
+    /// sparser and a normal walk keeps them all): a place visited again and
+    /// again adds stations, not observations, so the adjustment grows with
+    /// the places, not the time spent in them. The redundant keyframes keep
+    /// their pose graph edges, and move with the rest. 0 keeps every
+    /// keyframe.
+    pub redundant_observers: usize,
+    pub redundant_share: f64,
+    /// The solver's working set (the reduced system, its factor, a step)
+    /// may take at most this much; beyond it the pose graph's solution
+    /// stays, and the report says why.
+    pub max_solver_mb: f64,
 }
 
 impl Default for BundleConfig {
@@ -103,6 +127,9 @@ impl Default for BundleConfig {
             max_member_chi2: 16.27,
             min_landmarks: 30,
             relative_tolerance: 1e-5,
+            redundant_observers: 10,
+            redundant_share: 0.9,
+            max_solver_mb: 1024.0,
         }
     }
 }
@@ -129,6 +156,18 @@ impl BundleConfig {
             return Err(format!(
                 "{field}.min_landmarks = {} must be at least 3",
                 self.min_landmarks
+            ));
+        }
+        if !(self.redundant_share > 0.0 && self.redundant_share <= 1.0) {
+            return Err(format!(
+                "{field}.redundant_share = {} must be within (0, 1]",
+                self.redundant_share
+            ));
+        }
+        if !(self.max_solver_mb >= 1.0 && self.max_solver_mb.is_finite()) {
+            return Err(format!(
+                "{field}.max_solver_mb = {} must be at least 1",
+                self.max_solver_mb
             ));
         }
         if !(self.relative_tolerance > 0.0 && self.relative_tolerance < 1.0) {
@@ -207,6 +246,10 @@ pub struct BundleReport {
     /// tracks left with fewer than two.
     pub members_removed: usize,
     pub tracks_dropped: usize,
+    /// Keyframes left out as redundant (`redundant_observers`; absent,
+    /// read as 0, in reports from before it).
+    #[serde(default)]
+    pub redundant_keyframes: usize,
     pub landmarks: usize,
     pub observations: usize,
     /// The pose graph's edges' a-posteriori variance factor (their χ² at
@@ -381,6 +424,62 @@ fn place(
         );
     }
     out
+}
+
+/// Leaves out the observations of redundant keyframes, in the stations'
+/// order: a keyframe whose landmarks are, for `share` of them, already seen
+/// by `observers` keyframes kept before it adds nothing the adjustment
+/// needs (ORB-SLAM's keyframe culling, Mur-Artal et al. 2015, §VI-E, with
+/// earlier keyframes kept first). Landmarks left with fewer than two
+/// observations go. Returns the keyframes left out; `observers` 0 leaves
+/// every keyframe in.
+fn without_redundant_keyframes(placed: &mut Placed, observers: usize, share: f64) -> usize {
+    if observers == 0 {
+        return 0;
+    }
+    let mut by_station: std::collections::BTreeMap<usize, Vec<usize>> = Default::default();
+    for (k, m) in placed.members.iter().enumerate() {
+        by_station.entry(m.0).or_default().push(k);
+    }
+    let mut seen = vec![0usize; placed.positions.len()];
+    let mut kept = vec![false; placed.members.len()];
+    let mut redundant = 0;
+    for members in by_station.values() {
+        let covered = members
+            .iter()
+            .filter(|&&k| seen[placed.members[k].1] >= observers)
+            .count();
+        if covered as f64 >= share * members.len() as f64 {
+            redundant += 1;
+            continue;
+        }
+        for &k in members {
+            seen[placed.members[k].1] += 1;
+            kept[k] = true;
+        }
+    }
+    if redundant == 0 {
+        return 0;
+    }
+    let mut renumber = vec![None; placed.positions.len()];
+    let mut positions = Vec::new();
+    let mut colors = Vec::new();
+    for j in 0..placed.positions.len() {
+        if seen[j] >= 2 {
+            renumber[j] = Some(positions.len());
+            positions.push(placed.positions[j]);
+            colors.push(placed.colors[j]);
+        }
+    }
+    placed.members = placed
+        .members
+        .iter()
+        .zip(&kept)
+        .filter_map(|(&(station, j, p), &k)| Some((station, renumber[j].filter(|_| k)?, p)))
+        .collect();
+    placed.positions = positions;
+    placed.colors = colors;
+    redundant
 }
 
 /// The observations (their positions) that fit `solution` within
@@ -559,6 +658,7 @@ pub fn adjust(
         contradicting_tracks: 0,
         members_removed: 0,
         tracks_dropped: 0,
+        redundant_keyframes: 0,
         landmarks: 0,
         observations: 0,
         edge_variance_factor: 1.0,
@@ -605,6 +705,12 @@ pub fn adjust(
         input.features,
         graph,
         config.max_member_distance_m,
+    );
+    let mut placed = placed;
+    report.redundant_keyframes = without_redundant_keyframes(
+        &mut placed,
+        config.redundant_observers,
+        config.redundant_share,
     );
     report.members_removed = placed.members_removed;
     report.tracks_dropped = placed.tracks_dropped;
@@ -687,6 +793,7 @@ pub fn adjust(
                 landmarks: landmarks.clone(),
                 huber: config.huber_threshold,
                 max_iterations: config.max_iterations,
+                max_bytes: (config.max_solver_mb * 1e6) as usize,
                 // The first round only has to bring the landmarks near
                 // enough to judge the observations.
                 relative_tolerance: if round == 0 {
@@ -700,7 +807,13 @@ pub fn adjust(
                 Err(e) => {
                     rounds.clear();
                     if weighting == config.weighting {
-                        return fall_back(report, format!("the solver failed: {e}"));
+                        let why = match e {
+                            SolveError::TooLarge { .. } => format!(
+                                "{e} (adjust.bundle_adjustment.max_solver_mb): the pose graph's solution is kept"
+                            ),
+                            e => format!("the solver failed: {e}"),
+                        };
+                        return fall_back(report, why);
                     }
                     break;
                 }
@@ -1066,6 +1179,101 @@ mod tests {
         );
     }
 
+    /// A place walked past again and again: later passes' keyframes are
+    /// redundant (their landmarks already seen by three keyframes), so four
+    /// times the passes take little more memory (the stations' own), where
+    /// keeping every keyframe grows faster than the passes (each landmark
+    /// ties every keyframe that ever saw it). The adjustment still improves
+    /// on the pose graph.
+    #[test]
+    fn passes_over_one_place_do_not_grow_the_adjustment() {
+        const LEG: usize = 10;
+        let solve = |passes: usize, redundant_observers: usize| {
+            let n = 2 * LEG * passes;
+            let x = |k: usize| {
+                let phase = k % (2 * LEG);
+                0.12 * phase.min(2 * LEG - phase) as f64
+            };
+            let x_max = 0.12 * LEG as f64 + 1.0;
+            let mut s = walk(
+                11,
+                n,
+                (200.0 * (x_max + 1.5)) as usize,
+                |k| {
+                    [
+                        0.0,
+                        0.1 * (0.7 * (k % (2 * LEG)) as f64).sin(),
+                        0.0,
+                        x(k),
+                        0.0,
+                        0.0,
+                    ]
+                },
+                x_max,
+            );
+            // Loops: each keyframe with the one at its place a pass before.
+            for b in 2 * LEG..n {
+                let a = b - 2 * LEG;
+                let (fa, fb) = (
+                    s.features[a].clone().unwrap(),
+                    s.features[b].clone().unwrap(),
+                );
+                let keypoints = (0..fa.points.len() as u32)
+                    .filter(|&j| fa.points[j as usize].is_some() && fb.points[j as usize].is_some())
+                    .map(|j| (j, j))
+                    .collect();
+                s.matches.push(KeyframeMatches {
+                    reference: a,
+                    current: b,
+                    keypoints,
+                });
+                // And its loop edge, exact: the pose graph holds the
+                // keyframes whose observations stay out.
+                let odometry = s.graph.edges[0].information;
+                s.graph.edges.push(Edge {
+                    from: a,
+                    to: b,
+                    from_from_to: s.truth[a].inverse() * s.truth[b],
+                    information: odometry,
+                    kind: EdgeKind::Loop,
+                });
+            }
+            // From the pose graph's solution, as after a session.
+            crate::adjust::optimize::optimize(
+                &mut s.graph,
+                0,
+                &crate::adjust::AdjustConfig::default().pose_graph,
+            )
+            .unwrap();
+            let before = rmse(&poses(&s.graph), &s.truth);
+            let config = BundleConfig {
+                compare_weightings: false,
+                redundant_observers,
+                ..BundleConfig::default()
+            };
+            let (report, _) = run(&mut s, &config);
+            assert!(report.applied, "{report:?}");
+            let after = rmse(&poses(&s.graph), &s.truth);
+            (report, before, after)
+        };
+        let (few, ..) = solve(2, 10);
+        let (many, before, after) = solve(8, 10);
+        // 132 of 160 keyframes redundant; 11.0 → 4.0 mm (1.4 mm with every
+        // keyframe's observations, at 7 times the memory).
+        assert!(many.redundant_keyframes > 100, "{many:?}");
+        assert!(after < before / 2.0, "{before} → {after}");
+        let (few_mb, many_mb) = (few.runs[0].solver_mb, many.runs[0].solver_mb);
+        assert!(
+            many_mb < 1.6 * few_mb,
+            "2 passes: {few_mb} MB, 8: {many_mb} MB"
+        );
+        // Every keyframe kept: 4 times the passes take 5.7 times the memory.
+        let (all_few, ..) = solve(2, 0);
+        let (all_many, ..) = solve(8, 0);
+        let (a, b) = (all_few.runs[0].solver_mb, all_many.runs[0].solver_mb);
+        assert!(b > 4.5 * a, "every keyframe: 2 passes {a} MB, 8: {b} MB");
+    }
+
     /// Under `xyz`, with the noise its covariance describes, the minimum
     /// cost over the redundancy averages 1 over seeds: the weights are
     /// consistent with the errors (as `χ²` with that many degrees of freedom).
@@ -1099,6 +1307,7 @@ mod tests {
                 huber: 1e9,
                 max_iterations: 50,
                 relative_tolerance: 1e-10,
+                max_bytes: usize::MAX,
             };
             let solution = solve::solve(&problem).unwrap();
             let redundancy = 3 * observations.len() + 6 * s.graph.edges.len()
@@ -1158,6 +1367,30 @@ mod tests {
         assert_eq!(poses(&s.graph), before);
     }
 
+    /// A problem whose working set would pass `max_solver_mb` is refused
+    /// before it is built: the pose graph's solution stays, and the report
+    /// names the setting.
+    #[test]
+    fn a_problem_beyond_the_memory_allowed_falls_back_to_the_pose_graph() {
+        let mut s = scene(4, 12, 3000);
+        let before = poses(&s.graph);
+        let config = BundleConfig {
+            max_solver_mb: 1.0,
+            ..BundleConfig::default()
+        };
+        let (report, landmarks) = run(&mut s, &config);
+        assert!(!report.applied && landmarks.is_empty());
+        let why = report.fallback.unwrap();
+        assert!(why.contains("max_solver_mb") && why.contains("MB"), "{why}");
+        assert_eq!(poses(&s.graph), before);
+        // With room enough it is solved, and takes more than that.
+        let (report, _) = run(&mut scene(4, 12, 3000), &BundleConfig::default());
+        assert!(
+            report.applied && report.runs[0].solver_mb > 1.0,
+            "{report:?}"
+        );
+    }
+
     #[test]
     fn tracks_and_config_validation() {
         assert!(BundleConfig::default().validate().is_ok());
@@ -1171,6 +1404,16 @@ mod tests {
             ..BundleConfig::default()
         };
         assert!(bad.validate().unwrap_err().contains("min_landmarks"));
+        let bad = BundleConfig {
+            redundant_share: 1.5,
+            ..BundleConfig::default()
+        };
+        assert!(bad.validate().unwrap_err().contains("redundant_share"));
+        let bad = BundleConfig {
+            max_solver_mb: 0.0,
+            ..BundleConfig::default()
+        };
+        assert!(bad.validate().unwrap_err().contains("max_solver_mb"));
     }
 
     #[test]

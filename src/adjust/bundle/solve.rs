@@ -65,6 +65,9 @@ pub struct Problem<'a> {
     pub huber: f64,
     pub max_iterations: usize,
     pub relative_tolerance: f64,
+    /// The solver's working set may take at most this many bytes
+    /// ([`SolveError::TooLarge`] beyond).
+    pub max_bytes: usize,
 }
 
 /// The solution.
@@ -218,13 +221,22 @@ pub fn solve(problem: &Problem<'_>) -> Result<Solution, SolveError> {
     };
     if n > 0 {
         // The pattern: the pose graph's links and every pair of stations
-        // that see one landmark.
-        let mut links: Vec<(usize, usize)> = component
+        // that see one landmark, each once; judged against `max_bytes` as
+        // it grows (each is at least a 6 × 6 block of values), before
+        // anything of the system's size is built.
+        let too_large = |bytes: usize| SolveError::TooLarge {
+            needed_mb: bytes as f64 / 1e6,
+            limit_mb: problem.max_bytes as f64 / 1e6,
+        };
+        let fixed = step_bytes(problem);
+        let block = 36 * std::mem::size_of::<f64>();
+        let mut links: rustc_hash::FxHashSet<(usize, usize)> = component
             .active
             .iter()
             .filter_map(|&k| {
                 let (a, b) = component.ends[k];
-                Some((unknown[a]?, unknown[b]?))
+                let (a, b) = (unknown[a]?, unknown[b]?);
+                (a != b).then_some((a.max(b), a.min(b)))
             })
             .collect();
         for r in &by_landmark {
@@ -233,11 +245,23 @@ pub fn solve(problem: &Problem<'_>) -> Result<Solution, SolveError> {
                 .filter_map(|o| unknown[o.station])
                 .collect();
             for (i, &a) in seen.iter().enumerate() {
-                links.extend(seen[i + 1..].iter().map(|&b| (a, b)));
+                links.extend(
+                    seen[i + 1..]
+                        .iter()
+                        .filter(|&&b| b != a)
+                        .map(|&b| (a.max(b), a.min(b))),
+                );
+            }
+            let least = fixed + links.len() * block;
+            if least > problem.max_bytes {
+                return Err(too_large(least));
             }
         }
         let mut system = BlockSystem::<6>::new(n, links)?;
         solution.memory_bytes = system.heap_bytes() + step_bytes(problem);
+        if solution.memory_bytes > problem.max_bytes {
+            return Err(too_large(solution.memory_bytes));
+        }
         let mut lambda = 1e-6;
         'iterations: for iteration in 1..=problem.max_iterations {
             solution.iterations = iteration;
