@@ -6,9 +6,13 @@
 //!    pairs matched, joined into tracks; a track holding two keypoints of
 //!    one keyframe is dropped. Each landmark starts at the mean of its
 //!    members' points at the pose graph's poses; a member farther from it
-//!    than `max_member_chi2` (its squared Mahalanobis distance under the
-//!    `xyz` covariance) leaves the track, the mean is taken again, and a
+//!    than `max_member_distance_m` leaves the track, the mean is taken
+//!    again, and a
 //!    track with fewer than two members left is dropped.
+//!    Before that, the guided search ([`guided`]) adds the keypoints of the
+//!    keyframes the verified pairs left out: near the landmark at the pose
+//!    graph's poses, near one of its members by descriptor, and not
+//!    ambiguous (fr1/rpy: 3 887 members more, 12 012 → 15 893 observations).
 //!    A keyframe whose landmarks are, for `redundant_share` of them,
 //!    already seen by `redundant_observers` keyframes before it adds no
 //!    observations (ORB-SLAM's keyframe culling rule): it keeps its pose
@@ -56,6 +60,7 @@
 //! and ATE when the recording has ground truth); `weighting`'s solution is
 //! the one kept.
 
+pub mod guided;
 pub mod solve;
 pub mod tracks;
 
@@ -114,6 +119,14 @@ pub struct BundleConfig {
     /// may take at most this much; beyond it the pose graph's solution
     /// stays, and the report says why.
     pub max_solver_mb: f64,
+    /// The guided search ([`guided`]): a keypoint with depth within
+    /// `guided_radius_m` of a landmark at the pose graph's poses (0: no
+    /// search), nearer by descriptor to one of its members than the
+    /// `guided_quantile` of the verified matches' distances, and nearer than
+    /// `guided_ratio` × the next landmark there, joins its track.
+    pub guided_radius_m: f64,
+    pub guided_quantile: f64,
+    pub guided_ratio: f64,
 }
 
 impl Default for BundleConfig {
@@ -130,6 +143,9 @@ impl Default for BundleConfig {
             redundant_observers: 10,
             redundant_share: 0.9,
             max_solver_mb: 1024.0,
+            guided_radius_m: 0.05,
+            guided_quantile: 0.9,
+            guided_ratio: 0.8,
         }
     }
 }
@@ -169,6 +185,20 @@ impl BundleConfig {
                 "{field}.max_solver_mb = {} must be at least 1",
                 self.max_solver_mb
             ));
+        }
+        if !(self.guided_radius_m >= 0.0 && self.guided_radius_m.is_finite()) {
+            return Err(format!(
+                "{field}.guided_radius_m = {} must be zero (no guided search) or positive",
+                self.guided_radius_m
+            ));
+        }
+        for (name, value) in [
+            ("guided_quantile", self.guided_quantile),
+            ("guided_ratio", self.guided_ratio),
+        ] {
+            if !(value > 0.0 && value <= 1.0) {
+                return Err(format!("{field}.{name} = {value} must be within (0, 1]"));
+            }
         }
         if !(self.relative_tolerance > 0.0 && self.relative_tolerance < 1.0) {
             return Err(format!(
@@ -242,6 +272,10 @@ pub struct BundleReport {
     pub tracks: usize,
     /// Tracks dropped for holding two keypoints of one keyframe.
     pub contradicting_tracks: usize,
+    /// Members the guided search added (absent, read as 0, in reports
+    /// from before it).
+    #[serde(default)]
+    pub guided_members: usize,
     /// Members that left their track (too far from its landmark), and
     /// tracks left with fewer than two.
     pub members_removed: usize,
@@ -656,6 +690,7 @@ pub fn adjust(
         pairs: input.matches.len(),
         tracks: 0,
         contradicting_tracks: 0,
+        guided_members: 0,
         members_removed: 0,
         tracks_dropped: 0,
         redundant_keyframes: 0,
@@ -695,9 +730,22 @@ pub fn adjust(
                 .filter(|&k| component.unknown[k].is_some() || k == component.root)
         })
         .collect();
-    let built = tracks::build(input.matches);
+    let mut built = tracks::build(input.matches);
     report.tracks = built.tracks.len();
     report.contradicting_tracks = built.contradicting;
+    if config.guided_radius_m > 0.0 {
+        report.guided_members = guided::extend(
+            &mut built.tracks,
+            &station_of,
+            input.features,
+            graph,
+            guided::Gates {
+                radius_m: config.guided_radius_m,
+                quantile: config.guided_quantile,
+                ratio: config.guided_ratio,
+            },
+        );
+    }
     let model = PointModel::new(input.calibration, input.keypoint_sigma_px);
     let placed = place(
         &built.tracks,
@@ -1132,6 +1180,114 @@ mod tests {
         assert!(landmarks.len() > 250, "{} landmarks", landmarks.len());
     }
 
+    /// Gives every keypoint its landmark's descriptor with a little noise
+    /// (SIFT's descriptors of one point from nearby views), and keyframe
+    /// `other`'s keypoints descriptors of nothing in the scene.
+    fn with_descriptors(s: &mut Scene, seed: u64, other: usize) {
+        use crate::registration::sift::descriptor::LEN;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let base: Vec<[u8; LEN]> = (0..s.landmarks.len())
+            .map(|_| std::array::from_fn(|_| rng.random_range(0..=40u8)))
+            .collect();
+        for (k, f) in s.features.iter_mut().enumerate() {
+            let f = Arc::get_mut(f.as_mut().unwrap()).unwrap();
+            f.features.descriptors = base
+                .iter()
+                .map(|d| match k == other {
+                    true => std::array::from_fn(|_| rng.random_range(0..=40u8)),
+                    false => d.map(|v| v + rng.random_range(0..4u8)),
+                })
+                .collect();
+        }
+    }
+
+    /// Keyframes without a verified pair (every third here, as blur leaves
+    /// them in fr1/rpy) get their observations from the guided search: all
+    /// of what they see, every one right, none from a keyframe whose
+    /// descriptors match nothing; and the adjustment then places them
+    /// better than their odometry alone does.
+    #[test]
+    fn the_guided_search_finds_what_unverified_keyframes_see() {
+        let unpaired = |k: usize| k % 3 == 2;
+        // The stations where a pose graph with loops would leave them
+        // (1 cm and 0.2° from the truth), not where the odometry drifted.
+        let setup = || {
+            let mut s = scene(5, 12, 300);
+            s.matches
+                .retain(|m| !unpaired(m.reference) && !unpaired(m.current));
+            with_descriptors(&mut s, 6, 8);
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+            let (st, sr) = (0.01, 0.2f64.to_radians());
+            for (v, t) in s.graph.vertices.iter_mut().zip(&s.truth).skip(1) {
+                let noise: [f64; 6] = std::array::from_fn(|i| {
+                    let n: f64 = StandardNormal.sample(&mut rng);
+                    n * if i < 3 { sr } else { st }
+                });
+                v.world_from_camera = t * pose_from_params(&noise);
+            }
+            s
+        };
+        let s = setup();
+        let visible = |k: usize| {
+            s.features[k]
+                .as_ref()
+                .unwrap()
+                .points
+                .iter()
+                .flatten()
+                .count()
+        };
+        let expected: usize = [2, 5, 11].into_iter().map(visible).sum();
+        // Directly: what joins the tracks, and that it is right (keypoint
+        // j is landmark j in every keyframe).
+        let station_of: Vec<Option<usize>> = (0..12).map(Some).collect();
+        let mut built = tracks::build(&s.matches);
+        let gates = guided::Gates {
+            radius_m: 0.05,
+            quantile: 0.9,
+            ratio: 0.8,
+        };
+        let added = guided::extend(&mut built.tracks, &station_of, &s.features, &s.graph, gates);
+        for track in &built.tracks {
+            assert!(track.iter().all(|m| m.1 == track[0].1), "{track:?}");
+        }
+        let of = |k: u32| built.tracks.iter().flatten().filter(|m| m.0 == k).count();
+        assert_eq!(of(8), 0, "keyframe 8's descriptors match nothing");
+        assert!(
+            added >= expected * 9 / 10 && of(2) + of(5) + of(11) == added,
+            "{added} added of {expected} seen"
+        );
+        // Through the adjustment, against the search turned off.
+        let error = |config: &BundleConfig| {
+            let mut s = setup();
+            let (report, _) = run(&mut s, config);
+            assert!(report.applied, "{report:?}");
+            let unpaired_error = [2, 5, 11]
+                .into_iter()
+                .map(|k| {
+                    (s.graph.vertices[k].world_from_camera.translation.vector
+                        - s.truth[k].translation.vector)
+                        .norm()
+                })
+                .fold(0.0, f64::max);
+            (report.guided_members, unpaired_error)
+        };
+        let on = BundleConfig {
+            compare_weightings: false,
+            ..BundleConfig::default()
+        };
+        let off = BundleConfig {
+            guided_radius_m: 0.0,
+            ..on.clone()
+        };
+        let ((found, with), (none, without)) = (error(&on), error(&off));
+        assert_eq!((found, none), (added, 0));
+        assert!(
+            with < without / 2.0,
+            "unpaired keyframes: {without} m → {with} m"
+        );
+    }
+
     /// The solver's working set grows with the keyframes, not faster: a
     /// corridor walked 4 times as far, past 4 times as many landmarks (each
     /// seen from the keyframes within about a metre), takes 3.4–4.6 times
@@ -1414,6 +1570,25 @@ mod tests {
             ..BundleConfig::default()
         };
         assert!(bad.validate().unwrap_err().contains("max_solver_mb"));
+        for (radius, quantile, ratio, name) in [
+            (-0.01, 0.9, 0.8, "guided_radius_m"),
+            (f64::NAN, 0.9, 0.8, "guided_radius_m"),
+            (0.05, 0.0, 0.8, "guided_quantile"),
+            (0.05, 0.9, 1.2, "guided_ratio"),
+        ] {
+            let bad = BundleConfig {
+                guided_radius_m: radius,
+                guided_quantile: quantile,
+                guided_ratio: ratio,
+                ..BundleConfig::default()
+            };
+            assert!(bad.validate().unwrap_err().contains(name), "{name}");
+        }
+        let off = BundleConfig {
+            guided_radius_m: 0.0,
+            ..BundleConfig::default()
+        };
+        assert!(off.validate().is_ok());
     }
 
     #[test]
