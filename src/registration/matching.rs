@@ -106,6 +106,15 @@ pub fn match_descriptors(
     candidates
 }
 
+/// The squared Euclidean distance between two descriptors, exact in
+/// integers.
+pub fn distance_sq(a: &[u8; LEN], b: &[u8; LEN]) -> u32 {
+    a.iter()
+        .zip(b)
+        .map(|(&x, &y)| (i32::from(x) - i32::from(y)).pow(2) as u32)
+        .sum()
+}
+
 /// The same by direct integer distances: the reference the tests hold
 /// [`match_descriptors`] to.
 pub fn match_brute_force(
@@ -113,18 +122,12 @@ pub fn match_brute_force(
     train: &[[u8; LEN]],
     config: &MatchConfig,
 ) -> Vec<Match> {
-    let dist2 = |a: &[u8; LEN], b: &[u8; LEN]| -> u32 {
-        a.iter()
-            .zip(b)
-            .map(|(&x, &y)| (i32::from(x) - i32::from(y)).pow(2) as u32)
-            .sum()
-    };
     let mut out = Vec::new();
     for (i, q) in query.iter().enumerate() {
         let mut d: Vec<(u32, usize)> = train
             .iter()
             .enumerate()
-            .map(|(j, t)| (dist2(q, t), j))
+            .map(|(j, t)| (distance_sq(q, t), j))
             .collect();
         d.sort_unstable();
         if d.len() < 2 {
@@ -136,7 +139,7 @@ pub fn match_brute_force(
                 let best = query
                     .iter()
                     .enumerate()
-                    .map(|(k, qq)| (dist2(qq, &train[d[0].1]), k))
+                    .map(|(k, qq)| (distance_sq(qq, &train[d[0].1]), k))
                     .min()
                     .map(|x| x.1);
                 best == Some(i)

@@ -12,7 +12,8 @@
 //! - **in space**: within `radius_m` of the landmark (the pose graph's
 //!   errors are centimetres);
 //! - **by descriptor**: nearer to one of the landmark's members than the
-//!   verified matches' own distances mostly are (their `quantile`), and
+//!   members of one track, which verified matches joined, mostly are to
+//!   each other (the `quantile` of those distances), and
 //!   nearer than `ratio` × the next landmark within the radius (Lowe's test,
 //!   among the candidates the geometry leaves);
 //! - **one to one**: a keypoint already in a track, a keyframe that already
@@ -32,16 +33,9 @@ use rustc_hash::{FxHashMap, FxHashSet};
 use super::tracks::Member;
 use crate::adjust::graph::PoseGraph;
 use crate::registration::coarse::FrameFeatures;
+use crate::registration::matching::distance_sq;
 use crate::registration::nn::{KdIndex, NearestNeighbour};
 use crate::registration::sift::descriptor::LEN;
-
-/// Squared Euclidean distance between two byte descriptors.
-fn distance_sq(a: &[u8; LEN], b: &[u8; LEN]) -> u32 {
-    a.iter()
-        .zip(b)
-        .map(|(&x, &y)| (i32::from(x) - i32::from(y)).pow(2) as u32)
-        .sum()
-}
 
 /// The gates (`[adjust.bundle_adjustment] guided_*`).
 #[derive(Debug, Clone, Copy)]
@@ -78,7 +72,8 @@ pub fn extend(
         Some((graph.vertices[station].world_from_camera * p).coords)
     };
     // The landmarks as the pose graph places them, and the descriptor
-    // distances the verified matches accepted (between a track's members).
+    // distances between members of one track (consecutive by keyframe),
+    // which verified matches joined.
     let mut used: FxHashSet<Member> = FxHashSet::default();
     let mut at: Vec<[f32; 3]> = Vec::new();
     let mut landmark_track: Vec<usize> = Vec::new();

@@ -174,25 +174,15 @@ impl BundleConfig {
                 self.min_landmarks
             ));
         }
-        if !(self.redundant_share > 0.0 && self.redundant_share <= 1.0) {
-            return Err(format!(
-                "{field}.redundant_share = {} must be within (0, 1]",
-                self.redundant_share
-            ));
-        }
         if !(self.max_solver_mb >= 1.0 && self.max_solver_mb.is_finite()) {
             return Err(format!(
                 "{field}.max_solver_mb = {} must be at least 1",
                 self.max_solver_mb
             ));
         }
-        if !(self.guided_radius_m >= 0.0 && self.guided_radius_m.is_finite()) {
-            return Err(format!(
-                "{field}.guided_radius_m = {} must be zero (no guided search) or positive",
-                self.guided_radius_m
-            ));
-        }
+        super::zero_or_positive(field, &[("guided_radius_m", self.guided_radius_m)])?;
         for (name, value) in [
+            ("redundant_share", self.redundant_share),
             ("guided_quantile", self.guided_quantile),
             ("guided_ratio", self.guided_ratio),
         ] {
