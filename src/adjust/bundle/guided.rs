@@ -27,7 +27,7 @@
 
 use std::sync::Arc;
 
-use nalgebra::{Point3, Vector3};
+use nalgebra::Vector3;
 use rustc_hash::{FxHashMap, FxHashSet};
 
 use super::tracks::Member;
@@ -60,17 +60,7 @@ pub fn extend(
             .descriptors
             .get(kp as usize)
     };
-    let world = |(kf, kp): Member| -> Option<Vector3<f64>> {
-        let station = station_of[kf as usize]?;
-        let p = features[kf as usize]
-            .as_ref()?
-            .points
-            .get(kp as usize)
-            .copied()
-            .flatten()?;
-        let p = Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
-        Some((graph.vertices[station].world_from_camera * p).coords)
-    };
+    let world = |m: Member| super::member_points(m, station_of, features, graph).map(|p| p.2);
     // The landmarks as the pose graph places them, and the descriptor
     // distances between members of one track (consecutive by keyframe),
     // which verified matches joined.

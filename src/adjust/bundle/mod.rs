@@ -7,8 +7,7 @@
 //!    one keyframe is dropped. Each landmark starts at the mean of its
 //!    members' points at the pose graph's poses; a member farther from it
 //!    than `max_member_distance_m` leaves the track, the mean is taken
-//!    again, and a
-//!    track with fewer than two members left is dropped.
+//!    again, and a track with fewer than two members left is dropped.
 //!    Before that, the guided search ([`guided`]) adds the keypoints of the
 //!    keyframes the verified pairs left out: near the landmark at the pose
 //!    graph's poses, near one of its members by descriptor, and not
@@ -122,7 +121,8 @@ pub struct BundleConfig {
     /// The guided search ([`guided`]): a keypoint with depth within
     /// `guided_radius_m` of a landmark at the pose graph's poses (0: no
     /// search), nearer by descriptor to one of its members than the
-    /// `guided_quantile` of the verified matches' distances, and nearer than
+    /// `guided_quantile` of the distances between members of one track,
+    /// and nearer than
     /// `guided_ratio` × the next landmark there, joins its track.
     pub guided_radius_m: f64,
     pub guided_quantile: f64,
@@ -377,6 +377,27 @@ impl PointModel {
 /// in the world, its colour.
 type TrackMember = (usize, Vector3<f64>, Vector3<f64>, [u8; 3]);
 
+/// A track member's station, its 3D point in its keyframe's camera and that
+/// point in the world at the graph's pose; `None` for a keyframe off the
+/// graph's main component or a keypoint without depth.
+fn member_points(
+    (kf, kp): tracks::Member,
+    station_of: &[Option<usize>],
+    features: &[Option<Arc<FrameFeatures>>],
+    graph: &PoseGraph,
+) -> Option<(usize, Vector3<f64>, Vector3<f64>)> {
+    let station = station_of[kf as usize]?;
+    let p = features[kf as usize]
+        .as_ref()?
+        .points
+        .get(kp as usize)
+        .copied()
+        .flatten()?;
+    let p = Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+    let w = (graph.vertices[station].world_from_camera * Point3::from(p)).coords;
+    Some((station, p, w))
+}
+
 /// The landmarks placed at the pose graph's solution.
 struct Placed {
     /// Per landmark: position, colour.
@@ -407,14 +428,9 @@ fn place(
         let mut members: Vec<TrackMember> = track
             .iter()
             .filter_map(|&(kf, kp)| {
-                let station = station_of[kf as usize]?;
-                let f = features[kf as usize].as_ref()?;
-                let p = f.points.get(kp as usize).copied().flatten()?;
-                let p = Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
-                let pose = &graph.vertices[station].world_from_camera;
-                let w = (pose * Point3::from(p)).coords;
-                let color = f.colors.get(kp as usize).copied().unwrap_or([0; 3]);
-                Some((station, p, w, color))
+                let (station, p, w) = member_points((kf, kp), station_of, features, graph)?;
+                let color = features[kf as usize].as_ref()?.colors.get(kp as usize);
+                Some((station, p, w, color.copied().unwrap_or([0; 3])))
             })
             .collect();
         let mean = |m: &[TrackMember]| m.iter().map(|x| x.2).sum::<Vector3<f64>>() / m.len() as f64;
