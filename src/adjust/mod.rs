@@ -545,6 +545,7 @@ fn bundle_adjust(
         calibration: input.calibration,
         keypoint_sigma_px: input.registration.coarse.keypoint_sigma_px,
         ground_truth: truth.as_deref(),
+        threads: parallel::threads(input.adjust.threads),
     };
     let (report, landmarks) = bundle::adjust(
         &mut solved.graph,

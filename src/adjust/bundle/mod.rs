@@ -86,7 +86,9 @@ pub struct BundleConfig {
     /// The weighting whose solution is kept.
     pub weighting: Weighting,
     /// Solve under all three weightings and report each (the kept one is
-    /// `weighting`'s).
+    /// `weighting`'s, solved first; the other two then side by side on
+    /// `adjust.threads` workers, when that many working sets the size of
+    /// the first fit in `max_solver_mb`).
     pub compare_weightings: bool,
     pub max_iterations: usize,
     /// Huber's threshold on an observation's Mahalanobis norm `√χ²`.
@@ -115,8 +117,9 @@ pub struct BundleConfig {
     pub redundant_observers: usize,
     pub redundant_share: f64,
     /// The solver's working set (the reduced system, its factor, a step)
-    /// may take at most this much; beyond it the pose graph's solution
-    /// stays, and the report says why.
+    /// may take at most this much, the comparison's solves running at once
+    /// included; beyond it the pose graph's solution stays, and the report
+    /// says why.
     pub max_solver_mb: f64,
     /// The guided search ([`guided`]): a keypoint with depth within
     /// `guided_radius_m` of a landmark at the pose graph's poses (0: no
@@ -306,6 +309,8 @@ pub struct BundleInput<'a> {
     pub keypoint_sigma_px: f64,
     /// The recording's ground truth, when it has one.
     pub ground_truth: Option<&'a [Stamped]>,
+    /// Workers for the comparison's weightings (`adjust.threads`).
+    pub threads: usize,
 }
 
 /// The covariance of a keypoint's 3D point in its camera (see the module docs).
@@ -678,6 +683,16 @@ fn ate(
     crate::eval::evaluate(&est, truth, crate::trajectory::BENCHMARK_MAX_DT_S).map(|e| e.ate_m.rmse)
 }
 
+/// One weighting's adjustment: its figures for the report, its solution,
+/// the observations it kept (station, landmark, camera point) and the
+/// colours of its landmarks.
+struct WeightingRun {
+    run: BundleRun,
+    solution: solve::Solution,
+    members: Vec<(usize, usize, Vector3<f64>)>,
+    colors: Vec<[u8; 3]>,
+}
+
 /// Adjusts the stations of `graph`'s main component (the one its gauge
 /// holds) and its landmarks, in place when it succeeds; `edge_scale` is
 /// the pose graph's final kernel weight of each edge (`None`: 1). Returns
@@ -805,8 +820,10 @@ pub fn adjust(
                 .filter(|w| *w != config.weighting),
         );
     }
-    let mut kept = None;
-    for weighting in order {
+    // One weighting's adjustment from the same landmarks: its run for the
+    // report and its solution, or the solver's error.
+    let graph_ro: &PoseGraph = graph;
+    let adjust_with = |weighting: Weighting| -> Result<WeightingRun, SolveError> {
         let t = Instant::now();
         let mut members = placed.members.clone();
         let mut landmarks = placed.positions.clone();
@@ -839,7 +856,7 @@ pub fn adjust(
         for round in 0..2 {
             let observations = observe(&members, factors);
             let problem = Problem {
-                graph,
+                graph: graph_ro,
                 component: &component,
                 edge_weight: &edge_weight,
                 observations: &observations,
@@ -856,22 +873,7 @@ pub fn adjust(
                     config.relative_tolerance
                 },
             };
-            let solution = match solve::solve(&problem) {
-                Ok(s) => s,
-                Err(e) => {
-                    rounds.clear();
-                    if weighting == config.weighting {
-                        let why = match e {
-                            SolveError::TooLarge { .. } => format!(
-                                "{e} (adjust.bundle_adjustment.max_solver_mb): the pose graph's solution is kept"
-                            ),
-                            e => format!("the solver failed: {e}"),
-                        };
-                        return fall_back(report, why);
-                    }
-                    break;
-                }
-            };
+            let solution = solve::solve(&problem)?;
             poses.clone_from(&solution.poses);
             if round == 0 {
                 // Again at the first round's solution, for the second
@@ -902,9 +904,8 @@ pub fn adjust(
             }
             rounds.push((solution, members.len(), landmarks.len()));
         }
-        let Some((solution, observations, landmark_count)) = rounds.pop() else {
-            continue;
-        };
+        let (solution, observations, landmark_count) =
+            rounds.pop().expect("two rounds, or an error returned");
         let first_cost = rounds
             .first()
             .map_or(solution.initial_cost, |r| r.0.initial_cost);
@@ -914,7 +915,7 @@ pub fn adjust(
             .zip(&pg_poses)
             .map(|(a, b)| (a.translation.vector - b.translation.vector).norm())
             .collect();
-        report.runs.push(BundleRun {
+        let run = BundleRun {
             weighting,
             variance_factor: factors[0],
             pixel_variance_factor: (weighting == Weighting::Xyz).then_some(factors[1]),
@@ -931,9 +932,14 @@ pub fn adjust(
                 .map_or(solution.initial_edge_cost, |r| r.0.initial_edge_cost),
             edge_cost: solution.final_edge_cost,
             edges: component.active.len(),
-            loops_contradicted: contradicted(graph, &component, &edge_weight, &solution.poses),
-            pose_graph_loops_contradicted: contradicted(graph, &component, &edge_weight, &pg_poses),
-            ate_m: ate(graph, &solution.poses, input.ground_truth),
+            loops_contradicted: contradicted(graph_ro, &component, &edge_weight, &solution.poses),
+            pose_graph_loops_contradicted: contradicted(
+                graph_ro,
+                &component,
+                &edge_weight,
+                &pg_poses,
+            ),
+            ate_m: ate(graph_ro, &solution.poses, input.ground_truth),
             moved_rms_m: (moved.iter().map(|m| m * m).sum::<f64>() / moved.len().max(1) as f64)
                 .sqrt(),
             moved_max_m: moved.iter().copied().fold(0.0, f64::max),
@@ -944,14 +950,52 @@ pub fn adjust(
                 .max()
                 .unwrap_or(0) as f64
                 / 1e6,
-        });
-        if weighting == config.weighting {
-            kept = Some((solution, members, colors));
-        }
-    }
-    let Some((solution, members, colors)) = kept else {
-        return fall_back(report, "the solver failed".into());
+        };
+        Ok(WeightingRun {
+            run,
+            solution,
+            members,
+            colors,
+        })
     };
+    let kept = match adjust_with(config.weighting) {
+        Ok(kept) => kept,
+        Err(e) => {
+            let why = match e {
+                SolveError::TooLarge { .. } => format!(
+                    "{e} (adjust.bundle_adjustment.max_solver_mb): the pose graph's solution is kept"
+                ),
+                e => format!("the solver failed: {e}"),
+            };
+            return fall_back(report, why);
+        }
+    };
+    // The comparison's weightings side by side, one solve per worker (faer's
+    // factorisation runs on one thread), when that many working sets the
+    // size of the kept one's fit in max_solver_mb; one after the other
+    // otherwise. A comparison the solver gives up on is left out of the report.
+    let compared = &order[1..];
+    let side_by_side = if kept.run.solver_mb * input.threads as f64 <= config.max_solver_mb {
+        input.threads
+    } else {
+        1
+    };
+    let (compared, _) = crate::parallel::map_indexed(
+        compared.len(),
+        side_by_side,
+        || (),
+        |(), k| adjust_with(compared[k]).ok(),
+    );
+    let WeightingRun {
+        run,
+        solution,
+        members,
+        colors,
+    } = kept;
+    report.runs.push(run);
+    report
+        .runs
+        .extend(compared.into_iter().flatten().map(|c| c.run));
     let mut counts = vec![0u32; solution.landmarks.len()];
     for m in &members {
         counts[m.1] += 1;
@@ -1140,6 +1184,14 @@ mod tests {
     }
 
     fn run(scene: &mut Scene, config: &BundleConfig) -> (BundleReport, Vec<Landmark>) {
+        run_on(scene, config, 2)
+    }
+
+    fn run_on(
+        scene: &mut Scene,
+        config: &BundleConfig,
+        threads: usize,
+    ) -> (BundleReport, Vec<Landmark>) {
         let input = BundleInput {
             keyframes: &scene.keyframes,
             features: &scene.features,
@@ -1147,6 +1199,7 @@ mod tests {
             calibration: &scene.calibration,
             keypoint_sigma_px: 0.5,
             ground_truth: None,
+            threads,
         };
         adjust(&mut scene.graph, &[], &input, config)
     }
@@ -1184,6 +1237,37 @@ mod tests {
         let mean = landmarks.iter().map(error).sum::<f64>() / landmarks.len() as f64;
         assert!(mean < 0.006, "mean landmark error {mean}");
         assert!(landmarks.len() > 250, "{} landmarks", landmarks.len());
+    }
+
+    /// The weightings compared side by side (one solve per worker) give
+    /// what they give one after the other, and the kept one's solution is
+    /// the same.
+    #[test]
+    fn the_weightings_compared_side_by_side_match_one_after_the_other() {
+        let config = BundleConfig::default();
+        let mut alone = scene(4, 12, 300);
+        let mut side_by_side = scene(4, 12, 300);
+        let (a, la) = run_on(&mut alone, &config, 1);
+        let (b, lb) = run_on(&mut side_by_side, &config, 2);
+        assert!(a.applied && b.applied, "{a:?} {b:?}");
+        let figures = |r: &BundleReport| -> Vec<_> {
+            r.runs
+                .iter()
+                .map(|x| {
+                    (
+                        x.weighting,
+                        x.final_cost,
+                        x.landmarks,
+                        x.observations,
+                        x.iterations,
+                    )
+                })
+                .collect()
+        };
+        assert_eq!(a.runs.len(), 3);
+        assert_eq!(figures(&a), figures(&b));
+        assert_eq!(poses(&alone.graph), poses(&side_by_side.graph));
+        assert_eq!(la, lb);
     }
 
     /// Gives every keypoint its landmark's descriptor with a little noise
