@@ -974,17 +974,17 @@ pub fn adjust(
     // factorisation runs on one thread), when that many working sets the
     // size of the kept one's fit in max_solver_mb; one after the other
     // otherwise. A comparison the solver gives up on is left out of the report.
-    let compared = &order[1..];
+    let others = &order[1..];
     let side_by_side = if kept.run.solver_mb * input.threads as f64 <= config.max_solver_mb {
         input.threads
     } else {
         1
     };
     let (compared, _) = crate::parallel::map_indexed(
-        compared.len(),
+        others.len(),
         side_by_side,
         || (),
-        |(), k| adjust_with(compared[k]).ok(),
+        |(), k| adjust_with(others[k]).ok().map(|other| other.run),
     );
     let WeightingRun {
         run,
@@ -993,9 +993,7 @@ pub fn adjust(
         colors,
     } = kept;
     report.runs.push(run);
-    report
-        .runs
-        .extend(compared.into_iter().flatten().map(|c| c.run));
+    report.runs.extend(compared.into_iter().flatten());
     let mut counts = vec![0u32; solution.landmarks.len()];
     for m in &members {
         counts[m.1] += 1;
