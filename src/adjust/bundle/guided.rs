@@ -89,6 +89,7 @@ pub fn extend(
     let index = KdIndex::new(at);
     let radius_sq = (gates.radius_m * gates.radius_m) as f32;
     let mut near = Vec::new();
+    let mut scored: Vec<(u32, usize)> = Vec::new();
     // (keyframe, track) → (descriptor distance², keypoint), the nearest
     // keypoint of each keyframe for each track.
     let mut found: FxHashMap<(u32, usize), (u32, u32)> = FxHashMap::default();
@@ -112,10 +113,10 @@ pub fn extend(
             };
             let q = [w.x as f32, w.y as f32, w.z as f32];
             index.nearest_k_within_into(&q, 4, radius_sq, &mut near);
-            // The two landmarks nearest by descriptor among those near in space.
-            let mut best: Option<(u32, usize)> = None;
-            let mut second = u32::MAX;
-            for &(j, _) in &near {
+            // The landmarks near in space by descriptor distance (to their
+            // nearest member); the first two decide.
+            scored.clear();
+            scored.extend(near.iter().map(|&(j, _)| {
                 let t = landmark_track[j];
                 let dist = tracks[t]
                     .iter()
@@ -123,17 +124,13 @@ pub fn extend(
                     .map(|m| distance_sq(d, m))
                     .min()
                     .unwrap_or(u32::MAX);
-                match best {
-                    Some((b, _)) if dist >= b => second = second.min(dist),
-                    _ => {
-                        if let Some((b, _)) = best {
-                            second = second.min(b);
-                        }
-                        best = Some((dist, t));
-                    }
-                }
-            }
-            let Some((dist, t)) = best else { continue };
+                (dist, t)
+            }));
+            scored.sort_unstable();
+            let Some(&(dist, t)) = scored.first() else {
+                continue;
+            };
+            let second = scored.get(1).map_or(u32::MAX, |s| s.0);
             let unambiguous = f64::from(dist) < ratio_sq * f64::from(second);
             if dist > max_sq || !unambiguous || observed.contains(&(kf, t)) {
                 continue;
